@@ -1,0 +1,5 @@
+import sys
+
+from kinprior.cli import main
+
+sys.exit(main())

@@ -1,0 +1,136 @@
+"""Argoverse 2 readers: motion-forecasting scenarios and sensor-dataset logs.
+
+* Motion forecasting (``scenario_<id>.parquet``): one row per track and timestep at 10 Hz, city
+  frame in metres, ``heading`` in rad, Argo's tracker velocity in m/s (kept as
+  ``extras["reported_velocity_mps"]``). Times: ``start_timestamp`` (ns) + timestep * 0.1 s.
+* Sensor logs (``<log>/annotations.feather`` + ``<log>/city_SE3_egovehicle.feather``): 3D boxes in
+  the ego frame at 10 Hz (``tx_m, ty_m, tz_m``, quaternion ``qw..qz``), brought to the city frame by
+  the ego pose at the same ``timestamp_ns``: ``p_city = R_city_ego p_ego + t_city_ego``; yaw from
+  ``R_city_ego R_ego_box``. The ego vehicle itself (its pose origin, the rear axle) is added as
+  track ``"ego"`` at the annotation timestamps.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from kinprior.errors import KinpriorInputError
+from kinprior.geometry import quat_to_rotation, yaw_of_rotation
+from kinprior.io._arrow import group_rows, numeric_column, read_table, require_columns, string_column
+from kinprior.limits import canonical_class
+from kinprior.tracks import Track
+
+__all__ = ["read_av2_scenario", "read_av2_sensor_log", "AV2_SCENARIO_COLUMNS"]
+
+AV2_SCENARIO_COLUMNS = ["track_id", "object_type", "timestep", "position_x", "position_y", "heading",
+                        "velocity_x", "velocity_y", "start_timestamp", "end_timestamp", "num_timestamps"]
+AV2_SCENARIO_DT_S = 0.1
+
+
+def read_av2_scenario(path: str | Path) -> list[Track]:
+    """AV2 motion-forecasting scenario parquet -> tracks in the city frame.
+
+    Returns:
+        Tracks ordered as in the file, with ``yaw_rad`` from ``heading`` and
+        ``extras["reported_velocity_mps"]`` (T, 2) and ``extras["timestep"]`` (T,).
+    """
+    path = Path(path)
+    table = read_table(path)
+    require_columns(table, path, AV2_SCENARIO_COLUMNS)
+    if table.num_rows == 0:
+        raise KinpriorInputError(f"{path}: the scenario has no rows", str(path))
+    ids = string_column(table, "track_id")
+    types = string_column(table, "object_type")
+    step = numeric_column(table, "timestep", path, allow_null=False, dtype=np.int64)
+    start_ns = numeric_column(table, "start_timestamp", path, allow_null=False)
+    cols = {c: numeric_column(table, c, path, allow_null=True)
+            for c in ("position_x", "position_y", "heading", "velocity_x", "velocity_y")}
+    tracks = []
+    for track_id, rows in group_rows(ids):
+        rows = rows[np.argsort(step[rows], kind="stable")]
+        t = start_ns[rows] / 1e9 + step[rows] * AV2_SCENARIO_DT_S
+        classes = set(types[rows])
+        if len(classes) != 1:
+            raise KinpriorInputError(f"{path}: track {track_id!r} changes object_type", "object_type")
+        pos = np.stack([cols["position_x"][rows], cols["position_y"][rows]], -1)
+        yaw = cols["heading"][rows]
+        tracks.append(Track(
+            track_id=track_id,
+            timestamps_s=t,
+            positions_m=pos,
+            object_class=canonical_class(classes.pop()),
+            yaw_rad=None if np.isnan(yaw).any() else yaw,
+            extras={
+                "reported_velocity_mps": np.stack([cols["velocity_x"][rows], cols["velocity_y"][rows]], -1),
+                "timestep": step[rows],
+            },
+        ))
+    return tracks
+
+
+def _log_file(log_dir: Path, name: str) -> Path:
+    path = log_dir / name
+    if not path.exists():
+        raise KinpriorInputError(f"{log_dir}: AV2 sensor log has no {name}", name)
+    return path
+
+
+def read_av2_sensor_log(log_dir: str | Path, include_ego: bool = True) -> list[Track]:
+    """AV2 sensor-dataset log -> tracks of annotated boxes in the city frame.
+
+    Args:
+        log_dir: folder holding ``annotations.feather`` and ``city_SE3_egovehicle.feather``.
+        include_ego: add the ego vehicle as track ``"ego"``.
+
+    Returns:
+        One track per ``track_uuid`` (class from ``category``), with box yaw and size.
+    """
+    log_dir = Path(log_dir)
+    ann_path = _log_file(log_dir, "annotations.feather")
+    pose_path = _log_file(log_dir, "city_SE3_egovehicle.feather")
+    ann = read_table(ann_path)
+    require_columns(ann, ann_path, ["timestamp_ns", "track_uuid", "category", "length_m", "width_m",
+                                    "qw", "qx", "qy", "qz", "tx_m", "ty_m"])
+    poses = read_table(pose_path)
+    require_columns(poses, pose_path, ["timestamp_ns", "qw", "qx", "qy", "qz", "tx_m", "ty_m", "tz_m"])
+    pose_t = numeric_column(poses, "timestamp_ns", pose_path, allow_null=False, dtype=np.int64)
+    R_city_ego = quat_to_rotation(*(numeric_column(poses, c, pose_path, False) for c in ("qw", "qx", "qy", "qz")))
+    t_city_ego = np.stack([numeric_column(poses, c, pose_path, False) for c in ("tx_m", "ty_m", "tz_m")], -1)
+    pose_index = {int(ts): i for i, ts in enumerate(pose_t)}
+
+    ts = numeric_column(ann, "timestamp_ns", ann_path, allow_null=False, dtype=np.int64)
+    missing = sorted({int(v) for v in np.unique(ts)} - set(pose_index))
+    if missing:
+        raise KinpriorInputError(f"{pose_path}: no ego pose at annotation timestamp_ns {missing[0]}", "timestamp_ns")
+    which = np.array([pose_index[int(v)] for v in ts])
+    p_ego = np.stack([numeric_column(ann, "tx_m", ann_path, False), numeric_column(ann, "ty_m", ann_path, False),
+                      numeric_column(ann, "tz_m", ann_path, False) if "tz_m" in ann.column_names else np.zeros(ann.num_rows)], -1)
+    # p_city = R_city_ego p_ego + t_city_ego ; R_city_box = R_city_ego R_ego_box
+    p_city = np.einsum("nij,nj->ni", R_city_ego[which], p_ego) + t_city_ego[which]
+    R_ego_box = quat_to_rotation(*(numeric_column(ann, c, ann_path, False) for c in ("qw", "qx", "qy", "qz")))
+    yaw_city = yaw_of_rotation(R_city_ego[which] @ R_ego_box)
+    length = numeric_column(ann, "length_m", ann_path, False)
+    width = numeric_column(ann, "width_m", ann_path, False)
+    cats = string_column(ann, "category")
+    uuids = string_column(ann, "track_uuid")
+    tracks = []
+    for track_id, rows in group_rows(uuids):
+        rows = rows[np.argsort(ts[rows], kind="stable")]
+        tracks.append(Track(
+            track_id=track_id,
+            timestamps_s=ts[rows] / 1e9,
+            positions_m=p_city[rows, :2],
+            object_class=canonical_class(cats[rows[0]]),
+            yaw_rad=yaw_city[rows],
+            length_m=float(np.median(length[rows])),
+            width_m=float(np.median(width[rows])),
+            extras={"category": np.array([cats[rows[0]]] * len(rows), dtype=object)},
+        ))
+    if include_ego:
+        stamps = np.unique(ts)
+        idx = np.array([pose_index[int(v)] for v in stamps])
+        tracks.append(Track("ego", stamps / 1e9, t_city_ego[idx, :2], "vehicle",
+                            yaw_rad=yaw_of_rotation(R_city_ego[idx]), flags=["ego_rear_axle"]))
+    return tracks

@@ -1,0 +1,229 @@
+"""The one set of kinematic definitions of a sampled 2-D trajectory.
+
+Every derived quantity that kinprior's smoother, descriptor, audit, projection and torch losses
+use is defined here exactly once. Each function body runs unchanged on numpy arrays, torch
+tensors (differentiable) and CasADi symbols, through the shim in :mod:`kinprior._backend`.
+
+Notation:
+    T: number of positions ``p_0 .. p_{T-1}``, sampled every ``dt_s`` seconds.
+    H: number of history points prepended before differencing (0 when no history is given).
+    ``...``: any batch shape (numpy / torch). CasADi inputs are a single ``(T, 2)`` matrix.
+
+Index conventions (``docs/kinematics.md`` has the figure and the derivations):
+
+* velocity     ``v_k = (p_{k+1} - p_k) / dt``,  k = 0..T-2, lives at ``t_k + dt/2``;
+* acceleration ``a_k = (v_{k+1} - v_k) / dt``,  k = 0..T-3, lives at ``t_{k+1}``;
+* jerk         ``j_k = (a_{k+1} - a_k) / dt``,  k = 0..T-4, lives at ``t_{k+1} + dt/2``;
+* the velocity aligned with ``a_k`` is the central one ``c_k = (v_k + v_{k+1}) / 2``;
+* longitudinal / lateral acceleration: ``a_k . c_k / |c_k|`` and ``cross(c_k, a_k) / |c_k|``
+  (lateral positive to the left);
+* curvature ``kappa_k = cross(c_k, a_k) / (|c_k|^2 + eps^2)^(3/2)`` and yaw rate
+  ``omega_k = kappa_k |c_k|``;
+* heading ``atan2(v_y, v_x)``.
+
+With a history prefix of H points the differences run over ``[history, p]`` and each quantity
+keeps the entries that touch at least one predicted point, so ``v_0`` is the step from the last
+history point into ``p_0`` and a jump at the start of a prediction shows at index 0. With H >= 3
+velocity, acceleration and jerk all have T entries, and entry k ends at predicted point k.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from kinprior._backend import Backend, backend_of, prepend_history
+
+__all__ = [
+    "CURVATURE_EPS_MPS",
+    "DIRECTION_EPS_MPS",
+    "TrajectoryKinematics",
+    "difference",
+    "central_average",
+    "speed",
+    "heading",
+    "longitudinal_lateral",
+    "curvature",
+    "yaw_rate",
+    "trajectory_kinematics",
+]
+
+#: Speed regularising the curvature denominator ``(|c|^2 + eps^2)^(3/2)``. At 0.5 m/s the
+#: curvature gradient of a torch loss stays near 10 at standstill instead of 1e4-1e7 with a raw
+#: ``|c|^3``, and the value is within 0.3 % of ``1/R`` above 12 m/s. The audit passes a smaller
+#: value and only judges curvature where ``|c| >= v_min``.
+CURVATURE_EPS_MPS = 0.5
+
+#: Speed regularising the unit vector ``c / sqrt(|c|^2 + eps^2)`` used for the longitudinal /
+#: lateral split. Tiny: the split is exact above 1e-3 m/s and both parts are 0 at standstill.
+DIRECTION_EPS_MPS = 1e-6
+
+
+def _split(xp: Backend, vec: Any) -> tuple[Any, Any]:
+    return xp.components(vec)
+
+
+def difference(series: Any, dt_s: float, xp: Backend | None = None) -> Any:
+    """Forward difference along time: (..., n) -> (..., n-1), ``(x_{k+1} - x_k) / dt``."""
+    xp = xp or backend_of(series)
+    return (xp.tslice(series, 1, None) - xp.tslice(series, None, -1)) / dt_s
+
+
+def central_average(series: Any, xp: Backend | None = None) -> Any:
+    """Mean of neighbours: (..., n) -> (..., n-1), ``(x_k + x_{k+1}) / 2``."""
+    xp = xp or backend_of(series)
+    return (xp.tslice(series, 1, None) + xp.tslice(series, None, -1)) * 0.5
+
+
+def speed(velocity_mps: Any) -> Any:
+    """(..., n, 2) -> (..., n): ``|v| = sqrt(v_x^2 + v_y^2)``."""
+    xp = backend_of(velocity_mps)
+    vx, vy = _split(xp, velocity_mps)
+    return xp.sqrt(vx * vx + vy * vy)
+
+
+def heading(velocity_mps: Any) -> Any:
+    """(..., n, 2) -> (..., n): ``atan2(v_y, v_x)`` in rad. Undefined (returns atan2's value) at
+    standstill; :func:`kinprior.smoothing.hold_heading` holds the last defined value."""
+    xp = backend_of(velocity_mps)
+    vx, vy = _split(xp, velocity_mps)
+    return xp.atan2(vy, vx)
+
+
+def longitudinal_lateral(
+    velocity_mps: Any, acceleration_mps2: Any, eps_mps: float = DIRECTION_EPS_MPS
+) -> tuple[Any, Any]:
+    """Split acceleration along and across the velocity.
+
+    Args:
+        velocity_mps: (..., n, 2) velocity aligned with the acceleration (``c_k``).
+        acceleration_mps2: (..., n, 2).
+        eps_mps: regulariser of the unit vector, see :data:`DIRECTION_EPS_MPS`.
+
+    Returns:
+        longitudinal (..., n) ``a . c / sqrt(|c|^2 + eps^2)`` and lateral (..., n)
+        ``cross(c, a) / sqrt(|c|^2 + eps^2)`` (positive to the left), in m/s^2.
+    """
+    xp = backend_of(velocity_mps)
+    cx, cy = _split(xp, velocity_mps)
+    ax, ay = _split(xp, acceleration_mps2)
+    norm = xp.sqrt(cx * cx + cy * cy + eps_mps * eps_mps)
+    return (ax * cx + ay * cy) / norm, (cx * ay - cy * ax) / norm
+
+
+def curvature(velocity_mps: Any, acceleration_mps2: Any, eps_mps: float = CURVATURE_EPS_MPS) -> Any:
+    """(..., n, 2), (..., n, 2) -> (..., n) curvature in 1/m.
+
+    ``kappa = cross(c, a) / (|c|^2 + eps^2)^(3/2)``: signed, positive for a left turn. It equals
+    the acceleration component orthogonal to the heading divided by ``|c|^2`` (the paper's
+    curvature proxy) up to the regulariser ``eps``.
+    """
+    xp = backend_of(velocity_mps)
+    cx, cy = _split(xp, velocity_mps)
+    ax, ay = _split(xp, acceleration_mps2)
+    denom = cx * cx + cy * cy + eps_mps * eps_mps
+    return (cx * ay - cy * ax) / (denom * xp.sqrt(denom))
+
+
+def yaw_rate(velocity_mps: Any, acceleration_mps2: Any, eps_mps: float = CURVATURE_EPS_MPS) -> Any:
+    """(..., n, 2), (..., n, 2) -> (..., n) yaw rate in rad/s: ``omega = kappa |c|``."""
+    return curvature(velocity_mps, acceleration_mps2, eps_mps) * speed(velocity_mps)
+
+
+@dataclass(frozen=True)
+class TrajectoryKinematics:
+    """Every derived quantity of a sampled trajectory (see the module docstring for indices).
+
+    With ``n_v = T - 1``, ``n_a = T - 2``, ``n_j = T - 3`` (no history), or each ``min(T, .. + H)``
+    with a history of H points. CasADi results are ``(n, 2)`` / ``(n, 1)`` matrices.
+
+    Attributes:
+        velocity_mps: (..., n_v, 2).
+        speed_mps: (..., n_v).
+        heading_rad: (..., n_v).
+        acceleration_mps2: (..., n_a, 2).
+        central_velocity_mps: (..., n_a, 2) ``c_k``, the velocity aligned with ``a_k``.
+        longitudinal_acceleration_mps2: (..., n_a).
+        lateral_acceleration_mps2: (..., n_a), positive to the left.
+        curvature_1pm: (..., n_a).
+        yaw_rate_radps: (..., n_a).
+        jerk_mps3: (..., n_j, 2).
+    """
+
+    velocity_mps: Any
+    speed_mps: Any
+    heading_rad: Any
+    acceleration_mps2: Any
+    central_velocity_mps: Any
+    longitudinal_acceleration_mps2: Any
+    lateral_acceleration_mps2: Any
+    curvature_1pm: Any
+    yaw_rate_radps: Any
+    jerk_mps3: Any
+
+
+def _tail(xp: Backend, series: Any, n_keep: int) -> Any:
+    n = xp.tlen(series)
+    return series if n_keep >= n else xp.tslice(series, n - n_keep, None)
+
+
+def trajectory_kinematics(
+    positions_m: Any,
+    dt_s: float,
+    history_m: Any = None,
+    curvature_eps_mps: float = CURVATURE_EPS_MPS,
+) -> TrajectoryKinematics:
+    """All quantities of a uniformly sampled trajectory.
+
+    Args:
+        positions_m: (..., T, 2) positions (numpy, torch) or a ``(T, 2)`` CasADi matrix.
+        dt_s: sampling interval, > 0.
+        history_m: optional (..., H, 2) or (H, 2) observed points before ``positions_m``
+            (broadcast over the batch); for CasADi a numpy (H, 2) array. Differences run over
+            ``[history, positions]`` and keep the entries that touch a predicted point.
+        curvature_eps_mps: regulariser of the curvature denominator.
+
+    Returns:
+        A :class:`TrajectoryKinematics` in the input's array type.
+
+    Raises:
+        ValueError: ``dt_s <= 0`` or fewer than two points in all.
+    """
+    if isinstance(dt_s, (int, float)) and not dt_s > 0:
+        raise ValueError(f"dt_s must be > 0 s, got {dt_s!r}")
+    xp = backend_of(positions_m)
+    px, py = xp.components(positions_m)
+    n_pred = xp.tlen(px)
+    if history_m is not None:
+        hx, hy = backend_of(history_m).components(history_m)
+        px, py = prepend_history(xp, hx, px), prepend_history(xp, hy, py)
+    n_all = xp.tlen(px)
+    if n_all < 2:
+        raise ValueError(f"a trajectory needs at least 2 points (history included), got {n_all}")
+
+    # v_k = (p_{k+1} - p_k)/dt ; a_k = (v_{k+1} - v_k)/dt ; j_k = (a_{k+1} - a_k)/dt
+    vx, vy = difference(px, dt_s, xp), difference(py, dt_s, xp)
+    ax, ay = difference(vx, dt_s, xp), difference(vy, dt_s, xp)
+    jx, jy = difference(ax, dt_s, xp), difference(ay, dt_s, xp)
+    # c_k = (v_k + v_{k+1})/2, aligned with a_k
+    cx, cy = central_average(vx, xp), central_average(vy, xp)
+
+    def keep(series: Any) -> Any:
+        return _tail(xp, series, n_pred)
+
+    velocity = xp.stack2(keep(vx), keep(vy))
+    acceleration = xp.stack2(keep(ax), keep(ay))
+    central = xp.stack2(keep(cx), keep(cy))
+    lon, lat = longitudinal_lateral(central, acceleration)
+    return TrajectoryKinematics(
+        velocity_mps=velocity,
+        speed_mps=speed(velocity),
+        heading_rad=heading(velocity),
+        acceleration_mps2=acceleration,
+        central_velocity_mps=central,
+        longitudinal_acceleration_mps2=lon,
+        lateral_acceleration_mps2=lat,
+        curvature_1pm=curvature(central, acceleration, curvature_eps_mps),
+        yaw_rate_radps=yaw_rate(central, acceleration, curvature_eps_mps),
+        jerk_mps3=xp.stack2(keep(jx), keep(jy)),
+    )

@@ -1,0 +1,1 @@
+"""siptraj: the map-free SIPTraj predictor (in progress, see the issues)."""
