@@ -1,0 +1,65 @@
+import math
+
+import numpy as np
+import pytest
+
+from kinprior.descriptor import DESCRIPTOR_CLIP, describe_smoothed, descriptor_scales, physics_descriptor
+from kinprior.errors import KinpriorInputError
+from kinprior.smoothing import smooth_tracks
+from kinprior.tracks import Track
+from tests.conftest import circle
+
+
+def test_circle_descriptor_values_world_and_agent_frame():
+    p = circle(25.0, 12.0, 0.1, 60)
+    (st,) = smooth_tracks([Track("c", np.arange(60) * 0.1, p, "vehicle")])
+    world = describe_smoothed([st], frame="world")
+    agent = describe_smoothed([st], frame="agent")
+    v, ax, ay, hx, hy, kappa = agent.raw[0]
+    # The descriptor is the causal estimate at the last point. On a circle the acceleration
+    # vector turns (jerk v w^2 = 2.8 m/s^3), which the constant-acceleration model follows with
+    # a lag of about j / w_n^2 (w_n = (q / r)^(1/6) = 2.7 rad/s): a few per cent on speed and a
+    # spurious ~1.2 m/s^2 along the heading. Mid-track the smoothed values are exact to 0.1 %.
+    assert v == pytest.approx(12.0, rel=0.03)
+    assert ax == pytest.approx(0.0, abs=1.5)
+    assert ay == pytest.approx(5.76, rel=0.05)        # centripetal, to the left
+    assert (hx, hy) == pytest.approx((1.0, 0.0), abs=1e-9)
+    assert kappa == pytest.approx(0.04, rel=0.1)
+    assert st.speed_mps[30] == pytest.approx(12.0, rel=1e-3)
+    assert st.curvature_1pm[30] == pytest.approx(0.04, rel=0.01)
+    # frame changes rotate vectors only: |a|, speed and curvature are the same
+    assert np.hypot(*world.raw[0, 1:3]) == pytest.approx(np.hypot(ax, ay), rel=1e-12)
+    assert world.raw[0, 5] == pytest.approx(kappa, rel=1e-12)
+    heading_end = 12.0 / 25.0 * 5.9
+    assert math.atan2(world.raw[0, 4], world.raw[0, 3]) == pytest.approx(heading_end, abs=0.01)
+
+
+def test_normalisation_uses_class_limits_and_clips():
+    scales = descriptor_scales("vehicle")
+    d = physics_descriptor(np.array([[25.0, 0.0], [200.0, 0.0]]), np.array([[0.0, 1.15], [0.0, 0.0]]),
+                           np.zeros(2), scales)
+    assert d.normalised[0, 0] == pytest.approx(25.0 / scales.speed_mps)
+    assert d.normalised[0, 2] == pytest.approx(1.15 / scales.acceleration_mps2)
+    assert d.normalised[1, 0] == DESCRIPTOR_CLIP
+    assert d.raw[1, 0] == 200.0
+
+
+def test_pedestrian_curvature_scale_is_finite():
+    assert math.isfinite(descriptor_scales("pedestrian").curvature_1pm)
+
+
+def test_target_frame_heading_override():
+    v = np.array([[0.0, 10.0]])
+    a = np.array([[0.0, 2.0]])
+    d = physics_descriptor(v, a, np.array([math.pi / 2]), descriptor_scales("vehicle"), frame_heading_rad=math.pi / 2)
+    np.testing.assert_allclose(d.raw[0, :5], [10.0, 2.0, 0.0, 1.0, 0.0], atol=1e-12)
+
+
+def test_bad_shapes_rejected():
+    with pytest.raises(KinpriorInputError, match="velocity"):
+        physics_descriptor(np.zeros((2, 3)), np.zeros((2, 2)), np.zeros(2), descriptor_scales("vehicle"))
+
+
+def test_bad_frame_rejected():
+    with pytest.raises(KinpriorInputError, match="frame"):
+        describe_smoothed([], frame="ego")
