@@ -369,3 +369,18 @@ def canonical_class(name: str) -> str:
         f"{', '.join(AGENT_CLASSES)}",
         field="object_class",
     )
+
+
+def limits_markdown() -> str:
+    """The default limits and their sources as a markdown table (rendered into docs/limits.md)."""
+    lines = []
+    for cls in AGENT_CLASSES:
+        lim = _HARD[cls]
+        lines += [f"### {cls}", "", "| field | hard default | source |", "| --- | ---: | --- |"]
+        for f in fields(AgentLimits):
+            value = getattr(lim, f.name)
+            text = "not judged (inf)" if math.isinf(value) else f"{value:.4g}"
+            lines.append(f"| `{f.name}` | {text} | {LIMIT_SOURCES[cls][f.name]} |")
+        lines.append("")
+    lines += ["### comfort tier (vehicle)", "", COMFORT_SOURCE + "; other classes use their hard limits.", ""]
+    return "\n".join(lines)

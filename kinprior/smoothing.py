@@ -282,9 +282,7 @@ def _assemble_batch(
     lon, lat = K.longitudinal_lateral(vel, acc)
     curv = K.curvature(vel, acc)
     omega = K.yaw_rate(vel, acc)
-    pstd = np.sqrt(cov_axis[..., 0, 0])
-    vstd = np.sqrt(cov_axis[..., 1, 1])
-    astd = np.sqrt(cov_axis[..., 2, 2])
+    pstd, vstd, astd = (np.repeat(np.sqrt(cov_axis[..., j, j])[..., None], 2, axis=-1) for j in range(3))
     # delta method: var(|v|) = u^T P_vv u = P_v (u_x^2 + u_y^2) = P_v, axes independent and equal
     out = []
     for i, tr in enumerate(tracks):
@@ -297,7 +295,6 @@ def _assemble_batch(
             flags.append("no_acceleration")
         if not defined[i]:
             flags.append("heading_undefined")
-        two = lambda a: np.repeat(a[i, :n, None], 2, axis=1)  # noqa: E731
         out.append(SmoothedTrack(
             track_id=tr.track_id,
             object_class=tr.object_class,
@@ -314,10 +311,10 @@ def _assemble_batch(
             longitudinal_acceleration_mps2=lon[i, :n],
             lateral_acceleration_mps2=lat[i, :n],
             covariance_axis=cov_axis[i, :n],
-            position_std_m=two(pstd),
-            velocity_std_mps=two(vstd),
-            acceleration_std_mps2=two(astd),
-            speed_std_mps=vstd[i, :n].copy(),
+            position_std_m=pstd[i, :n],
+            velocity_std_mps=vstd[i, :n],
+            acceleration_std_mps2=astd[i, :n],
+            speed_std_mps=vstd[i, :n, 0],
             flags=flags,
         ))
     return out
@@ -487,31 +484,39 @@ def smooth_batch(
 
 
 def _pack(tracks: Sequence[Track], noises: Sequence[SmootherNoise]) -> dict[str, np.ndarray]:
-    """Pad tracks into the arrays :func:`smooth_batch` takes."""
+    """Pad tracks into the arrays :func:`smooth_batch` takes (vectorised over all rows)."""
     N = len(tracks)
-    T = max(tr.timestamps_s.size for tr in tracks)
+    lengths = np.array([tr.timestamps_s.size for tr in tracks])
+    T = int(lengths.max())
+    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+    t_all = np.concatenate([tr.timestamps_s for tr in tracks])
+    p_all = np.concatenate([tr.positions_m for tr in tracks])
+    row = np.repeat(np.arange(N), lengths)
+    col = np.arange(t_all.size) - np.repeat(starts, lengths)
+    obs_all = ~np.isnan(p_all[:, 0])
+    first_obs = np.minimum.reduceat(np.where(obs_all, np.arange(t_all.size), t_all.size), starts)
+    origins = p_all[first_obs]
     dt = np.zeros((N, T))
+    step = np.diff(t_all, prepend=t_all[0])
+    step[starts] = 0.0
+    dt[row, col] = step
     z = np.zeros((N, T, 2))
+    z[row, col] = np.where(obs_all[:, None], p_all - origins[row], 0.0)
     observed = np.zeros((N, T), dtype=bool)
-    origins = np.zeros((N, 2))
-    prior_pos = np.zeros(N)
-    for i, (tr, nz) in enumerate(zip(tracks, noises)):
-        n = tr.timestamps_s.size
-        obs = tr.observed
-        origins[i] = tr.positions_m[int(np.argmax(obs))]
-        dt[i, 1:n] = np.diff(tr.timestamps_s)
-        z[i, :n] = np.where(obs[:, None], tr.positions_m - origins[i], 0.0)
-        observed[i, :n] = obs
-        prior_pos[i] = _prior_position_var(tr.timestamps_s, obs, nz)
+    observed[row, col] = obs_all
+    sigma_p = np.array([nz.sigma_position_m for nz in noises])
+    speed_std = np.array([nz.initial_speed_std_mps for nz in noises])
+    lag = t_all[first_obs] - t_all[starts]
     return {
         "dt_s": dt,
         "z_m": z,
         "observed": observed,
         "origins": origins,
-        "sigma_position_m": np.array([nz.sigma_position_m for nz in noises]),
+        "sigma_position_m": sigma_p,
         "sigma_jerk_mps3": np.array([nz.sigma_jerk_mps3 for nz in noises]),
-        "prior_position_var_m2": prior_pos,
-        "prior_velocity_var": np.array([nz.initial_speed_std_mps**2 for nz in noises]),
+        # as _prior_position_var: measurement noise plus the prior speed times the lead-in gap
+        "prior_position_var_m2": (sigma_p + speed_std * lag) ** 2,
+        "prior_velocity_var": speed_std**2,
         "prior_acceleration_var": np.array([nz.initial_acceleration_std_mps2**2 for nz in noises]),
     }
 

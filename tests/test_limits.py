@@ -74,3 +74,11 @@ def test_toml_errors(tmp_path, text, match):
 def test_missing_toml_file(tmp_path):
     with pytest.raises(KinpriorInputError, match="does not exist"):
         load_limits_toml(tmp_path / "nope.toml")
+
+
+def test_docs_table_is_in_sync():
+    from pathlib import Path
+    from kinprior.limits import limits_markdown
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "limits.md").read_text()
+    assert limits_markdown() in doc, "regenerate docs/limits.md from kinprior.limits.limits_markdown()"
