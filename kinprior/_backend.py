@@ -17,7 +17,11 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["Backend", "backend_of"]
+__all__ = ["Backend", "backend_of", "TORCH_SQRT_FLOOR"]
+
+#: torch's sqrt is evaluated as ``sqrt(max(x, floor))``: sqrt has an infinite derivative at 0,
+#: which turns into NaN gradients for a trajectory at standstill. 1e-30 changes values by <= 1e-15.
+TORCH_SQRT_FLOOR = 1e-30
 
 
 class Backend:
@@ -85,7 +89,8 @@ class Backend:
         if self.name == "torch":
             import torch
 
-            return torch.sqrt(x)
+            # clamped so that the gradient at exactly 0 is 0, not NaN (value there: 1e-15)
+            return torch.sqrt(torch.clamp(x, min=TORCH_SQRT_FLOOR))
         return np.sqrt(x)
 
     def atan2(self, y: Any, x: Any) -> Any:

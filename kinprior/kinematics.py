@@ -41,6 +41,9 @@ __all__ = [
     "difference",
     "central_average",
     "speed",
+    "speed_components",
+    "curvature_components",
+    "longitudinal_lateral_components",
     "heading",
     "longitudinal_lateral",
     "curvature",
@@ -75,11 +78,34 @@ def central_average(series: Any, xp: Backend | None = None) -> Any:
     return (xp.tslice(series, 1, None) + xp.tslice(series, None, -1)) * 0.5
 
 
+def speed_components(vx: Any, vy: Any, xp: Backend | None = None) -> Any:
+    """``|v| = sqrt(v_x^2 + v_y^2)`` from components (..., n)."""
+    xp = xp or backend_of(vx)
+    return xp.sqrt(vx * vx + vy * vy)
+
+
+def longitudinal_lateral_components(
+    cx: Any, cy: Any, ax: Any, ay: Any, eps_mps: float = DIRECTION_EPS_MPS, xp: Backend | None = None
+) -> tuple[Any, Any]:
+    """``a . c / sqrt(|c|^2 + eps^2)`` and ``cross(c, a) / sqrt(|c|^2 + eps^2)`` from components."""
+    xp = xp or backend_of(cx)
+    norm = xp.sqrt(cx * cx + cy * cy + eps_mps * eps_mps)
+    return (ax * cx + ay * cy) / norm, (cx * ay - cy * ax) / norm
+
+
+def curvature_components(
+    cx: Any, cy: Any, ax: Any, ay: Any, eps_mps: float = CURVATURE_EPS_MPS, xp: Backend | None = None
+) -> Any:
+    """``kappa = cross(c, a) / (|c|^2 + eps^2)^(3/2)`` from components (..., n)."""
+    xp = xp or backend_of(cx)
+    denom = cx * cx + cy * cy + eps_mps * eps_mps
+    return (cx * ay - cy * ax) / (denom * xp.sqrt(denom))
+
+
 def speed(velocity_mps: Any) -> Any:
     """(..., n, 2) -> (..., n): ``|v| = sqrt(v_x^2 + v_y^2)``."""
     xp = backend_of(velocity_mps)
-    vx, vy = _split(xp, velocity_mps)
-    return xp.sqrt(vx * vx + vy * vy)
+    return speed_components(*_split(xp, velocity_mps), xp=xp)
 
 
 def heading(velocity_mps: Any) -> Any:
@@ -105,10 +131,7 @@ def longitudinal_lateral(
         ``cross(c, a) / sqrt(|c|^2 + eps^2)`` (positive to the left), in m/s^2.
     """
     xp = backend_of(velocity_mps)
-    cx, cy = _split(xp, velocity_mps)
-    ax, ay = _split(xp, acceleration_mps2)
-    norm = xp.sqrt(cx * cx + cy * cy + eps_mps * eps_mps)
-    return (ax * cx + ay * cy) / norm, (cx * ay - cy * ax) / norm
+    return longitudinal_lateral_components(*_split(xp, velocity_mps), *_split(xp, acceleration_mps2), eps_mps, xp)
 
 
 def curvature(velocity_mps: Any, acceleration_mps2: Any, eps_mps: float = CURVATURE_EPS_MPS) -> Any:
@@ -119,10 +142,7 @@ def curvature(velocity_mps: Any, acceleration_mps2: Any, eps_mps: float = CURVAT
     curvature proxy) up to the regulariser ``eps``.
     """
     xp = backend_of(velocity_mps)
-    cx, cy = _split(xp, velocity_mps)
-    ax, ay = _split(xp, acceleration_mps2)
-    denom = cx * cx + cy * cy + eps_mps * eps_mps
-    return (cx * ay - cy * ax) / (denom * xp.sqrt(denom))
+    return curvature_components(*_split(xp, velocity_mps), *_split(xp, acceleration_mps2), eps_mps, xp)
 
 
 def yaw_rate(velocity_mps: Any, acceleration_mps2: Any, eps_mps: float = CURVATURE_EPS_MPS) -> Any:

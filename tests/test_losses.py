@@ -1,0 +1,117 @@
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from kinprior.audit import audit
+from kinprior.losses import acceleration_loss, curvature_loss, jerk_loss, physics_losses
+from tests.conftest import circle
+
+DT = 0.1
+
+
+def t64(x):
+    return torch.tensor(np.asarray(x), dtype=torch.float64)
+
+
+def straight(speed=10.0, n=30):
+    t = np.arange(n) * DT
+    return np.stack([speed * t, np.zeros(n)], -1)
+
+
+def test_identical_prediction_has_zero_consistency_and_feasible_zero_hinge():
+    p = t64(circle(25.0, 12.0, DT, 30))
+    losses = physics_losses(p, p, DT, "vehicle")
+    for name in ("acceleration_consistency", "jerk_consistency", "curvature_consistency",
+                 "acceleration_feasibility", "jerk_feasibility", "curvature_feasibility"):
+        assert getattr(losses, name).item() == pytest.approx(0.0, abs=1e-12), name
+
+
+def test_hand_made_acceleration_consistency():
+    gt = straight(10.0, 5)
+    pred = gt.copy()
+    pred[2, 0] += 0.001  # a = (+0.1, -0.2, +0.1) m/s^2 at entries 0, 1, 2 (0.001 / 0.01)
+    cons, feas = acceleration_loss(t64(pred), t64(gt), DT, reduction="none")
+    # Huber(delta=1) of small errors is e^2 / 2
+    np.testing.assert_allclose(cons.numpy(), [0.5 * 0.1**2, 0.5 * 0.2**2, 0.5 * 0.1**2], rtol=1e-9)
+    assert feas.abs().max().item() == 0.0
+
+
+def test_feasibility_equals_the_audit_excess():
+    p = circle(10.0, 15.0, DT, 20)  # lateral 22.5 m/s^2, curvature 0.1
+    rep = audit(p, DT, "vehicle")
+    _, feas = acceleration_loss(t64(p), None, DT, "vehicle", reduction="none")
+    expected = rep.excess["total_acceleration"] + rep.excess["longitudinal_acceleration"] + rep.excess["lateral_acceleration"]
+    np.testing.assert_allclose(feas.numpy(), expected, rtol=1e-12, atol=1e-12)
+    fast = straight(10.0, 20)
+    fast[10:, 1] += np.cumsum(np.full(10, 0.3))  # jerk spike
+    rep = audit(fast, DT, "vehicle")
+    _, jf = jerk_loss(t64(fast), None, DT, "vehicle", reduction="none")
+    np.testing.assert_allclose(jf.numpy(), rep.excess["jerk"], rtol=1e-12, atol=1e-12)
+
+
+def test_loss_audit_and_kinematics_share_values():
+    """The curvature the loss penalises is the one the audit reports (same definitions)."""
+    from kinprior import kinematics as K
+
+    p = circle(5.0, 6.0, DT, 20)  # curvature 0.2, within the vehicle's 0.3
+    lim_tight = "pedestrian"
+    k_np = K.trajectory_kinematics(p, DT)
+    k_t = K.trajectory_kinematics(t64(p), DT)
+    np.testing.assert_allclose(k_t.curvature_1pm.numpy(), k_np.curvature_1pm, rtol=1e-12)
+    np.testing.assert_allclose(audit(p, DT, lim_tight).values["jerk"], K.speed(k_np.jerk_mps3), rtol=1e-12)
+
+
+def test_masks_drop_entries_that_touch_invalid_points():
+    gt = straight(10.0, 10)
+    pred = gt.copy()
+    pred[5] += [0.0, 2.0]  # a huge kink at point 5 ...
+    mask = torch.ones(10, dtype=torch.bool)
+    mask[5] = False  # ... on a step marked invalid
+    cons, feas = acceleration_loss(t64(pred), t64(gt), DT, mask=mask)
+    assert cons.item() == 0.0 and feas.item() == 0.0
+    cons_all, _ = acceleration_loss(t64(pred), t64(gt), DT)
+    assert cons_all.item() > 1.0
+
+
+def test_history_prefix_penalises_a_jump_at_step_zero():
+    hist = straight(10.0, 4)
+    pred = hist[-1] + straight(10.0, 10) + [1.0 + 2.0, 0.0]
+    _, with_hist = acceleration_loss(t64(pred), None, DT, history=t64(hist))
+    _, without = acceleration_loss(t64(pred), None, DT)
+    assert with_hist.item() > 1.0 and without.item() == 0.0
+
+
+def test_gradients_match_finite_differences_float64():
+    rng = np.random.default_rng(0)
+    base = circle(8.0, 9.0, DT, 12) + rng.normal(0, 0.05, (12, 2))
+    gt = t64(circle(8.0, 9.0, DT, 12))
+    hist = t64(circle(8.0, 9.0, DT, 3) - [9.0 * 0.3, 0.0])
+    limits = "vehicle"
+
+    def f(x):
+        L = physics_losses(x, gt, DT, limits, history=hist)
+        return L.total()
+
+    x = t64(base).requires_grad_(True)
+    assert torch.autograd.gradcheck(f, (x,), eps=1e-6, atol=1e-5, rtol=1e-4)
+
+
+def test_batched_shapes_and_finite_gradients_at_standstill():
+    p = torch.zeros(2, 3, 15, 2, dtype=torch.float64, requires_grad=True)
+    L = physics_losses(p, torch.zeros(2, 3, 15, 2, dtype=torch.float64), DT)
+    L.total().backward()
+    assert torch.isfinite(p.grad).all()
+
+
+@pytest.mark.parametrize("kwargs,match", [
+    ({"dt_s": 0.0}, "dt_s"),
+    ({"pred": torch.zeros(2, 2, dtype=torch.float64)}, "at least"),
+    ({"pred": torch.full((5, 2), float("nan"), dtype=torch.float64)}, "NaN"),
+    ({"mask": torch.ones(3, dtype=torch.bool)}, "mask must have shape"),
+    ({"reduction": "median"}, "reduction"),
+])
+def test_bad_arguments(kwargs, match):
+    args = {"pred": t64(straight(10.0, 6)), "target": None, "dt_s": DT} | kwargs
+    with pytest.raises(ValueError, match=match):
+        jerk_loss(**args)
