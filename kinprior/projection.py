@@ -1,0 +1,209 @@
+"""Projection of trajectories onto the kinematically feasible set, with CasADi + IPOPT.
+
+For a trajectory ``y`` (T, 2) and optional history ``h`` (H, 2) (held fixed), solve::
+
+    min_p  sum_k w_k |p_k - y_k|^2
+    s.t.   |v_k| <= v_max,  |a_k| <= a_max,  |j_k| <= j_max   (as inscribed polygons, linear),
+           -decel_max <= a_lon,k <= accel_max,  |a_lat,k| <= a_lat_max,
+           |kappa_k| <= kappa_max and |omega_k| <= omega_max where the input moves at >= v_min
+
+with every quantity built by :func:`kinprior.kinematics.trajectory_kinematics` on CasADi
+symbols (the same definitions the audit and the losses use; the audit's curvature regulariser). The curvature gate is decided from the
+input and applied through the constraint bounds, so one solver per (T, H, dt, limits) serves
+every trajectory; it is built once, cached, and warm-started from the input. Bounds are
+tightened by :data:`BOUND_MARGIN` so the result passes the strict audit.
+
+Feasible inputs are returned unchanged without a solve. A solve that IPOPT does not report as
+successful, or whose result still fails the strict audit, is reported as failed (``success``
+False, ``status`` says why) and its trajectory is the solver's last iterate, never silently
+presented as feasible.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+
+from kinprior import kinematics as K
+from kinprior.audit import AUDIT_CURVATURE_EPS_MPS, _check_inputs, is_feasible, resolve_limits
+from kinprior.limits import AgentLimits
+
+__all__ = ["BOUND_MARGIN", "ProjectionResult", "project"]
+
+#: Relative tightening of every bound inside the solver.
+BOUND_MARGIN = 1e-4
+
+#: Round bounds (speed, total acceleration, jerk) are imposed as the inscribed regular polygon
+#: with this many sides: ``e . u_i <= limit cos(pi / n)`` for unit vectors ``u_i``, linear in the
+#: positions (well conditioned where squared magnitudes are not) and never looser than the
+#: circle; it gives up at most 1 - cos(pi / 16) = 1.9 % of the limit in the diagonal directions.
+N_DIRECTIONS = 16
+
+
+def _directions() -> np.ndarray:
+    ang = 2 * np.pi * np.arange(N_DIRECTIONS) / N_DIRECTIONS
+    return np.stack([np.cos(ang), np.sin(ang)], -1)
+
+
+@dataclass
+class ProjectionResult:
+    """Attributes:
+        trajectories_m: (N, T, 2) projected (inputs unchanged where already feasible).
+        success: (N,) bool: feasible input, or solved and verified by the strict audit.
+        status: N strings: ``feasible_input``, ``solved``, or the solver's / audit's failure.
+        iterations: (N,) IPOPT iterations (0 for feasible inputs).
+        max_change_m: (N,) max over steps of ``|p_k - y_k|``.
+        solve_time_s: (N,) wall time per trajectory.
+    """
+
+    trajectories_m: np.ndarray
+    success: np.ndarray
+    status: list[str]
+    iterations: np.ndarray
+    max_change_m: np.ndarray
+    solve_time_s: np.ndarray
+
+
+@lru_cache(maxsize=32)
+def _solver(T: int, H: int, dt_s: float, lim: AgentLimits):
+    import casadi as ca
+
+    P = ca.SX.sym("p", T, 2)
+    Y = ca.SX.sym("y", T, 2)
+    Hs = ca.SX.sym("h", H, 2) if H else None
+    W = ca.SX.sym("w", T)
+    # history as a symbol: trajectory_kinematics wants numpy history for CasADi, so prepend here
+    full = ca.vertcat(Hs, P) if H else P
+    k = K.trajectory_kinematics(full, dt_s, curvature_eps_mps=AUDIT_CURVATURE_EPS_MPS)
+    n_keep = T
+
+    def tail(e):
+        return e[e.shape[0] - n_keep:, :] if e.shape[0] > n_keep else e
+
+    v, a, j, c = tail(k.velocity_mps), tail(k.acceleration_mps2), tail(k.jerk_mps3), tail(k.central_velocity_mps)
+    lon = tail(k.longitudinal_acceleration_mps2)
+    lat = tail(k.lateral_acceleration_mps2)
+    kappa = tail(k.curvature_1pm)
+    omega = tail(k.yaw_rate_radps)
+    sq = lambda e: e[:, 0] ** 2 + e[:, 1] ** 2  # noqa: E731  squared magnitude of rows
+    U = ca.DM(_directions().T)  # (2, n_dir)
+    poly = lambda e: ca.vec(ca.mtimes(e, U))  # noqa: E731  e . u_i for every row and direction (linear in p)
+    g = ca.vertcat(poly(v), poly(a), poly(j), lon, lat, kappa, omega)
+    obj = ca.sum1(W * sq(P - Y))
+    params = ca.vertcat(ca.vec(Y), ca.vec(Hs) if H else ca.DM.zeros(0, 1), W)
+    nlp = {"x": ca.vec(P), "p": params, "f": obj, "g": g}
+    opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": 300,
+            "ipopt.tol": 1e-8, "ipopt.acceptable_tol": 1e-6, "ipopt.mu_strategy": "monotone",
+            }
+    solver = ca.nlpsol("project", "ipopt", nlp, opts)
+    nd = N_DIRECTIONS
+    sizes = [int(v.shape[0]) * nd, int(a.shape[0]) * nd, int(j.shape[0]) * nd, int(lon.shape[0]), int(lat.shape[0]),
+             int(kappa.shape[0]), int(omega.shape[0])]
+    return solver, sizes
+
+
+def _bounds(lim: AgentLimits, sizes: list[int], gate: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    m = 1.0 - BOUND_MARGIN
+    inf = math.inf
+    nv, na, nj, nlon, nlat, nk, nw = sizes
+    r = math.cos(math.pi / N_DIRECTIONS) * m  # inscribed polygon: |e| <= limit holds exactly
+    lb = np.concatenate([np.full(nv + na + nj, -inf),
+                         np.full(nlon, -lim.max_longitudinal_deceleration_mps2 * m),
+                         np.full(nlat, -lim.max_lateral_acceleration_mps2 * m),
+                         np.where(gate, -lim.max_curvature_1pm * m, -inf),
+                         np.where(gate, -lim.max_yaw_rate_radps * m, -inf)])
+    ub = np.concatenate([np.full(nv, lim.max_speed_mps * r), np.full(na, lim.max_total_acceleration_mps2 * r),
+                         np.full(nj, lim.max_jerk_mps3 * r),
+                         np.full(nlon, lim.max_longitudinal_acceleration_mps2 * m),
+                         np.full(nlat, lim.max_lateral_acceleration_mps2 * m),
+                         np.where(gate, lim.max_curvature_1pm * m, inf),
+                         np.where(gate, lim.max_yaw_rate_radps * m, inf)])
+    return lb, ub
+
+
+def _project_one(y: np.ndarray, h: np.ndarray | None, dt_s: float, lim: AgentLimits, w: np.ndarray):
+    T = y.shape[0]
+    H = 0 if h is None else h.shape[0]
+    solver, sizes = _solver(T, H, float(dt_s), lim)
+    full = y if h is None else np.concatenate([h, y])
+    c = K.speed(K.trajectory_kinematics(full, dt_s).central_velocity_mps)[-sizes[5]:]
+    gate = c >= lim.min_speed_for_curvature_mps
+    lb, ub = _bounds(lim, sizes, gate)
+    p = np.concatenate([y.T.ravel(), h.T.ravel() if H else np.zeros(0), w])
+    t0 = time.perf_counter()
+    sol = solver(x0=y.T.ravel(), p=p, lbg=lb, ubg=ub)
+    elapsed = time.perf_counter() - t0
+    stats = solver.stats()
+    out = np.array(sol["x"]).reshape(2, T).T
+    status = str(stats.get("return_status", "unknown"))
+    iters = int(stats.get("iter_count", -1))
+    ok = bool(stats.get("success", False))
+    if ok and not bool(is_feasible(out, dt_s, lim, h, dtype=np.float64)):
+        ok, status = False, "audit_failed_after_solve"
+    return out, ok, ("solved" if ok else status), iters, elapsed
+
+
+def _worker(args):
+    return [_project_one(*a) for a in args]
+
+
+def project(
+    trajectories_m: Any,
+    dt_s: float,
+    limits: AgentLimits | str = "vehicle",
+    history_m: Any = None,
+    weights: np.ndarray | None = None,
+    workers: int = 1,
+    progress: bool = False,
+) -> ProjectionResult:
+    """Nearest feasible trajectories.
+
+    Args:
+        trajectories_m: (N, T, 2) or (T, 2).
+        dt_s: step, > 0.
+        limits: class limits or a class name.
+        history_m: optional (N, H, 2) or (H, 2), held fixed (broadcast to every trajectory).
+        weights: optional (T,) positive weights of the squared distance per step.
+        workers: processes for the batch (2 uses both cores of a 2-core machine).
+        progress: progress bar on stderr.
+
+    Returns:
+        A :class:`ProjectionResult` (batch axis first, N = 1 for a single trajectory).
+    """
+    lim = resolve_limits(limits)
+    p, h = _check_inputs(trajectories_m, dt_s, history_m)
+    p = p.astype(np.float64).reshape(-1, p.shape[-2], 2)
+    N, T = p.shape[:2]
+    if h is not None:
+        h = np.broadcast_to(h.astype(np.float64), (N,) + h.shape[-2:])
+    w = np.ones(T) if weights is None else np.asarray(weights, dtype=np.float64)
+    if w.shape != (T,) or not np.all(w > 0):
+        raise ValueError(f"weights must be (T,) = ({T},) positive numbers")
+    feasible = is_feasible(p, dt_s, lim, h, dtype=np.float64)
+    out = p.copy()
+    success = feasible.copy()
+    status = ["feasible_input" if f else "" for f in feasible]
+    iters = np.zeros(N, dtype=np.int64)
+    times = np.zeros(N)
+    todo = np.flatnonzero(~feasible)
+    jobs = [(p[i], None if h is None else h[i], float(dt_s), lim, w) for i in todo]
+    if workers > 1 and len(jobs) > 1:
+        chunks = [jobs[i::workers] for i in range(workers)]
+        order = [todo[i::workers] for i in range(workers)]
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            results = list(pool.map(_worker, chunks))
+        pairs = [(i, r) for idx, res in zip(order, results) for i, r in zip(idx, res)]
+    else:
+        from kinprior._progress import progress_bar
+
+        pairs = [(i, _project_one(*job)) for i, job in progress_bar(list(zip(todo, jobs)), "projecting", progress)]
+    for i, (traj, ok, st, it, el) in pairs:
+        out[i], success[i], status[i], iters[i], times[i] = traj, ok, st, it, el
+    change = np.linalg.norm(out - p, axis=-1).max(axis=-1)
+    return ProjectionResult(out, success, status, iters, change, times)
