@@ -1,6 +1,7 @@
 """``kinprior`` command line: a thin layer over :mod:`kinprior.describe` and the readers.
 
-Exit codes: 0 success, 2 bad input (one line on stderr naming the problem).
+Exit codes: 0 success, 2 bad input (one line on stderr naming the problem); ``project`` exits 1
+when some projection failed (the output still holds every trajectory with its status).
 """
 
 from __future__ import annotations
@@ -28,7 +29,91 @@ def _build_parser() -> argparse.ArgumentParser:
     d.add_argument("--sort", action="store_true", help="sort each track's rows by time instead of rejecting decreasing timestamps")
     d.add_argument("--out", type=Path, default=None, help="write to this file instead of stdout")
     d.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+
+    def common(sp):
+        sp.add_argument("predictions", type=Path, help="AV2 submission parquet, nuScenes prediction JSON, or a long table "
+                        "(track_id, mode, step, x_m, y_m[, probability]) as .csv/.parquet")
+        sp.add_argument("--dt", type=float, default=None, help="seconds per step (needed for a long table)")
+        sp.add_argument("--history", type=Path, default=None, help="tracks (any describe input): their last points prefix the predictions of the same track_id")
+        sp.add_argument("--class", dest="default_class", default="vehicle", help="class of predictions without a history track")
+
+    a = sub.add_parser("audit", help="judge predicted trajectories against the class limits")
+    common(a)
+    a.add_argument("--format", choices=("table", "json", "csv"), default="table")
+    a.add_argument("--plot", type=Path, default=None, help="write a PNG of the trajectories and profiles")
+    a.add_argument("--out", type=Path, default=None, help="write to this file instead of stdout")
+    pr = sub.add_parser("project", help="replace infeasible trajectories by the nearest feasible ones")
+    common(pr)
+    pr.add_argument("--out", type=Path, required=True, help="output long table (.csv or .parquet)")
+    pr.add_argument("--workers", type=int, default=1, help="processes (2 uses both cores)")
+    pr.add_argument("--no-progress", action="store_true")
     return parser
+
+
+def _history_tracks(args: argparse.Namespace):
+    if args.history is None:
+        return None
+    from kinprior.io.detect import read_tracks
+
+    return read_tracks(args.history, default_class=args.default_class)
+
+
+def _audit(args: argparse.Namespace) -> int:
+    import json
+
+    from kinprior.io.predictions import read_predictions
+    from kinprior.review import audit_predictions
+
+    preds = read_predictions(args.predictions, args.dt)
+    res = audit_predictions(preds, _history_tracks(args), args.default_class)
+    rows = [{"track_id": preds.track_id[m], "mode": int(preds.mode[m]), "scenario_id": preds.scenario_id[m],
+             "object_class": res.object_class[m], "feasible": bool(res.feasible[m]), "worst": res.worst[m],
+             "flags": res.flags[m]} for m in range(len(preds.track_id))]
+    if args.format == "json":
+        text = json.dumps({"trajectories": rows, "summary": res.summary}, indent=1)
+    elif args.format == "csv":
+        lines = ["track_id,mode,object_class,feasible,worst_quantity,worst_step,worst_value,worst_limit,flags"]
+        for r in rows:
+            w = r["worst"]
+            lines.append(f"{r['track_id']},{r['mode']},{r['object_class']},{int(r['feasible'])},{w['quantity']},{w['step']},"
+                         f"{w['value']:.6g},{w['limit']:.6g},{';'.join(r['flags'])}")
+        text = "\n".join(lines) + "\n"
+    else:
+        lines = [f"{'track_id':<24} {'mode':>4} {'class':<13} {'feasible':<8} worst (quantity step value/limit)"]
+        for r in rows:
+            w = r["worst"]
+            lines.append(f"{r['track_id'][:24]:<24} {r['mode']:>4} {r['object_class']:<13} {str(r['feasible']):<8} "
+                         f"{w['quantity']} {w['step']} {w['value']:.3g}/{w['limit']:.3g} {','.join(r['flags'])}")
+        sm = res.summary
+        lines.append(f"{sm['trajectories']} trajectories, {sm['infeasible']} infeasible ({100 * sm['infeasible_rate']:.1f} %); "
+                     + ", ".join(f"{q} {n}" for q, n in sm["violations_by_quantity"].items() if n))
+        text = "\n".join(lines) + "\n"
+    if args.plot is not None:
+        from kinprior.plots import plot_audit
+
+        plot_audit(args.plot, preds.trajectories_m, res.reports, preds.dt_s)
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(text)
+    else:
+        sys.stdout.write(text)
+    return 0
+
+
+def _project(args: argparse.Namespace) -> int:
+    from kinprior.io.predictions import read_predictions, write_prediction_table
+    from kinprior.review import project_predictions
+
+    if args.out.suffix.lower() not in (".csv", ".parquet"):
+        raise KinpriorInputError(f"--out must end in .csv or .parquet, got {args.out.name}", "out")
+    preds = read_predictions(args.predictions, args.dt)
+    traj, cols = project_predictions(preds, _history_tracks(args), args.default_class, workers=args.workers,
+                                     progress=not args.no_progress)
+    write_prediction_table(args.out, preds, traj, cols)
+    n_fail = int((~cols["success"]).sum())
+    n_changed = int((cols["max_change_m"] > 0).sum())
+    print(f"{len(preds.track_id)} trajectories: {n_changed} projected, {n_fail} failed; wrote {args.out}", file=sys.stderr)
+    return 1 if n_fail else 0
 
 
 def _describe(args: argparse.Namespace) -> int:
@@ -54,6 +139,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "describe":
             return _describe(args)
+        if args.command == "audit":
+            return _audit(args)
+        if args.command == "project":
+            return _project(args)
     except KinpriorInputError as exc:
         print(f"kinprior: error: {exc}", file=sys.stderr)
         return 2

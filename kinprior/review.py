@@ -1,0 +1,123 @@
+"""Audit and project a :class:`~kinprior.io.predictions.PredictionSet`: what ``kinprior audit``
+and ``kinprior project`` do, as pure functions.
+
+History: when tracks are given, each prediction whose ``track_id`` matches a track gets the
+last :data:`HISTORY_POINTS` smoothed positions of that track as its history prefix (so a jump
+from the present into step 0 is judged), and that track's class; the others are judged alone
+with the default class. A history whose spacing does not match the prediction's ``dt`` (1 %) is
+not used, and the trajectory is flagged ``history_dt_mismatch``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+
+from kinprior.audit import QUANTITIES, audit
+from kinprior.io.predictions import PredictionSet
+from kinprior.limits import canonical_class
+from kinprior.tracks import Track
+
+__all__ = ["HISTORY_POINTS", "ReviewResult", "audit_predictions", "project_predictions"]
+
+HISTORY_POINTS = 3
+
+
+@dataclass
+class ReviewResult:
+    """Per trajectory (M rows) of a prediction set."""
+
+    feasible: np.ndarray
+    worst: list[dict]
+    object_class: list[str]
+    history: list[np.ndarray | None]
+    flags: list[list[str]] = field(default_factory=list)
+    reports: list = field(default_factory=list)  # (indices, AuditReport) per group
+    summary: dict = field(default_factory=dict)
+
+
+def _histories(preds: PredictionSet, tracks: Sequence[Track] | None, default_class: str):
+    M = len(preds.track_id)
+    classes = [canonical_class(default_class)] * M
+    hist: list[np.ndarray | None] = [None] * M
+    flags: list[list[str]] = [[] for _ in range(M)]
+    if not tracks:
+        return classes, hist, flags
+    from kinprior.smoothing import smooth_tracks
+
+    usable = [t for t in tracks if t.num_observed >= 1]
+    smoothed = {st.track_id: st for st in smooth_tracks(usable)}
+    for m, tid in enumerate(preds.track_id):
+        st = smoothed.get(tid)
+        if st is None:
+            flags[m].append("no_history")
+            continue
+        classes[m] = st.object_class
+        rows = np.flatnonzero(st.observed)[-HISTORY_POINTS:]
+        if rows.size < HISTORY_POINTS:
+            flags[m].append("history_too_short")
+            continue
+        spacing = np.diff(st.timestamps_s[rows])
+        if np.any(np.abs(spacing - preds.dt_s) > 0.01 * preds.dt_s):
+            flags[m].append("history_dt_mismatch")
+            continue
+        hist[m] = st.position_m[rows]
+    return classes, hist, flags
+
+
+def audit_predictions(preds: PredictionSet, tracks: Sequence[Track] | None = None, default_class: str = "vehicle") -> ReviewResult:
+    """Audit every trajectory, grouped by class and by whether it has a history."""
+    classes, hist, flags = _histories(preds, tracks, default_class)
+    M = len(preds.track_id)
+    feasible = np.zeros(M, dtype=bool)
+    worst: list[dict] = [{}] * M
+    reports = []
+    groups: dict[tuple[str, bool], list[int]] = {}
+    for m in range(M):
+        groups.setdefault((classes[m], hist[m] is not None), []).append(m)
+    for (cls, has_hist), idx in groups.items():
+        idx_arr = np.array(idx)
+        h = np.stack([hist[m] for m in idx]) if has_hist else None
+        rep = audit(preds.trajectories_m[idx_arr], preds.dt_s, cls, history_m=h)
+        reports.append((idx_arr, rep))
+        for j, m in enumerate(idx):
+            feasible[m] = bool(rep.feasible[j])
+            worst[m] = {"quantity": QUANTITIES[int(rep.worst_quantity[j])], "step": int(rep.worst_step[j]),
+                        "value": float(rep.worst_value[j]), "limit": float(rep.worst_limit[j])}
+    per_q = {q: 0 for q in QUANTITIES}
+    for idx_arr, rep in reports:
+        for q in QUANTITIES:
+            per_q[q] += int(rep.violated(q).sum())
+    summary = {"trajectories": M, "infeasible": int((~feasible).sum()),
+               "infeasible_rate": float((~feasible).mean()) if M else 0.0,
+               "violations_by_quantity": per_q, "dt_s": preds.dt_s}
+    return ReviewResult(feasible, worst, classes, hist, flags, reports, summary)
+
+
+def project_predictions(preds: PredictionSet, tracks: Sequence[Track] | None = None, default_class: str = "vehicle",
+                        workers: int = 1, progress: bool = False):
+    """Project every trajectory (history held fixed); returns (trajectories (M, T, 2), the
+    per-trajectory columns success / status / iterations / max_change_m / object_class)."""
+    from kinprior.projection import project
+
+    classes, hist, flags = _histories(preds, tracks, default_class)
+    M = len(preds.track_id)
+    out = preds.trajectories_m.copy()
+    cols = {"success": np.zeros(M, dtype=bool), "status": np.empty(M, dtype=object),
+            "iterations": np.zeros(M, dtype=np.int64), "max_change_m": np.zeros(M)}
+    groups: dict[tuple[str, bool], list[int]] = {}
+    for m in range(M):
+        groups.setdefault((classes[m], hist[m] is not None), []).append(m)
+    for (cls, has_hist), idx in groups.items():
+        idx_arr = np.array(idx)
+        h = np.stack([hist[m] for m in idx]) if has_hist else None
+        r = project(preds.trajectories_m[idx_arr], preds.dt_s, cls, history_m=h, workers=workers, progress=progress)
+        out[idx_arr] = r.trajectories_m
+        cols["success"][idx_arr] = r.success
+        cols["status"][idx_arr] = np.array(r.status, dtype=object)
+        cols["iterations"][idx_arr] = r.iterations
+        cols["max_change_m"][idx_arr] = r.max_change_m
+    cols["object_class"] = np.array(classes, dtype=object)
+    return out, cols
