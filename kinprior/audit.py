@@ -294,13 +294,20 @@ def audit(
 
         flat = p.reshape(-1, p.shape[-2], 2)
         hist_flat = None if h is None else np.broadcast_to(h, batch + h.shape[-2:]).reshape(-1, h.shape[-2], 2)
-        idx = np.flatnonzero(~strict.reshape(-1))
-        result = project(flat[idx], dt_s, lim, None if hist_flat is None else hist_flat[idx])
+        # The excess of a norm of a linear difference bounds the displacement any fix needs: moving
+        # points by at most d changes |v| by <= 2d/dt, |a| by <= 4d/dt^2 and |j| by <= 8d/dt^3.
+        # Where that bound already exceeds the tolerance the trajectory is infeasible, no solve.
+        need = np.zeros(batch)
+        for name, scale in (("speed", dt_s / 2), ("total_acceleration", dt_s**2 / 4), ("jerk", dt_s**3 / 8)):
+            need = np.maximum(need, ex[name].max(axis=-1) * scale)
+        hopeless = need > tolerance.position_tolerance_m
+        idx = np.flatnonzero((~strict & ~hopeless).reshape(-1))
         change = np.full(flat.shape[0], np.nan)
-        change[idx] = result.max_change_m
-        ok = result.success & (result.max_change_m <= tolerance.position_tolerance_m)
         feasible_flat = feasible.reshape(-1)
-        feasible_flat[idx] = ok
+        if idx.size:
+            result = project(flat[idx], dt_s, lim, None if hist_flat is None else hist_flat[idx])
+            change[idx] = result.max_change_m
+            feasible_flat[idx] = result.success & (result.max_change_m <= tolerance.position_tolerance_m)
         feasible = feasible_flat.reshape(batch)
         change = change.reshape(batch)
     return AuditReport(values, limit, ex, strict, feasible, worst_q, worst_k, worst_v, worst_l, tolerance, change)

@@ -3,7 +3,7 @@
 For a trajectory ``y`` (T, 2) and optional history ``h`` (H, 2) (held fixed), solve::
 
     min_p  sum_k w_k |p_k - y_k|^2
-    s.t.   |v_k| <= v_max,  |a_k| <= a_max,  |j_k| <= j_max   (as inscribed polygons, linear),
+    s.t.   |v_k| <= v_max,  |a_k| <= a_max,  |j_k| <= j_max   (as |e|^2 / (2 e_max) <= e_max / 2),
            -decel_max <= a_lon,k <= accel_max,  |a_lat,k| <= a_lat_max,
            |kappa_k| <= kappa_max and |omega_k| <= omega_max where the input moves at >= v_min
 
@@ -38,18 +38,6 @@ __all__ = ["BOUND_MARGIN", "ProjectionResult", "project"]
 
 #: Relative tightening of every bound inside the solver.
 BOUND_MARGIN = 1e-4
-
-#: Round bounds (speed, total acceleration, jerk) are imposed as the inscribed regular polygon
-#: with this many sides: ``e . u_i <= limit cos(pi / n)`` for unit vectors ``u_i``, linear in the
-#: positions (well conditioned where squared magnitudes are not) and never looser than the
-#: circle; it gives up at most 1 - cos(pi / 16) = 1.9 % of the limit in the diagonal directions.
-N_DIRECTIONS = 16
-
-
-def _directions() -> np.ndarray:
-    ang = 2 * np.pi * np.arange(N_DIRECTIONS) / N_DIRECTIONS
-    return np.stack([np.cos(ang), np.sin(ang)], -1)
-
 
 @dataclass
 class ProjectionResult:
@@ -92,9 +80,11 @@ def _solver(T: int, H: int, dt_s: float, lim: AgentLimits):
     kappa = tail(k.curvature_1pm)
     omega = tail(k.yaw_rate_radps)
     sq = lambda e: e[:, 0] ** 2 + e[:, 1] ** 2  # noqa: E731  squared magnitude of rows
-    U = ca.DM(_directions().T)  # (2, n_dir)
-    poly = lambda e: ca.vec(ca.mtimes(e, U))  # noqa: E731  e . u_i for every row and direction (linear in p)
-    g = ca.vertcat(poly(v), poly(a), poly(j), lon, lat, kappa, omega)
+    def scaled_sq(e, limit):  # |e|^2 / (2 limit): smooth, gradient e / limit ~ a unit vector at the bound
+        return sq(e) / (2.0 * (limit if math.isfinite(limit) else 1.0))
+
+    g = ca.vertcat(scaled_sq(v, lim.max_speed_mps), scaled_sq(a, lim.max_total_acceleration_mps2),
+                   scaled_sq(j, lim.max_jerk_mps3), lon, lat, kappa, omega)
     obj = ca.sum1(W * sq(P - Y))
     params = ca.vertcat(ca.vec(Y), ca.vec(Hs) if H else ca.DM.zeros(0, 1), W)
     nlp = {"x": ca.vec(P), "p": params, "f": obj, "g": g}
@@ -102,8 +92,7 @@ def _solver(T: int, H: int, dt_s: float, lim: AgentLimits):
             "ipopt.tol": 1e-8, "ipopt.acceptable_tol": 1e-6, "ipopt.mu_strategy": "monotone",
             }
     solver = ca.nlpsol("project", "ipopt", nlp, opts)
-    nd = N_DIRECTIONS
-    sizes = [int(v.shape[0]) * nd, int(a.shape[0]) * nd, int(j.shape[0]) * nd, int(lon.shape[0]), int(lat.shape[0]),
+    sizes = [int(v.shape[0]), int(a.shape[0]), int(j.shape[0]), int(lon.shape[0]), int(lat.shape[0]),
              int(kappa.shape[0]), int(omega.shape[0])]
     return solver, sizes
 
@@ -112,14 +101,16 @@ def _bounds(lim: AgentLimits, sizes: list[int], gate: np.ndarray) -> tuple[np.nd
     m = 1.0 - BOUND_MARGIN
     inf = math.inf
     nv, na, nj, nlon, nlat, nk, nw = sizes
-    r = math.cos(math.pi / N_DIRECTIONS) * m  # inscribed polygon: |e| <= limit holds exactly
+    def sq_bound(limit):  # the bound of scaled_sq in _solver
+        return (limit * m) ** 2 / (2.0 * limit) if math.isfinite(limit) else inf
+
     lb = np.concatenate([np.full(nv + na + nj, -inf),
                          np.full(nlon, -lim.max_longitudinal_deceleration_mps2 * m),
                          np.full(nlat, -lim.max_lateral_acceleration_mps2 * m),
                          np.where(gate, -lim.max_curvature_1pm * m, -inf),
                          np.where(gate, -lim.max_yaw_rate_radps * m, -inf)])
-    ub = np.concatenate([np.full(nv, lim.max_speed_mps * r), np.full(na, lim.max_total_acceleration_mps2 * r),
-                         np.full(nj, lim.max_jerk_mps3 * r),
+    ub = np.concatenate([np.full(nv, sq_bound(lim.max_speed_mps)), np.full(na, sq_bound(lim.max_total_acceleration_mps2)),
+                         np.full(nj, sq_bound(lim.max_jerk_mps3)),
                          np.full(nlon, lim.max_longitudinal_acceleration_mps2 * m),
                          np.full(nlat, lim.max_lateral_acceleration_mps2 * m),
                          np.where(gate, lim.max_curvature_1pm * m, inf),
@@ -135,10 +126,9 @@ def _project_one(y: np.ndarray, h: np.ndarray | None, dt_s: float, lim: AgentLim
     c = K.speed(K.trajectory_kinematics(full, dt_s).central_velocity_mps)[-sizes[5]:]
     gate = c >= lim.min_speed_for_curvature_mps
     lb, ub = _bounds(lim, sizes, gate)
-    p = np.concatenate([y.T.ravel(), h.T.ravel() if H else np.zeros(0), w])
     t0 = time.perf_counter()
+    p = np.concatenate([y.T.ravel(), h.T.ravel() if H else np.zeros(0), w])
     sol = solver(x0=y.T.ravel(), p=p, lbg=lb, ubg=ub)
-    elapsed = time.perf_counter() - t0
     stats = solver.stats()
     out = np.array(sol["x"]).reshape(2, T).T
     status = str(stats.get("return_status", "unknown"))
@@ -146,7 +136,7 @@ def _project_one(y: np.ndarray, h: np.ndarray | None, dt_s: float, lim: AgentLim
     ok = bool(stats.get("success", False))
     if ok and not bool(is_feasible(out, dt_s, lim, h, dtype=np.float64)):
         ok, status = False, "audit_failed_after_solve"
-    return out, ok, ("solved" if ok else status), iters, elapsed
+    return out, ok, ("solved" if ok else status), iters, time.perf_counter() - t0
 
 
 def _worker(args):

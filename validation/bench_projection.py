@@ -1,0 +1,122 @@
+"""Projection benchmark: kinprior's cached solver against Opti + IPOPT built anew, same run.
+
+Trajectories: 60 steps at 10 Hz, a straight drive with a sinusoidal weave and a speed change,
+drawn so that most exceed the vehicle limits (lateral / total acceleration, jerk, curvature).
+
+Compared on the infeasible ones:
+* ``kinprior``: :func:`kinprior.projection.project` (nlpsol from SX built once per
+  (T, H, dt, limits) and cached, warm-started from the input);
+* ``Opti + IPOPT anew``: CasADi ``Opti`` built for every trajectory with the *round* bounds
+  (``|v|^2 <= v_max^2`` ...) and the same kinematic definitions, the baseline of the issue.
+
+Reports the median time per trajectory, success, the share that passes the strict audit, and
+the distance to the input relative to the baseline's optimum.
+
+Run: ``.venv/bin/python -m validation.bench_projection [--n 100]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from kinprior import kinematics as K
+from kinprior.audit import AUDIT_CURVATURE_EPS_MPS, is_feasible
+from kinprior.limits import default_limits
+from kinprior.projection import project
+
+DT, T = 0.1, 60
+
+
+def make(n: int, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    t = np.arange(T) * DT
+    out = []
+    for _ in range(n):
+        v0, dv = rng.uniform(5, 20), rng.uniform(-8, 8)
+        s = v0 * t + 0.5 * dv / 6.0 * t**2
+        amp, period = rng.uniform(0.5, 3.0), rng.uniform(1.5, 4.0)
+        lat = amp * np.sin(2 * np.pi * t / period + rng.uniform(0, 6.28))
+        th = rng.uniform(-np.pi, np.pi)
+        u, nrm = np.array([np.cos(th), np.sin(th)]), np.array([-np.sin(th), np.cos(th)])
+        out.append(s[:, None] * u + lat[:, None] * nrm + rng.uniform(-100, 100, 2))
+    return np.stack(out)
+
+
+def opti_anew(y: np.ndarray, lim) -> tuple[np.ndarray, bool]:
+    import casadi as ca
+
+    opti = ca.Opti()
+    P = opti.variable(T, 2)
+    k = K.trajectory_kinematics(P, DT, curvature_eps_mps=AUDIT_CURVATURE_EPS_MPS)
+    sq = lambda e: e[:, 0] ** 2 + e[:, 1] ** 2  # noqa: E731
+    opti.minimize(ca.sumsqr(P - y))
+    opti.subject_to(sq(k.velocity_mps) <= lim.max_speed_mps**2)
+    opti.subject_to(sq(k.acceleration_mps2) <= lim.max_total_acceleration_mps2**2)
+    opti.subject_to(sq(k.jerk_mps3) <= lim.max_jerk_mps3**2)
+    opti.subject_to(opti.bounded(-lim.max_longitudinal_deceleration_mps2, k.longitudinal_acceleration_mps2,
+                                 lim.max_longitudinal_acceleration_mps2))
+    opti.subject_to(opti.bounded(-lim.max_lateral_acceleration_mps2, k.lateral_acceleration_mps2, lim.max_lateral_acceleration_mps2))
+    c = K.speed(K.trajectory_kinematics(y, DT).central_velocity_mps)
+    gate = np.flatnonzero(c >= lim.min_speed_for_curvature_mps)
+    if gate.size:
+        opti.subject_to(opti.bounded(-lim.max_curvature_1pm, k.curvature_1pm[gate.tolist()], lim.max_curvature_1pm))
+        opti.subject_to(opti.bounded(-lim.max_yaw_rate_radps, k.yaw_rate_radps[gate.tolist()], lim.max_yaw_rate_radps))
+    opti.set_initial(P, y)
+    opti.solver("ipopt", {"print_time": False}, {"print_level": 0, "sb": "yes", "max_iter": 500})
+    try:
+        sol = opti.solve()
+        return np.array(sol.value(P)), True
+    except RuntimeError:
+        return np.array(opti.debug.value(P)), False
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--n", type=int, default=100)
+    args = parser.parse_args(argv)
+    lim = default_limits("vehicle")
+    Y = make(args.n)
+    infeasible = ~is_feasible(Y, DT, lim, dtype=np.float64)
+    Y = Y[infeasible]
+    print(f"{args.n} trajectories, {len(Y)} infeasible (vehicle limits); projecting those")
+    project(Y[:1], DT, lim)  # build and cache the solver once, as a user's first call does
+    r_kin = project(Y, DT, lim)
+    base, base_ok, base_t = [], [], []
+    for y in Y:
+        t0 = time.perf_counter()
+        P, ok = opti_anew(y, lim)
+        base_t.append(time.perf_counter() - t0)
+        base.append(P)
+        base_ok.append(ok)
+    base = np.stack(base)
+    base_ok = np.array(base_ok)
+
+    def dist(P):
+        return np.sqrt(((P - Y) ** 2).sum(axis=(1, 2)))
+
+    print(f"{'solver':<22} {'median ms':>10} {'p90 ms':>8} {'success':>8} {'passes audit':>13} {'dist / baseline (median, max)':>30}")
+    both = base_ok.copy()
+    for name, P, ok, times in (("kinprior", r_kin.trajectories_m, r_kin.success, r_kin.solve_time_s),
+                               ("Opti + IPOPT anew", base, base_ok, np.array(base_t))):
+        audit_ok = is_feasible(P, DT, lim, dtype=np.float64)
+        sel = both & ok
+        ratio = dist(P)[sel] / dist(base)[sel]
+        print(f"{name:<22} {1e3 * np.median(times):>10.1f} {1e3 * np.percentile(times, 90):>8.1f} {100 * ok.mean():>7.1f}% "
+              f"{100 * audit_ok.mean():>12.1f}% {np.median(ratio):>18.4f} {ratio.max():>10.4f}")
+    print(f"kinprior: IPOPT iterations median {int(np.median(r_kin.iterations))}; "
+          f"max change median {np.median(r_kin.max_change_m):.3f} m")
+    t0 = time.perf_counter()
+    project(Y, DT, lim, workers=2)
+    t2 = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    project(Y, DT, lim, workers=1)
+    t1 = time.perf_counter() - t0
+    print(f"batch of {len(Y)}: 1 worker {t1:.2f} s, 2 workers {t2:.2f} s (speed-up {t1 / t2:.2f}x)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
