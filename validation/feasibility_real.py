@@ -9,8 +9,8 @@ the violated ones.
 
 Faults: ``teleport`` (3 m sideways from the middle on), ``hard_brake`` (15 m/s^2 along the
 heading for 1 s), ``kink`` (the second half turned by 90 degrees at the middle; windows above
-5 m/s), ``lateral`` (15 m/s^2 to the left for 1 s), ``reversal`` (the second half retraced
-backwards; windows above 2 m/s).
+5 m/s at the middle), ``lateral`` (15 m/s^2 to the left for 1 s), ``reversal`` (the second half
+retraced backwards; windows above 2 m/s at the middle: from standstill a car may reverse).
 
 Run: ``.venv/bin/python -m validation.feasibility_real``
 """
@@ -52,7 +52,8 @@ def windows(smoothed):
         start = 0
         while start + WINDOW <= t.size:
             if ok[start:start + WINDOW - 1].all():
-                out.append((st.object_class, st.position_m[start:start + WINDOW].copy(), st.speed_mps[start:start + WINDOW].mean()))
+                # the speed at the middle, where the faults are injected
+                out.append((st.object_class, st.position_m[start:start + WINDOW].copy(), st.speed_mps[start + WINDOW // 2]))
             start += STRIDE
     return out
 
