@@ -1,0 +1,12 @@
+"""Building blocks written once and reused by every module (pure PyTorch, no CUDA-only op)."""
+
+from siptraj.layers.attention import AttentionBlock, MultiHeadAttention, gather_neighbours, masked_softmax, nearest
+from siptraj.layers.deformable import DeformableBEVAttention, target_to_grid
+from siptraj.layers.film import FiLM
+from siptraj.layers.gate import GatedFusion, GatedResidual
+from siptraj.layers.mlp import MLP, FeedForward
+from siptraj.layers.position import sinusoidal_encoding, SinusoidalPositionEncoder
+
+__all__ = ["AttentionBlock", "DeformableBEVAttention", "FeedForward", "FiLM", "GatedFusion", "GatedResidual", "MLP",
+           "MultiHeadAttention", "SinusoidalPositionEncoder", "gather_neighbours", "masked_softmax", "nearest", "sinusoidal_encoding",
+           "target_to_grid"]

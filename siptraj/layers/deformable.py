@@ -1,0 +1,73 @@
+"""Deformable attention on a BEV feature map, in pure PyTorch (``grid_sample``).
+
+For query ``q`` with reference point ``p_q`` (metres, target frame) and head ``h``::
+
+    out_q = W_O concat_h( sum_s a_qhs W_V^h B(g(p_q + dp_qhs)) ),   a_qh. = softmax_s(W_A q)_h
+
+where ``dp_qhs = offset_scale_m * tanh(W_P q)`` are learned offsets in metres, ``g`` maps
+target-frame metres to the BEV's normalised grid (``bev_from_target``), and ``B(.)`` samples
+the shared BEV value map bilinearly (zeros outside the map). Because bilinear sampling is
+linear, projecting after sampling equals projecting the map first: the map is projected to
+``D`` channels once per forward (:class:`~siptraj.modules.bev.BEVAdapter`), every deformable
+attention samples that shared map, and its per-head ``W_V^h`` acts on the samples. The map is
+never resampled per target.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+
+def target_to_grid(points_m: torch.Tensor, bev_from_target: torch.Tensor) -> torch.Tensor:
+    """Apply the (B, 3, 3) homogeneous maps to (B, ..., 2) points -> (B, ..., 2) grid coordinates."""
+    B = points_m.shape[0]
+    flat = points_m.reshape(B, -1, 2)
+    A, t = bev_from_target[:, :2, :2], bev_from_target[:, :2, 2]
+    return (flat @ A.transpose(1, 2) + t[:, None, :]).reshape(points_m.shape)
+
+
+class DeformableBEVAttention(nn.Module):
+    """Multi-head, multi-point deformable attention into the BEV value map.
+
+    Shapes:
+        query: (B, L_q, D).
+        reference_m: (B, L_q, 2) reference points in target-frame metres.
+        bev_value: (B, C_v, H, W) the shared value map (``value_channels`` channels).
+        bev_from_target: (B, 3, 3).
+        returns: (B, L_q, D) (no residual).
+    """
+
+    def __init__(self, dim: int, n_heads: int, n_points: int = 4, offset_scale_m: float = 4.0,
+                 value_channels: int | None = None) -> None:
+        super().__init__()
+        if dim % n_heads:
+            raise ValueError(f"hidden size {dim} is not divisible by n_heads {n_heads}")
+        self.dim, self.n_heads, self.n_points, self.offset_scale_m = dim, n_heads, n_points, offset_scale_m
+        self.head_dim = dim // n_heads
+        self.value_channels = dim if value_channels is None else value_channels
+        self.offsets = nn.Linear(dim, n_heads * n_points * 2)
+        self.weights = nn.Linear(dim, n_heads * n_points)
+        # per-head value projection applied after sampling: (h, D, D_h)
+        self.value = nn.Parameter(torch.empty(n_heads, self.value_channels, self.head_dim))
+        self.out_proj = nn.Linear(dim, dim)
+        nn.init.zeros_(self.offsets.weight)
+        with torch.no_grad():  # initial offsets on a ring around the reference, one direction per head
+            ang = torch.arange(n_heads * n_points, dtype=torch.float32) * (2 * torch.pi / (n_heads * n_points))
+            self.offsets.bias.copy_(0.5 * torch.stack([ang.cos(), ang.sin()], -1).flatten())
+        nn.init.xavier_uniform_(self.value.view(n_heads * self.value_channels, self.head_dim))
+
+    def forward(self, query: torch.Tensor, reference_m: torch.Tensor, bev_value: torch.Tensor,
+                bev_from_target: torch.Tensor) -> torch.Tensor:
+        B, Lq, D = query.shape
+        h, s = self.n_heads, self.n_points
+        dp = self.offset_scale_m * torch.tanh(self.offsets(query)).view(B, Lq, h, s, 2)
+        points = reference_m[:, :, None, None, :] + dp  # (B, Lq, h, s, 2)
+        grid = target_to_grid(points, bev_from_target).view(B, Lq, h * s, 2)
+        sampled = F.grid_sample(bev_value, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+        sampled = sampled.view(B, bev_value.shape[1], Lq, h, s)  # (B, C_v, Lq, h, s)
+        a = torch.softmax(self.weights(query).view(B, Lq, h, s), dim=-1)
+        pooled = torch.einsum("bdqhs,bqhs->bqhd", sampled, a)  # (B, Lq, h, D)
+        out = torch.einsum("bqhd,hde->bqhe", pooled, self.value)  # (B, Lq, h, D_h)
+        return self.out_proj(out.reshape(B, Lq, D))

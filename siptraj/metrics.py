@@ -1,0 +1,144 @@
+"""Evaluation metrics, exactly as docs/siptraj.md defines them (numpy, per sample, then means).
+
+Project metrics (K modes, probabilities ``p``, ground truth with a validity mask):
+
+* ``ADE_k`` = mean over valid steps of ``|y_k,t - y_t|``; ``FDE_k`` = the error at the last valid step.
+* ``mADE5`` = min over the 5 most probable modes of ADE; ``mADE10`` = min over all modes.
+* ``mFDE1`` = FDE of the most probable mode; ``mFDE10`` = min over all modes.
+* ``MR`` = share of samples with ``mFDE10 > 2.0 m``.
+
+Official variants: :func:`av2_metrics` (K = 6; minADE and minFDE of the FDE-best mode, the
+Argoverse convention; MR at FDE > 2 m; brier-minFDE = minFDE + (1 - p_best)^2) and
+:func:`nuscenes_metrics` (modes sorted by probability; MinADE_k, MinFDE_k over the top k;
+MissRateTopK_2: the best of the top-k modes' *maximum* pointwise error is >= 2 m; computed on
+whatever points are given, the devkit uses 2 Hz points).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["av2_metrics", "displacement_errors", "feasibility_metrics", "nuscenes_metrics", "prediction_metrics", "summarise"]
+
+
+def _check(pred: np.ndarray, prob: np.ndarray, gt: np.ndarray, mask: np.ndarray | None):
+    pred, prob, gt = np.asarray(pred, np.float64), np.asarray(prob, np.float64), np.asarray(gt, np.float64)
+    if pred.ndim != 4 or pred.shape[-1] != 2:
+        raise ValueError(f"predictions: expected (B, K, T, 2), got {pred.shape}")
+    B, K, T, _ = pred.shape
+    if prob.shape != (B, K):
+        raise ValueError(f"probabilities: expected {(B, K)}, got {prob.shape}")
+    if gt.shape != (B, T, 2):
+        raise ValueError(f"ground_truth: expected {(B, T, 2)}, got {gt.shape}")
+    mask = np.ones((B, T), bool) if mask is None else np.asarray(mask, bool)
+    if mask.shape != (B, T):
+        raise ValueError(f"mask: expected {(B, T)}, got {mask.shape}")
+    if not mask.any(-1).all():
+        raise ValueError("mask: every sample needs at least one valid ground-truth step")
+    if not (np.isfinite(pred).all() and np.isfinite(prob).all() and np.isfinite(np.where(mask[..., None], gt, 0)).all()):
+        raise ValueError("predictions, probabilities or ground truth contain NaN or inf")
+    return pred, prob, gt, mask
+
+
+def displacement_errors(pred, gt, mask) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(B, K, T, 2), (B, T, 2), (B, T) -> per-step errors (B, K, T), ADE (B, K), FDE (B, K)."""
+    err = np.linalg.norm(pred - gt[:, None], axis=-1)
+    m = mask[:, None, :]
+    ade = (err * m).sum(-1) / m.sum(-1)
+    last = mask.shape[1] - 1 - np.argmax(mask[:, ::-1], axis=1)
+    fde = np.take_along_axis(err, last[:, None, None].repeat(err.shape[1], 1), axis=-1)[..., 0]
+    return err, ade, fde
+
+
+def prediction_metrics(pred, prob, gt, mask=None, miss_threshold_m: float = 2.0) -> dict[str, np.ndarray]:
+    """Per-sample ``mADE5, mADE10, mFDE1, mFDE10, MR`` (MR as 0/1), definitions in the module docstring."""
+    pred, prob, gt, mask = _check(pred, prob, gt, mask)
+    _, ade, fde = displacement_errors(pred, gt, mask)
+    order = np.argsort(-prob, axis=1, kind="stable")
+    top5 = order[:, : min(5, prob.shape[1])]
+    mfde10 = fde.min(1)
+    return {
+        "mADE5": np.take_along_axis(ade, top5, 1).min(1),
+        "mADE10": ade.min(1),
+        "mFDE1": np.take_along_axis(fde, order[:, :1], 1)[:, 0],
+        "mFDE10": mfde10,
+        "MR": (mfde10 > miss_threshold_m).astype(np.float64),
+    }
+
+
+def av2_metrics(pred, prob, gt, mask=None, k: int = 6, miss_threshold_m: float = 2.0) -> dict[str, np.ndarray]:
+    """Per-sample AV2 metrics on the ``k`` most probable modes (probabilities renormalised over them)."""
+    pred, prob, gt, mask = _check(pred, prob, gt, mask)
+    order = np.argsort(-prob, axis=1, kind="stable")[:, :k]
+    pred = np.take_along_axis(pred, order[:, :, None, None], 1)
+    prob = np.take_along_axis(prob, order, 1)
+    prob = prob / prob.sum(1, keepdims=True)
+    _, ade, fde = displacement_errors(pred, gt, mask)
+    best = fde.argmin(1)
+    rows = np.arange(len(best))
+    min_fde = fde[rows, best]
+    return {
+        "minADE": ade[rows, best],
+        "minFDE": min_fde,
+        "MR": (min_fde > miss_threshold_m).astype(np.float64),
+        "brier_minFDE": min_fde + (1.0 - prob[rows, best]) ** 2,
+    }
+
+
+def nuscenes_metrics(pred, prob, gt, mask=None, ks: tuple[int, ...] = (1, 5, 10),
+                     miss_threshold_m: float = 2.0) -> dict[str, np.ndarray]:
+    """Per-sample ``MinADE_k``, ``MinFDE_k``, ``MissRateTopK_2_k`` (modes sorted by probability)."""
+    pred, prob, gt, mask = _check(pred, prob, gt, mask)
+    order = np.argsort(-prob, axis=1, kind="stable")
+    pred = np.take_along_axis(pred, order[:, :, None, None], 1)
+    err, ade, fde = displacement_errors(pred, gt, mask)
+    max_err = np.where(mask[:, None], err, -np.inf).max(-1)
+    out = {}
+    for k in ks:
+        kk = min(k, pred.shape[1])
+        out[f"MinADE_{k}"] = ade[:, :kk].min(1)
+        out[f"MinFDE_{k}"] = fde[:, :kk].min(1)
+        out[f"MissRateTopK_2_{k}"] = (max_err[:, :kk].min(1) >= miss_threshold_m).astype(np.float64)
+    return out
+
+
+def summarise(per_sample: dict[str, np.ndarray]) -> dict[str, float]:
+    """Means of per-sample metrics."""
+    return {name: float(np.mean(v)) for name, v in per_sample.items()}
+
+
+def feasibility_metrics(pred, classes: list[str], dt_s: float, history=None) -> dict[str, float]:
+    """Share of predicted modes kinprior's audit (strict) calls infeasible, and per limit the
+    share of modes exceeding it and the mean excess over the steps that exceed it.
+
+    Args:
+        pred: (B, K, T, 2) predicted positions.
+        classes: B canonical class names (each sample is judged against its class's limits).
+        dt_s: step.
+        history: optional (B, H, 2) observed points before the prediction (the target's last ones).
+    """
+    from kinprior.audit import QUANTITIES, audit
+
+    pred = np.asarray(pred, np.float64)
+    B, K = pred.shape[:2]
+    if len(classes) != B:
+        raise ValueError(f"classes: expected {B} names, got {len(classes)}")
+    infeasible = np.zeros((B, K), bool)
+    exceeded = {q: np.zeros((B, K), bool) for q in QUANTITIES}
+    excess_sum = {q: 0.0 for q in QUANTITIES}
+    excess_n = {q: 0 for q in QUANTITIES}
+    for cls in sorted(set(classes)):
+        rows = np.array([i for i, c in enumerate(classes) if c == cls])
+        h = None if history is None else np.asarray(history, np.float64)[rows][:, None]
+        rep = audit(pred[rows], dt_s, cls, history_m=h)
+        infeasible[rows] = ~rep.strictly_feasible
+        for q in QUANTITIES:
+            ex = rep.excess[q]
+            exceeded[q][rows] = (ex > 0).any(-1)
+            excess_sum[q] += float(ex[ex > 0].sum())
+            excess_n[q] += int((ex > 0).sum())
+    out = {"infeasible_rate": float(infeasible.mean())}
+    for q in QUANTITIES:
+        out[f"infeasible_rate_{q}"] = float(exceeded[q].mean())
+        out[f"mean_excess_{q}"] = excess_sum[q] / excess_n[q] if excess_n[q] else 0.0
+    return out

@@ -1,0 +1,119 @@
+"""SIPTraj: hierarchical agent-scene encoder (HASE) + physics-guided iterative decoder (PGID)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+from torch import nn
+
+from siptraj.batch import Batch
+from siptraj.config import SIPTrajConfig
+from siptraj.modules.a2s import AgentToScene
+from siptraj.modules.bev import BEVAdapter
+from siptraj.modules.decoder import DecoderLayer
+from siptraj.modules.gsf import DenseFuture, GlobalSceneFusion
+from siptraj.modules.mode_init import ModeInitialisation
+from siptraj.modules.pcar import PCAR
+from siptraj.modules.pre_encoder import PreEncoder
+from siptraj.modules.s2a import SceneToAgent
+
+__all__ = ["SIPTraj", "SIPTrajOutput"]
+
+
+@dataclass
+class SIPTrajOutput:
+    """What the model returns.
+
+    Attributes:
+        trajectories: (B, K, T_f, 2) the last layer's GMM means, target frame (m).
+        probabilities: (B, K) softmax of the last layer's logits.
+        gmm: per decoder layer (B, K, T_f, 5) ``[mu_x, mu_y, log_sx, log_sy, rho]``.
+        logits: per decoder layer (B, K).
+        refined: per decoder layer the PCAR output Y^j_p (B, K, T_f, 2).
+        intention: (B, K, 2) dynamic intention points; anchor_weights (B, K, P).
+        initial: (B, K, T_f, 2) Y^0.
+        dense_future: (B, N, T_f, 4) or None.
+        scene_memory: (B, M, D) Z; context: (B, N, D) C (for inspection and tests).
+    """
+
+    trajectories: torch.Tensor
+    probabilities: torch.Tensor
+    gmm: list[torch.Tensor] = field(default_factory=list)
+    logits: list[torch.Tensor] = field(default_factory=list)
+    refined: list[torch.Tensor] = field(default_factory=list)
+    intention: torch.Tensor | None = None
+    anchor_weights: torch.Tensor | None = None
+    initial: torch.Tensor | None = None
+    dense_future: torch.Tensor | None = None
+    scene_memory: torch.Tensor | None = None
+    context: torch.Tensor | None = None
+
+
+class SIPTraj(nn.Module):
+    """The network. ``SIPTraj(config)(batch) -> SIPTrajOutput``.
+
+    Flow (shapes for B scenes, N agents, M scene tokens, K modes)::
+
+        agent_hist --PreEncoder--> H, F (B, N, D)
+        H, BEV   --A2S + SceneUpdate--> Z (B, M, D) at P^s (B, M, 2)
+        F, Z     --S2A + relations--> F~ --GSF--> C --dense future--> C (B, N, D)
+        phys, G, C, BEV --mode init--> I (B, K, 2), Y^0, C^0
+        for j in decoder layers: Y^j --PCAR--> Y^j_p, T~^j; C^j --layer--> C^{j+1}, GMM^{j+1}, logits
+    """
+
+    def __init__(self, config: SIPTrajConfig) -> None:
+        super().__init__()
+        self.config = config
+        self.bev_adapter = BEVAdapter(config) if config.use_bev else None
+        cv = self.bev_adapter.out_channels if config.use_bev else 0
+        self.pre_encoder = PreEncoder(config)
+        self.a2s = AgentToScene(config, cv)
+        self.s2a = SceneToAgent(config)
+        self.gsf = GlobalSceneFusion(config)
+        self.dense = DenseFuture(config) if config.dense_future else None
+        self.mode_init = ModeInitialisation(config, cv)
+        self.pcar = nn.ModuleList([PCAR(config) for _ in range(config.decoder_layers)])
+        self.decoder = nn.ModuleList([DecoderLayer(config, cv) for _ in range(config.decoder_layers)])
+
+    @property
+    def anchors(self) -> torch.Tensor:
+        """(P, 2) goal anchors (saved with the weights)."""
+        return self.mode_init.anchors
+
+    def set_anchors(self, anchors_m: torch.Tensor) -> None:
+        self.mode_init.set_anchors(anchors_m)
+
+    def forward(self, batch: Batch) -> SIPTrajOutput:
+        cfg = self.config
+        valid = batch.agent_valid
+        bev_value = self.bev_adapter(batch.bev) if cfg.use_bev else None
+        H, F = self.pre_encoder(batch.agent_hist, batch.agent_mask, batch.agent_pos)
+        Z, ref = self.a2s(H, valid, batch.agent_pos, batch.agent_vel, batch.agent_heading, bev_value,
+                          batch.bev_from_target)
+        Ft = self.s2a(F, valid, batch.agent_pos, batch.agent_vel, batch.agent_heading, Z, ref)
+        C = self.gsf(Ft, valid, batch.agent_pos, Z, ref)
+        dense = None
+        if self.dense is not None:
+            C, dense = self.dense(C, valid)
+        init = self.mode_init(batch.phys, C, valid, batch.agent_pos, batch.agent_vel[:, 0].norm(dim=-1),
+                              batch.target_class_index,
+                              bev_value, batch.bev_from_target)
+        Y, content = init["trajectory"], init["content"]
+        out = SIPTrajOutput(trajectories=Y, probabilities=Y.new_zeros(Y.shape[:2]), intention=init["intention"],
+                            anchor_weights=init["anchor_weights"], initial=Y, dense_future=dense,
+                            scene_memory=Z, context=C)
+        for pcar, layer in zip(self.pcar, self.decoder):
+            Y_p, tokens = pcar(Y, batch.phys)
+            content, gmm, logits = layer(content, init["intention_pos"], Y_p, tokens, C, valid, batch.agent_pos,
+                                         bev_value, batch.bev_from_target)
+            out.refined.append(Y_p)
+            out.gmm.append(gmm)
+            out.logits.append(logits)
+            Y = gmm[..., :2]
+        out.trajectories = Y
+        out.probabilities = torch.softmax(out.logits[-1], dim=-1)
+        return out
+
+    def parameter_count(self) -> int:
+        return sum(p.numel() for p in self.parameters())

@@ -1,0 +1,76 @@
+"""PGID stage 3: the iterative physics-guided decoder layer and its GMM head."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from siptraj.config import SIPTrajConfig
+from siptraj.layers import MLP, AttentionBlock, DeformableBEVAttention, FeedForward, SinusoidalPositionEncoder
+
+#: log-scales of the GMM are clamped to this range (metres: 1.8 cm .. 148 m).
+LOG_SCALE_RANGE = (-4.0, 5.0)
+
+
+class GMMHead(nn.Module):
+    """Content -> per-step bivariate Gaussians as a residual on the detached trajectory, and logits.
+
+    Shapes: content (B, K, D), Y_p (B, K, T_f, 2) -> gmm (B, K, T_f, 5) ``[mu_x, mu_y, log_sx,
+    log_sy, rho]`` with ``mu = stopgrad(Y_p) + delta``, logits (B, K).
+    """
+
+    def __init__(self, config: SIPTrajConfig) -> None:
+        super().__init__()
+        D, self.T = config.hidden_dim, config.future_steps
+        self.reg = MLP(D, D, self.T * 5)
+        # no bias on the logit: softmax is shift invariant, a shared bias would get no gradient
+        self.cls = nn.Sequential(nn.Linear(D, D), nn.LayerNorm(D), nn.ReLU(), nn.Linear(D, 1, bias=False))
+
+    def forward(self, content: torch.Tensor, Y_p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        B, K, _ = content.shape
+        out = self.reg(content).view(B, K, self.T, 5)
+        mu = Y_p.detach() + out[..., :2]
+        log_s = out[..., 2:4].clamp(*LOG_SCALE_RANGE)
+        rho = 0.95 * torch.tanh(out[..., 4:5])
+        return torch.cat([mu, log_s, rho], -1), self.cls(content)[..., 0]
+
+
+class DecoderLayer(nn.Module):
+    """One iteration: positional query from I and the endpoint of Y^j_p; mode self-attention;
+    physics cross-attention (each mode to its own PCAR tokens); cross-attention to C (padded
+    agents masked); deformable BEV attention at the endpoint; FFN; GMM head.
+
+    Shapes: content (B, K, D), intention_pos (B, K, D), Y_p (B, K, T_f, 2), tokens
+    (B, K, T_f, pcar_dim), C (B, N, D), agent_valid (B, N), agent_pos (B, N, 2), bev_value or
+    None -> content (B, K, D), gmm (B, K, T_f, 5), logits (B, K).
+    """
+
+    def __init__(self, config: SIPTrajConfig, value_channels: int) -> None:
+        super().__init__()
+        D, h = config.hidden_dim, config.n_heads
+        self.end_pe = SinusoidalPositionEncoder(2, D)
+        self.pos = MLP(2 * D, D, D)
+        self.self_attn = AttentionBlock(D, h, config.dropout)
+        self.tok_proj = nn.Linear(config.pcar_dim, D)
+        self.phys_attn = AttentionBlock(D, h, config.dropout)
+        self.agent_pe = SinusoidalPositionEncoder(2, D)
+        self.scene_attn = AttentionBlock(D, h, config.dropout)
+        if config.use_bev:  # the BEV parts exist only where they are used
+            self.deform = DeformableBEVAttention(D, h, config.deform_points, config.deform_offset_m, value_channels)
+            self.norm = nn.LayerNorm(D)
+        self.ffn = FeedForward(D)
+        self.head = GMMHead(config)
+
+    def forward(self, content: torch.Tensor, intention_pos: torch.Tensor, Y_p: torch.Tensor, tokens: torch.Tensor,
+                C: torch.Tensor, agent_valid: torch.Tensor, agent_pos: torch.Tensor, bev_value: torch.Tensor | None,
+                bev_from_target: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        end = Y_p[:, :, -1].detach()
+        pos = self.pos(torch.cat([intention_pos, self.end_pe(end)], -1))
+        x = self.self_attn(content, content, pos_q=pos, pos_k=pos)
+        x = self.phys_attn(x, self.tok_proj(tokens), pos_q=pos)
+        x = self.scene_attn(x, C, valid=agent_valid, pos_q=pos, pos_k=self.agent_pe(agent_pos))
+        if bev_value is not None:
+            x = self.norm(x + self.deform(x + pos, end, bev_value, bev_from_target))
+        x = self.ffn(x)
+        gmm, logits = self.head(x, Y_p)
+        return x, gmm, logits

@@ -1,0 +1,152 @@
+"""PGID stage 1: physics-conditioned mode queries, dynamic intention points, initial trajectories."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+from torch import nn
+
+from kinprior.limits import AGENT_CLASSES
+from siptraj.config import SIPTrajConfig
+from siptraj.layers import MLP, AttentionBlock, DeformableBEVAttention, FeedForward, SinusoidalPositionEncoder
+
+
+def default_anchors(config: SIPTrajConfig) -> torch.Tensor:
+    """(P, 2) anchors before k-means has been fitted: a fan of endpoints ahead of the target
+    (distances up to 15 m/s x horizon, headings within +-90 degrees), plus the origin."""
+    P = config.n_anchors
+    horizon = config.future_steps * config.dt_s
+    n_r = max(int(math.sqrt(P / 2)), 1)
+    n_a = max((P - 1) // n_r, 1)
+    r = torch.linspace(0.15, 1.0, n_r) * 15.0 * horizon
+    a = torch.linspace(-math.pi / 2, math.pi / 2, n_a)
+    rr, aa = torch.meshgrid(r, a, indexing="ij")
+    pts = torch.stack([rr * aa.cos(), rr * aa.sin()], -1).reshape(-1, 2)
+    pts = torch.cat([torch.zeros(1, 2), pts], 0)
+    if pts.shape[0] < P:
+        pts = torch.cat([pts, pts[: P - pts.shape[0]] * 0.5], 0)
+    return pts[:P].contiguous()
+
+
+class ModeInitialisation(nn.Module):
+    """Mode queries, anchor memory, intention points I, initial trajectories Y^0 and content C^0.
+
+    ``Q_m = MLP([S_k; phi_m(m)])``; ``A = MLP([PE(G); G / 50; |G| / 50; m])``;
+    ``W = softmax(Q_m A^T / sqrt(D))``; ``I = W G``; ``Y^0_t = I (t + 1) / T_f`` (``linear``) or a
+    bicycle + LQR rollout toward I (``kinematic``, detached); ``C^0`` from ``Q_m + PE(I)``
+    attending to C and, by deformable attention, to the BEV at I. With ``physics_query`` off
+    the descriptor ``m`` is replaced by zeros everywhere (the decoder never sees it).
+
+    Shapes: phys (B, 6), C (B, N, D), agent_valid (B, N), agent_pos (B, N, 2), bev_value or None,
+    bev_from_target (B, 3, 3) -> dict with ``intention`` (B, K, 2), ``anchor_weights``
+    (B, K, P), ``trajectory`` (B, K, T_f, 2), ``content`` (B, K, D).
+    """
+
+    def __init__(self, config: SIPTrajConfig, value_channels: int) -> None:
+        super().__init__()
+        D, K = config.hidden_dim, config.n_modes
+        self.config = config
+        self.use_phys = config.physics_query
+        self.register_buffer("anchors", default_anchors(config)[None].repeat(len(AGENT_CLASSES), 1, 1))
+        self.slots = nn.Parameter(torch.randn(K, D) * 0.02)
+        self.phys_embed = MLP(6, D, D)
+        self.query = MLP(2 * D, D, D)
+        self.anchor_pe = SinusoidalPositionEncoder(2, D)
+        self.anchor_mlp = MLP(D + 3 + 6, D, D)
+        self.intent_pe = SinusoidalPositionEncoder(2, D)
+        self.agent_pe = SinusoidalPositionEncoder(2, D)
+        self.scene = AttentionBlock(D, config.n_heads, config.dropout)
+        if config.use_bev:  # the BEV parts exist only where they are used
+            self.deform = DeformableBEVAttention(D, config.n_heads, config.deform_points, config.deform_offset_m, value_channels)
+            self.norm = nn.LayerNorm(D)
+        self.ffn = FeedForward(D)
+        self._trackers: dict = {}
+
+    def set_anchors(self, anchors_m: torch.Tensor) -> None:
+        """Replace the goal anchors, (P, 2) for all classes or (n_classes, P, 2) per kinprior class
+        (target-frame metres), e.g. from :func:`siptraj.anchors.fit_class_anchors`."""
+        anchors_m = torch.as_tensor(anchors_m, dtype=self.anchors.dtype)
+        if anchors_m.dim() == 2:
+            anchors_m = anchors_m[None].repeat(self.anchors.shape[0], 1, 1)
+        if tuple(anchors_m.shape) != tuple(self.anchors.shape):
+            raise ValueError(f"anchors: expected shape {tuple(self.anchors.shape)}, got {tuple(anchors_m.shape)}")
+        self.anchors.copy_(anchors_m.to(self.anchors))
+
+    def forward(self, phys: torch.Tensor, C: torch.Tensor, agent_valid: torch.Tensor, agent_pos: torch.Tensor,
+                target_speed_mps: torch.Tensor, target_class_index: torch.Tensor, bev_value: torch.Tensor | None,
+                bev_from_target: torch.Tensor) -> dict[str, torch.Tensor]:
+        B = phys.shape[0]
+        K, D = self.slots.shape
+        m = phys if self.use_phys else torch.zeros_like(phys)
+        pm = self.phys_embed(m) if self.use_phys else torch.zeros(B, D, dtype=phys.dtype, device=phys.device)
+        Qm = self.query(torch.cat([self.slots[None].expand(B, K, D), pm[:, None].expand(B, K, D)], -1))
+        G = self.anchors[target_class_index]  # (B, P, 2)
+        P = G.shape[1]
+        g_rel = torch.cat([G / 50.0, G.norm(dim=-1, keepdim=True) / 50.0], -1)
+        A = self.anchor_mlp(torch.cat([self.anchor_pe(G), g_rel, m[:, None].expand(B, P, 6)], -1))
+        W = torch.softmax(torch.einsum("bkd,bpd->bkp", Qm, A) / math.sqrt(D), dim=-1)
+        intention = W @ G  # (B, K, 2)
+        T = self.config.future_steps
+        if self.config.trajectory_init == "kinematic":
+            names = [AGENT_CLASSES[i] for i in target_class_index.tolist()]
+            traj = self.kinematic_init(intention.detach(), target_speed_mps.detach(), names)
+        else:
+            frac = torch.arange(1, T + 1, dtype=intention.dtype, device=intention.device) / T
+            traj = intention[:, :, None, :] * frac[None, None, :, None]
+        pos = self.intent_pe(intention)
+        q = self.scene(Qm, C, valid=agent_valid, pos_q=pos, pos_k=self.agent_pe(agent_pos))
+        if bev_value is not None:
+            q = self.norm(q + self.deform(q + pos, intention, bev_value, bev_from_target))
+        return {"intention": intention, "anchor_weights": W, "trajectory": traj, "content": self.ffn(q),
+                "intention_pos": pos}
+
+    # -------------------------------------------------------------- kinematic prior
+    def kinematic_init(self, intention: torch.Tensor, speed_mps: torch.Tensor, target_class: list[str]) -> torch.Tensor:
+        """Roll kinprior's bicycle + LQR tracker from the target's current state (origin, heading +x,
+        current speed) along a quadratic Bezier to each intention point, with the constant
+        acceleration that covers the path in the horizon (clipped to the class limits).
+        (B, K, 2), (B,), B class names -> (B, K, T_f, 2) rear-axle positions (no gradient)."""
+        from kinprior.limits import default_limits
+        from kinprior.tracking import LQRPathTracker, resample_path
+
+        cfg = self.config
+        T, dt = cfg.future_steps, cfg.dt_s
+        B, K, _ = intention.shape
+        goals = intention.cpu().double().numpy()
+        v0 = speed_mps.cpu().double().numpy()
+        out = np.zeros((B, K, T, 2))
+        spacing = 0.5
+        for cls in sorted(set(target_class)):
+            rows = [i for i, c in enumerate(target_class) if c == cls]
+            lim = default_limits(cls)
+            if cls not in self._trackers:
+                self._trackers[cls] = LQRPathTracker(lim, dt_s=dt)
+            tracker = self._trackers[cls]
+            paths, vref, s0 = [], [], []
+            horizon = T * dt
+            for i in rows:
+                for k in range(K):
+                    g = goals[i, k]
+                    L_guess = max(np.linalg.norm(g), 1.0)
+                    ctrl = np.array([0.5 * L_guess * (1.0 if g[0] >= 0 else 0.2), 0.0])
+                    s = np.linspace(0, 1, 64)[:, None]
+                    curve = 2 * (1 - s) * s * ctrl + s**2 * g
+                    curve = np.concatenate([curve, g + (g - curve[-2]) / max(np.linalg.norm(g - curve[-2]), 1e-6)
+                                            * np.arange(1, 40)[:, None] * spacing * 4], 0)
+                    path = resample_path(curve, spacing) if np.linalg.norm(g) > 1.0 else \
+                        np.stack([np.arange(0, 200) * spacing, np.zeros(200)], -1)
+                    length = float(np.linalg.norm(np.diff(curve[:64], axis=0), axis=1).sum())
+                    a = np.clip(2 * (length - v0[i] * horizon) / horizon**2,
+                                -lim.max_longitudinal_deceleration_mps2 * 0.5, lim.max_longitudinal_acceleration_mps2 * 0.5)
+                    si = np.arange(path.shape[0]) * spacing
+                    vref.append(np.sqrt(np.clip(v0[i] ** 2 + 2 * a * si, 0.0, lim.max_speed_mps**2)))
+                    paths.append(path)
+                    s0.append([0.0, 0.0, 0.0, v0[i]])
+            M = min(p.shape[0] for p in paths)
+            res = tracker.track(np.stack([p[:M] for p in paths]), np.stack([v[:M] for v in vref]),
+                                np.array(s0), T, spacing_m=spacing)
+            xy = res.states[:, 1:, :2].reshape(len(rows), K, T, 2)
+            out[rows] = xy
+        return torch.from_numpy(out).to(intention)

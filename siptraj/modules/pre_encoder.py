@@ -1,0 +1,67 @@
+"""Pre-encoder: agent histories -> social-temporal context H and agent tokens F."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from siptraj.config import N_AGENT_FEATURES, SIPTrajConfig
+from siptraj.layers import MLP, AttentionBlock, FeedForward, SinusoidalPositionEncoder
+
+
+class PreEncoder(nn.Module):
+    """Two representations of the histories, kept apart as in the paper.
+
+    * ``H`` (social-temporal): per-step MLP, time encoding, ``temporal_layers`` of masked
+      self-attention over each agent's steps, masked max-pool over steps, then
+      ``social_layers`` of masked self-attention over agents (positions encoded).
+    * ``F`` (agent tokens): a PointNet-style polyline encoder over the steps (per-step MLP,
+      max-pool, concatenate the pooled feature to each step, MLP, max-pool).
+
+    Shapes: agent_hist (B, N, T_h, 18), agent_mask (B, N, T_h), agent_pos (B, N, 2) ->
+    H (B, N, D) (None with ``a2s`` off, where nothing reads it), F (B, N, D); rows of padded
+    agents are zero.
+    """
+
+    def __init__(self, config: SIPTrajConfig) -> None:
+        super().__init__()
+        D, h = config.hidden_dim, config.n_heads
+        self.poly_in = MLP(N_AGENT_FEATURES, D, D)
+        self.poly_mid = MLP(2 * D, D, D)
+        self.with_context = config.a2s  # H feeds only A2S; without it only F is built
+        if not self.with_context:
+            return
+        self.step_in = MLP(N_AGENT_FEATURES, D, D)
+        self.time_pe = SinusoidalPositionEncoder(1, D, n_freqs=8, max_period=20.0)
+        self.temporal = nn.ModuleList([AttentionBlock(D, h, config.dropout) for _ in range(config.temporal_layers)])
+        self.temporal_ffn = nn.ModuleList([FeedForward(D) for _ in range(config.temporal_layers)])
+        self.pos_pe = SinusoidalPositionEncoder(2, D)
+        self.social = nn.ModuleList([AttentionBlock(D, h, config.dropout) for _ in range(config.social_layers)])
+        self.social_ffn = nn.ModuleList([FeedForward(D) for _ in range(config.social_layers)])
+
+    @staticmethod
+    def _maxpool(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        x = x.masked_fill(~mask[..., None], float("-inf")).amax(dim=-2)
+        return torch.where(torch.isfinite(x), x, torch.zeros_like(x))
+
+    def forward(self, agent_hist: torch.Tensor, agent_mask: torch.Tensor,
+                agent_pos: torch.Tensor) -> tuple[torch.Tensor | None, torch.Tensor]:
+        valid = agent_mask.any(-1)  # (B, N)
+        f = self.poly_in(agent_hist)
+        pooled = self._maxpool(f, agent_mask)
+        f = self.poly_mid(torch.cat([f, pooled[:, :, None].expand_as(f)], -1))
+        F = self._maxpool(f, agent_mask) * valid[..., None]
+        if not self.with_context:
+            return None, F
+        B, N, T, C = agent_hist.shape
+        D = F.shape[-1]
+        x = self.step_in(agent_hist) + self.time_pe(agent_hist[..., -1:])
+        x = x.view(B * N, T, D)
+        m = agent_mask.view(B * N, T)
+        for attn, ffn in zip(self.temporal, self.temporal_ffn):
+            x = ffn(attn(x, x, valid=m))
+        H = self._maxpool(x.view(B, N, T, D), agent_mask)
+        pe = self.pos_pe(agent_pos)
+        for attn, ffn in zip(self.social, self.social_ffn):
+            H = ffn(attn(H, H, valid=valid, pos_q=pe, pos_k=pe))
+        return H * valid[..., None], F

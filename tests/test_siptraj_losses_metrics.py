@@ -1,0 +1,131 @@
+"""SIPTraj loss terms, metrics, config and anchors on hand-made cases."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+import siptraj
+from siptraj.anchors import fit_class_anchors, kmeans
+from siptraj.losses import gaussian_nll, last_valid, positive_mode
+from siptraj.metrics import av2_metrics, feasibility_metrics, nuscenes_metrics, prediction_metrics, summarise
+
+
+def test_gaussian_nll_hand_values():
+    g = torch.tensor([[0.0, 0.0, 0.0, 0.0, 0.0]])
+    assert torch.allclose(gaussian_nll(g, torch.zeros(1, 2)), torch.tensor([math.log(2 * math.pi)]))
+    # sx = e, sy = 1, rho = 0, error (e, 1): log(2 pi) + 1 + 0 + (1 + 1) / 2
+    g = torch.tensor([[0.0, 0.0, 1.0, 0.0, 0.0]])
+    assert torch.allclose(gaussian_nll(g, torch.tensor([[math.e, 1.0]])), torch.tensor([math.log(2 * math.pi) + 2.0]))
+    # rho = 0.5 with unit scales, error (1, 1): 0.5 log(0.75) + (1 + 1 - 1) / 1.5
+    g = torch.tensor([[0.0, 0.0, 0.0, 0.0, 0.5]])
+    want = math.log(2 * math.pi) + 0.5 * math.log(0.75) + 1.0 / 1.5
+    assert torch.allclose(gaussian_nll(g, torch.tensor([[1.0, 1.0]])), torch.tensor([want]))
+
+
+def test_positive_mode_and_last_valid():
+    fut = torch.tensor([[[1.0, 0.0], [2.0, 0.0], [9.0, 9.0]]])
+    mask = torch.tensor([[True, True, False]])
+    assert torch.equal(last_valid(fut, mask), torch.tensor([[2.0, 0.0]]))
+    intention = torch.tensor([[[10.0, 0.0], [2.5, 0.5], [-3.0, 0.0]]])
+    assert positive_mode(intention, fut, mask).tolist() == [1]
+
+
+def test_project_metrics_hand_computed():
+    gt = np.zeros((1, 4, 2))
+    gt[0, :, 0] = [1, 2, 3, 4]
+    pred = np.repeat(gt[:, None], 10, 1).copy()
+    offsets = np.arange(10, dtype=float)  # mode k is off by k metres in y
+    pred[0, :, :, 1] += offsets[:, None]
+    prob = np.full((1, 10), 0.05)
+    prob[0, 7] = 0.55  # the most probable mode is 7 m off
+    m = prediction_metrics(pred, prob, gt)
+    assert m["mFDE1"][0] == pytest.approx(7.0)
+    assert m["mADE10"][0] == pytest.approx(0.0) and m["mFDE10"][0] == pytest.approx(0.0)
+    # top 5 by probability: 7 then the first four (stable order) 0, 1, 2, 3 -> min ADE 0
+    assert m["mADE5"][0] == pytest.approx(0.0)
+    assert m["MR"][0] == 0.0
+    mask = np.array([[True, True, True, False]])
+    pred[0, 0, 3] = [100, 100]  # the invalid last step of mode 0 must not count
+    assert prediction_metrics(pred, prob, gt, mask)["mFDE10"][0] == pytest.approx(0.0)
+    far = pred + np.array([0.0, 2.5])
+    assert prediction_metrics(far, prob, gt)["MR"][0] == 1.0
+
+
+def test_official_variants_hand_computed():
+    gt = np.zeros((1, 3, 2))
+    pred = np.zeros((1, 6, 3, 2))
+    pred[0, :, :, 0] = np.arange(6)[:, None] + 1.0  # mode k is off by k + 1 everywhere
+    pred[0, 2, 1] = [10.0, 0.0]  # mode 2: small end error, large middle error
+    pred[0, 2, 2] = [0.5, 0.0]
+    prob = np.array([[0.3, 0.2, 0.1, 0.2, 0.1, 0.1]])
+    a = av2_metrics(pred, prob, gt)
+    assert a["minFDE"][0] == pytest.approx(0.5)  # mode 2 by FDE
+    assert a["minADE"][0] == pytest.approx((3.0 + 10.0 + 0.5) / 3)  # ADE of the FDE-best mode
+    assert a["brier_minFDE"][0] == pytest.approx(0.5 + 0.9**2)
+    n = nuscenes_metrics(pred, prob, gt, ks=(1, 5))
+    assert n["MinFDE_1"][0] == pytest.approx(1.0)  # most probable mode 0
+    assert n["MinADE_5"][0] == pytest.approx(1.0)  # mode 0
+    # max pointwise errors: mode 0: 1, mode 2: 10 -> best of top 5 is 1 < 2: not a miss
+    assert n["MissRateTopK_2_5"][0] == 0.0 and n["MissRateTopK_2_1"][0] == 0.0
+    assert summarise({"x": np.array([1.0, 3.0])}) == {"x": 2.0}
+
+
+def test_metrics_reject_bad_input():
+    with pytest.raises(ValueError, match="predictions: expected"):
+        prediction_metrics(np.zeros((2, 3, 2)), np.zeros((2, 3)), np.zeros((2, 3, 2)))
+    with pytest.raises(ValueError, match="probabilities: expected"):
+        prediction_metrics(np.zeros((2, 3, 4, 2)), np.zeros((2, 4)), np.zeros((2, 4, 2)))
+    with pytest.raises(ValueError, match="NaN"):
+        prediction_metrics(np.full((1, 1, 4, 2), np.nan), np.ones((1, 1)), np.zeros((1, 4, 2)))
+
+
+def test_feasibility_metrics_flag_the_infeasible_mode():
+    t = np.arange(1, 21)[:, None] * 0.2
+    ok = np.c_[10 * t[:, 0], 0 * t[:, 0]]
+    bad = ok.copy()
+    bad[10:, 1] += 3.0  # a 3 m lateral teleport
+    f = feasibility_metrics(np.stack([ok, bad])[None], ["vehicle"], 0.2, history=np.array([[[-4.0, 0.0], [-2.0, 0.0], [0.0, 0.0]]]))
+    assert f["infeasible_rate"] == pytest.approx(0.5)
+    assert f["infeasible_rate_lateral_acceleration"] == pytest.approx(0.5)
+
+
+def test_config_presets_overrides_and_errors(tmp_path):
+    cfg = siptraj.SIPTrajConfig.preset("cpu")
+    assert siptraj.SIPTrajConfig.preset("paper").hidden_dim == 256
+    with pytest.raises(siptraj.ConfigError, match="preset: unknown preset"):
+        siptraj.SIPTrajConfig.preset("huge")
+    with pytest.raises(siptraj.ConfigError, match="n_scene_queries: expected a perfect square"):
+        siptraj.SIPTrajConfig(n_scene_queries=60)
+    with pytest.raises(siptraj.ConfigError, match="gsf: expected true or false"):
+        siptraj.SIPTrajConfig(gsf="yes")
+    with pytest.raises(siptraj.ConfigError, match="hidden_dim: expected an integer"):
+        siptraj.SIPTrajConfig(hidden_dim=64.5)
+    with pytest.raises(siptraj.ConfigError, match="dt_s: expected > 0"):
+        siptraj.SIPTrajConfig(dt_s=0)
+    p = tmp_path / "c.toml"
+    p.write_text('preset = "cpu"\n[model]\nhidden_dim = 32\ngsf = false\n')
+    loaded = siptraj.SIPTrajConfig.from_toml(p)
+    assert loaded.hidden_dim == 32 and loaded.gsf is False and loaded.n_modes == cfg.n_modes
+    p.write_text('preset = "cpu"\nhiden_dim = 32\n')
+    with pytest.raises(siptraj.ConfigError, match="hiden_dim: unknown config field"):
+        siptraj.SIPTrajConfig.from_toml(p)
+    p.write_text('preset = "cpu"\nn_heads = [1]\n')
+    with pytest.raises(siptraj.ConfigError, match=r"c.toml: n_heads: expected an integer"):
+        siptraj.SIPTrajConfig.from_toml(p)
+
+
+def test_kmeans_recovers_clusters_and_class_anchors():
+    rng = np.random.default_rng(0)
+    centres = np.array([[30.0, 0.0], [10.0, 10.0], [0.0, -20.0]])
+    pts = np.concatenate([c + rng.normal(0, 0.3, (100, 2)) for c in centres])
+    got = kmeans(pts, 3, seed=1)
+    assert np.sort(np.linalg.norm(got[:, None] - centres[None], axis=-1).min(0)).max() < 0.2
+    per_class = fit_class_anchors(pts, ["vehicle"] * 300, 3)
+    assert per_class.shape == (5, 3, 2)
+    assert np.allclose(per_class[0], per_class[3])  # pedestrians fall back to the pooled anchors
+    with pytest.raises(ValueError, match="endpoints"):
+        kmeans(pts[:2], 3)

@@ -1,0 +1,249 @@
+"""SIPTraj network: shapes, gradients, masks, invariances and the ablation switches."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+import siptraj
+from siptraj.batch import bev_from_frame, collate
+from siptraj.layers import DeformableBEVAttention, MultiHeadAttention, target_to_grid
+from siptraj.losses import siptraj_loss
+from siptraj.modules.s2a import SceneToAgent
+from siptraj.sample import SceneAgents, se2, target_centric_sample
+
+CPU = siptraj.SIPTrajConfig.preset("cpu")
+
+
+def _model(cfg, seed=0):
+    torch.manual_seed(seed)
+    return siptraj.SIPTraj(cfg).eval()
+
+
+def _all_grads(model, out, batch, cfg):
+    siptraj_loss(out, batch, cfg).total.backward()
+    return [n for n, p in model.named_parameters() if p.grad is None or not torch.isfinite(p.grad).all()
+            or p.grad.abs().sum() == 0]
+
+
+def test_paper_preset_forward_backward_on_cpu():
+    cfg = siptraj.SIPTrajConfig.preset("paper")
+    batch = siptraj.example_batch(cfg, batch_size=1, seed=1)
+    assert batch.agent_hist.shape[1] == 32 and tuple(batch.bev.shape[1:]) == (256, 128, 128)
+    model = siptraj.SIPTraj(cfg)
+    out = model(batch)
+    assert out.trajectories.shape == (1, 10, 60, 2)
+    assert out.probabilities.shape == (1, 10)
+    assert torch.allclose(out.probabilities.sum(-1), torch.ones(1))
+    missing = _all_grads(model, out, batch, cfg)
+    assert missing == []
+    print(f"paper preset parameters: {model.parameter_count():,}")
+    assert 5_000_000 < model.parameter_count() < 60_000_000
+
+
+@pytest.mark.parametrize("variant", [{}, {"trajectory_init": "kinematic"}, {"use_bev": False},
+                                     {"s2a_rel": False, "gsf": False}, {"a2s": False}, {"dense_future": False}])
+def test_cpu_preset_every_parameter_gets_a_gradient(variant):
+    cfg = dataclasses.replace(CPU, **variant)
+    batch = siptraj.example_batch(cfg, batch_size=3, seed=2)
+    model = siptraj.SIPTraj(cfg)
+    out = model(batch)
+    assert out.trajectories.shape == (3, cfg.n_modes, cfg.future_steps, 2)
+    assert torch.isfinite(out.trajectories).all()
+    missing = _all_grads(model, out, batch, cfg)
+    assert missing == []
+
+
+def _pad(batch: siptraj.Batch, extra: int, seed: int) -> siptraj.Batch:
+    g = torch.Generator().manual_seed(seed)
+    fields = {}
+    for name in ("agent_hist", "agent_pos", "agent_vel", "agent_heading", "agent_fut"):
+        x = getattr(batch, name)
+        junk = torch.randn((x.shape[0], extra) + x.shape[2:], generator=g) * 30
+        fields[name] = torch.cat([x, junk], 1)
+    for name in ("agent_mask", "agent_fut_mask"):
+        x = getattr(batch, name)
+        fields[name] = torch.cat([x, torch.zeros((x.shape[0], extra) + x.shape[2:], dtype=torch.bool)], 1)
+    return dataclasses.replace(batch, **fields)
+
+
+def test_padded_agents_change_nothing():
+    cfg = dataclasses.replace(CPU, max_agents=8)
+    batch = siptraj.example_batch(cfg, 3, seed=3)
+    model = _model(cfg)
+    with torch.no_grad():
+        a = model(batch)
+        b = model(_pad(batch, 5, seed=4))
+    assert torch.allclose(a.trajectories, b.trajectories, atol=1e-5)
+    assert torch.allclose(a.probabilities, b.probabilities, atol=1e-6)
+
+
+def _world_scene(rng, cfg, n=6):
+    T = cfg.history_steps + cfg.future_steps
+    t = np.arange(T) * cfg.dt_s
+    v = rng.uniform(2, 12, n)[:, None] + 0.5 * t
+    yaw = rng.uniform(-np.pi, np.pi, n)[:, None] + rng.uniform(-0.1, 0.1, n)[:, None] * t
+    vel = np.stack([v * np.cos(yaw), v * np.sin(yaw)], -1)
+    pos = rng.uniform(-20, 20, (n, 1, 2)) + np.cumsum(vel * cfg.dt_s, 1)
+    acc = np.gradient(vel, cfg.dt_s, axis=1)
+    H = cfg.history_steps
+    valid = np.ones((n, T), bool)
+    valid[3, :4] = False
+    return SceneAgents(pos[:, :H], vel[:, :H], acc[:, :H], yaw[:, :H], valid[:, :H], np.full(n, 4.5), np.full(n, 1.9),
+                       ["vehicle"] * 5 + ["cyclist"], ego_index=1, future_m=pos[:, H:], future_valid=valid[:, H:])
+
+
+def _transform(scene: SceneAgents, T: np.ndarray) -> SceneAgents:
+    R, t = T[:2, :2], T[:2, 2]
+    yaw = np.arctan2(R[1, 0], R[0, 0])
+    return dataclasses.replace(scene, position_m=scene.position_m @ R.T + t, velocity_mps=scene.velocity_mps @ R.T,
+                               acceleration_mps2=scene.acceleration_mps2 @ R.T, heading_rad=scene.heading_rad + yaw,
+                               future_m=scene.future_m @ R.T + t)
+
+
+def test_translating_and_rotating_the_scene_changes_nothing():
+    rng = np.random.default_rng(5)
+    cfg = CPU
+    scene = _world_scene(rng, cfg)
+    bev = rng.standard_normal((cfg.bev_channels, cfg.bev_height, cfg.bev_width)).astype(np.float32)
+    ego = se2(*scene.position_m[1, -1], scene.heading_rad[1, -1])
+    T = se2(153.0, -87.0, 2.1)
+    moved = _transform(scene, T)
+    samples_a = [target_centric_sample(scene, i, cfg.dt_s, cfg.max_agents, bev, bev_from_frame(cfg, ego)) for i in (0, 2)]
+    samples_b = [target_centric_sample(moved, i, cfg.dt_s, cfg.max_agents, bev, bev_from_frame(cfg, T @ ego))
+                 for i in (0, 2)]
+    a, b = collate(samples_a), collate(samples_b)
+    for name in ("agent_hist", "agent_pos", "agent_vel", "phys", "bev_from_target", "fut"):
+        assert torch.allclose(getattr(a, name), getattr(b, name), atol=2e-4), name
+    model = _model(cfg)
+    with torch.no_grad():
+        oa, ob = model(a), model(b)
+    assert torch.allclose(oa.trajectories, ob.trajectories, atol=2e-3)
+    assert torch.allclose(oa.probabilities, ob.probabilities, atol=1e-4)
+
+
+def test_a1_pools_the_scene_memory_onto_agents():
+    """A1 (s2a_rel off): agents see Z only through its mean, so shuffling the scene tokens (but
+    not their reference positions) changes nothing; the full S2A grounds each agent locally."""
+    torch.manual_seed(0)
+    B, N, M, D = 2, 5, CPU.n_scene_queries, CPU.hidden_dim
+    F, Z = torch.randn(B, N, D), torch.randn(B, M, D)
+    pos, vel, head = torch.randn(B, N, 2) * 10, torch.randn(B, N, 2), torch.randn(B, N)
+    valid = torch.ones(B, N, dtype=torch.bool)
+    ref = torch.randn(B, M, 2) * 20
+    perm = torch.randperm(M)
+    a1 = SceneToAgent(dataclasses.replace(CPU, s2a_rel=False, gsf=False))
+    full = SceneToAgent(CPU)
+    with torch.no_grad():
+        assert torch.allclose(a1(F, valid, pos, vel, head, Z, ref), a1(F, valid, pos, vel, head, Z[:, perm], ref), atol=1e-6)
+        assert not torch.allclose(full(F, valid, pos, vel, head, Z, ref), full(F, valid, pos, vel, head, Z[:, perm], ref),
+                                  atol=1e-4)
+
+
+def test_gsf_off_passes_the_grounded_tokens_through():
+    model = _model(dataclasses.replace(CPU, gsf=False))
+    Ft = torch.randn(2, 4, CPU.hidden_dim)
+    assert torch.equal(model.gsf(Ft, torch.ones(2, 4, dtype=torch.bool), torch.zeros(2, 4, 2),
+                                 torch.zeros(2, 3, CPU.hidden_dim), torch.zeros(2, 3, 2)), Ft)
+
+
+def _changed(cfg, edit) -> bool:
+    model = _model(cfg)
+    batch = siptraj.example_batch(cfg, 2, seed=6)
+    with torch.no_grad():
+        a = model(batch).trajectories
+        b = model(edit(batch)).trajectories
+    return not torch.allclose(a, b, atol=1e-6)
+
+
+def test_b1_without_physics_query_the_descriptor_never_enters():
+    def edit(b):
+        return dataclasses.replace(b, phys=b.phys + 0.7)
+    assert _changed(CPU, edit)
+    assert not _changed(dataclasses.replace(CPU, physics_query=False), edit)
+
+
+def test_use_bev_off_ignores_the_bev():
+    def edit(b):
+        return dataclasses.replace(b, bev=torch.randn_like(b.bev) * 3)
+    assert _changed(CPU, edit)
+    assert not _changed(dataclasses.replace(CPU, use_bev=False), edit)
+
+
+def test_a2s_off_scene_queries_ignore_the_agents():
+    cfg_off = dataclasses.replace(CPU, a2s=False)
+
+    def scene_memory(cfg, batch):
+        model = _model(cfg)
+        with torch.no_grad():
+            return model(batch).scene_memory
+
+    batch = siptraj.example_batch(CPU, 2, seed=7)
+    moved = dataclasses.replace(batch, agent_hist=batch.agent_hist * 1.3, agent_pos=batch.agent_pos + 2.0)
+    assert not torch.allclose(scene_memory(CPU, batch), scene_memory(CPU, moved), atol=1e-5)
+    assert torch.allclose(scene_memory(cfg_off, batch), scene_memory(cfg_off, moved), atol=1e-6)
+
+
+def test_b2_trains_without_physics_losses():
+    batch = siptraj.example_batch(CPU, 2, seed=8)
+    model = _model(CPU)
+    out = model(batch)
+    full = siptraj_loss(out, batch, CPU)
+    b2 = siptraj_loss(out, batch, dataclasses.replace(CPU, physics_losses=False))
+    assert {"accel", "jerk", "curvature"} <= set(full.terms) and not {"accel", "jerk", "curvature"} & set(b2.terms)
+    physics = CPU.lambda_a * full.terms["accel"] + CPU.lambda_j * full.terms["jerk"] + CPU.lambda_c * full.terms["curvature"]
+    assert float(physics.detach()) > 0
+    assert torch.allclose(full.total - physics, b2.total, rtol=1e-5)
+
+
+def test_attention_masks_are_exact_and_empty_rows_are_zero():
+    torch.manual_seed(0)
+    attn = MultiHeadAttention(16, 4)
+    q, kv = torch.randn(2, 3, 16), torch.randn(2, 5, 16)
+    valid = torch.tensor([[True, True, False, False, False], [False] * 5])
+    out = attn(q, kv, kv, valid=valid)
+    assert torch.isfinite(out).all()
+    assert torch.allclose(out[1], attn.out_proj.bias.expand(3, 16))  # no valid key: zero update
+    kv2 = kv.clone()
+    kv2[0, 2:] = 1e3  # masked keys can be anything
+    assert torch.allclose(out[0], attn(q, kv2, kv2, valid=valid)[0], atol=1e-6)
+
+
+def test_deformable_sampling_follows_the_bev_grid_convention():
+    """A BEV whose channel 0 holds the BEV-frame x of each cell and channel 1 its y: sampling at a
+    target-frame point returns that point's BEV-frame coordinates."""
+    cfg = CPU
+    hx, hy = cfg.bev_half_extent_m
+    xs = (np.arange(cfg.bev_width) + 0.5) * cfg.bev_resolution_m - hx
+    ys = (np.arange(cfg.bev_height) + 0.5) * cfg.bev_resolution_m - hy
+    bev = torch.tensor(np.stack(np.meshgrid(xs, ys, indexing="xy")), dtype=torch.float32)[None]
+    world_from_bev = se2(10.0, -5.0, 0.4)
+    world_from_target = se2(14.0, -2.0, -0.9)
+    bev_from_target = torch.tensor(bev_from_frame(cfg, world_from_bev) @ world_from_target, dtype=torch.float32)[None]
+    pts = torch.tensor([[[3.0, 1.0], [-7.5, 4.2], [0.0, 0.0]]])
+    grid = target_to_grid(pts, bev_from_target)
+    sampled = torch.nn.functional.grid_sample(bev, grid[:, :, None, :], align_corners=False)[0, :, :, 0].T
+    expect = (np.linalg.inv(world_from_bev) @ world_from_target @ np.c_[pts[0].numpy(), np.ones(3)].T)[:2].T
+    assert np.allclose(sampled.numpy(), expect, atol=1e-4)
+    layer = DeformableBEVAttention(16, 4, 2, value_channels=2)
+    assert layer(torch.randn(1, 3, 16), pts, bev, bev_from_target).shape == (1, 3, 16)
+
+
+def test_batch_validation_names_the_field():
+    batch = siptraj.example_batch(CPU, 2, seed=9)
+    batch.validate(CPU)
+    with pytest.raises(siptraj.BatchError, match="bev: expected shape"):
+        dataclasses.replace(batch, bev=batch.bev[:, :3]).validate(CPU)
+    bad = batch.phys.clone()
+    bad[0, 2] = float("nan")
+    with pytest.raises(siptraj.BatchError, match="phys: contains NaN"):
+        dataclasses.replace(batch, phys=bad).validate(CPU)
+    mask = batch.agent_mask.clone()
+    mask[1, 0, -1] = False
+    with pytest.raises(siptraj.BatchError, match="target .slot 0. must be valid"):
+        dataclasses.replace(batch, agent_mask=mask).validate(CPU)
+    with pytest.raises(siptraj.BatchError, match="agent_hist: expected shape"):
+        dataclasses.replace(batch, agent_hist=batch.agent_hist[..., :10]).validate(CPU)
