@@ -103,7 +103,7 @@ class SIPTrajConfig:
             return cls(
                 name="paper", dt_s=0.1, history_steps=21, future_steps=60, max_agents=32,
                 bev_channels=256, bev_height=128, bev_width=128, bev_resolution_m=0.8,
-                hidden_dim=256, n_heads=8, temporal_layers=2, social_layers=2,
+                hidden_dim=256, n_heads=8, temporal_layers=1, social_layers=2,
                 n_scene_queries=256, scene_extent_m=51.2, scene_layers=3, k_scene=16, k_neighbours=8,
                 n_modes=10, n_anchors=64, decoder_layers=6, deform_points=4, deform_offset_m=4.0,
                 bev_adapter="linear", pcar_dim=128,

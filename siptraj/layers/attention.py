@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 
@@ -68,27 +69,37 @@ class MultiHeadAttention(nn.Module):
             v = (v[:, None] if v.dim() == 3 else v) + value_offset
         if k.dim() == 4 and v.dim() == 3:
             v = v[:, None].expand(B, Lq, *v.shape[1:])
-        gathered = k.dim() == 4
-        if gathered:
+        if k.dim() == 4:  # gathered keys: logits (B, L_q, h, L_k), softmax over the last axis
             Lk = k.shape[2]
             k = k.view(B, Lq, Lk, h, dh)
             v = v.view(B, Lq, Lk, h, dh)
-            logits = torch.einsum("bqhd,bqkhd->bqkh", q, k)
-        else:
-            Lk = k.shape[1]
-            k = k.view(B, Lk, h, dh)
-            v = v.view(B, Lk, h, dh)
-            logits = torch.einsum("bqhd,bkhd->bqkh", q, k)
-        if bias is not None:
-            logits = logits + bias
-        mask = None
+            logits = torch.einsum("bqhd,bqkhd->bqhk", q, k)
+            if bias is not None:
+                logits = logits + bias.transpose(2, 3)
+            mask = None
+            if valid is not None:
+                mask = (valid[:, None, :] if valid.dim() == 2 else valid)[:, :, None, :].expand(B, Lq, h, Lk)
+            attn = self.dropout(masked_softmax(logits, mask, dim=-1))
+            out = torch.einsum("bqhk,bqkhd->bqhd", attn, v)
+            return self.out_proj(out.reshape(B, Lq, h * dh))
+        # dense keys: fused scaled-dot-product attention with an additive mask (B, h, L_q, L_k)
+        Lk = k.shape[1]
+        qh = q.transpose(1, 2)  # already scaled by 1 / sqrt(dh)
+        kh = k.view(B, Lk, h, dh).transpose(1, 2)
+        vh = v.view(B, Lk, h, dh).transpose(1, 2)
+        add = None if bias is None else bias.permute(0, 3, 1, 2)
+        empty = None
         if valid is not None:
-            mask = (valid[:, None, :] if valid.dim() == 2 else valid)[..., None].expand(B, Lq, Lk, h)
-        attn = self.dropout(masked_softmax(logits, mask, dim=2))
-        if gathered:
-            out = torch.einsum("bqkh,bqkhd->bqhd", attn, v)
-        else:
-            out = torch.einsum("bqkh,bkhd->bqhd", attn, v)
+            vm = (valid[:, None, :] if valid.dim() == 2 else valid)[:, None]  # (B, 1, L_q|1, L_k)
+            empty = ~vm.any(-1, keepdim=True)  # queries with no valid key
+            vm = vm | empty  # let them attend to everything, then zero their update
+            neg = torch.zeros(vm.shape, dtype=q.dtype, device=q.device).masked_fill(~vm, float("-inf"))
+            add = neg if add is None else add + neg
+        out = F.scaled_dot_product_attention(qh, kh, vh, attn_mask=add, dropout_p=self.dropout.p if self.training else 0.0,
+                                             scale=1.0)
+        if empty is not None:
+            out = out.masked_fill(empty.expand(B, 1, out.shape[2], 1), 0.0)
+        out = out.transpose(1, 2)
         return self.out_proj(out.reshape(B, Lq, h * dh))
 
 
@@ -133,3 +144,44 @@ class AttentionBlock(nn.Module):
         q = x if pos_q is None else x + pos_q
         k = kv if pos_k is None else kv + pos_k
         return self.norm(x + self.attn(q, k, kv, valid=valid, bias=bias))
+
+
+class RelationCrossAttention(nn.Module):
+    """``CrossAttn(x_q, y_k + phi(r_qk), y_k + phi(r_qk))`` for a relation ``r_qk`` per (query, key) pair.
+
+    With ``phi(r) = L_2 relu(L_1 r)`` the key of head h is ``W_K^h y_k + A_K^h u_qk`` where
+    ``u = relu(L_1 r)`` (R-dimensional) and ``A_K = W_K L_2`` (one matrix, learned directly);
+    likewise the value. The relation terms are never materialised at width D::
+
+        logit_qkh = <q_qh, W_K^h y_k> / sqrt(D_h) + <A_K^h^T q_qh, u_qk> / sqrt(D_h)
+        out_qh    = sum_k a_qkh W_V^h y_k + A_V^h (sum_k a_qkh u_qk)
+
+    Shapes: query (B, L_q, D), memory (B, L_k, D), relation (B, L_q, L_k, C_r), valid (B, L_k)
+    -> (B, L_q, D).
+    """
+
+    def __init__(self, dim: int, n_heads: int, relation_dim: int, hidden: int) -> None:
+        super().__init__()
+        self.n_heads, self.head_dim = n_heads, dim // n_heads
+        self.q_proj, self.k_proj, self.v_proj = nn.Linear(dim, dim), nn.Linear(dim, dim), nn.Linear(dim, dim)
+        self.out_proj = nn.Linear(dim, dim)
+        self.rel_in = nn.Linear(relation_dim, hidden)
+        self.rel_key = nn.Parameter(torch.randn(n_heads, self.head_dim, hidden) / math.sqrt(hidden))
+        self.rel_value = nn.Parameter(torch.randn(n_heads, self.head_dim, hidden) / math.sqrt(hidden))
+
+    def forward(self, query: torch.Tensor, memory: torch.Tensor, relation: torch.Tensor,
+                valid: torch.Tensor | None = None) -> torch.Tensor:
+        B, Lq, _ = query.shape
+        Lk = memory.shape[1]
+        h, dh = self.n_heads, self.head_dim
+        q = self.q_proj(query).view(B, Lq, h, dh) / math.sqrt(dh)
+        k = self.k_proj(memory).view(B, Lk, h, dh)
+        v = self.v_proj(memory).view(B, Lk, h, dh)
+        u = torch.relu(self.rel_in(relation))  # (B, Lq, Lk, R)
+        qr = torch.einsum("bqhd,hdr->bqhr", q, self.rel_key)
+        logits = torch.einsum("bqhd,bkhd->bqhk", q, k) + torch.einsum("bqhr,bqkr->bqhk", qr, u)
+        mask = None if valid is None else valid[:, None, None, :].expand(B, Lq, h, Lk)
+        a = masked_softmax(logits, mask, dim=-1)
+        out = torch.einsum("bqhk,bkhd->bqhd", a, v) + torch.einsum("hdr,bqhr->bqhd", self.rel_value,
+                                                                     torch.einsum("bqhk,bqkr->bqhr", a, u))
+        return self.out_proj(out.reshape(B, Lq, h * dh))

@@ -7,7 +7,7 @@ from torch import nn
 
 from siptraj.config import SIPTrajConfig
 from siptraj.layers import AttentionBlock, DeformableBEVAttention, FeedForward, FiLM, GatedFusion, SinusoidalPositionEncoder
-from siptraj.layers.attention import MultiHeadAttention
+from siptraj.layers.attention import RelationCrossAttention
 
 N_REF_AGENT_FEATURES = 7
 
@@ -64,7 +64,8 @@ class AgentToScene(nn.Module):
     """A2S: agent-conditioned scene queries, then the scene-update layers -> scene memory Z.
 
     ``e_m = phi_p(PE(p_m))``; ``c_m = CrossAttn(e_m, h_i + phi_ra(r_mi))`` over valid agents
-    (``phi_ra``'s output layer folded into the key and value projections);
+    (:class:`~siptraj.layers.attention.RelationCrossAttention`: ``phi_ra``'s output layer folded
+    into the key and value projections, never materialised at width D);
     ``q_m = GateFuse(FiLM(q0_m, c_m), c_m, e_m)``. With ``a2s`` off the queries are not
     conditioned on agents: ``q_m = LN(q0_m + e_m)``.
 
@@ -80,11 +81,7 @@ class AgentToScene(nn.Module):
         self.ref_pe = SinusoidalPositionEncoder(2, D)
         self.base = nn.Parameter(torch.randn(config.n_scene_queries, D) * 0.02)
         if self.enabled:
-            rel_hidden = max(D // 8, 16)
-            self.rel_hidden = nn.Sequential(nn.Linear(N_REF_AGENT_FEATURES, rel_hidden), nn.ReLU())
-            self.rel_key = nn.Linear(rel_hidden, D)
-            self.rel_value = nn.Linear(rel_hidden, D)
-            self.cross = MultiHeadAttention(D, config.n_heads, config.dropout)
+            self.cross = RelationCrossAttention(D, config.n_heads, N_REF_AGENT_FEATURES, max(D // 8, 16))
             self.film = FiLM(D, D)
             self.fuse = GatedFusion(D)
         else:
@@ -99,8 +96,8 @@ class AgentToScene(nn.Module):
         e = self.ref_pe(ref)
         q0 = self.base[None].expand(B, -1, -1)
         if self.enabled:
-            r = self.rel_hidden(reference_agent_relation(self.ref, agent_pos, agent_vel, agent_heading))
-            c = self.cross(e, H, H, valid=agent_valid, key_offset=self.rel_key(r), value_offset=self.rel_value(r))
+            r = reference_agent_relation(self.ref, agent_pos, agent_vel, agent_heading)
+            c = self.cross(e, H, r, valid=agent_valid)
             Q = self.fuse(self.film(q0, c), c, e)
         else:
             Q = self.norm(q0 + e)
