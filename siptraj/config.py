@@ -87,8 +87,8 @@ class SIPTrajConfig:
     w_pcar: float = 1.0
     w_intention: float = 1.0
     w_dense: float = 0.5
-    lambda_a: float = 0.1
-    lambda_j: float = 0.05
+    lambda_a: float = 0.05
+    lambda_j: float = 0.005
     lambda_c: float = 1.0
     physics_feasibility_weight: float = 1.0
     physics_history_steps: int = 3

@@ -1,0 +1,3 @@
+from siptraj.cli import main
+
+raise SystemExit(main())

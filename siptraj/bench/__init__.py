@@ -1,0 +1,1 @@
+"""The synthetic driving benchmark: seeded scenes, sensor-like BEV, cached splits."""

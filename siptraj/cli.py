@@ -1,0 +1,129 @@
+"""``siptraj`` command line: generate, train, eval, predict, demo."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def _cfg(args):
+    from siptraj.config import SIPTrajConfig
+
+    return SIPTrajConfig.from_toml(args.config) if getattr(args, "config", None) else SIPTrajConfig.preset(args.preset)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="siptraj", description="SIPTraj: map-free BEV-grounded trajectory prediction")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    g = sub.add_parser("generate", help="generate benchmark splits")
+    g.add_argument("--out", required=True)
+    g.add_argument("--preset", default="cpu")
+    g.add_argument("--config")
+    g.add_argument("--train", type=int, default=6000)
+    g.add_argument("--val", type=int, default=400)
+    g.add_argument("--test", type=int, default=1000)
+    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--workers", type=int, default=2)
+    t = sub.add_parser("train", help="train on generated splits (resumes from OUT/checkpoint.pt)")
+    t.add_argument("--data", required=True)
+    t.add_argument("--out", required=True)
+    t.add_argument("--preset", default="cpu")
+    t.add_argument("--config")
+    t.add_argument("--epochs", type=int, default=8)
+    t.add_argument("--batch-size", type=int, default=32)
+    t.add_argument("--lr", type=float, default=1e-3)
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--tensorboard", action="store_true")
+    e = sub.add_parser("eval", help="evaluate a trained model folder on a split")
+    e.add_argument("--model", required=True, help="folder with model.safetensors + config.json")
+    e.add_argument("--data", required=True)
+    e.add_argument("--split", default="test")
+    e.add_argument("--out", help="write the metrics JSON here")
+    p = sub.add_parser("predict", help="write predictions of a split as a long table (kinprior audit can read it)")
+    p.add_argument("--model", required=True)
+    p.add_argument("--data", required=True)
+    p.add_argument("--split", default="test")
+    p.add_argument("--out", required=True, help="CSV path")
+    d = sub.add_parser("demo", help="the README's main job")
+    d.add_argument("--out", default="out/demo")
+    d.add_argument("--train", type=int, default=6000)
+    d.add_argument("--epochs", type=int, default=8)
+    d.add_argument("--max-minutes", type=float, default=12.0)
+    d.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args(argv)
+    from siptraj.bench.dataset import DatasetError
+    from siptraj.config import ConfigError
+    from siptraj.train import CheckpointError
+
+    try:
+        return _run(args)
+    except (DatasetError, ConfigError, CheckpointError, ValueError) as exc:
+        print(f"siptraj {args.cmd}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+def _run(args) -> int:
+    if args.cmd == "generate":
+        from siptraj.bench.dataset import generate_split
+
+        cfg = _cfg(args)
+        for split in ("train", "val", "test"):
+            n = getattr(args, split)
+            if n > 0:
+                print(generate_split(args.out, split, n, cfg, seed=args.seed, workers=args.workers))
+        return 0
+    if args.cmd == "train":
+        from siptraj.bench.dataset import load_split
+        from siptraj.train import TrainConfig, train
+
+        cfg = _cfg(args)
+        tr = load_split(args.data, "train", cfg)
+        va = load_split(args.data, "val", cfg) if (Path(args.data) / "val" / "manifest.json").exists() else None
+        train(cfg, TrainConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, seed=args.seed,
+                               tensorboard=args.tensorboard), tr, args.out, va)
+        print(Path(args.out) / "model")
+        return 0
+    if args.cmd in ("eval", "predict"):
+        from siptraj.bench.dataset import load_split
+        from siptraj.evaluate import evaluate_predictions, predict
+        from siptraj.train import load_inference
+
+        model = load_inference(args.model)
+        cfg = model.config
+        split = load_split(args.data, args.split, cfg)
+        pred, prob = predict(model, split)
+        if args.cmd == "eval":
+            res = evaluate_predictions(pred, prob, split, cfg.dt_s)
+            text = json.dumps(res, indent=1)
+            if args.out:
+                Path(args.out).write_text(text)
+            print(text)
+            return 0
+        import csv
+
+        with open(args.out, "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(["track_id", "mode", "step", "x_m", "y_m", "probability", "object_class"])
+            for i in range(len(pred)):
+                for k in range(pred.shape[1]):
+                    for t in range(pred.shape[2]):
+                        w.writerow([i, k, t, f"{pred[i, k, t, 0]:.4f}", f"{pred[i, k, t, 1]:.4f}",
+                                    f"{prob[i, k]:.6f}", split.info[i]["agent_class"]])
+        print(args.out)
+        return 0
+    if args.cmd == "demo":
+        from siptraj.demo import run_demo
+
+        m = run_demo(args.out, n_train=args.train, epochs=args.epochs, max_minutes=args.max_minutes, seed=args.seed)
+        print(json.dumps(m, indent=1))
+        print(f"report: {Path(args.out) / 'report.md'}")
+        return 0
+    return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,145 @@
+"""The main job: generate the benchmark, train the cpu preset, evaluate it against constant
+velocity, audit and project its predictions, and write a report (markdown + PNG) to one folder.
+
+    python -m siptraj demo --out out/demo
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from siptraj.bench.dataset import generate_split, load_split
+from siptraj.config import SIPTrajConfig
+from siptraj.evaluate import constant_velocity, evaluate_predictions, predict
+from siptraj.train import TrainConfig, train
+
+METRICS = ("mADE5", "mADE10", "mFDE1", "mFDE10", "MR")
+
+
+def project_infeasible(pred: np.ndarray, prob: np.ndarray, split, rows: np.ndarray, dt_s: float,
+                       max_trajectories: int = 400) -> tuple[np.ndarray, dict]:
+    """Project the (first ``max_trajectories``) infeasible modes onto the class limits with kinprior."""
+    from kinprior.audit import is_feasible
+    from kinprior.projection import project
+
+    out = pred.copy()
+    hist = np.asarray(split.arrays["agent_hist"])[rows, 0, -3:, :2]
+    classes = [split.info[i]["agent_class"] for i in rows]
+    todo = []
+    for b in range(len(rows)):
+        ok = is_feasible(pred[b], dt_s, classes[b], history_m=hist[b], dtype=np.float64)
+        todo += [(b, k) for k in np.flatnonzero(~ok)]
+    todo = todo[:max_trajectories]
+    n_ok = 0
+    t0 = time.time()
+    for cls in sorted({classes[b] for b, _ in todo}):
+        sel = [(b, k) for b, k in todo if classes[b] == cls]
+        res = project(np.stack([pred[b, k] for b, k in sel]), dt_s, cls, np.stack([hist[b] for b, _ in sel]), workers=2)
+        for (b, k), traj, ok in zip(sel, res.trajectories_m, res.success):
+            if ok:
+                out[b, k] = traj
+                n_ok += int(ok)
+    return out, {"projected": len(todo), "succeeded": n_ok, "seconds": round(time.time() - t0, 1)}
+
+
+def _table(results: dict[str, dict]) -> str:
+    lines = ["| model | " + " | ".join(METRICS) + " | infeasible modes |", "|---" * (len(METRICS) + 2) + "|"]
+    for name, r in results.items():
+        lines.append(f"| {name} | " + " | ".join(f"{r['all'][m]:.3f}" for m in METRICS)
+                     + f" | {100 * r['feasibility']['infeasible_rate']:.1f} % |")
+    return "\n".join(lines)
+
+
+def run_demo(out_dir: str | Path, n_train: int = 6000, n_val: int = 400, n_test: int = 1000, epochs: int = 8,
+             max_minutes: float = 12.0, seed: int = 0, workers: int = 2, progress: bool = True) -> dict:
+    from siptraj.plots import plot_scene, plot_training
+
+    t0 = time.time()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    cfg = SIPTrajConfig.preset("cpu")
+    data = out / "data"
+    timings = {}
+    for split, n in (("train", n_train), ("val", n_val), ("test", n_test)):
+        if not (data / split / "manifest.json").exists():
+            generate_split(data, split, n, cfg, seed=seed, workers=workers, progress=progress)
+    timings["generate_s"] = round(time.time() - t0, 1)
+    tr, va, te = (load_split(data, s, cfg) for s in ("train", "val", "test"))
+    tc = TrainConfig(epochs=epochs, seed=seed, max_minutes=max_minutes)
+    t1 = time.time()
+    model = train(cfg, tc, tr, out / "run", va, resume=True, progress=progress)
+    timings["train_s"] = round(time.time() - t1, 1)
+
+    rows = np.arange(len(te))
+    pred, prob = predict(model, te)
+    cv_pred, cv_prob = constant_velocity(te, cfg.n_modes, cfg.dt_s, cfg.future_steps)
+    results = {"siptraj": evaluate_predictions(pred, prob, te, cfg.dt_s),
+               "constant_velocity": evaluate_predictions(cv_pred, cv_prob, te, cfg.dt_s)}
+    proj, proj_info = project_infeasible(pred, prob, te, rows, cfg.dt_s)
+    results["siptraj_projected"] = evaluate_predictions(proj, prob, te, cfg.dt_s)
+    timings["total_s"] = round(time.time() - t0, 1)
+
+    metrics = {name: {**{m: r["all"][m] for m in METRICS}, "infeasible_rate": r["feasibility"]["infeasible_rate"]}
+               for name, r in results.items()}
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=1))
+    (out / "results_full.json").write_text(json.dumps({"results": results, "projection": proj_info,
+                                                       "timings": timings}, indent=1))
+    plot_training(out / "training.png", out / "run" / "log.csv")
+    from kinprior.audit import is_feasible
+
+    pics = []
+    for i in np.linspace(0, len(te) - 1, 6).astype(int):
+        b = te.batch([i])
+        cls = te.info[i]["agent_class"]
+        infeas = ~is_feasible(pred[i], cfg.dt_s, cls, history_m=b.agent_hist[0, 0, -3:, :2].numpy(), dtype=np.float64)
+        name = f"scene_{i:04d}.png"
+        plot_scene(out / name, b.bev[0].numpy(), b.bev_from_target[0].numpy(), b.agent_hist[0, :, :, :2].numpy(),
+                   b.agent_mask[0].numpy(), b.fut[0].numpy(), pred[i], prob[i], infeas,
+                   title=f"test sample {i}: {te.info[i]['scenario']} ({cls}); red x: infeasible mode")
+        pics.append(name)
+    s, c = results["siptraj"]["all"]["mADE10"], results["constant_velocity"]["all"]["mADE10"]
+    gain = 100 * (1 - s / c)
+    by_scn = results["siptraj"]["by_scenario"]
+    cv_scn = results["constant_velocity"]["by_scenario"]
+    scen_lines = "\n".join(f"| {k} | {v['n']} | {v['mADE10']:.2f} | {cv_scn[k]['mADE10']:.2f} | {v['MR']:.3f} |"
+                           for k, v in by_scn.items())
+    report = f"""# SIPTraj demo report
+
+Produced by `python -m siptraj demo --out {out}` (seed {seed}) in {timings['total_s'] / 60:.1f} min
+(generation {timings['generate_s']:.0f} s, training {timings['train_s']:.0f} s).
+Benchmark: {len(tr)} train / {len(va)} val / {len(te)} test samples of the synthetic driving
+benchmark (map-free: the road is seen only through a sensor-like BEV), cpu preset
+(D={cfg.hidden_dim}, K={cfg.n_modes}, {cfg.future_steps} steps of {cfg.dt_s} s), {tc.epochs} epochs max.
+
+## Test split
+
+{_table(results)}
+
+SIPTraj mADE10 is **{gain:.1f} % lower** than constant velocity on this run.
+`siptraj_projected`: infeasible modes projected onto the class limits by kinprior
+({proj_info['succeeded']} of {proj_info['projected']} projected successfully in {proj_info['seconds']} s).
+Infeasible modes: share of predicted modes kinprior's strict audit rejects (hard limits).
+
+## By scenario (road kind / route)
+
+| scenario | n | SIPTraj mADE10 | CV mADE10 | SIPTraj MR |
+|---|---|---|---|---|
+{scen_lines}
+
+## Training
+
+![training](training.png)
+
+## Scenes
+
+BEV under the target frame (cyan: road / curb / paint returns; red: occupancy now and 0.5 s, 1 s ago),
+histories (yellow: target), ground truth (green), modes (orange, width by probability).
+
+""" + "\n".join(f"![{p}]({p})" for p in pics) + "\n"
+    (out / "report.md").write_text(report)
+    return metrics

@@ -1,0 +1,55 @@
+"""Evaluation on a split: every metric of the network issue, breakdowns, feasibility, projection."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from siptraj.bench.dataset import Split
+from siptraj.metrics import av2_metrics, feasibility_metrics, nuscenes_metrics, prediction_metrics, summarise
+from siptraj.model import SIPTraj
+
+__all__ = ["constant_velocity", "evaluate_predictions", "predict"]
+
+
+@torch.inference_mode()
+def predict(model: SIPTraj, split: Split, batch_size: int = 64, rows: np.ndarray | None = None):
+    """(S, K, T_f, 2) trajectories and (S, K) probabilities, target frame."""
+    model.eval()
+    rows = np.arange(len(split)) if rows is None else np.asarray(rows)
+    preds, probs = [], []
+    for i in range(0, len(rows), batch_size):
+        out = model(split.batch(rows[i:i + batch_size]))
+        preds.append(out.trajectories.numpy())
+        probs.append(out.probabilities.numpy())
+    return np.concatenate(preds), np.concatenate(probs)
+
+
+def constant_velocity(split: Split, n_modes: int, dt_s: float, future_steps: int, rows=None):
+    """The baseline: the target's current (smoothed) velocity held, K identical modes."""
+    rows = np.arange(len(split)) if rows is None else np.asarray(rows)
+    v = np.asarray(split.arrays["agent_vel"])[rows, 0]
+    t = np.arange(1, future_steps + 1) * dt_s
+    traj = v[:, None, :] * t[None, :, None]
+    return np.repeat(traj[:, None], n_modes, 1), np.full((len(rows), n_modes), 1.0 / n_modes)
+
+
+def evaluate_predictions(pred: np.ndarray, prob: np.ndarray, split: Split, dt_s: float, rows=None) -> dict:
+    """All metrics overall, per class and per scenario type, plus feasibility of the modes."""
+    rows = np.arange(len(split)) if rows is None else np.asarray(rows)
+    gt = np.asarray(split.arrays["fut"])[rows]
+    mask = np.asarray(split.arrays["fut_mask"])[rows]
+    per = prediction_metrics(pred, prob, gt, mask)
+    out = {"all": summarise(per)}
+    if pred.shape[1] >= 6:
+        out["av2"] = summarise(av2_metrics(pred, prob, gt, mask))
+    out["nuscenes"] = summarise(nuscenes_metrics(pred, prob, gt, mask, ks=(1, 5, 10)))
+    info = [split.info[i] for i in rows]
+    classes = [i["agent_class"] for i in info]
+    hist = np.asarray(split.arrays["agent_hist"])[rows, 0, -3:, :2]
+    out["feasibility"] = feasibility_metrics(pred, classes, dt_s, history=hist)
+    for key in ("agent_class", "scenario"):
+        groups = sorted({i[key] for i in info})
+        out[f"by_{key}"] = {g: {**{k: float(np.mean(v[[i[key] == g for i in info]])) for k, v in per.items()},
+                                "n": int(sum(i[key] == g for i in info))} for g in groups}
+    return out

@@ -1,0 +1,241 @@
+"""Training: AdamW, linear warm-up then cosine, gradient clipping, seeded and deterministic on CPU,
+atomic per-epoch checkpoints with exact resume, CSV logs (TensorBoard optional), a progress bar,
+and ``torchrun`` DDP (gloo on CPU, nccl on GPU).
+
+Exact resume: the sample order of epoch e is a permutation drawn from ``[seed, e]`` and the
+checkpoint holds the model, optimiser, scheduler and torch RNG state, so training 2 epochs
+equals training 1, stopping, and resuming for 1, to the last bit on CPU.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from siptraj.anchors import fit_class_anchors
+from siptraj.bench.dataset import Split
+from siptraj.config import SIPTrajConfig
+from siptraj.losses import last_valid, siptraj_loss
+from siptraj.model import SIPTraj
+
+__all__ = ["CheckpointError", "TrainConfig", "load_checkpoint", "load_inference", "save_inference", "train"]
+
+
+class CheckpointError(ValueError):
+    """A checkpoint is unreadable, incomplete or from another preset; the message names the file."""
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    epochs: int = 12
+    batch_size: int = 32
+    lr: float = 1e-3
+    weight_decay: float = 1e-2
+    warmup_epochs: float = 1.0
+    min_lr_ratio: float = 0.02
+    grad_clip: float = 1.0
+    seed: int = 0
+    threads: int = 2
+    max_minutes: float = 0.0   # 0: no limit; else stop after the epoch that crosses it
+    tensorboard: bool = False
+
+    def __post_init__(self) -> None:
+        for name in ("epochs", "batch_size", "threads"):
+            if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
+                raise ValueError(f"{name}: expected an integer >= 1, got {getattr(self, name)!r}")
+        for name in ("lr", "grad_clip"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name}: expected > 0, got {getattr(self, name)!r}")
+
+
+def _lr_factor(step: int, steps_per_epoch: int, tc: TrainConfig) -> float:
+    warm = max(1, int(tc.warmup_epochs * steps_per_epoch))
+    total = max(warm + 1, tc.epochs * steps_per_epoch)
+    if step < warm:
+        return (step + 1) / warm
+    t = (step - warm) / (total - warm)
+    return tc.min_lr_ratio + (1 - tc.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * min(t, 1.0)))
+
+
+def _atomic_save(obj, path: Path) -> None:
+    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
+    with open(tmp, "wb") as f:
+        torch.save(obj, f)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path: str | Path, config: SIPTrajConfig | None = None) -> dict:
+    """Read a training checkpoint; check it is complete and (if given) made for ``config``."""
+    path = Path(path)
+    try:
+        ck = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as exc:  # noqa: BLE001 - any unreadable file is reported the same way
+        raise CheckpointError(f"{path}: not a readable checkpoint ({type(exc).__name__}: {exc})") from exc
+    if not isinstance(ck, dict) or ck.get("complete") is not True or "model" not in ck:
+        raise CheckpointError(f"{path}: incomplete checkpoint")
+    if config is not None and ck["config"] != config.to_dict():
+        diff = sorted(k for k in ck["config"] if ck["config"][k] != config.to_dict().get(k))
+        raise CheckpointError(f"{path}: made for another config (preset {ck['config'].get('name')!r}; "
+                              f"fields differ: {diff})")
+    return ck
+
+
+def save_inference(model: SIPTraj, out_dir: str | Path) -> tuple[Path, Path]:
+    """Inference weights as ``model.safetensors`` + ``config.json`` (anchors included as a tensor)."""
+    from safetensors.torch import save_file
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    state = {k: v.detach().contiguous() for k, v in model.state_dict().items()}
+    w, c = out / "model.safetensors", out / "config.json"
+    save_file(state, str(w.with_suffix(".tmp")))
+    os.replace(w.with_suffix(".tmp"), w)
+    c.write_text(json.dumps(model.config.to_dict(), indent=1))
+    return w, c
+
+
+def load_inference(model_dir: str | Path) -> SIPTraj:
+    """Build the model from ``config.json`` and load ``model.safetensors``."""
+    from safetensors.torch import load_file
+
+    d = Path(model_dir)
+    for name in ("config.json", "model.safetensors"):
+        if not (d / name).exists():
+            raise CheckpointError(f"{d / name}: missing (a model folder holds config.json and model.safetensors)")
+    cfg = SIPTrajConfig.from_dict(json.loads((d / "config.json").read_text()), base=SIPTrajConfig())
+    model = SIPTraj(cfg)
+    try:
+        state = load_file(str(d / "model.safetensors"))
+        model.load_state_dict(state)
+    except Exception as exc:  # noqa: BLE001
+        raise CheckpointError(f"{d / 'model.safetensors'}: does not match config.json ({exc})") from exc
+    return model.eval()
+
+
+def fit_model_anchors(model: SIPTraj, split: Split) -> None:
+    fut = torch.from_numpy(np.array(split.arrays["fut"]))
+    mask = torch.from_numpy(np.array(split.arrays["fut_mask"]))
+    ends = last_valid(fut, mask).numpy()
+    classes = [i["agent_class"] for i in split.info]
+    model.set_anchors(torch.from_numpy(fit_class_anchors(ends, classes, model.config.n_anchors, seed=0)).float())
+
+
+def _dist():
+    if int(os.environ.get("WORLD_SIZE", "1")) > 1:
+        import torch.distributed as dist
+
+        if not dist.is_initialized():
+            dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
+        return dist.get_rank(), dist.get_world_size()
+    return 0, 1
+
+
+def train(config: SIPTrajConfig, tc: TrainConfig, train_split: Split, out_dir: str | Path,
+          val_split: Split | None = None, resume: bool = True, progress: bool = True,
+          stop_after_epochs: int | None = None) -> SIPTraj:
+    """Train, writing ``out_dir/checkpoint.pt`` each epoch, ``log.csv`` and finally ``model/``.
+
+    ``stop_after_epochs`` ends the run early (as a kill would) after that many epochs in this
+    call, leaving a resumable checkpoint.
+    """
+    torch.set_num_threads(tc.threads)
+    torch.use_deterministic_algorithms(True)
+    rank, world = _dist()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(tc.seed)
+    model = SIPTraj(config)
+    fit_model_anchors(model, train_split)
+    decay = [p for n, p in model.named_parameters() if p.dim() > 1]
+    no_decay = [p for n, p in model.named_parameters() if p.dim() <= 1]
+    opt = torch.optim.AdamW([{"params": decay, "weight_decay": tc.weight_decay},
+                             {"params": no_decay, "weight_decay": 0.0}], lr=tc.lr)
+    n = len(train_split)
+    per_rank = tc.batch_size // world if world > 1 else tc.batch_size
+    steps_per_epoch = max(1, n // tc.batch_size)
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: _lr_factor(s, steps_per_epoch, tc))
+    start_epoch = 0
+    ck_path = out / "checkpoint.pt"
+    if resume and ck_path.exists():
+        ck = load_checkpoint(ck_path, config)
+        if ck["train_config"] != asdict(tc) | {"max_minutes": ck["train_config"]["max_minutes"]}:
+            raise CheckpointError(f"{ck_path}: made with other training settings {ck['train_config']}")
+        model.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["optimizer"])
+        sched.load_state_dict(ck["scheduler"])
+        torch.set_rng_state(ck["torch_rng"])
+        start_epoch = ck["epoch"] + 1
+    net = model
+    if world > 1:
+        net = torch.nn.parallel.DistributedDataParallel(model)
+    writer = None
+    if tc.tensorboard and rank == 0:
+        from torch.utils.tensorboard import SummaryWriter
+
+        writer = SummaryWriter(str(out / "tensorboard"))
+    log_path = out / "log.csv"
+    t_start = time.time()
+    done_here = 0
+    for epoch in range(start_epoch, tc.epochs):
+        net.train()
+        order = np.random.default_rng([tc.seed, epoch]).permutation(n)
+        sums: dict[str, float] = {}
+        bar = range(steps_per_epoch)
+        if progress and rank == 0:
+            from tqdm import tqdm
+
+            bar = tqdm(bar, desc=f"epoch {epoch + 1}/{tc.epochs}", leave=False, dynamic_ncols=True)
+        for step in bar:
+            rows = order[step * tc.batch_size:(step + 1) * tc.batch_size]
+            rows = rows[rank * per_rank:(rank + 1) * per_rank] if world > 1 else rows
+            batch = train_split.batch(np.sort(rows))
+            out_ = net(batch)
+            loss = siptraj_loss(out_, batch, config)
+            opt.zero_grad(set_to_none=True)
+            loss.total.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), tc.grad_clip)
+            opt.step()
+            sched.step()
+            for k, v in loss.as_floats().items():
+                sums[k] = sums.get(k, 0.0) + v
+        row = {"epoch": epoch + 1, "lr": opt.param_groups[0]["lr"], "seconds": round(time.time() - t_start, 1),
+               **{f"train_{k}": v / steps_per_epoch for k, v in sums.items()}}
+        if val_split is not None and rank == 0:
+            from siptraj.evaluate import predict
+            from siptraj.metrics import prediction_metrics, summarise
+
+            pred, prob = predict(model, val_split, batch_size=64)
+            m = summarise(prediction_metrics(pred, prob, np.asarray(val_split.arrays["fut"]),
+                                             np.asarray(val_split.arrays["fut_mask"])))
+            row.update({f"val_{k}": v for k, v in m.items()})
+        if rank == 0:
+            new = not log_path.exists() or epoch == 0
+            with open(log_path, "w" if epoch == 0 else "a", newline="") as f:
+                w = csv.DictWriter(f, fieldnames=list(row))
+                if new:
+                    w.writeheader()
+                w.writerow(row)
+            if writer is not None:
+                for k, v in row.items():
+                    writer.add_scalar(k, v, epoch + 1)
+            _atomic_save({"complete": True, "epoch": epoch, "model": model.state_dict(), "optimizer": opt.state_dict(),
+                          "scheduler": sched.state_dict(), "torch_rng": torch.get_rng_state(),
+                          "config": config.to_dict(), "train_config": asdict(tc)}, ck_path)
+        done_here += 1
+        if stop_after_epochs is not None and done_here >= stop_after_epochs:
+            return model
+        if tc.max_minutes and (time.time() - t_start) / 60 > tc.max_minutes:
+            break
+    if rank == 0:
+        save_inference(model, out / "model")
+    return model
