@@ -134,9 +134,16 @@ class LQRPathTracker:
         kappa_prev = np.zeros(N) if kappa0_1pm is None else np.asarray(kappa0_1pm, dtype=np.float64)
         rows = np.arange(N)
         L = lim.wheelbase_m
+        # nearest path point: a full search at the start, then a window ahead of the last one
+        # (progress along the path is monotone; the window covers 40 m/s for one step)
+        i = np.argmin(((paths - s[:, None, :2]) ** 2).sum(-1), axis=1)
+        window = np.arange(-4, int(np.ceil(40.0 * dt / spacing_m)) + 5)
         for k in range(n_steps):
             pos, yaw, v = s[:, :2], s[:, State.YAW], s[:, State.V]
-            i = np.argmin(((paths - pos[:, None, :]) ** 2).sum(-1), axis=1)
+            if k:
+                idx = np.clip(i[:, None] + window[None, :], 0, M - 1)
+                d2 = ((paths[rows[:, None], idx] - pos[:, None, :]) ** 2).sum(-1)
+                i = idx[rows, np.argmin(d2, axis=1)]
             t_hat = np.stack([np.cos(heading[rows, i]), np.sin(heading[rows, i])], -1)
             rel = pos - paths[rows, i]
             e_y = t_hat[:, 0] * rel[:, 1] - t_hat[:, 1] * rel[:, 0]

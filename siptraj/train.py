@@ -148,9 +148,9 @@ def train(config: SIPTrajConfig, tc: TrainConfig, train_split: Split, out_dir: s
     ``stop_after_epochs`` ends the run early (as a kill would) after that many epochs in this
     call, leaving a resumable checkpoint.
     """
-    torch.set_num_threads(tc.threads)
-    torch.use_deterministic_algorithms(True)
     rank, world = _dist()
+    torch.set_num_threads(max(1, tc.threads // world))  # the processes share the cores
+    torch.use_deterministic_algorithms(True)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(tc.seed)
@@ -238,4 +238,9 @@ def train(config: SIPTrajConfig, tc: TrainConfig, train_split: Split, out_dir: s
             break
     if rank == 0:
         save_inference(model, out / "model")
+    if world > 1:
+        import torch.distributed as dist
+
+        dist.barrier()
+        dist.destroy_process_group()
     return model
