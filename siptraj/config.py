@@ -73,6 +73,7 @@ class SIPTrajConfig:
     trajectory_init: str = "linear"    # "linear" (paper) or "kinematic" (bicycle + LQR toward I)
     bev_adapter: str = "conv"          # "conv" (raw sensor-like channels) or "linear" (backbone features)
     pcar_dim: int = 64                 # width of PCAR's trajectory tokens
+    trajectory_basis: int = 8          # 0: per-step residuals (paper); n: projected onto n cubic B-splines
     # ablation switches
     a2s: bool = True
     s2a_rel: bool = True
@@ -91,6 +92,7 @@ class SIPTrajConfig:
     lambda_j: float = 0.005
     lambda_c: float = 1.0
     physics_feasibility_weight: float = 1.0
+    w_feasibility_all: float = 1.0     # limits' hinges on every mode (0: the paper's selected mode only)
     physics_history_steps: int = 3
 
     # ------------------------------------------------------------------ construction
@@ -106,7 +108,7 @@ class SIPTrajConfig:
                 hidden_dim=256, n_heads=8, temporal_layers=1, social_layers=2,
                 n_scene_queries=256, scene_extent_m=51.2, scene_layers=3, k_scene=16, k_neighbours=8,
                 n_modes=10, n_anchors=64, decoder_layers=6, deform_points=4, deform_offset_m=4.0,
-                bev_adapter="linear", pcar_dim=128,
+                bev_adapter="linear", pcar_dim=128, trajectory_basis=0,
             )
         raise ConfigError(f"preset: unknown preset {name!r}; expected one of 'paper', 'cpu'")
 
@@ -184,6 +186,9 @@ class SIPTrajConfig:
             raise ConfigError(f"n_anchors: expected >= n_modes ({self.n_modes}), got {self.n_anchors}")
         if self.trajectory_init not in ("linear", "kinematic"):
             raise ConfigError(f"trajectory_init: expected 'linear' or 'kinematic', got {self.trajectory_init!r}")
+        if self.trajectory_basis != 0 and not 4 <= self.trajectory_basis:
+            raise ConfigError(f"trajectory_basis: expected 0 (per step) or >= 4 cubic B-spline control points, "
+                              f"got {self.trajectory_basis}")
         if self.bev_adapter not in ("conv", "linear"):
             raise ConfigError(f"bev_adapter: expected 'conv' or 'linear', got {self.bev_adapter!r}")
         if self.pcar_dim % self.n_heads:
@@ -191,7 +196,7 @@ class SIPTrajConfig:
         if not 0.0 <= self.dropout < 1.0:
             raise ConfigError(f"dropout: expected in [0, 1), got {self.dropout!r}")
         for name in ("w_nll", "w_cls", "w_pcar", "w_intention", "w_dense", "lambda_a", "lambda_j", "lambda_c",
-                     "physics_feasibility_weight"):
+                     "physics_feasibility_weight", "w_feasibility_all"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"{name}: expected >= 0, got {getattr(self, name)!r}")
 

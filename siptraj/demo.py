@@ -15,7 +15,7 @@ import numpy as np
 
 from siptraj.bench.dataset import generate_split, load_split
 from siptraj.config import SIPTrajConfig
-from siptraj.evaluate import constant_velocity, evaluate_predictions, predict
+from siptraj.evaluate import constant_velocity, evaluate_predictions, ground_truth_feasibility, predict
 from siptraj.train import TrainConfig, train
 
 METRICS = ("mADE5", "mADE10", "mFDE1", "mFDE10", "MR")
@@ -48,10 +48,12 @@ def project_infeasible(pred: np.ndarray, prob: np.ndarray, split, rows: np.ndarr
 
 
 def _table(results: dict[str, dict]) -> str:
-    lines = ["| model | " + " | ".join(METRICS) + " | infeasible modes |", "|---" * (len(METRICS) + 2) + "|"]
+    lines = ["| model | " + " | ".join(METRICS) + " | infeasible modes | ... after the history |",
+             "|---" * (len(METRICS) + 3) + "|"]
     for name, r in results.items():
         lines.append(f"| {name} | " + " | ".join(f"{r['all'][m]:.3f}" for m in METRICS)
-                     + f" | {100 * r['feasibility']['infeasible_rate']:.1f} % |")
+                     + f" | {100 * r['feasibility']['infeasible_rate']:.1f} %"
+                     + f" | {100 * r['feasibility_junction']['infeasible_rate']:.1f} % |")
     return "\n".join(lines)
 
 
@@ -84,11 +86,13 @@ def run_demo(out_dir: str | Path, n_train: int = 6000, n_val: int = 400, n_test:
     results["siptraj_projected"] = evaluate_predictions(proj, prob, te, cfg.dt_s)
     timings["total_s"] = round(time.time() - t0, 1)
 
-    metrics = {name: {**{m: r["all"][m] for m in METRICS}, "infeasible_rate": r["feasibility"]["infeasible_rate"]}
+    gt_feas = ground_truth_feasibility(te, cfg.dt_s)
+    metrics = {name: {**{m: r["all"][m] for m in METRICS}, "infeasible_rate": r["feasibility"]["infeasible_rate"],
+                      "infeasible_rate_after_history": r["feasibility_junction"]["infeasible_rate"]}
                for name, r in results.items()}
     (out / "metrics.json").write_text(json.dumps(metrics, indent=1))
     (out / "results_full.json").write_text(json.dumps({"results": results, "projection": proj_info,
-                                                       "timings": timings}, indent=1))
+                                                       "ground_truth": gt_feas, "timings": timings}, indent=1))
     plot_training(out / "training.png", out / "run" / "log.csv")
     from kinprior.audit import is_feasible
 
@@ -96,7 +100,7 @@ def run_demo(out_dir: str | Path, n_train: int = 6000, n_val: int = 400, n_test:
     for i in np.linspace(0, len(te) - 1, 6).astype(int):
         b = te.batch([i])
         cls = te.info[i]["agent_class"]
-        infeas = ~is_feasible(pred[i], cfg.dt_s, cls, history_m=b.agent_hist[0, 0, -3:, :2].numpy(), dtype=np.float64)
+        infeas = ~is_feasible(pred[i], cfg.dt_s, cls, dtype=np.float64)
         name = f"scene_{i:04d}.png"
         plot_scene(out / name, b.bev[0].numpy(), b.bev_from_target[0].numpy(), b.agent_hist[0, :, :, :2].numpy(),
                    b.agent_mask[0].numpy(), b.fut[0].numpy(), pred[i], prob[i], infeas,
@@ -120,10 +124,16 @@ benchmark (map-free: the road is seen only through a sensor-like BEV), cpu prese
 
 {_table(results)}
 
-SIPTraj mADE10 is **{gain:.1f} % lower** than constant velocity on this run.
+SIPTraj mADE10 is **{abs(gain):.1f} % {'lower' if gain >= 0 else 'higher'}** than constant velocity on this run.
 `siptraj_projected`: infeasible modes projected onto the class limits by kinprior
-({proj_info['succeeded']} of {proj_info['projected']} projected successfully in {proj_info['seconds']} s).
-Infeasible modes: share of predicted modes kinprior's strict audit rejects (hard limits).
+with the observed history held fixed ({proj_info['succeeded']} of {proj_info['projected']} infeasible-after-history
+modes, the first of them in test order, projected successfully in {proj_info['seconds']} s).
+Infeasible modes: share of predicted modes kinprior's strict audit rejects (hard class limits),
+on their own and after the target's last three observed (smoothed) positions. For reference the
+ground truth itself: {100 * gt_feas['feasibility']['infeasible_rate']:.1f} % alone,
+{100 * gt_feas['feasibility_junction']['infeasible_rate']:.1f} % after the observed history (the
+junction of a true future with a *measured* history carries the tracker's noise: at 5 Hz a 4 cm
+offset is a jerk of 40 m/s^3).
 
 ## By scenario (road kind / route)
 
@@ -138,7 +148,8 @@ Infeasible modes: share of predicted modes kinprior's strict audit rejects (hard
 ## Scenes
 
 BEV under the target frame (cyan: road / curb / paint returns; red: occupancy now and 0.5 s, 1 s ago),
-histories (yellow: target), ground truth (green), modes (orange, width by probability).
+histories (yellow: target), ground truth (green), modes (orange, width by probability; a red x
+marks a mode whose own motion the audit rejects).
 
 """ + "\n".join(f"![{p}]({p})" for p in pics) + "\n"
     (out / "report.md").write_text(report)

@@ -9,7 +9,19 @@ from siptraj.bench.dataset import Split
 from siptraj.metrics import av2_metrics, feasibility_metrics, nuscenes_metrics, prediction_metrics, summarise
 from siptraj.model import SIPTraj
 
-__all__ = ["constant_velocity", "evaluate_predictions", "predict"]
+__all__ = ["constant_velocity", "evaluate_predictions", "ground_truth_feasibility", "predict"]
+
+
+def ground_truth_feasibility(split: Split, dt_s: float, rows=None) -> dict:
+    """The audit of the ground truth itself, alone and after the observed history: the reference
+    for the predictions' rates (a true future after a *measured* history has a junction that
+    carries the measurement noise)."""
+    rows = np.arange(len(split)) if rows is None else np.asarray(rows)
+    gt = np.asarray(split.arrays["fut"])[rows][:, None]
+    classes = [split.info[i]["agent_class"] for i in rows]
+    hist = np.asarray(split.arrays["agent_hist"])[rows, 0, -3:, :2]
+    return {"feasibility": feasibility_metrics(gt, classes, dt_s),
+            "feasibility_junction": feasibility_metrics(gt, classes, dt_s, history=hist)}
 
 
 @torch.inference_mode()
@@ -47,7 +59,10 @@ def evaluate_predictions(pred: np.ndarray, prob: np.ndarray, split: Split, dt_s:
     info = [split.info[i] for i in rows]
     classes = [i["agent_class"] for i in info]
     hist = np.asarray(split.arrays["agent_hist"])[rows, 0, -3:, :2]
-    out["feasibility"] = feasibility_metrics(pred, classes, dt_s, history=hist)
+    # the modes' own motion, and the junction with the target's observed (smoothed) history; the
+    # latter also counts measurement noise of the history (see ground_truth_feasibility)
+    out["feasibility"] = feasibility_metrics(pred, classes, dt_s)
+    out["feasibility_junction"] = feasibility_metrics(pred, classes, dt_s, history=hist)
     for key in ("agent_class", "scenario"):
         groups = sorted({i[key] for i in info})
         out[f"by_{key}"] = {g: {**{k: float(np.mean(v[[i[key] == g for i in info]])) for k, v in per.items()},

@@ -22,7 +22,12 @@ and once:
   trajectory of mode k*, with the target's last ``physics_history_steps`` observed points as
   the history prefix. Written nowhere here: :func:`kinprior.losses.physics_losses`.
 
-Every term has a weight in the config; ``physics_losses=False`` (ablation B2) drops the last.
+* ``feasibility_all``: the same losses' feasibility hinges (weighted by the lambdas) on *every*
+  mode, so the modes that are never the positive one are also kept inside the limits
+  (``w_feasibility_all``; an addition to the paper, which applies its losses to the selected
+  trajectory only).
+
+Every term has a weight in the config; ``physics_losses=False`` (ablation B2) drops the last two.
 """
 
 from __future__ import annotations
@@ -132,4 +137,20 @@ def siptraj_loss(out: SIPTrajOutput, batch: Batch, config: SIPTrajConfig) -> Los
         for name, lam in (("accel", config.lambda_a), ("jerk", config.lambda_j), ("curvature", config.lambda_c)):
             terms[name] = torch.as_tensor(parts[name], dtype=total.dtype)
             total = total + lam * terms[name]
+        if config.w_feasibility_all > 0:  # the limits' hinges on every mode (no ground truth needed)
+            K = out.trajectories.shape[1]
+            feas = 0.0
+            for cls_name in sorted(set(classes)):
+                for ok in (True, False):
+                    rows = torch.tensor([i for i, c in enumerate(classes) if c == cls_name and bool(hist_ok[i]) == ok],
+                                        dtype=torch.long)
+                    if rows.numel() == 0:
+                        continue
+                    h = hist[rows][:, None].expand(-1, K, -1, -1) if ok else None
+                    pl = physics_losses(out.trajectories[rows], None, config.dt_s, cls_name, history=h)
+                    feas = feas + rows.numel() / B * (config.lambda_a * pl.acceleration_feasibility
+                                                      + config.lambda_j * pl.jerk_feasibility
+                                                      + config.lambda_c * pl.curvature_feasibility)
+            terms["feasibility_all"] = torch.as_tensor(feas, dtype=total.dtype)
+            total = total + config.w_feasibility_all * terms["feasibility_all"]
     return LossTerms(total, terms)

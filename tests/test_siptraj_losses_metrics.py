@@ -129,3 +129,18 @@ def test_kmeans_recovers_clusters_and_class_anchors():
     assert np.allclose(per_class[0], per_class[3])  # pedestrians fall back to the pooled anchors
     with pytest.raises(ValueError, match="endpoints"):
         kmeans(pts[:2], 3)
+
+
+def test_spline_projection_keeps_smooth_curves_and_drops_wiggle():
+    from siptraj.layers.basis import spline_projection
+
+    S = spline_projection(20, 8)
+    assert torch.allclose(S @ S, S, atol=1e-5) and torch.allclose(S, S.T, atol=1e-6)
+    t = torch.linspace(0, 1, 20)
+    cubic = 3 * t**3 - 2 * t**2 + t
+    assert torch.allclose(S @ cubic, cubic, atol=1e-5)
+    wiggle = torch.tensor([(-1.0) ** k for k in range(20)]) * 0.05
+    assert (S @ wiggle)[2:-2].abs().max() < 0.3 * 0.05 and (S @ wiggle).abs().max() < 0.8 * 0.05
+    assert torch.equal(spline_projection(20, 20), torch.eye(20))
+    with pytest.raises(siptraj.ConfigError, match="trajectory_basis"):
+        siptraj.SIPTrajConfig(trajectory_basis=3)

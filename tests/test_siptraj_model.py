@@ -193,8 +193,10 @@ def test_b2_trains_without_physics_losses():
     out = model(batch)
     full = siptraj_loss(out, batch, CPU)
     b2 = siptraj_loss(out, batch, dataclasses.replace(CPU, physics_losses=False))
-    assert {"accel", "jerk", "curvature"} <= set(full.terms) and not {"accel", "jerk", "curvature"} & set(b2.terms)
-    physics = CPU.lambda_a * full.terms["accel"] + CPU.lambda_j * full.terms["jerk"] + CPU.lambda_c * full.terms["curvature"]
+    names = {"accel", "jerk", "curvature", "feasibility_all"}
+    assert names <= set(full.terms) and not names & set(b2.terms)
+    physics = (CPU.lambda_a * full.terms["accel"] + CPU.lambda_j * full.terms["jerk"] + CPU.lambda_c * full.terms["curvature"]
+               + CPU.w_feasibility_all * full.terms["feasibility_all"])
     assert float(physics.detach()) > 0
     assert torch.allclose(full.total - physics, b2.total, rtol=1e-5)
 

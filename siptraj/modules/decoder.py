@@ -7,6 +7,7 @@ from torch import nn
 
 from siptraj.config import SIPTrajConfig
 from siptraj.layers import MLP, AttentionBlock, DeformableBEVAttention, FeedForward, SinusoidalPositionEncoder
+from siptraj.layers.basis import spline_projection
 
 #: log-scales of the GMM are clamped to this range (metres: 1.8 cm .. 148 m).
 LOG_SCALE_RANGE = (-4.0, 5.0)
@@ -16,19 +17,21 @@ class GMMHead(nn.Module):
     """Content -> per-step bivariate Gaussians as a residual on the detached trajectory, and logits.
 
     Shapes: content (B, K, D), Y_p (B, K, T_f, 2) -> gmm (B, K, T_f, 5) ``[mu_x, mu_y, log_sx,
-    log_sy, rho]`` with ``mu = stopgrad(Y_p) + delta``, logits (B, K).
+    log_sy, rho]`` with ``mu = stopgrad(Y_p) + delta``, logits (B, K). With ``trajectory_basis`` > 0
+    the per-step outputs are projected onto that many cubic B-splines (smooth residuals).
     """
 
     def __init__(self, config: SIPTrajConfig) -> None:
         super().__init__()
         D, self.T = config.hidden_dim, config.future_steps
         self.reg = MLP(D, D, self.T * 5)
+        self.register_buffer("smooth", spline_projection(self.T, config.trajectory_basis or self.T), persistent=False)
         # no bias on the logit: softmax is shift invariant, a shared bias would get no gradient
         self.cls = nn.Sequential(nn.Linear(D, D), nn.LayerNorm(D), nn.ReLU(), nn.Linear(D, 1, bias=False))
 
     def forward(self, content: torch.Tensor, Y_p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         B, K, _ = content.shape
-        out = self.reg(content).view(B, K, self.T, 5)
+        out = torch.einsum("ts,bksc->bktc", self.smooth, self.reg(content).view(B, K, self.T, 5))
         mu = Y_p.detach() + out[..., :2]
         log_s = out[..., 2:4].clamp(*LOG_SCALE_RANGE)
         rho = 0.95 * torch.tanh(out[..., 4:5])

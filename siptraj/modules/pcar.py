@@ -7,12 +7,14 @@ from torch import nn
 
 from siptraj.config import SIPTrajConfig
 from siptraj.layers import MLP, AttentionBlock, sinusoidal_encoding
+from siptraj.layers.basis import spline_projection
 
 
 class PCAR(nn.Module):
     """``PQ = MLP(m)``; trajectory tokens ``MLP(PE(Y^j)) + time embedding``; ``MLP([tokens; PQ])``;
     temporal self-attention -> ``T~^j``; ``dY^j = MLP(T~^j)``; ``Y^j_p = Y^j + dY^j``.
-    With ``physics_query`` off PQ is zero (the descriptor never enters).
+    With ``physics_query`` off PQ is zero (the descriptor never enters). With ``trajectory_basis``
+    > 0 the residual is projected onto that many cubic B-splines.
 
     Shapes: Y (B, K, T_f, 2), phys (B, 6) -> Y_p (B, K, T_f, 2), tokens (B, K, T_f, pcar_dim).
     """
@@ -29,6 +31,8 @@ class PCAR(nn.Module):
         self.couple = MLP(2 * Dp, Dp, Dp)
         self.temporal = AttentionBlock(Dp, config.n_heads, config.dropout)
         self.residual = MLP(Dp, Dp, 2)
+        self.register_buffer("smooth", spline_projection(config.future_steps, config.trajectory_basis or config.future_steps),
+                             persistent=False)
         nn.init.normal_(self.residual.net[-1].weight, std=1e-3)
         nn.init.zeros_(self.residual.net[-1].bias)
 
@@ -42,4 +46,4 @@ class PCAR(nn.Module):
             pq = torch.zeros_like(tok)
         x = self.couple(torch.cat([tok, pq], -1)).reshape(B * K, T, Dp)
         x = self.temporal(x, x).view(B, K, T, Dp)
-        return Y + self.residual(x), x
+        return Y + torch.einsum("ts,bksc->bktc", self.smooth, self.residual(x)), x
