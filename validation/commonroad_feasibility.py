@@ -13,7 +13,8 @@ Cases (3 s at 10 Hz, rear-axle bicycle rollouts by kinprior):
 * ``feasible``: accelerations within 50 % of CommonRoad's speed-dependent limit, steering within
   80 % of its range and lateral acceleration within 50 % of the friction circle, steering rate
   <= 0.3 rad/s;
-* ``acceleration``: 4 steps at 1.8-2.5 x 11.5 m/s^2 (speeding up or braking);
+* ``acceleration``: 4 steps at 1.8-2.5 x 11.5 m/s^2 (speeding up, or braking where the car is
+  fast enough to brake that hard for all 4 steps);
 * ``curvature``: steering ramped at 0.3 rad/s from 80 % to 1.15-1.25 x its limit at 2.5-3.5 m/s
   (slow, so the friction circle mostly holds and curvature alone decides; the state handed to
   CommonRoad has the steering clipped to its range: the wheel cannot turn further).
@@ -62,10 +63,15 @@ def make_case(kind: str, rng: np.random.Generator):
         delta, target = rng.uniform(-0.6, 0.6) * cap, rng.uniform(-1.0, 1.0) * cap
     sign = rng.choice([-1.0, 1.0])
     vv = v
+    # a violation must last its 4 steps: braking that would stop the car early is turned into
+    # speeding up (a one-step impulse shows in 10 Hz positions spread over two steps at half its
+    # size, which measures the sampling, not the definitions)
     for k in range(T):
         lim_pos = A_MAX * min(1.0, V_SWITCH / max(vv, 1e-3))
         a = rng.uniform(-0.5 * A_MAX, 0.5 * lim_pos)
         if kind == "acceleration" and start <= k < start + 4:
+            if k == start and vv - 4 * DT * 2.5 * A_MAX < 1.0:
+                sign = 1.0
             a = sign * rng.uniform(1.8, 2.5) * A_MAX
         a = max(a, -(vv - 1.0) / DT)  # never below 1 m/s
         step = 0.3 * DT
