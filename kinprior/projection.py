@@ -44,7 +44,8 @@ class ProjectionResult:
     """Attributes:
         trajectories_m: (N, T, 2) projected (inputs unchanged where already feasible).
         success: (N,) bool: feasible input, or solved and verified by the strict audit.
-        status: N strings: ``feasible_input``, ``solved``, or the solver's / audit's failure.
+        status: N strings: ``feasible_input``, ``solved``, ``solved_on_retry`` (the adaptive-barrier
+            retry succeeded), or the solver's / audit's failure of both tries.
         iterations: (N,) IPOPT iterations (0 for feasible inputs).
         max_change_m: (N,) max over steps of ``|p_k - y_k|``.
         solve_time_s: (N,) wall time per trajectory.
@@ -58,8 +59,15 @@ class ProjectionResult:
     solve_time_s: np.ndarray
 
 
+#: IPOPT settings of the first solve and of the retry after a failed or unverified one.
+_VARIANTS = {
+    "monotone": {"ipopt.mu_strategy": "monotone"},
+    "adaptive": {"ipopt.mu_strategy": "adaptive", "ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-2},
+}
+
+
 @lru_cache(maxsize=32)
-def _solver(T: int, H: int, dt_s: float, lim: AgentLimits):
+def _solver(T: int, H: int, dt_s: float, lim: AgentLimits, variant: str = "monotone"):
     import casadi as ca
 
     P = ca.SX.sym("p", T, 2)
@@ -89,8 +97,7 @@ def _solver(T: int, H: int, dt_s: float, lim: AgentLimits):
     params = ca.vertcat(ca.vec(Y), ca.vec(Hs) if H else ca.DM.zeros(0, 1), W)
     nlp = {"x": ca.vec(P), "p": params, "f": obj, "g": g}
     opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": 300,
-            "ipopt.tol": 1e-8, "ipopt.acceptable_tol": 1e-6, "ipopt.mu_strategy": "monotone",
-            }
+            "ipopt.tol": 1e-8, "ipopt.acceptable_tol": 1e-6, **_VARIANTS[variant]}
     solver = ca.nlpsol("project", "ipopt", nlp, opts)
     sizes = [int(v.shape[0]), int(a.shape[0]), int(j.shape[0]), int(lon.shape[0]), int(lat.shape[0]),
              int(kappa.shape[0]), int(omega.shape[0])]
@@ -118,15 +125,14 @@ def _bounds(lim: AgentLimits, sizes: list[int], gate: np.ndarray) -> tuple[np.nd
     return lb, ub
 
 
-def _project_one(y: np.ndarray, h: np.ndarray | None, dt_s: float, lim: AgentLimits, w: np.ndarray):
+def _solve(y, h, dt_s, lim, w, variant):
     T = y.shape[0]
     H = 0 if h is None else h.shape[0]
-    solver, sizes = _solver(T, H, float(dt_s), lim)
+    solver, sizes = _solver(T, H, float(dt_s), lim, variant)
     full = y if h is None else np.concatenate([h, y])
     c = K.speed(K.trajectory_kinematics(full, dt_s).central_velocity_mps)[-sizes[5]:]
     gate = c >= lim.min_speed_for_curvature_mps
     lb, ub = _bounds(lim, sizes, gate)
-    t0 = time.perf_counter()
     p = np.concatenate([y.T.ravel(), h.T.ravel() if H else np.zeros(0), w])
     sol = solver(x0=y.T.ravel(), p=p, lbg=lb, ubg=ub)
     stats = solver.stats()
@@ -136,7 +142,24 @@ def _project_one(y: np.ndarray, h: np.ndarray | None, dt_s: float, lim: AgentLim
     ok = bool(stats.get("success", False))
     if ok and not bool(is_feasible(out, dt_s, lim, h, dtype=np.float64)):
         ok, status = False, "audit_failed_after_solve"
-    return out, ok, ("solved" if ok else status), iters, time.perf_counter() - t0
+    return out, ok, status, iters
+
+
+def _project_one(y: np.ndarray, h: np.ndarray | None, dt_s: float, lim: AgentLimits, w: np.ndarray):
+    """One solve; if IPOPT fails or the audit rejects its result, one retry with the adaptive
+    barrier strategy (a different path often escapes where the first stalled)."""
+    t0 = time.perf_counter()
+    out, ok, status, iters = _solve(y, h, dt_s, lim, w, "monotone")
+    if not ok:
+        out2, ok2, status2, iters2 = _solve(y, h, dt_s, lim, w, "adaptive")
+        iters += iters2
+        if ok2:
+            out, ok, status = out2, True, "solved_on_retry"
+        else:
+            status = f"{status}; retry: {status2}"
+    if ok and status != "solved_on_retry":
+        status = "solved"
+    return out, ok, status, iters, time.perf_counter() - t0
 
 
 def _worker(args):
