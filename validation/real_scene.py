@@ -51,10 +51,13 @@ def _run(model, samples, classes, label, out_dir: Path | None = None):
     m = summarise(prediction_metrics(pred[keep], prob[keep], fut[keep], fmask[keep])) if keep.any() else {}
     hist = batch.agent_hist[:, 0, -3:, :2].numpy()
     infeasible = np.zeros(pred.shape[:2], bool)
+    after = np.zeros(pred.shape[:2], bool)
     for i, c in enumerate(classes):
-        infeasible[i] = ~audit(pred[i], cfg.dt_s, c, history_m=hist[i]).strictly_feasible
+        infeasible[i] = ~audit(pred[i], cfg.dt_s, c).strictly_feasible
+        after[i] = ~audit(pred[i], cfg.dt_s, c, history_m=hist[i]).strictly_feasible
     print(f"{label}: {len(samples)} targets, mADE10 {m.get('mADE10', float('nan')):.2f} m "
-          f"(on {int(keep.sum())} with a future), infeasible modes {100 * infeasible.mean():.1f} %")
+          f"(on {int(keep.sum())} with a future), infeasible modes {100 * infeasible.mean():.1f} % "
+          f"({100 * after.mean():.1f} % after the observed history)")
     if out_dir is not None:
         from siptraj.plots import plot_scene
 
