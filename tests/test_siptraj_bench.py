@@ -72,6 +72,17 @@ def test_loading_errors_name_the_file(tmp_path, data):
         load_split(bad, "val", TINY)
     with pytest.raises(DatasetError, match="n_samples"):
         generate_split(tmp_path, "train", 0, TINY)
+    import json
+
+    empty = tmp_path / "empty" / "val"
+    shutil.copytree(data / "val", empty)
+    manifest = json.loads((empty / "manifest.json").read_text())
+    (empty / "manifest.json").write_text(json.dumps({**manifest, "n_samples": 0}))
+    with pytest.raises(DatasetError, match="the split is empty"):
+        load_split(tmp_path / "empty", "val", TINY)
+    (empty / "manifest.json").write_text("{not json")
+    with pytest.raises(DatasetError, match="not valid JSON"):
+        load_split(tmp_path / "empty", "val", TINY)
 
 
 def _state(model):
@@ -101,6 +112,15 @@ def test_resume_gives_the_same_weights_and_cut_checkpoints_are_refused(tmp_path,
     b = va.batch(np.arange(4))
     with torch.no_grad():
         assert torch.isfinite(model(b).trajectories).all()
+    # predictions of a split as a long table that kinprior's audit reads
+    from kinprior.io.predictions import read_predictions
+
+    csv_path = tmp_path / "pred.csv"
+    assert cli_main(["predict", "--model", str(tmp_path / "a" / "model"), "--data", str(data), "--split", "val",
+                     "--out", str(csv_path)]) == 0
+    preds = read_predictions(csv_path, dt_s=TINY.dt_s)
+    assert preds.trajectories_m.shape == (len(va) * TINY.n_modes, TINY.future_steps, 2)
+    assert np.isfinite(preds.probability).all()
 
 
 def test_cli_errors_are_clear(tmp_path, data, capsys):

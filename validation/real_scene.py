@@ -102,6 +102,18 @@ def main(argv=None) -> None:
                 continue
             classes = [next(t.object_class for t in tracks if t.track_id == i) for i in ids]
             _run(model, samples, classes, f"av2_{log.name[:8]}_lidar", out)
+    from kinprior.io.av2 import read_av2_scenario
+
+    for scen in sorted((SHARED / "av2" / "motion_forecasting").glob("*/scenario_*.parquet")):
+        tracks = read_av2_scenario(scen)
+        t0 = min(t.timestamps_s[0] for t in tracks)
+        t_now = t0 + 4.9  # AV2: 5 s observed, 6 s to predict
+        ego = next((t.track_id for t in tracks if t.track_id == "AV"), tracks[0].track_id)
+        pose = ego_pose_se2(tracks, ego, t_now)
+        bev = lidar_bev(cfg, None, tracks, t_now, pose)
+        samples, ids = samples_at(tracks, t_now, cfg, bev, pose, ego_id=ego, max_range_m=60.0)
+        classes = [next(t.object_class for t in tracks if t.track_id == i) for i in ids]
+        _run(model, samples, classes, f"av2_scenario_{scen.parent.name[:8]}", out)
     kitti = SHARED / "kitti_tracking"
     n_total, all_inf = 0, []
     for label in sorted((kitti / "label_02").glob("*.txt")):

@@ -125,7 +125,9 @@ class Split:
     def batch(self, rows: np.ndarray) -> Batch:
         rows = np.asarray(rows)
         t = {name: torch.from_numpy(np.ascontiguousarray(self.arrays[name][rows])) for name in FIELDS}
-        bev = torch.from_numpy(self.bev[self.scene_index[rows]].astype(np.float32) / 255.0)
+        raw = self.bev[self.scene_index[rows]]
+        scale = 1.0 / 255.0 if raw.dtype == np.uint8 else 1.0  # uint8 x 255, or float features as they are
+        bev = torch.from_numpy(raw.astype(np.float32) * scale)
         return Batch(bev=bev, **t)
 
 
