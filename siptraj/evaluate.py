@@ -40,9 +40,10 @@ def predict(model: SIPTraj, split: Split, batch_size: int = 64, rows: np.ndarray
 def constant_velocity(split: Split, n_modes: int, dt_s: float, future_steps: int, rows=None):
     """The baseline: the target's current (smoothed) velocity held, K identical modes."""
     rows = np.arange(len(split)) if rows is None else np.asarray(rows)
-    v = np.asarray(split.arrays["agent_vel"])[rows, 0]
-    t = np.arange(1, future_steps + 1) * dt_s
-    traj = v[:, None, :] * t[None, :, None]
+    from kinprior.models import rollout_cv
+
+    v = np.asarray(split.arrays["agent_vel"])[rows, 0].astype(np.float64)
+    traj = rollout_cv(np.zeros_like(v), v, future_steps, dt_s)[:, 1:]  # the target frame's origin is "now"
     return np.repeat(traj[:, None], n_modes, 1), np.full((len(rows), n_modes), 1.0 / n_modes)
 
 

@@ -126,9 +126,14 @@ def _route(phi_in, phi_out, lane, n_lanes, w, r0, i, j, kind) -> Route:
 
 
 def path_curvature(points_m: np.ndarray, spacing: float = 0.5) -> np.ndarray:
-    """(M, 2) uniformly spaced -> (M,) |curvature| from heading differences (smoothed)."""
-    d = np.diff(points_m, axis=0)
-    h = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
-    k = np.abs(np.diff(h)) / spacing
-    k = np.convolve(np.concatenate([[k[0]], k, [k[-1]]]), np.ones(9) / 9, mode="same")
-    return k
+    """(M, 2) uniformly spaced -> (M,) |curvature| (1/m), smoothed over 9 points.
+
+    kinprior's curvature definition applied to the points as positions one (fictitious) second
+    apart: curvature does not depend on the time parametrisation (``spacing`` is implied by the
+    points); no speed regulariser is needed because the "speed" is the spacing, never zero.
+    """
+    from kinprior import kinematics as K
+
+    k = np.abs(K.trajectory_kinematics(np.asarray(points_m, np.float64), 1.0, curvature_eps_mps=1e-9).curvature_1pm)
+    k = np.concatenate([k[:1], k, k[-1:]])  # curvature lives on the interior points
+    return np.convolve(np.concatenate([[k[0]] * 4, k, [k[-1]] * 4]), np.ones(9) / 9, mode="valid")
