@@ -84,10 +84,6 @@ class Batch:
         return Batch(**{f.name: (None if getattr(self, f.name) is None else getattr(self, f.name).to(device))
                         for f in fields(self)})
 
-    def index(self, rows: torch.Tensor | slice) -> "Batch":
-        return Batch(**{f.name: (None if getattr(self, f.name) is None else getattr(self, f.name)[rows])
-                        for f in fields(self)})
-
     def validate(self, config: SIPTrajConfig) -> None:
         """Raise :class:`BatchError` naming the first field that breaks the contract of ``config``."""
         B = self.agent_hist.shape[0] if self.agent_hist.dim() == 4 else -1

@@ -53,22 +53,12 @@ class MultiHeadAttention(nn.Module):
         self.dropout = nn.Dropout(dropout)
 
     def forward(self, query: torch.Tensor, key: torch.Tensor, value: torch.Tensor,
-                valid: torch.Tensor | None = None, bias: torch.Tensor | None = None,
-                key_offset: torch.Tensor | None = None, value_offset: torch.Tensor | None = None) -> torch.Tensor:
-        """``key_offset`` / ``value_offset`` (B, L_q, L_k, D) are added after the projections: a
-        per-query relation term ``W_K phi(r_qk)`` with ``phi``'s output layer folded into ``W_K``
-        (the keys then become gathered even when ``key`` is dense)."""
+                valid: torch.Tensor | None = None, bias: torch.Tensor | None = None) -> torch.Tensor:
         B, Lq, _ = query.shape
         h, dh = self.n_heads, self.head_dim
         q = self.q_proj(query).view(B, Lq, h, dh) / math.sqrt(dh)
         k = self.k_proj(key)
         v = self.v_proj(value)
-        if key_offset is not None:
-            k = (k[:, None] if k.dim() == 3 else k) + key_offset
-        if value_offset is not None:
-            v = (v[:, None] if v.dim() == 3 else v) + value_offset
-        if k.dim() == 4 and v.dim() == 3:
-            v = v[:, None].expand(B, Lq, *v.shape[1:])
         if k.dim() == 4:  # gathered keys: logits (B, L_q, h, L_k), softmax over the last axis
             Lk = k.shape[2]
             k = k.view(B, Lq, Lk, h, dh)
