@@ -106,6 +106,7 @@ def run_demo(out_dir: str | Path, n_train: int = 6000, n_val: int = 400, n_test:
                    b.agent_mask[0].numpy(), b.fut[0].numpy(), pred[i], prob[i], infeas,
                    title=f"test sample {i}: {te.info[i]['scenario']} ({cls}); red x: infeasible mode")
         pics.append(name)
+    epochs_run = sum(1 for _ in open(out / "run" / "log.csv")) - 1
     s, c = results["siptraj"]["all"]["mADE10"], results["constant_velocity"]["all"]["mADE10"]
     gain = 100 * (1 - s / c)
     by_scn = results["siptraj"]["by_scenario"]
@@ -118,7 +119,8 @@ Produced by `python -m siptraj demo --out {out}` (seed {seed}) in {timings['tota
 (generation {timings['generate_s']:.0f} s, training {timings['train_s']:.0f} s).
 Benchmark: {len(tr)} train / {len(va)} val / {len(te)} test samples of the synthetic driving
 benchmark (map-free: the road is seen only through a sensor-like BEV), cpu preset
-(D={cfg.hidden_dim}, K={cfg.n_modes}, {cfg.future_steps} steps of {cfg.dt_s} s), {tc.epochs} epochs max.
+(D={cfg.hidden_dim}, K={cfg.n_modes}, {cfg.future_steps} steps of {cfg.dt_s} s), {epochs_run} of {tc.epochs} epochs
+(a {max_minutes:g}-minute guard ends training after the epoch that crosses it).
 
 ## Test split
 
