@@ -249,3 +249,11 @@ def test_batch_validation_names_the_field():
         dataclasses.replace(batch, agent_mask=mask).validate(CPU)
     with pytest.raises(siptraj.BatchError, match="agent_hist: expected shape"):
         dataclasses.replace(batch, agent_hist=batch.agent_hist[..., :10]).validate(CPU)
+
+
+def test_the_readme_entry_points_exist():
+    assert siptraj.losses.siptraj_loss is siptraj.siptraj_loss
+    assert callable(siptraj.metrics.prediction_metrics)
+    cfg = dataclasses.replace(siptraj.SIPTrajConfig.preset("cpu"), physics_query=False)
+    out = siptraj.SIPTraj(cfg)(siptraj.example_batch(cfg, batch_size=2, seed=0))
+    assert out.trajectories.shape == (2, cfg.n_modes, cfg.future_steps, 2) and out.probabilities.shape == (2, cfg.n_modes)
