@@ -43,6 +43,8 @@ def main(argv: list[str] | None = None) -> int:
     e.add_argument("--data", required=True)
     e.add_argument("--split", default="test")
     e.add_argument("--out", help="write the metrics JSON here")
+    e.add_argument("--project", type=int, default=0, metavar="N",
+                   help="also project the first N modes that are infeasible after the history and report the metrics after it")
     p = sub.add_parser("predict", help="write predictions of a split as a long table (kinprior audit can read it)")
     p.add_argument("--model", required=True)
     p.add_argument("--data", required=True)
@@ -98,6 +100,11 @@ def _run(args) -> int:
         pred, prob = predict(model, split)
         if args.cmd == "eval":
             res = evaluate_predictions(pred, prob, split, cfg.dt_s)
+            if args.project > 0:
+                from siptraj.demo import project_infeasible
+
+                proj, info = project_infeasible(pred, prob, split, np.arange(len(split)), cfg.dt_s, args.project)
+                res["after_projection"] = {**evaluate_predictions(proj, prob, split, cfg.dt_s), "projection": info}
             text = json.dumps(res, indent=1)
             if args.out:
                 Path(args.out).write_text(text)

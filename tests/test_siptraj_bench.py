@@ -118,6 +118,14 @@ def test_resume_gives_the_same_weights_and_cut_checkpoints_are_refused(tmp_path,
     csv_path = tmp_path / "pred.csv"
     assert cli_main(["predict", "--model", str(tmp_path / "a" / "model"), "--data", str(data), "--split", "val",
                      "--out", str(csv_path)]) == 0
+    metrics_path = tmp_path / "eval.json"
+    assert cli_main(["eval", "--model", str(tmp_path / "a" / "model"), "--data", str(data), "--split", "val",
+                     "--out", str(metrics_path), "--project", "5"]) == 0
+    import json
+
+    res = json.loads(metrics_path.read_text())
+    assert {"all", "av2", "nuscenes", "feasibility", "feasibility_junction", "by_agent_class", "by_scenario"} <= set(res)
+    assert res["after_projection"]["projection"]["projected"] <= 5
     preds = read_predictions(csv_path, dt_s=TINY.dt_s)
     assert preds.trajectories_m.shape == (len(va) * TINY.n_modes, TINY.future_steps, 2)
     assert np.isfinite(preds.probability).all()
