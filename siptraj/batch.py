@@ -159,7 +159,7 @@ def _random_scene(cfg: SIPTrajConfig, rng: np.random.Generator) -> tuple[SceneAg
     yaw = rng.uniform(-np.pi, np.pi, n)[:, None] + yaw_rate[:, None] * t
     vel = np.stack([v * np.cos(yaw), v * np.sin(yaw)], -1)
     pos = rng.uniform(-30, 30, (n, 1, 2)) + np.concatenate([np.zeros((n, 1, 2)), np.cumsum(vel[:, :-1] * dt, 1)], 1)
-    a_lon = np.gradient(v, dt, axis=1)
+    a_lon = np.where(v0[:, None] + acc[:, None] * t > 0.2, acc[:, None], 0.0)  # dv/dt of the clipped ramp
     accel = np.stack([a_lon * np.cos(yaw) - v * yaw_rate[:, None] * np.sin(yaw),
                       a_lon * np.sin(yaw) + v * yaw_rate[:, None] * np.cos(yaw)], -1)
     valid = np.ones((n, T), bool)

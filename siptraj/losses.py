@@ -89,6 +89,16 @@ def _select(x: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
     return x[torch.arange(x.shape[0], device=x.device), k]
 
 
+def _groups(classes: list[str], hist_ok: torch.Tensor):
+    """(class, history complete?, rows) for every non-empty group: kinprior's losses take one
+    class's limits and one history length at a time."""
+    for cls_name in sorted(set(classes)):
+        for ok in (True, False):
+            rows = [i for i, c in enumerate(classes) if c == cls_name and bool(hist_ok[i]) == ok]
+            if rows:
+                yield cls_name, ok, torch.tensor(rows, dtype=torch.long)
+
+
 def siptraj_loss(out: SIPTrajOutput, batch: Batch, config: SIPTrajConfig) -> LossTerms:
     """All terms and their weighted sum. Needs ``batch.fut`` / ``fut_mask`` (and ``agent_fut``
     for the dense term)."""
@@ -121,36 +131,27 @@ def siptraj_loss(out: SIPTrajOutput, batch: Batch, config: SIPTrajConfig) -> Los
         classes = batch.target_class
         parts = {"accel": 0.0, "jerk": 0.0, "curvature": 0.0}
         B = len(classes)
-        for cls_name in sorted(set(classes)):
-            for ok in (True, False):
-                rows = torch.tensor([i for i, c in enumerate(classes) if c == cls_name and bool(hist_ok[i]) == ok],
-                                    dtype=torch.long)
-                if rows.numel() == 0:
-                    continue
-                pl = physics_losses(sel[rows], fut[rows], config.dt_s, cls_name, mask=fmask[rows],
-                                    history=hist[rows] if ok else None)
-                w = rows.numel() / B
-                fw = config.physics_feasibility_weight
-                parts["accel"] = parts["accel"] + w * (pl.acceleration_consistency + fw * pl.acceleration_feasibility)
-                parts["jerk"] = parts["jerk"] + w * (pl.jerk_consistency + fw * pl.jerk_feasibility)
-                parts["curvature"] = parts["curvature"] + w * (pl.curvature_consistency + fw * pl.curvature_feasibility)
+        groups = list(_groups(classes, hist_ok))
+        for cls_name, ok, rows in groups:
+            pl = physics_losses(sel[rows], fut[rows], config.dt_s, cls_name, mask=fmask[rows],
+                                history=hist[rows] if ok else None)
+            w = rows.numel() / B
+            fw = config.physics_feasibility_weight
+            parts["accel"] = parts["accel"] + w * (pl.acceleration_consistency + fw * pl.acceleration_feasibility)
+            parts["jerk"] = parts["jerk"] + w * (pl.jerk_consistency + fw * pl.jerk_feasibility)
+            parts["curvature"] = parts["curvature"] + w * (pl.curvature_consistency + fw * pl.curvature_feasibility)
         for name, lam in (("accel", config.lambda_a), ("jerk", config.lambda_j), ("curvature", config.lambda_c)):
             terms[name] = torch.as_tensor(parts[name], dtype=total.dtype)
             total = total + lam * terms[name]
         if config.w_feasibility_all > 0:  # the limits' hinges on every mode (no ground truth needed)
             K = out.trajectories.shape[1]
             feas = 0.0
-            for cls_name in sorted(set(classes)):
-                for ok in (True, False):
-                    rows = torch.tensor([i for i, c in enumerate(classes) if c == cls_name and bool(hist_ok[i]) == ok],
-                                        dtype=torch.long)
-                    if rows.numel() == 0:
-                        continue
-                    h = hist[rows][:, None].expand(-1, K, -1, -1) if ok else None
-                    pl = physics_losses(out.trajectories[rows], None, config.dt_s, cls_name, history=h)
-                    feas = feas + rows.numel() / B * (config.lambda_a * pl.acceleration_feasibility
-                                                      + config.lambda_j * pl.jerk_feasibility
-                                                      + config.lambda_c * pl.curvature_feasibility)
+            for cls_name, ok, rows in groups:
+                h = hist[rows][:, None].expand(-1, K, -1, -1) if ok else None
+                pl = physics_losses(out.trajectories[rows], None, config.dt_s, cls_name, history=h)
+                feas = feas + rows.numel() / B * (config.lambda_a * pl.acceleration_feasibility
+                                                  + config.lambda_j * pl.jerk_feasibility
+                                                  + config.lambda_c * pl.curvature_feasibility)
             terms["feasibility_all"] = torch.as_tensor(feas, dtype=total.dtype)
             total = total + config.w_feasibility_all * terms["feasibility_all"]
     return LossTerms(total, terms)

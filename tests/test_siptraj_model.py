@@ -85,10 +85,12 @@ def _world_scene(rng, cfg, n=6):
     T = cfg.history_steps + cfg.future_steps
     t = np.arange(T) * cfg.dt_s
     v = rng.uniform(2, 12, n)[:, None] + 0.5 * t
-    yaw = rng.uniform(-np.pi, np.pi, n)[:, None] + rng.uniform(-0.1, 0.1, n)[:, None] * t
+    rate = rng.uniform(-0.1, 0.1, n)[:, None]
+    yaw = rng.uniform(-np.pi, np.pi, n)[:, None] + rate * t
     vel = np.stack([v * np.cos(yaw), v * np.sin(yaw)], -1)
     pos = rng.uniform(-20, 20, (n, 1, 2)) + np.cumsum(vel * cfg.dt_s, 1)
-    acc = np.gradient(vel, cfg.dt_s, axis=1)
+    # d/dt of v (cos, sin)(yaw) with dv/dt = 0.5 and dyaw/dt = rate
+    acc = np.stack([0.5 * np.cos(yaw) - v * rate * np.sin(yaw), 0.5 * np.sin(yaw) + v * rate * np.cos(yaw)], -1)
     H = cfg.history_steps
     valid = np.ones((n, T), bool)
     valid[3, :4] = False
