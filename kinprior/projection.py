@@ -13,7 +13,16 @@ input and applied through the constraint bounds, so one solver per (T, H, dt, li
 every trajectory; it is built once, cached, and warm-started from the input. Bounds are
 tightened by :data:`BOUND_MARGIN` so the result passes the strict audit.
 
-Feasible inputs are returned unchanged without a solve. A solve that IPOPT does not report as
+Two solvers of that one problem:
+
+* ``"ipm"`` (default): :mod:`kinprior._ipm`, a primal-dual interior-point method that works on the
+  whole batch at once (the constraints as CasADi stencil functions evaluated over every stencil of
+  every trajectory, the banded Newton matrix factorised per trajectory). Whatever it does not
+  solve, or whose result fails the strict audit, goes on to IPOPT.
+* ``"ipopt"``: CasADi ``nlpsol`` + IPOPT per trajectory, the same constraints on the whole
+  trajectory's SX symbols, one retry with the adaptive barrier.
+
+Feasible inputs are returned unchanged without a solve. A solve that no solver reports as
 successful, or whose result still fails the strict audit, is reported as failed (``success``
 False, ``status`` says why) and its trajectory is the solver's last iterate, never silently
 presented as feasible.
@@ -24,7 +33,7 @@ from __future__ import annotations
 import math
 import time
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import Any
 
@@ -48,7 +57,10 @@ class ProjectionResult:
             retry succeeded), or the solver's / audit's failure of both tries.
         iterations: (N,) IPOPT iterations (0 for feasible inputs).
         max_change_m: (N,) max over steps of ``|p_k - y_k|``.
-        solve_time_s: (N,) wall time per trajectory.
+        solve_time_s: (N,) wall time per trajectory; for the batched interior-point solver the
+            batch's wall time divided by its size, plus the IPOPT time of a trajectory handed on.
+        solver: N strings: ``""`` (feasible input), ``"ipm"``, or ``"ipopt"`` (the solver whose
+            result is returned).
     """
 
     trajectories_m: np.ndarray
@@ -57,6 +69,7 @@ class ProjectionResult:
     iterations: np.ndarray
     max_change_m: np.ndarray
     solve_time_s: np.ndarray
+    solver: list[str] = field(default_factory=list)
 
 
 #: IPOPT settings of the first solve and of the retry after a failed or unverified one.
@@ -166,6 +179,34 @@ def _worker(args):
     return [_project_one(*a) for a in args]
 
 
+def _project_batch(y: np.ndarray, h: np.ndarray | None, dt_s: float, lim: AgentLimits, w: np.ndarray):
+    """The interior-point solver on the batch, then IPOPT for what it leaves.
+
+    Returns (trajectories, success, status, iterations, time per trajectory, solver names)."""
+    from kinprior import _ipm
+
+    t0 = time.perf_counter()
+    k = K.trajectory_kinematics(y, dt_s, history_m=h)
+    gate = K.speed(k.central_velocity_mps) >= lim.min_speed_for_curvature_mps
+    res = _ipm.solve(y, h, dt_s, lim, w, gate, BOUND_MARGIN)
+    ok = res.converged & is_feasible(res.x_m, dt_s, lim, h, dtype=np.float64)
+    per = (time.perf_counter() - t0) / max(len(y), 1)
+    out, iters = res.x_m.copy(), res.iterations.copy()
+    status = ["solved" if o else "" for o in ok]
+    solver = ["ipm" if o else "ipopt" for o in ok]
+    times = np.full(len(y), per)
+    success = ok.copy()
+    for i in np.flatnonzero(~ok):
+        traj, o, st, it, el = _project_one(y[i], None if h is None else h[i], dt_s, lim, w)
+        out[i], success[i], status[i], times[i] = traj, o, st, times[i] + el
+        iters[i] += it
+    return out, success, status, iters, times, solver
+
+
+def _batch_worker(args):
+    return _project_batch(*args)
+
+
 def project(
     trajectories_m: Any,
     dt_s: float,
@@ -174,6 +215,7 @@ def project(
     weights: np.ndarray | None = None,
     workers: int = 1,
     progress: bool = False,
+    solver: str = "ipm",
 ) -> ProjectionResult:
     """Nearest feasible trajectories.
 
@@ -184,12 +226,15 @@ def project(
         history_m: optional (N, H, 2) or (H, 2), held fixed (broadcast to every trajectory).
         weights: optional (T,) positive weights of the squared distance per step.
         workers: processes for the batch (2 uses both cores of a 2-core machine).
-        progress: progress bar on stderr.
+        progress: progress bar on stderr (the ``"ipopt"`` solver, one trajectory at a time).
+        solver: ``"ipm"`` (batched interior point, IPOPT for what it leaves) or ``"ipopt"``.
 
     Returns:
         A :class:`ProjectionResult` (batch axis first, N = 1 for a single trajectory).
     """
     lim = resolve_limits(limits)
+    if solver not in ("ipm", "ipopt"):
+        raise ValueError(f"solver must be 'ipm' or 'ipopt', got {solver!r}")
     p, h = _check_inputs(trajectories_m, dt_s, history_m)
     p = p.astype(np.float64).reshape(-1, p.shape[-2], 2)
     N, T = p.shape[:2]
@@ -205,6 +250,24 @@ def project(
     iters = np.zeros(N, dtype=np.int64)
     times = np.zeros(N)
     todo = np.flatnonzero(~feasible)
+    names = ["" for _ in range(N)]
+    if solver == "ipm" and todo.size:
+        hs = None if h is None else np.ascontiguousarray(h[todo])
+        n_w = min(workers, todo.size)
+        parts = np.array_split(np.arange(todo.size), n_w)
+        jobs = [(p[todo[j]], None if hs is None else hs[j], float(dt_s), lim, w) for j in parts]
+        if n_w > 1:
+            with ProcessPoolExecutor(max_workers=n_w) as pool:
+                results = list(pool.map(_batch_worker, jobs))
+        else:
+            results = [_project_batch(*jobs[0])]
+        for j, (traj, ok, st, it, el, sv) in zip(parts, results):
+            rows = todo[j]
+            out[rows], success[rows], iters[rows], times[rows] = traj, ok, it, el
+            for r_i, st_i, sv_i in zip(rows, st, sv):
+                status[r_i], names[r_i] = st_i, sv_i
+        change = np.linalg.norm(out - p, axis=-1).max(axis=-1)
+        return ProjectionResult(out, success, status, iters, change, times, names)
     jobs = [(p[i], None if h is None else h[i], float(dt_s), lim, w) for i in todo]
     if workers > 1 and len(jobs) > 1:
         chunks = [jobs[i::workers] for i in range(workers)]
@@ -218,5 +281,6 @@ def project(
         pairs = [(i, _project_one(*job)) for i, job in progress_bar(list(zip(todo, jobs)), "projecting", progress)]
     for i, (traj, ok, st, it, el) in pairs:
         out[i], success[i], status[i], iters[i], times[i] = traj, ok, st, it, el
+        names[i] = "ipopt"
     change = np.linalg.norm(out - p, axis=-1).max(axis=-1)
-    return ProjectionResult(out, success, status, iters, change, times)
+    return ProjectionResult(out, success, status, iters, change, times, names)

@@ -57,3 +57,67 @@ def test_bad_weights():
         project(straight(), DT, weights=np.ones(3))
     with pytest.raises(KinpriorInputError, match="dt_s"):
         project(straight(), 0.0)
+
+
+def _weave(rng, n=40):
+    """Straight drive with a lateral weave: exceeds the vehicle's lateral acceleration and jerk."""
+    t = np.arange(n) * DT
+    lat = rng.uniform(1.5, 2.5) * np.sin(2 * np.pi * t / rng.uniform(1.5, 2.5))
+    return np.stack([rng.uniform(8, 15) * t, lat], -1)
+
+
+def test_interior_point_constraints_are_the_audits_quantities(rng):
+    """The batched solver's stencil functions give the audit's values (one set of definitions)."""
+    from kinprior import _ipm
+    from kinprior.limits import default_limits
+
+    lim = default_limits("vehicle")
+    for H in (0, 1, 2, 5):
+        x = _weave(rng)[None] + rng.normal(0, 0.05, (1, 40, 2))
+        h = None if H == 0 else x[:, :1] - np.arange(H, 0, -1)[None, :, None] * np.array([1.2, 0.1])
+        q = _ipm.stencil_quantities(x, h, DT, lim)
+        vals = audit(x[0], DT, "vehicle", history_m=None if h is None else h[0]).values
+        np.testing.assert_allclose(np.sqrt(q["speed_sq"][0]), vals["speed"], rtol=1e-10)
+        np.testing.assert_allclose(np.sqrt(q["total_acceleration_sq"][0]), vals["total_acceleration"], rtol=1e-10)
+        np.testing.assert_allclose(np.sqrt(q["jerk_sq"][0]), vals["jerk"], rtol=1e-10)
+        np.testing.assert_allclose(q["longitudinal"][0], vals["longitudinal_acceleration"], rtol=1e-10, atol=1e-12)
+        for name in ("lateral_acceleration", "curvature", "yaw_rate"):
+            np.testing.assert_allclose(q[name.split("_")[0] if name != "yaw_rate" else name][0], vals[name], rtol=1e-10, atol=1e-12)
+
+
+def test_interior_point_and_ipopt_find_the_same_projection(rng):
+    """Same problem, two solvers: the batched interior point agrees with IPOPT, with and without
+    a history, and what either returns passes the strict audit."""
+    ys = np.stack([_weave(rng) for _ in range(6)])
+    hist = ys[:, :1] - np.arange(4, 0, -1)[None, :, None] * np.array([1.2, 0.0])
+    for h in (None, hist):
+        a = project(ys, DT, "vehicle", history_m=h, solver="ipm")
+        b = project(ys, DT, "vehicle", history_m=h, solver="ipopt")
+        assert a.success.all(), a.status
+        assert set(a.solver) <= {"ipm", "ipopt"} and "ipm" in a.solver  # none was feasible as given
+        assert audit(a.trajectories_m, DT, "vehicle", history_m=h).strictly_feasible.all()
+        both = b.success
+        d_a = np.sqrt(((a.trajectories_m - ys) ** 2).sum(axis=(1, 2)))[both]
+        d_b = np.sqrt(((b.trajectories_m - ys) ** 2).sum(axis=(1, 2)))[both]
+        assert (d_a <= 1.01 * d_b).all(), (d_a, d_b)
+
+
+def test_unknown_solver_is_refused():
+    with pytest.raises(ValueError, match="solver"):
+        project(straight(), DT, solver="snopt")
+
+
+def test_vectorised_sx_matches_casadi_and_names_unsupported_operations(rng):
+    import casadi as ca
+
+    from kinprior._sxvec import VectorisedSX
+
+    u = ca.SX.sym("u", 3)
+    f = ca.Function("f", [u], [ca.vertcat(ca.sqrt(u[0] ** 2 + u[1] ** 2) / u[2] - 2.0 * u[0], u[1] * u[1])])
+    X = rng.uniform(0.5, 2.0, (3, 50))
+    np.testing.assert_allclose(VectorisedSX(f)(X)[0], np.array(f.map(50)(X)), rtol=1e-14)
+    g = ca.Function("g", [u], [ca.erf(u[0])])
+    with pytest.raises(ValueError, match="not supported"):
+        VectorisedSX(g)
+    with pytest.raises(ValueError, match=r"must be \(3, 50\)"):
+        VectorisedSX(f)(X[:2])

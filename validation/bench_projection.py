@@ -4,13 +4,19 @@ Trajectories: 60 steps at 10 Hz, a straight drive with a sinusoidal weave and a 
 drawn so that most exceed the vehicle limits (lateral / total acceleration, jerk, curvature).
 
 Compared on the infeasible ones:
-* ``kinprior``: :func:`kinprior.projection.project` (nlpsol from SX built once per
+* ``kinprior ipm``: :func:`kinprior.projection.project` with the default solver, the batched
+  interior point (whatever it leaves goes to IPOPT), with 1 and with 2 worker processes; a
+  trajectory's time is the interior point's wall time over the batch size, plus its IPOPT time if
+  it was handed on (``ProjectionResult.solve_time_s``); the wall time of the whole call over the
+  batch size is printed too;
+* ``kinprior ipopt``: the same function with ``solver="ipopt"`` (nlpsol from SX built once per
   (T, H, dt, limits) and cached, warm-started from the input);
 * ``Opti + IPOPT anew``: CasADi ``Opti`` built for every trajectory with the *round* bounds
   (``|v|^2 <= v_max^2`` ...) and the same kinematic definitions, the baseline of the issue.
 
 Reports the median time per trajectory, success, the share that passes the strict audit, and
-the distance to the input relative to the baseline's optimum.
+the distance to the input relative to the baseline's optimum (median, max, and the share within
+1 %, over the trajectories both solved).
 
 Run: ``.venv/bin/python -m validation.bench_projection [--n 100]``
 """
@@ -82,8 +88,15 @@ def main(argv: list[str] | None = None) -> int:
     infeasible = ~is_feasible(Y, DT, lim, dtype=np.float64)
     Y = Y[infeasible]
     print(f"{args.n} trajectories, {len(Y)} infeasible (vehicle limits); projecting those")
-    project(Y[:1], DT, lim)  # build and cache the solver once, as a user's first call does
-    r_kin = project(Y, DT, lim)
+    project(Y[:2], DT, lim)  # build and cache the solvers once, as a user's first call does
+    project(Y[:1], DT, lim, solver="ipopt")
+    runs = []
+    for name, kw in (("kinprior ipm", {}), ("kinprior ipm, 2 workers", {"workers": 2}), ("kinprior ipopt", {"solver": "ipopt"})):
+        t0 = time.perf_counter()
+        r = project(Y, DT, lim, **kw)
+        wall = time.perf_counter() - t0
+        runs.append((name, r.trajectories_m, r.success, r.solve_time_s, r))
+        print(f"{name}: wall time {wall:.2f} s for {len(Y)} trajectories = {1e3 * wall / len(Y):.1f} ms each on average")
     base, base_ok, base_t = [], [], []
     for y in Y:
         t0 = time.perf_counter()
@@ -93,28 +106,24 @@ def main(argv: list[str] | None = None) -> int:
         base_ok.append(ok)
     base = np.stack(base)
     base_ok = np.array(base_ok)
+    runs.append(("Opti + IPOPT anew", base, base_ok, np.array(base_t), None))
 
     def dist(P):
         return np.sqrt(((P - Y) ** 2).sum(axis=(1, 2)))
 
-    print(f"{'solver':<22} {'median ms':>10} {'p90 ms':>8} {'success':>8} {'passes audit':>13} {'dist / baseline (median, max)':>30}")
-    both = base_ok.copy()
-    for name, P, ok, times in (("kinprior", r_kin.trajectories_m, r_kin.success, r_kin.solve_time_s),
-                               ("Opti + IPOPT anew", base, base_ok, np.array(base_t))):
+    print(f"{'solver':<26} {'median ms':>10} {'p90 ms':>8} {'success':>8} {'passes audit':>13} "
+          f"{'dist / baseline: median':>24} {'max':>8} {'<= 1.01':>8}")
+    for name, P, ok, times, _ in runs:
         audit_ok = is_feasible(P, DT, lim, dtype=np.float64)
-        sel = both & ok
+        sel = base_ok & ok
         ratio = dist(P)[sel] / dist(base)[sel]
-        print(f"{name:<22} {1e3 * np.median(times):>10.1f} {1e3 * np.percentile(times, 90):>8.1f} {100 * ok.mean():>7.1f}% "
-              f"{100 * audit_ok.mean():>12.1f}% {np.median(ratio):>18.4f} {ratio.max():>10.4f}")
-    print(f"kinprior: IPOPT iterations median {int(np.median(r_kin.iterations))}; "
-          f"max change median {np.median(r_kin.max_change_m):.3f} m")
-    t0 = time.perf_counter()
-    project(Y, DT, lim, workers=2)
-    t2 = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    project(Y, DT, lim, workers=1)
-    t1 = time.perf_counter() - t0
-    print(f"batch of {len(Y)}: 1 worker {t1:.2f} s, 2 workers {t2:.2f} s (speed-up {t1 / t2:.2f}x)")
+        print(f"{name:<26} {1e3 * np.median(times):>10.1f} {1e3 * np.percentile(times, 90):>8.1f} {100 * ok.mean():>7.1f}% "
+              f"{100 * audit_ok.mean():>12.1f}% {np.median(ratio):>24.4f} {ratio.max():>8.4f} {100 * (ratio <= 1.01).mean():>7.1f}%")
+    r_ipm = runs[0][4]
+    by_ipm = np.array([s == "ipm" for s in r_ipm.solver])
+    print(f"kinprior ipm: {100 * by_ipm.mean():.1f}% solved by the interior point, the rest handed to IPOPT; "
+          f"iterations median {int(np.median(r_ipm.iterations[by_ipm]))}")
+    print(f"kinprior ipopt: IPOPT iterations median {int(np.median(runs[2][4].iterations))}")
     return 0
 
 

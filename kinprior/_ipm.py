@@ -1,0 +1,442 @@
+"""Batched primal-dual interior-point solver of the projection problem (the fast path).
+
+The problem of :mod:`kinprior.projection`, for a batch of N trajectories at once::
+
+    min_x  sum_t w_t |x_t - y_t|^2      s.t.  l_o <= g_o(q_k .. q_{k+3}) <= u_o   for every stencil k, quantity o
+
+where ``q = [history, x]`` and every constraint is a function of one 4-point stencil: the first
+velocity, acceleration (with its longitudinal / lateral parts, curvature and yaw rate) and jerk
+of the window, built by :func:`kinprior.kinematics.trajectory_kinematics` on CasADi symbols.
+CasADi differentiates the stencil function (gradient, multiplier-weighted Hessian); the
+instruction list is run over all stencils of all trajectories at once (:mod:`kinprior._sxvec`).
+
+Structure: the Newton matrix couples only points within 3 steps (7-point band); it is assembled
+from 8 x 8 stencil blocks and factorised by a batched Cholesky.
+
+Algorithm (Nocedal & Wright, *Numerical Optimization*, 2nd ed., ch. 19; one-sided constraints
+``c_i(x) = u - g`` or ``g - l >= 0`` with slacks ``s``, multipliers ``z``):
+
+    (H + J^T S^-1 Z J) dx = -grad f + J^T (mu / s - S^-1 Z (c - s)),   H = 2W - sum_i z_i hess c_i
+    ds = J dx + (c - s),   dz = mu / s - z - S^-1 Z ds
+
+* barrier ``mu = sigma * s.z / m`` with LOQO's centring ``sigma = 0.1 min(0.05 (1 - xi) / xi, 2)^3``,
+  ``xi = min_i s_i z_i / (s.z / m)`` (Vanderbei & Shanno 1999);
+* inertia: ``delta I`` added where the Cholesky fails, per trajectory;
+* fraction to the boundary 0.995; backtracking on the l1 merit
+  ``f - mu sum log s + nu |c - s|_1`` (Armijo, all trial steps evaluated in one batch);
+* converged when the scaled primal, dual and complementarity errors are below ``tol``.
+
+What it returns is checked by the caller with the strict audit; anything unconverged or rejected
+goes to IPOPT.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from kinprior import kinematics as K
+from kinprior.audit import AUDIT_CURVATURE_EPS_MPS
+from kinprior.limits import AgentLimits
+
+#: Stencil quantities, in the order of the window function's outputs.
+_QUANTITIES = ("speed_sq", "total_acceleration_sq", "jerk_sq", "longitudinal", "lateral", "curvature", "yaw_rate")
+#: Which difference each quantity belongs to: 0 velocity, 1 acceleration, 2 jerk.
+_ORDER = np.array([0, 1, 2, 1, 1, 1, 1])
+_NQ = len(_QUANTITIES)
+_W = 4  # points per stencil
+
+
+@dataclass(frozen=True)
+class _Stencil:
+    value: object  # VectorisedSX: q (8, P) -> g (7, P)
+    full: object  # VectorisedSX: q (8, P), lam (7, P) -> g (7, P), G (56, P), Hl (64, P)
+    lower: np.ndarray  # (7,) scaled lower bounds (-inf: none)
+    upper: np.ndarray  # (7,)
+    scale: np.ndarray  # (7,) g = quantity / scale
+
+
+@lru_cache(maxsize=16)
+def _stencil(dt_s: float, lim: AgentLimits, margin: float) -> _Stencil:
+    import casadi as ca
+
+    from kinprior._sxvec import VectorisedSX
+
+    q = ca.SX.sym("q", 2, _W)  # columns are points: vec(q) = (x0, y0, x1, y1, ...)
+    k = K.trajectory_kinematics(q.T, dt_s, curvature_eps_mps=AUDIT_CURVATURE_EPS_MPS)
+    sq = lambda e: e[0, 0] ** 2 + e[0, 1] ** 2  # noqa: E731  squared magnitude of the first row
+    m = 1.0 - margin
+    fin = lambda x: x if math.isfinite(x) and x > 0 else 1.0  # noqa: E731  scale of a disabled bound
+    lon_scale = fin(max(lim.max_longitudinal_acceleration_mps2, lim.max_longitudinal_deceleration_mps2))
+    scale = np.array([fin(lim.max_speed_mps) ** 2, fin(lim.max_total_acceleration_mps2) ** 2, fin(lim.max_jerk_mps3) ** 2,
+                      lon_scale, fin(lim.max_lateral_acceleration_mps2), fin(lim.max_curvature_1pm),
+                      fin(lim.max_yaw_rate_radps)])
+    g = ca.vertcat(sq(k.velocity_mps), sq(k.acceleration_mps2), sq(k.jerk_mps3), k.longitudinal_acceleration_mps2[0],
+                   k.lateral_acceleration_mps2[0], k.curvature_1pm[0], k.yaw_rate_radps[0]) / ca.DM(scale)
+    inf = math.inf
+
+    def two(limit_lo, limit_hi, s):
+        return (-limit_lo * m / s if math.isfinite(limit_lo) else -inf, limit_hi * m / s if math.isfinite(limit_hi) else inf)
+
+    def mag(limit):  # |e|^2 / limit^2 <= m^2
+        return (-inf, m * m) if math.isfinite(limit) else (-inf, inf)
+
+    bounds = [mag(lim.max_speed_mps), mag(lim.max_total_acceleration_mps2), mag(lim.max_jerk_mps3),
+              two(lim.max_longitudinal_deceleration_mps2, lim.max_longitudinal_acceleration_mps2, lon_scale),
+              two(lim.max_lateral_acceleration_mps2, lim.max_lateral_acceleration_mps2, scale[4]),
+              two(lim.max_curvature_1pm, lim.max_curvature_1pm, scale[5]),
+              two(lim.max_yaw_rate_radps, lim.max_yaw_rate_radps, scale[6])]
+    lam = ca.SX.sym("lam", _NQ)
+    x = ca.vec(q)
+    G = ca.jacobian(g, x)  # (7, 8)
+    Hl = ca.hessian(ca.dot(lam, g), x)[0]  # (8, 8)
+    value = VectorisedSX(ca.Function("stencil_value", [x], [g]))
+    full = VectorisedSX(ca.Function("stencil_full", [x, lam], [g, ca.densify(ca.vec(G.T)), ca.densify(ca.vec(Hl))]))
+    lo, hi = np.array(bounds).T
+    return _Stencil(value, full, lo, hi, scale)
+
+
+def _windows(q: np.ndarray, n_win: int) -> np.ndarray:
+    """(N, Q, 2) padded positions -> (8, N * n_win) stencils, point-major ``(x0, y0, x1, ...)``."""
+    N = q.shape[0]
+    w = np.stack([q[:, a:a + n_win] for a in range(_W)], axis=2)  # (N, K, 4, 2)
+    return w.reshape(N * n_win, 2 * _W).T
+
+
+@dataclass
+class IPMResult:
+    """Attributes (batch axis first):
+        x_m: (N, T, 2) last iterate.
+        converged: (N,) bool.
+        iterations: (N,) int.
+    """
+
+    x_m: np.ndarray
+    converged: np.ndarray
+    iterations: np.ndarray
+
+
+class _Layout:
+    """Index bookkeeping of one (T, H) problem: stencils k = 0..K-1 over ``q = [h_last3, x, pad2]``."""
+
+    def __init__(self, T: int, H: int) -> None:
+        self.T, self.H = T, min(H, 3)
+        Q = self.H + T
+        self.K = Q - 1
+        k = np.arange(self.K)
+        # quantity of order r at stencil k exists if it touches a predicted point and fits in q
+        last = np.array([Q - 2, Q - 3, Q - 4])  # largest k of velocity / acceleration / jerk
+        first = np.array([self.H - 1, self.H - 2, self.H - 3])
+        self.exists = (k[:, None] >= first[_ORDER][None]) & (k[:, None] <= last[_ORDER][None])  # (K, 7)
+        # predicted index of stencil point a at stencil k, and whether it is a variable
+        t = k[:, None] + np.arange(_W)[None] - self.H  # (K, 4)
+        self.t = t
+        self.var = (t >= 0) & (t < T)
+
+
+def _scatter_grad(G: np.ndarray, L: _Layout) -> np.ndarray:
+    """(N, K, 4, 2) per-stencil point gradients -> (N, T, 2)."""
+    N = G.shape[0]
+    out = np.zeros((N, L.T, 2))
+    for a in range(_W):
+        k0, k1 = max(0, L.H - a), min(L.K, L.T + L.H - a)
+        out[:, k0 + a - L.H:k1 + a - L.H] += G[:, k0:k1, a]
+    return out
+
+
+#: Half bandwidth of the Newton matrix in variables: points within 3 steps, 2 coordinates each.
+_BAND = 2 * (_W - 1) + 1
+
+
+def _assemble(B: np.ndarray, L: _Layout, diag: np.ndarray) -> np.ndarray:
+    """(N, K, 4, 2, 4, 2) stencil blocks + (N, T, 2) diagonal -> LAPACK upper band storage
+    (N, _BAND + 1, 2T), ``ab[_BAND + i - j, j] = A[i, j]`` (variables ``i = 2t + c``).
+
+    The blocks are summed into ``Bd[n, t, c, d + 3, c'] = A[(t, c), (t + d, c')]`` with plain
+    slices, then gathered into the band in one step."""
+    N, T = B.shape[0], L.T
+    Bd = np.zeros((N, T, 2, 2 * _W - 1, 2))
+    for a in range(_W):
+        for b in range(_W):
+            k0, k1 = max(0, L.H - a, L.H - b), min(L.K, T + L.H - a, T + L.H - b)
+            if k1 > k0:
+                Bd[:, k0 + a - L.H:k1 + a - L.H, :, b - a + _W - 1, :] += B[:, k0:k1, a, :, b, :]
+    Bd[:, :, 0, _W - 1, 0] += diag[:, :, 0]
+    Bd[:, :, 1, _W - 1, 1] += diag[:, :, 1]
+    src, dst = _band_index(T)
+    ab = np.zeros((N, (_BAND + 1) * 2 * T))
+    ab[:, dst] = Bd.reshape(N, -1)[:, src]
+    return ab.reshape(N, _BAND + 1, 2 * T)
+
+
+@lru_cache(maxsize=8)
+def _band_index(T: int) -> tuple[np.ndarray, np.ndarray]:
+    """Where each upper-triangle entry of the point band goes in LAPACK's band storage."""
+    t, c, d, c2 = np.meshgrid(np.arange(T), np.arange(2), np.arange(2 * _W - 1), np.arange(2), indexing="ij")
+    t2 = t + d - (_W - 1)
+    i, j = 2 * t + c, 2 * t2 + c2
+    ok = (t2 >= 0) & (t2 < T) & (j >= i)
+    src = np.ravel_multi_index((t[ok], c[ok], d[ok], c2[ok]), (T, 2, 2 * _W - 1, 2))
+    dst = (_BAND + i[ok] - j[ok]) * (2 * T) + j[ok]
+    return src, dst
+
+
+def stencil_quantities(x_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits) -> dict[str, np.ndarray]:
+    """The solver's constraint functions, unscaled, in the kinematics module's index convention.
+
+    Args:
+        x_m: (N, T, 2); h_m: (N, H, 2) or None.
+
+    Returns:
+        ``{quantity: (N, n)}`` for the quantities of ``_QUANTITIES`` (squared magnitudes for speed,
+        total acceleration and jerk), for checking against the audit.
+    """
+    N, T = x_m.shape[:2]
+    H = 0 if h_m is None else h_m.shape[1]
+    L = _Layout(T, H)
+    st = _stencil(float(dt_s), lim, 0.0)
+    hist = np.zeros((N, 0, 2)) if H == 0 else h_m[:, H - L.H:]
+    q = np.concatenate([hist, x_m, np.repeat(x_m[:, -1:], 2, axis=1)], axis=1)
+    g = st.value(_windows(q, L.K))[0].T.reshape(N, L.K, _NQ) * st.scale
+    return {name: g[:, L.exists[:, o], o] for o, name in enumerate(_QUANTITIES)}
+
+
+def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits, w: np.ndarray, gate: np.ndarray,
+          margin: float, tol: float = 1e-8, max_iter: int = 100, rho: float = 100.0, kappa_s: float = 1.0, theta_cap: float = 1.0, acceptable_tol: float = 1e-4, verbose: bool = False) -> IPMResult:
+    """Project a batch.
+
+    Args:
+        y_m: (N, T, 2) inputs.
+        h_m: (N, H, 2) fixed history or None.
+        dt_s, lim: step and limits.
+        w: (T,) objective weights.
+        gate: (N, K_a) bool, curvature / yaw-rate constraints on (acceleration indices of the
+            kinematics module with this history).
+        margin: relative tightening of every bound.
+        tol: scaled tolerance of the primal, dual and complementarity errors.
+        max_iter: iteration limit.
+    """
+    N, T = y_m.shape[:2]
+    H = 0 if h_m is None else h_m.shape[1]
+    L = _Layout(T, H)
+    st = _stencil(float(dt_s), lim, float(margin))
+    hist = np.zeros((N, 0, 2)) if H == 0 else h_m[:, H - L.H:]
+    # masks (N, K, 7, 2): side 0 lower, 1 upper
+    active = np.broadcast_to(L.exists[None, :, :, None], (N, L.K, _NQ, 2)).copy()
+    active[..., 0] &= np.isfinite(st.lower)[None, None]
+    active[..., 1] &= np.isfinite(st.upper)[None, None]
+    k_acc = np.flatnonzero(L.exists[:, 1])  # stencils that own an acceleration entry
+    if gate.shape != (N, k_acc.size):
+        raise ValueError(f"gate must be (N, {k_acc.size}), got {gate.shape}")
+    for o in (5, 6):
+        active[:, k_acc, o, :] &= gate[:, :, None]
+    lo, hi = np.where(np.isfinite(st.lower), st.lower, 0.0), np.where(np.isfinite(st.upper), st.upper, 0.0)
+
+    def q_of(x, hh):
+        return np.concatenate([hh, x, np.repeat(x[:, -1:], 2, axis=1)], axis=1)
+
+    def cons(g):  # (N, K, 7) -> (N, K, 7, 2) one-sided values
+        return np.stack([g - lo, hi - g], axis=-1)
+
+    def evaluate_value(x, hh):
+        n = x.shape[0]
+        g = st.value(_windows(q_of(x, hh), L.K))[0].T.reshape(n, L.K, _NQ)
+        return cons(g)
+
+    wv = w[None, :, None]
+    x = y_m.copy()
+    c = evaluate_value(x, hist)
+    # elastic start: c + r = s > 0 with r >= kappa, so the start is interior whatever y violates
+    kappa = kappa_s
+    s = np.where(active, np.maximum(c, 0.0) + kappa, 1.0)
+    r = np.where(active, s - c, 1.0)
+    z = np.where(active, 1.0, 0.0)
+    v = np.where(active, rho - 1.0, 0.0)
+    mu = np.full(N, 0.1)
+    rho_n = np.full(N, float(rho))
+    out_x = x.copy()
+    converged = np.zeros(N, bool)
+    iters = np.zeros(N, np.int64)
+    idx = np.arange(N)
+    y, hh, act = y_m, hist, active
+    steps = 0.5 ** np.arange(10)
+    delta_prev = np.zeros(N)
+    stalled = np.zeros(N, bool)
+    red = (1, 2, 3)
+
+    def sel(a, keep):
+        return a[keep]
+
+    for it in range(max_iter):
+        n = x.shape[0]
+        lam = z[..., 1] - z[..., 0]  # (n, K, 7): H = 2W + sum lam hess g
+        g, G, Hl = st.full(_windows(q_of(x, hh), L.K), lam.reshape(n * L.K, _NQ).T)
+        g = g.T.reshape(n, L.K, _NQ)
+        G = G.T.reshape(n, L.K, _NQ, _W, 2)
+        Hl = Hl.T.reshape(n, L.K, _W, 2, _W, 2)
+        c = cons(g)
+        r_p = np.where(act, c + r - s, 0.0)
+        grad_f = 2.0 * wv * (x - y)
+        rho4 = rho_n[:, None, None, None]
+        # optimality errors (IPOPT's scaling of the dual ones)
+        jtz = _scatter_grad(np.einsum("nko,nkoac->nkac", z[..., 0] - z[..., 1], G), L)
+        scale_d = np.maximum(1.0, (np.abs(z).sum(axis=red) + np.abs(v).sum(axis=red)) / (100.0 * np.maximum(act.sum(axis=red), 1)))
+        e_dual = np.maximum(np.abs(grad_f - jtz).max(axis=(1, 2)), np.abs(np.where(act, z + v - rho4, 0.0)).max(axis=red))
+
+        def e_comp(mu_):
+            m4 = mu_[:, None, None, None]
+            return np.maximum(np.abs(np.where(act, s * z - m4, 0.0)).max(axis=red), np.abs(np.where(act, r * v - m4, 0.0)).max(axis=red))
+
+        e_elastic = np.where(act, r, 0.0).max(axis=red)
+        e_primal = np.abs(r_p).max(axis=red)
+        err = np.maximum.reduce([e_dual / scale_d, e_comp(np.zeros(n)) / scale_d, e_primal])
+        # converged; or stalled (last step rejected) at IPOPT's "acceptable" level
+        done = ((err <= tol) | (stalled & (err <= acceptable_tol))) & (e_elastic <= tol)
+        stuck = (err <= tol) & (e_elastic > tol)  # an optimum of the penalty problem that is not feasible
+        if stuck.any():  # a larger penalty, and go on
+            rho_n = np.where(stuck, rho_n * 10.0, rho_n)
+            v = np.where(act & stuck[:, None, None, None], v + 9.0 * rho_n[:, None, None, None] / 10.0, v)
+            rho4 = rho_n[:, None, None, None]
+        if done.any() or it == max_iter - 1:
+            fin = done if it < max_iter - 1 else np.ones(n, bool)
+            out_x[idx[fin]] = x[fin]
+            converged[idx[fin]] = done[fin]
+            iters[idx[fin]] = it
+            keep = ~fin
+            if not keep.any():
+                break
+            x, y, hh, act, s, r, z, v, mu, rho_n, idx, delta_prev, stalled = (sel(a, keep) for a in (x, y, hh, act, s, r, z, v, mu, rho_n, idx, delta_prev, stalled))
+            g, G, Hl, c, grad_f, scale_d, e_dual, rho4, r_p, e_primal = (sel(a, keep) for a in (g, G, Hl, c, grad_f, scale_d, e_dual, rho4, r_p, e_primal))
+            n = x.shape[0]
+        # barrier parameter: Fiacco-McCormick as IPOPT's monotone mode (decrease once the barrier
+        # problem is solved to 10 mu)
+        for _ in range(4):
+            m4 = mu[:, None, None, None]
+            e_mu = np.maximum(np.maximum(e_dual, e_primal), np.maximum(np.abs(np.where(act, s * z - m4, 0.0)).max(axis=red),
+                                                 np.abs(np.where(act, r * v - m4, 0.0)).max(axis=red))) / scale_d
+            dec = e_mu <= 10.0 * mu
+            if not dec.any():
+                break
+            mu = np.where(dec, np.maximum(tol / 10.0, np.minimum(0.2 * mu, mu ** 1.5)), mu)
+        m4 = mu[:, None, None, None]
+        zs, vs = np.where(act, z, 1.0), np.where(act, v, 1.0)
+        sig = np.where(act, 1.0 / (r / vs + s / zs), 0.0)  # effective S^-1 Z of the elastic pair
+        e = np.where(act, -r_p - (m4 - r * v + r * (z + v - rho4)) / vs + (m4 - s * z) / zs, 0.0)
+        kcoef = np.where(act, z + sig * e, 0.0)
+        Gf = G.reshape(n, L.K, _NQ, 2 * _W)
+        B = Hl.reshape(n, L.K, 2 * _W, 2 * _W) + np.matmul(Gf.swapaxes(-1, -2) * sig.sum(-1)[:, :, None, :], Gf)
+        A = _assemble(B.reshape(n, L.K, _W, 2, _W, 2), L, 2.0 * np.broadcast_to(wv, (n, T, 2)))
+        rhs = -grad_f + _scatter_grad(np.einsum("nko,nkoac->nkac", kcoef[..., 0] - kcoef[..., 1], G), L)
+        dx, delta = _regularised_solve(A, rhs.reshape(n, 2 * T), delta_prev)
+        delta_prev = delta
+        dx = dx.reshape(n, T, 2)
+        Gdx = np.einsum("nkoac,nkac->nko", G, _gather_points(dx, L))
+        Jdx = np.where(act, np.stack([Gdx, -Gdx], -1), 0.0)
+        dz = np.where(act, sig * (e - Jdx), 0.0)
+        dv = np.where(act, -(z + v - rho4) - dz, 0.0)
+        ds = np.where(act, (m4 - s * z - s * dz) / zs, 0.0)
+        dr = np.where(act, (m4 - r * v - r * dv) / vs, 0.0)
+        tau = np.maximum(0.99, 1.0 - mu)
+        alpha_p = np.minimum(_max_step(s, ds, tau), _max_step(r, dr, tau))
+        alpha_d = np.minimum(_max_step(zs, dz, tau), _max_step(vs, dv, tau))
+        # line search: a one-entry filter on (theta = |c + r - s|_1, phi = barrier objective), with
+        # IPOPT's switching rule (Armijo on phi once nearly feasible and the step is a descent)
+        D = ((grad_f * dx).sum(axis=(1, 2)) + (np.where(act, rho4 * dr - m4 * ds / s - m4 * dr / r, 0.0)).sum(axis=red))
+
+        def measures(xx, ss, rr, yy, hh_, act_, mu_, rho_):
+            cc = evaluate_value(xx, hh_)
+            theta_ = np.abs(np.where(act_, cc + rr - ss, 0.0)).sum(axis=red)
+            logs = np.where(act_, np.log(np.where(act_, ss, 1.0)) + np.log(np.where(act_, rr, 1.0)), 0.0)
+            phi_ = (wv * (xx - yy) ** 2).sum(axis=(1, 2)) + rho_ * np.where(act_, rr, 0.0).sum(axis=red) - mu_ * logs.sum(axis=red)
+            return theta_, phi_
+
+        theta0 = np.abs(r_p).sum(axis=red)
+        logs0 = np.where(act, np.log(s) + np.log(r), 0.0).sum(axis=red)
+        phi0 = (wv * (x - y) ** 2).sum(axis=(1, 2)) + rho_n * np.where(act, r, 0.0).sum(axis=red) - mu * logs0
+        switching = (theta0 <= 1e-4) & (D < 0)
+
+        def accept(th, ph, al, t0, p0, sw, d):
+            armijo = ph <= p0 + 1e-4 * al * d + 1e-14 * np.abs(p0)  # round-off slack near the optimum
+            filt = (th <= (1.0 - 1e-5) * t0) | (ph <= p0 - 1e-5 * t0 + 1e-14 * np.abs(p0))
+            return np.where(sw, armijo & (th <= np.maximum(theta_cap, 10.0 * t0)), filt) & (th <= 1e4)
+
+        th1, ph1 = measures(x + alpha_p[:, None, None] * dx, s + alpha_p[:, None, None, None] * ds,
+                            r + alpha_p[:, None, None, None] * dr, y, hh, act, mu, rho_n)
+        alpha = np.where(accept(th1, ph1, alpha_p, theta0, phi0, switching, D), alpha_p, 0.0)
+        back = np.flatnonzero(alpha == 0.0)
+        for step in steps[1:]:  # halve where rejected, evaluating only those
+            if not back.size:
+                break
+            a_b = alpha_p[back] * step
+            th_b, ph_b = measures(x[back] + a_b[:, None, None] * dx[back], s[back] + a_b[:, None, None, None] * ds[back],
+                                  r[back] + a_b[:, None, None, None] * dr[back], y[back], hh[back], act[back], mu[back], rho_n[back])
+            ok = accept(th_b, ph_b, a_b, theta0[back], phi0[back], switching[back], D[back])
+            alpha[back[ok]] = a_b[ok]
+            back = back[~ok]
+        alpha_d = np.where(alpha > 0, alpha_d, 0.0)
+        stalled = alpha == 0.0
+        a3 = alpha[:, None, None]
+        a4 = alpha[:, None, None, None]
+        x = x + a3 * dx
+        r = np.where(act, r + a4 * dr, 1.0)
+        s = np.where(act, s + a4 * ds, 1.0)
+        ad4 = alpha_d[:, None, None, None]
+        z = np.where(act, z + ad4 * dz, 0.0)
+        v = np.where(act, v + ad4 * dv, 0.0)
+        # duals stay within a factor of the central path (IPOPT's kappa_sigma safeguard)
+        z = np.where(act, np.clip(z, m4 / (1e10 * s), 1e10 * m4 / s), 0.0)
+        v = np.where(act, np.clip(v, m4 / (1e10 * r), 1e10 * m4 / r), 0.0)
+        iters[idx] = it + 1
+        if verbose:
+            print(f"it {it:3d} n {n:4d} err {err[0]:.2e} el {e_elastic[0]:.1e} mu {mu[0]:.1e} a_p {alpha_p[0]:.3f} a {alpha[0]:.3e} "
+                  f"a_d {alpha_d[0]:.3f} delta {delta[0]:.1e} f {(w[:, None] * (x[0] - y[0]) ** 2).sum():.4f} D {D[0]:.2e}")
+    return IPMResult(out_x, converged, iters)
+
+
+def _regularised_solve(ab: np.ndarray, b: np.ndarray, delta_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Solve (A + delta I) x = b per batch entry, A in band storage (N, _BAND + 1, n): delta = 0
+    where A is positive definite, else the smallest of ``delta_0 10^k`` that is (inertia
+    correction), ``delta_0`` a third of the previous iteration's delta (IPOPT's rule) or
+    ``1e-8 max|diag A|``."""
+    from scipy.linalg import cho_solve_banded, cholesky_banded
+
+    N = b.shape[0]
+    x = np.empty_like(b)
+    delta = np.zeros(N)
+    for i in range(N):
+        a_i = ab[i]
+        d0 = delta_prev[i] / 3.0 if delta_prev[i] > 0 else 1e-8 * np.abs(a_i[_BAND]).max()
+        d = 0.0
+        for k in range(15):
+            try:
+                if d:
+                    a_i = ab[i].copy()
+                    a_i[_BAND] += d
+                ch = cholesky_banded(a_i, lower=False, check_finite=False)
+                break
+            except np.linalg.LinAlgError:
+                d = d0 * 10.0 ** k
+        else:
+            raise np.linalg.LinAlgError("Newton matrix not positive definite after regularisation")
+        x[i] = cho_solve_banded((ch, False), b[i], check_finite=False)
+        delta[i] = d
+    return x, delta
+
+
+def _gather_points(x: np.ndarray, L: _Layout) -> np.ndarray:
+    """(N, T, 2) -> (N, K, 4, 2) stencil points of the variables (0 where a point is history / pad)."""
+    N = x.shape[0]
+    tt = np.clip(L.t, 0, L.T - 1)
+    out = x[:, tt]  # (N, K, 4, 2)
+    return out * L.var[None, :, :, None]
+
+
+def _max_step(v: np.ndarray, dv: np.ndarray, tau: float) -> np.ndarray:
+    """Largest alpha <= 1 with v + alpha dv >= (1 - tau) v, per trajectory."""
+    tau = np.reshape(tau, np.shape(tau) + (1,) * (v.ndim - np.ndim(tau)))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(dv < 0, -tau * v / dv, np.inf)
+    return np.minimum(1.0, ratio.min(axis=tuple(range(1, v.ndim))))
