@@ -53,7 +53,7 @@ _W = 4  # points per stencil
 @dataclass(frozen=True)
 class _Stencil:
     value: object  # VectorisedSX: q (8, P) -> g (7, P)
-    full: object  # VectorisedSX: q (8, P), lam (7, P) -> g (7, P), G (56, P), Hl (64, P)
+    full: object  # VectorisedSX: q (8, P), lam (7, P), d (7, P) -> g (7, P), G (56, P), lower triangle of B (36, P)
     lower: np.ndarray  # (7,) scaled lower bounds (-inf: none)
     upper: np.ndarray  # (7,)
     scale: np.ndarray  # (7,) g = quantity / scale
@@ -92,9 +92,13 @@ def _stencil(dt_s: float, lim: AgentLimits, margin: float) -> _Stencil:
     lam = ca.SX.sym("lam", _NQ)
     x = ca.vec(q)
     G = ca.jacobian(g, x)  # (7, 8)
-    Hl = ca.hessian(ca.dot(lam, g), x)[0]  # (8, 8)
-    value = VectorisedSX(ca.Function("stencil_value", [x], [g]))
-    full = VectorisedSX(ca.Function("stencil_full", [x, lam], [g, ca.densify(ca.vec(G.T)), ca.densify(ca.vec(Hl))]))
+    d = ca.SX.sym("d", _NQ)
+    # the stencil's block of the Newton matrix, sum_o lam_o hess g_o + G^T diag(d) G, lower
+    # triangle only, common subexpressions merged
+    Bk = ca.hessian(ca.dot(lam, g), x)[0] + G.T @ ca.diag(d) @ G
+    tri = ca.vertcat(*[Bk[i, j] for i in range(2 * _W) for j in range(i + 1)])
+    value = VectorisedSX(ca.Function("stencil_value", [x], ca.cse([g])))
+    full = VectorisedSX(ca.Function("stencil_full", [x, lam, d], ca.cse([g, ca.densify(ca.vec(G.T)), ca.densify(tri)])))
     lo, hi = np.array(bounds).T
     return _Stencil(value, full, lo, hi, scale)
 
@@ -151,37 +155,28 @@ def _scatter_grad(G: np.ndarray, L: _Layout) -> np.ndarray:
 _BAND = 2 * (_W - 1) + 1
 
 
-def _assemble(B: np.ndarray, L: _Layout, diag: np.ndarray) -> np.ndarray:
-    """(N, K, 4, 2, 4, 2) stencil blocks + (N, T, 2) diagonal -> LAPACK upper band storage
-    (N, _BAND + 1, 2T), ``ab[_BAND + i - j, j] = A[i, j]`` (variables ``i = 2t + c``).
+def _assemble(B_tri: np.ndarray, L: _Layout, diag: np.ndarray) -> np.ndarray:
+    """(36, N, K) lower triangles of the stencil blocks + (N, 2T) diagonal -> LAPACK upper band
+    storage (N, _BAND + 1, 2T), ``ab[_BAND + i - j, j] = A[i, j]`` (variables ``i = 2t + c``).
 
-    The blocks are summed into ``Bd[n, t, c, d + 3, c'] = A[(t, c), (t + d, c')]`` with plain
-    slices, then gathered into the band in one step."""
-    N, T = B.shape[0], L.T
-    Bd = np.zeros((N, T, 2, 2 * _W - 1, 2))
-    for a in range(_W):
-        for b in range(_W):
-            k0, k1 = max(0, L.H - a, L.H - b), min(L.K, T + L.H - a, T + L.H - b)
-            if k1 > k0:
-                Bd[:, k0 + a - L.H:k1 + a - L.H, :, b - a + _W - 1, :] += B[:, k0:k1, a, :, b, :]
-    Bd[:, :, 0, _W - 1, 0] += diag[:, :, 0]
-    Bd[:, :, 1, _W - 1, 1] += diag[:, :, 1]
-    src, dst = _band_index(T)
-    ab = np.zeros((N, (_BAND + 1) * 2 * T))
-    ab[:, dst] = Bd.reshape(N, -1)[:, src]
-    return ab.reshape(N, _BAND + 1, 2 * T)
-
-
-@lru_cache(maxsize=8)
-def _band_index(T: int) -> tuple[np.ndarray, np.ndarray]:
-    """Where each upper-triangle entry of the point band goes in LAPACK's band storage."""
-    t, c, d, c2 = np.meshgrid(np.arange(T), np.arange(2), np.arange(2 * _W - 1), np.arange(2), indexing="ij")
-    t2 = t + d - (_W - 1)
-    i, j = 2 * t + c, 2 * t2 + c2
-    ok = (t2 >= 0) & (t2 < T) & (j >= i)
-    src = np.ravel_multi_index((t[ok], c[ok], d[ok], c2[ok]), (T, 2, 2 * _W - 1, 2))
-    dst = (_BAND + i[ok] - j[ok]) * (2 * T) + j[ok]
-    return src, dst
+    Stencil k touches the 8 consecutive variables from ``2 (k - H)``, so its entry (p, q) lands on
+    band row ``_BAND + q - p`` at column ``2 (k - H) + p``: every other column over the stencils,
+    one slice addition per entry."""
+    N, T = B_tri.shape[1], L.T
+    nv = 2 * T
+    ab = np.zeros((N, _BAND + 1, nv))
+    base = 2 * (np.arange(L.K) - L.H)
+    e = 0
+    for p in range(2 * _W):
+        for q in range(p + 1):
+            ok = np.flatnonzero((base + q >= 0) & (base + p < nv))
+            if ok.size:
+                k0, k1 = ok[0], ok[-1] + 1
+                j0 = 2 * (k0 - L.H) + p
+                ab[:, _BAND + q - p, j0:j0 + 2 * (k1 - k0):2] += B_tri[e, :, k0:k1]
+            e += 1
+    ab[:, _BAND] += diag
+    return ab
 
 
 def stencil_quantities(x_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits) -> dict[str, np.ndarray]:
@@ -273,10 +268,13 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
     for it in range(max_iter):
         n = x.shape[0]
         lam = z[..., 1] - z[..., 0]  # (n, K, 7): H = 2W + sum lam hess g
-        g, G, Hl = st.full(_windows(q_of(x, hh), L.K), lam.reshape(n * L.K, _NQ).T)
+        zs, vs = np.where(act, z, 1.0), np.where(act, v, 1.0)
+        sig = np.where(act, 1.0 / (r / vs + s / zs), 0.0)  # effective S^-1 Z of the elastic pair
+        # g, G and the Newton blocks sum lam hess g + sum_o (d_lo + d_up) G_o G_o^T per stencil
+        g, G, B_tri = st.full(_windows(q_of(x, hh), L.K), lam.reshape(n * L.K, _NQ).T, sig.sum(-1).reshape(n * L.K, _NQ).T)
         g = g.T.reshape(n, L.K, _NQ)
         G = G.T.reshape(n, L.K, _NQ, _W, 2)
-        Hl = Hl.T.reshape(n, L.K, _W, 2, _W, 2)
+        B_tri = B_tri.reshape(-1, n, L.K)
         c = cons(g)
         r_p = np.where(act, c + r - s, 0.0)
         grad_f = 2.0 * wv * (x - y)
@@ -309,7 +307,8 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
             if not keep.any():
                 break
             x, y, hh, act, s, r, z, v, mu, rho_n, idx, delta_prev, stalled = (sel(a, keep) for a in (x, y, hh, act, s, r, z, v, mu, rho_n, idx, delta_prev, stalled))
-            g, G, Hl, c, grad_f, scale_d, e_dual, rho4, r_p, e_primal = (sel(a, keep) for a in (g, G, Hl, c, grad_f, scale_d, e_dual, rho4, r_p, e_primal))
+            g, G, c, grad_f, scale_d, e_dual, rho4, r_p, e_primal, sig = (sel(a, keep) for a in (g, G, c, grad_f, scale_d, e_dual, rho4, r_p, e_primal, sig))
+            B_tri = B_tri[:, keep]
             n = x.shape[0]
         # barrier parameter: Fiacco-McCormick as IPOPT's monotone mode (decrease once the barrier
         # problem is solved to 10 mu)
@@ -323,12 +322,9 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
             mu = np.where(dec, np.maximum(tol / 10.0, np.minimum(0.2 * mu, mu ** 1.5)), mu)
         m4 = mu[:, None, None, None]
         zs, vs = np.where(act, z, 1.0), np.where(act, v, 1.0)
-        sig = np.where(act, 1.0 / (r / vs + s / zs), 0.0)  # effective S^-1 Z of the elastic pair
         e = np.where(act, -r_p - (m4 - r * v + r * (z + v - rho4)) / vs + (m4 - s * z) / zs, 0.0)
         kcoef = np.where(act, z + sig * e, 0.0)
-        Gf = G.reshape(n, L.K, _NQ, 2 * _W)
-        B = Hl.reshape(n, L.K, 2 * _W, 2 * _W) + np.matmul(Gf.swapaxes(-1, -2) * sig.sum(-1)[:, :, None, :], Gf)
-        A = _assemble(B.reshape(n, L.K, _W, 2, _W, 2), L, 2.0 * np.broadcast_to(wv, (n, T, 2)))
+        A = _assemble(B_tri, L, np.broadcast_to(2.0 * wv, (n, T, 2)).reshape(n, 2 * T))
         rhs = -grad_f + _scatter_grad(np.einsum("nko,nkoac->nkac", kcoef[..., 0] - kcoef[..., 1], G), L)
         dx, delta = _regularised_solve(A, rhs.reshape(n, 2 * T), delta_prev)
         delta_prev = delta

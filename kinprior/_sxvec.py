@@ -29,10 +29,11 @@ def _tables() -> None:
         ca.OP_FMAX: np.maximum, ca.OP_HYPOT: np.hypot,
     })
     _UNARY.update({
-        ca.OP_NEG: np.negative, ca.OP_SQRT: np.sqrt, ca.OP_SQ: np.square, ca.OP_TWICE: lambda a: a + a,
+        ca.OP_NEG: np.negative, ca.OP_SQRT: np.sqrt, ca.OP_SQ: np.square,
+        ca.OP_TWICE: lambda a, out=None: np.add(a, a, out=out),
         ca.OP_INV: np.reciprocal, ca.OP_FABS: np.abs, ca.OP_EXP: np.exp, ca.OP_LOG: np.log,
         ca.OP_SIN: np.sin, ca.OP_COS: np.cos, ca.OP_TAN: np.tan, ca.OP_ATAN: np.arctan,
-        ca.OP_TANH: np.tanh, ca.OP_ASSIGN: lambda a: a,
+        ca.OP_TANH: np.tanh, ca.OP_ASSIGN: lambda a, out=None: np.copyto(out, a) or out if out is not None else a,
     })
 
 
@@ -81,18 +82,26 @@ class VectorisedSX:
         for i, (x, n) in enumerate(zip(inputs, self.n_in)):
             if x.shape != (n, P):
                 raise ValueError(f"input {i} must be ({n}, {P}), got {x.shape}")
+        # one preallocated row per work slot: every instruction writes into its slot's row
+        # (``out=``), so no array is allocated per instruction
+        buf = np.empty((self.n_work, P))
         w: list[Any] = [None] * self.n_work
         outs = [np.zeros((n, P)) for n in self.n_out]
         for ins in self._prog:
             kind = ins[0]
             if kind == "bin":
-                w[ins[1]] = ins[2](w[ins[3]], w[ins[4]])
+                a, b = w[ins[3]], w[ins[4]]
+                if isinstance(a, float) and isinstance(b, float):
+                    w[ins[1]] = float(ins[2](a, b))
+                else:
+                    w[ins[1]] = ins[2](a, b, out=buf[ins[1]])
             elif kind == "un":
-                w[ins[1]] = ins[2](w[ins[3]])
+                a = w[ins[3]]
+                w[ins[1]] = float(ins[2](a)) if isinstance(a, float) else ins[2](a, out=buf[ins[1]])
             elif kind == "const":
                 w[ins[1]] = ins[2]
             elif kind == "in":
-                w[ins[1]] = inputs[ins[2]][ins[3]]
+                w[ins[1]] = np.copyto(buf[ins[1]], inputs[ins[2]][ins[3]]) or buf[ins[1]]
             else:
                 outs[ins[2]][ins[3]] = w[ins[1]]
         return outs

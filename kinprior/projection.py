@@ -138,7 +138,7 @@ def _bounds(lim: AgentLimits, sizes: list[int], gate: np.ndarray) -> tuple[np.nd
     return lb, ub
 
 
-def _solve(y, h, dt_s, lim, w, variant):
+def _solve(y, h, dt_s, lim, w, variant, x0=None):
     T = y.shape[0]
     H = 0 if h is None else h.shape[0]
     solver, sizes = _solver(T, H, float(dt_s), lim, variant)
@@ -147,7 +147,7 @@ def _solve(y, h, dt_s, lim, w, variant):
     gate = c >= lim.min_speed_for_curvature_mps
     lb, ub = _bounds(lim, sizes, gate)
     p = np.concatenate([y.T.ravel(), h.T.ravel() if H else np.zeros(0), w])
-    sol = solver(x0=y.T.ravel(), p=p, lbg=lb, ubg=ub)
+    sol = solver(x0=(y if x0 is None else x0).T.ravel(), p=p, lbg=lb, ubg=ub)
     stats = solver.stats()
     out = np.array(sol["x"]).reshape(2, T).T
     status = str(stats.get("return_status", "unknown"))
@@ -158,11 +158,13 @@ def _solve(y, h, dt_s, lim, w, variant):
     return out, ok, status, iters
 
 
-def _project_one(y: np.ndarray, h: np.ndarray | None, dt_s: float, lim: AgentLimits, w: np.ndarray):
-    """One solve; if IPOPT fails or the audit rejects its result, one retry with the adaptive
-    barrier strategy (a different path often escapes where the first stalled)."""
+def _project_one(y: np.ndarray, h: np.ndarray | None, dt_s: float, lim: AgentLimits, w: np.ndarray,
+                 x0: np.ndarray | None = None):
+    """One solve (started from ``x0``, by default the input); if IPOPT fails or the audit rejects
+    its result, one retry from the input with the adaptive barrier strategy (a different path
+    often escapes where the first stalled)."""
     t0 = time.perf_counter()
-    out, ok, status, iters = _solve(y, h, dt_s, lim, w, "monotone")
+    out, ok, status, iters = _solve(y, h, dt_s, lim, w, "monotone", x0)
     if not ok:
         out2, ok2, status2, iters2 = _solve(y, h, dt_s, lim, w, "adaptive")
         iters += iters2
@@ -196,8 +198,8 @@ def _project_batch(y: np.ndarray, h: np.ndarray | None, dt_s: float, lim: AgentL
     solver = ["ipm" if o else "ipopt" for o in ok]
     times = np.full(len(y), per)
     success = ok.copy()
-    for i in np.flatnonzero(~ok):
-        traj, o, st, it, el = _project_one(y[i], None if h is None else h[i], dt_s, lim, w)
+    for i in np.flatnonzero(~ok):  # IPOPT, started from the interior point's last iterate
+        traj, o, st, it, el = _project_one(y[i], None if h is None else h[i], dt_s, lim, w, res.x_m[i])
         out[i], success[i], status[i], times[i] = traj, o, st, times[i] + el
         iters[i] += it
     return out, success, status, iters, times, solver
