@@ -7,27 +7,40 @@ The problem of :mod:`kinprior.projection`, for a batch of N trajectories at once
 where ``q = [history, x]`` and every constraint is a function of one 4-point stencil: the first
 velocity, acceleration (with its longitudinal / lateral parts, curvature and yaw rate) and jerk
 of the window, built by :func:`kinprior.kinematics.trajectory_kinematics` on CasADi symbols.
-CasADi differentiates the stencil function (gradient, multiplier-weighted Hessian); the
+CasADi differentiates the stencil function and forms its block of the Newton matrix; the
 instruction list is run over all stencils of all trajectories at once (:mod:`kinprior._sxvec`).
 
-Structure: the Newton matrix couples only points within 3 steps (7-point band); it is assembled
-from 8 x 8 stencil blocks and factorised by a batched Cholesky.
+Structure: the Newton matrix couples only points within 3 steps (half bandwidth 7 variables); it
+is assembled from the 8 x 8 stencil blocks straight into LAPACK's band storage and factorised per
+trajectory by the banded Cholesky.
 
-Algorithm (Nocedal & Wright, *Numerical Optimization*, 2nd ed., ch. 19; one-sided constraints
-``c_i(x) = u - g`` or ``g - l >= 0`` with slacks ``s``, multipliers ``z``):
+Formulation: each finite bound is a one-sided constraint ``c_i(x) = u - g`` or ``g - l >= 0``,
+made elastic, ``c_i(x) + r_i - s_i = 0`` with ``s_i, r_i >= 0`` and the exact l1 penalty
+``rho sum r`` (``rho`` raised tenfold where a solution still needs ``r > 0``), so the start
+``s = max(c, 0) + kappa``, ``r = s - c`` is interior however infeasible the input. With multipliers
+``z`` (of ``s``) and ``v`` (of ``r``) the perturbed KKT conditions are::
 
-    (H + J^T S^-1 Z J) dx = -grad f + J^T (mu / s - S^-1 Z (c - s)),   H = 2W - sum_i z_i hess c_i
-    ds = J dx + (c - s),   dz = mu / s - z - S^-1 Z ds
+    grad f - J^T z = 0,   z + v = rho,   s z = mu,   r v = mu,   c + r - s = 0
 
-* barrier ``mu = sigma * s.z / m`` with LOQO's centring ``sigma = 0.1 min(0.05 (1 - xi) / xi, 2)^3``,
-  ``xi = min_i s_i z_i / (s.z / m)`` (Vanderbei & Shanno 1999);
-* inertia: ``delta I`` added where the Cholesky fails, per trajectory;
-* fraction to the boundary 0.995; backtracking on the l1 merit
-  ``f - mu sum log s + nu |c - s|_1`` (Armijo, all trial steps evaluated in one batch);
-* converged when the scaled primal, dual and complementarity errors are below ``tol``.
+and the Newton step, condensed (Nocedal & Wright, *Numerical Optimization*, 2nd ed., ch. 19)::
+
+    Sigma = 1 / (r / v + s / z)
+    e     = -(c + r - s) - (mu - r v + r (z + v - rho)) / v + (mu - s z) / z
+    (H + J^T Sigma J) dx = -grad f + J^T (z + Sigma e),      H = 2W - sum_i z_i hess c_i
+    dz = Sigma (e - J dx),   dv = -(z + v - rho) - dz,   ds = (mu - s z - s dz) / z,   dr = (mu - r v - r dv) / v
+
+* barrier: Fiacco-McCormick as IPOPT's monotone mode, ``mu <- max(tol / 10, min(0.2 mu, mu^1.5))``
+  once the barrier problem is solved to ``10 mu``;
+* inertia: ``delta I`` added where the Cholesky fails, per trajectory (IPOPT's rule for the next
+  trial value);
+* fraction to the boundary ``max(0.99, 1 - mu)``; backtracking with a one-entry filter on
+  ``theta = |c + r - s|_1`` and ``phi = f + rho sum r - mu sum (log s + log r)``, and IPOPT's
+  switching rule (Armijo on ``phi`` once nearly feasible and the step is a descent);
+* converged when the scaled dual, complementarity and primal errors are below ``tol``, or below
+  ``acceptable_tol`` when no step is accepted any more (IPOPT's "acceptable" level).
 
 What it returns is checked by the caller with the strict audit; anything unconverged or rejected
-goes to IPOPT.
+goes to IPOPT, started from the last iterate.
 """
 
 from __future__ import annotations
@@ -200,7 +213,8 @@ def stencil_quantities(x_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim
 
 
 def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits, w: np.ndarray, gate: np.ndarray,
-          margin: float, tol: float = 1e-8, max_iter: int = 100, rho: float = 100.0, kappa_s: float = 1.0, theta_cap: float = 1.0, acceptable_tol: float = 1e-4, verbose: bool = False) -> IPMResult:
+          margin: float, tol: float = 1e-8, max_iter: int = 100, rho: float = 100.0, kappa_s: float = 1.0,
+          theta_cap: float = 1.0, acceptable_tol: float = 1e-4, verbose: bool = False) -> IPMResult:
     """Project a batch.
 
     Args:
@@ -213,6 +227,12 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
         margin: relative tightening of every bound.
         tol: scaled tolerance of the primal, dual and complementarity errors.
         max_iter: iteration limit.
+        rho: initial l1 penalty of the elastic variables.
+        kappa_s: initial slack above ``max(c, 0)`` (constraints are scaled to O(1)).
+        theta_cap: largest constraint violation ``theta`` a step accepted by the Armijo branch
+            may reach (or ten times the present one).
+        acceptable_tol: tolerance accepted when the line search rejects every step.
+        verbose: print one line per iteration for the first trajectory of the batch.
     """
     N, T = y_m.shape[:2]
     H = 0 if h_m is None else h_m.shape[1]

@@ -121,3 +121,16 @@ def test_vectorised_sx_matches_casadi_and_names_unsupported_operations(rng):
         VectorisedSX(g)
     with pytest.raises(ValueError, match=r"must be \(3, 50\)"):
         VectorisedSX(f)(X[:2])
+
+
+def test_interior_point_handles_disabled_limits_and_short_horizons(rng):
+    """Pedestrians have no jerk / curvature limit (inf): those constraints drop out; 4 points is
+    the shortest horizon without a history."""
+    walk = np.stack([1.5 * np.arange(20) * DT, np.zeros(20)], -1)
+    walk[10:, 1] += 1.0  # a 1 m side-step in one step: 100 m/s^2
+    r = project(walk, DT, "pedestrian")
+    assert r.success[0] and r.solver == ["ipm"], r.status
+    assert audit(r.trajectories_m, DT, "pedestrian").strictly_feasible.all()
+    short = np.array([[0.0, 0.0], [1.5, 0.0], [3.0, 1.0], [4.5, 0.0]])
+    r = project(short, DT, "vehicle")
+    assert r.success[0] and audit(r.trajectories_m, DT, "vehicle").strictly_feasible.all()
