@@ -292,8 +292,10 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
         sig = np.where(act, 1.0 / (r / vs + s / zs), 0.0)  # effective S^-1 Z of the elastic pair
         # g, G and the Newton blocks sum lam hess g + sum_o (d_lo + d_up) G_o G_o^T per stencil
         g, G, B_tri = st.full(_windows(q_of(x, hh), L.K), lam.reshape(n * L.K, _NQ).T, sig.sum(-1).reshape(n * L.K, _NQ).T)
-        g = g.T.reshape(n, L.K, _NQ)
-        G = G.T.reshape(n, L.K, _NQ, _W, 2)
+        # points first, contiguous (a transposed view would make every product with G stride
+        # through memory)
+        g = np.ascontiguousarray(g.T).reshape(n, L.K, _NQ)
+        G = np.ascontiguousarray(G.T).reshape(n, L.K, _NQ, _W, 2)
         B_tri = B_tri.reshape(-1, n, L.K)
         c = cons(g)
         r_p = np.where(act, c + r - s, 0.0)

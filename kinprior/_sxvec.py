@@ -74,6 +74,7 @@ class VectorisedSX:
             else:
                 raise ValueError(f"VectorisedSX: CasADi operation code {op} is not supported")
         self._prog = prog
+        self._buf: np.ndarray | None = None
 
     def __call__(self, *inputs: np.ndarray) -> list[np.ndarray]:
         if len(inputs) != len(self.n_in):
@@ -83,8 +84,11 @@ class VectorisedSX:
             if x.shape != (n, P):
                 raise ValueError(f"input {i} must be ({n}, {P}), got {x.shape}")
         # one preallocated row per work slot: every instruction writes into its slot's row
-        # (``out=``), so no array is allocated per instruction
-        buf = np.empty((self.n_work, P))
+        # (``out=``), so no array is allocated per instruction; the rows are kept between calls
+        # (allocating and first touching ~30 MB each call cost as much as the arithmetic)
+        if self._buf is None or self._buf.shape[1] < P:
+            self._buf = np.empty((self.n_work, P))
+        buf = self._buf[:, :P]
         w: list[Any] = [None] * self.n_work
         outs = [np.zeros((n, P)) for n in self.n_out]
         for ins in self._prog:
