@@ -48,6 +48,10 @@ __all__ = ["BOUND_MARGIN", "ProjectionResult", "project"]
 #: Relative tightening of every bound inside the solver.
 BOUND_MARGIN = 1e-4
 
+#: Largest batch the interior-point solver takes at once (about 0.3 MB of working arrays per
+#: 60-step trajectory); larger inputs are solved batch by batch.
+IPM_BATCH = 512
+
 @dataclass
 class ProjectionResult:
     """Attributes:
@@ -228,7 +232,8 @@ def project(
         history_m: optional (N, H, 2) or (H, 2), held fixed (broadcast to every trajectory).
         weights: optional (T,) positive weights of the squared distance per step.
         workers: processes for the batch (2 uses both cores of a 2-core machine).
-        progress: progress bar on stderr (the ``"ipopt"`` solver, one trajectory at a time).
+        progress: progress bar on stderr (per trajectory for ``"ipopt"``, per batch of
+            :data:`IPM_BATCH` for ``"ipm"``).
         solver: ``"ipm"`` (batched interior point, IPOPT for what it leaves) or ``"ipopt"``.
 
     Returns:
@@ -254,15 +259,23 @@ def project(
     todo = np.flatnonzero(~feasible)
     names = ["" for _ in range(N)]
     if solver == "ipm" and todo.size:
+        from kinprior._progress import progress_bar
+
         hs = None if h is None else np.ascontiguousarray(h[todo])
-        n_w = min(workers, todo.size)
-        parts = np.array_split(np.arange(todo.size), n_w)
+        # batches of at most IPM_BATCH trajectories (the solver's arrays grow with the batch), dealt
+        # round the workers
+        parts = np.array_split(np.arange(todo.size), -(-todo.size // IPM_BATCH))
         jobs = [(p[todo[j]], None if hs is None else hs[j], float(dt_s), lim, w) for j in parts]
+        n_w = min(workers, len(jobs))
+        if n_w == 1 and len(jobs) == 1 and workers > 1 and todo.size > 1:  # one batch: split it for the workers
+            parts = np.array_split(np.arange(todo.size), min(workers, todo.size))
+            jobs = [(p[todo[j]], None if hs is None else hs[j], float(dt_s), lim, w) for j in parts]
+            n_w = len(jobs)
         if n_w > 1:
             with ProcessPoolExecutor(max_workers=n_w) as pool:
-                results = list(pool.map(_batch_worker, jobs))
+                results = list(progress_bar(pool.map(_batch_worker, jobs), "projecting (batches)", progress))
         else:
-            results = [_project_batch(*jobs[0])]
+            results = [_project_batch(*job) for job in progress_bar(jobs, "projecting (batches)", progress and len(jobs) > 1)]
         for j, (traj, ok, st, it, el, sv) in zip(parts, results):
             rows = todo[j]
             out[rows], success[rows], iters[rows], times[rows] = traj, ok, it, el

@@ -134,3 +134,15 @@ def test_interior_point_handles_disabled_limits_and_short_horizons(rng):
     short = np.array([[0.0, 0.0], [1.5, 0.0], [3.0, 1.0], [4.5, 0.0]])
     r = project(short, DT, "vehicle")
     assert r.success[0] and audit(r.trajectories_m, DT, "vehicle").strictly_feasible.all()
+
+
+def test_large_inputs_are_solved_batch_by_batch_with_the_same_result(rng, monkeypatch):
+    import kinprior.projection as P
+
+    ys = np.stack([_weave(rng) for _ in range(7)])
+    whole = project(ys, DT, "vehicle")
+    monkeypatch.setattr(P, "IPM_BATCH", 3)
+    for workers in (1, 2):
+        parts = project(ys, DT, "vehicle", workers=workers)
+        assert parts.success.all() and parts.solver == whole.solver
+        np.testing.assert_allclose(parts.trajectories_m, whole.trajectories_m, atol=1e-9)
