@@ -112,18 +112,31 @@ def main(argv: list[str] | None = None) -> int:
         return np.sqrt(((P - Y) ** 2).sum(axis=(1, 2)))
 
     print(f"{'solver':<26} {'median ms':>10} {'p90 ms':>8} {'success':>8} {'passes audit':>13} "
-          f"{'dist / baseline: median':>24} {'max':>8} {'<= 1.01':>8}")
+          f"{'dist / baseline: median':>24} {'max':>8} {'<= 1.01':>8} {'< 0.99':>7}")
     for name, P, ok, times, _ in runs:
         audit_ok = is_feasible(P, DT, lim, dtype=np.float64)
         sel = base_ok & ok
         ratio = dist(P)[sel] / dist(base)[sel]
         print(f"{name:<26} {1e3 * np.median(times):>10.1f} {1e3 * np.percentile(times, 90):>8.1f} {100 * ok.mean():>7.1f}% "
-              f"{100 * audit_ok.mean():>12.1f}% {np.median(ratio):>24.4f} {ratio.max():>8.4f} {100 * (ratio <= 1.01).mean():>7.1f}%")
+              f"{100 * audit_ok.mean():>12.1f}% {np.median(ratio):>24.4f} {ratio.max():>8.4f} {100 * (ratio <= 1.01).mean():>7.1f}% "
+              f"{100 * (ratio < 0.99).mean():>6.1f}%")
     r_ipm = runs[0][4]
     by_ipm = np.array([s == "ipm" for s in r_ipm.solver])
     print(f"kinprior ipm: {100 * by_ipm.mean():.1f}% solved by the interior point, the rest handed to IPOPT; "
           f"iterations median {int(np.median(r_ipm.iterations[by_ipm]))}")
     print(f"kinprior ipopt: IPOPT iterations median {int(np.median(runs[2][4].iterations))}")
+    # the hand-off: IPOPT on what the interior point leaves, from its last iterate or from the input
+    from kinprior import _ipm
+    from kinprior.projection import BOUND_MARGIN, _project_one
+
+    gate = K.speed(K.trajectory_kinematics(Y, DT).central_velocity_mps) >= lim.min_speed_for_curvature_mps
+    res = _ipm.solve(Y, None, DT, lim, np.ones(T), gate, BOUND_MARGIN)
+    left = np.flatnonzero(~(res.converged & is_feasible(res.x_m, DT, lim, dtype=np.float64)))
+    for name, start in (("its last iterate", lambda i: res.x_m[i]), ("the input", lambda i: None)):
+        t0 = time.perf_counter()
+        solved = sum(_project_one(Y[i], None, DT, lim, np.ones(T), start(i))[1] for i in left)
+        print(f"hand-off of the {left.size} inputs the interior point left, IPOPT from {name}: "
+              f"{time.perf_counter() - t0:.1f} s, {solved} solved")
     return 0
 
 
