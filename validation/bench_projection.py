@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
@@ -130,7 +131,17 @@ def main(argv: list[str] | None = None) -> int:
     from kinprior.projection import BOUND_MARGIN, _project_one
 
     gate = K.speed(K.trajectory_kinematics(Y, DT).central_velocity_mps) >= lim.min_speed_for_curvature_mps
+    t0 = time.perf_counter()
     res = _ipm.solve(Y, None, DT, lim, np.ones(T), gate, BOUND_MARGIN)
+    t_one = time.perf_counter() - t0
+    halves = np.array_split(np.arange(len(Y)), 2)
+    t0 = time.perf_counter()
+    with ProcessPoolExecutor(max_workers=2) as pool:
+        list(pool.map(_ipm.solve, [Y[j] for j in halves], [None, None], [DT, DT], [lim, lim], [np.ones(T)] * 2,
+                      [gate[j] for j in halves], [BOUND_MARGIN] * 2))
+    t_two = time.perf_counter() - t0
+    print(f"interior point alone (no hand-off): {1e3 * t_one / len(Y):.1f} ms per trajectory on one process, "
+          f"{1e3 * t_two / len(Y):.1f} ms wall per trajectory on two")
     left = np.flatnonzero(~(res.converged & is_feasible(res.x_m, DT, lim, dtype=np.float64)))
     for name, start in (("its last iterate", lambda i: res.x_m[i]), ("the input", lambda i: None)):
         t0 = time.perf_counter()
