@@ -306,13 +306,13 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
         scale_d = np.maximum(1.0, (np.abs(z).sum(axis=red) + np.abs(v).sum(axis=red)) / (100.0 * np.maximum(act.sum(axis=red), 1)))
         e_dual = np.maximum(np.abs(grad_f - jtz).max(axis=(1, 2)), np.abs(np.where(act, z + v - rho4, 0.0)).max(axis=red))
 
-        def e_comp(mu_):
-            m4 = mu_[:, None, None, None]
-            return np.maximum(np.abs(np.where(act, s * z - m4, 0.0)).max(axis=red), np.abs(np.where(act, r * v - m4, 0.0)).max(axis=red))
+        # inactive entries hold s = r = 1, z = v = 0 (and zero steps), so products vanish there
+        sz, rv = s * z, r * v
 
         e_elastic = np.where(act, r, 0.0).max(axis=red)
         e_primal = np.abs(r_p).max(axis=red)
-        err = np.maximum.reduce([e_dual / scale_d, e_comp(np.zeros(n)) / scale_d, e_primal])
+        e_c = np.maximum(sz.max(axis=red), rv.max(axis=red))
+        err = np.maximum.reduce([e_dual / scale_d, e_c / scale_d, e_primal])
         # converged; or stalled (last step rejected) at IPOPT's "acceptable" level
         done = ((err <= tol) | (stalled & (err <= acceptable_tol))) & (e_elastic <= tol)
         stuck = (err <= tol) & (e_elastic > tol)  # an optimum of the penalty problem that is not feasible
@@ -320,6 +320,7 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
             rho_n = np.where(stuck, rho_n * 10.0, rho_n)
             v = np.where(act & stuck[:, None, None, None], v + 9.0 * rho_n[:, None, None, None] / 10.0, v)
             rho4 = rho_n[:, None, None, None]
+            vs, rv = np.where(act, v, 1.0), r * v
         if done.any() or it == max_iter - 1:
             fin = done if it < max_iter - 1 else np.ones(n, bool)
             out_x[idx[fin]] = x[fin]
@@ -329,51 +330,51 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
             if not keep.any():
                 break
             x, y, hh, act, s, r, z, v, mu, rho_n, idx, delta_prev, stalled = (sel(a, keep) for a in (x, y, hh, act, s, r, z, v, mu, rho_n, idx, delta_prev, stalled))
-            g, G, c, grad_f, scale_d, e_dual, rho4, r_p, e_primal, sig = (sel(a, keep) for a in (g, G, c, grad_f, scale_d, e_dual, rho4, r_p, e_primal, sig))
+            g, G, c, grad_f, scale_d, e_dual, rho4, r_p, e_primal, sig, zs, vs, sz, rv = (
+                sel(a, keep) for a in (g, G, c, grad_f, scale_d, e_dual, rho4, r_p, e_primal, sig, zs, vs, sz, rv))
             B_tri = B_tri[:, keep]
             n = x.shape[0]
         # barrier parameter: Fiacco-McCormick as IPOPT's monotone mode (decrease once the barrier
         # problem is solved to 10 mu)
         for _ in range(4):
             m4 = mu[:, None, None, None]
-            e_mu = np.maximum(np.maximum(e_dual, e_primal), np.maximum(np.abs(np.where(act, s * z - m4, 0.0)).max(axis=red),
-                                                 np.abs(np.where(act, r * v - m4, 0.0)).max(axis=red))) / scale_d
+            e_mu = np.maximum(np.maximum(e_dual, e_primal), np.maximum(np.abs(np.where(act, sz - m4, 0.0)).max(axis=red),
+                                                 np.abs(np.where(act, rv - m4, 0.0)).max(axis=red))) / scale_d
             dec = e_mu <= 10.0 * mu
             if not dec.any():
                 break
             mu = np.where(dec, np.maximum(tol / 10.0, np.minimum(0.2 * mu, mu ** 1.5)), mu)
         m4 = mu[:, None, None, None]
-        zs, vs = np.where(act, z, 1.0), np.where(act, v, 1.0)
-        e = np.where(act, -r_p - (m4 - r * v + r * (z + v - rho4)) / vs + (m4 - s * z) / zs, 0.0)
-        kcoef = np.where(act, z + sig * e, 0.0)
+        e = np.where(act, -r_p - (m4 - rv + r * (z + v - rho4)) / vs + (m4 - sz) / zs, 0.0)
+        kcoef = z + sig * e
         A = _assemble(B_tri, L, np.broadcast_to(2.0 * wv, (n, T, 2)).reshape(n, 2 * T))
         rhs = -grad_f + _scatter_grad(np.einsum("nko,nkoac->nkac", kcoef[..., 0] - kcoef[..., 1], G), L)
         dx, delta = _regularised_solve(A, rhs.reshape(n, 2 * T), delta_prev)
         delta_prev = delta
         dx = dx.reshape(n, T, 2)
         Gdx = np.einsum("nkoac,nkac->nko", G, _gather_points(dx, L))
-        Jdx = np.where(act, np.stack([Gdx, -Gdx], -1), 0.0)
-        dz = np.where(act, sig * (e - Jdx), 0.0)
+        Jdx = np.stack([Gdx, -Gdx], -1)
+        dz = sig * (e - Jdx)  # 0 where inactive (sig = 0)
         dv = np.where(act, -(z + v - rho4) - dz, 0.0)
-        ds = np.where(act, (m4 - s * z - s * dz) / zs, 0.0)
-        dr = np.where(act, (m4 - r * v - r * dv) / vs, 0.0)
+        ds = np.where(act, (m4 - sz - s * dz) / zs, 0.0)
+        dr = np.where(act, (m4 - rv - r * dv) / vs, 0.0)
         tau = np.maximum(0.99, 1.0 - mu)
         alpha_p = np.minimum(_max_step(s, ds, tau), _max_step(r, dr, tau))
         alpha_d = np.minimum(_max_step(zs, dz, tau), _max_step(vs, dv, tau))
         # line search: a one-entry filter on (theta = |c + r - s|_1, phi = barrier objective), with
         # IPOPT's switching rule (Armijo on phi once nearly feasible and the step is a descent)
-        D = ((grad_f * dx).sum(axis=(1, 2)) + (np.where(act, rho4 * dr - m4 * ds / s - m4 * dr / r, 0.0)).sum(axis=red))
+        D = (grad_f * dx).sum(axis=(1, 2)) + (rho4 * dr - m4 * (ds / s + dr / r)).sum(axis=red)
 
         def measures(xx, ss, rr, yy, hh_, act_, mu_, rho_):
             cc = evaluate_value(xx, hh_)
             theta_ = np.abs(np.where(act_, cc + rr - ss, 0.0)).sum(axis=red)
-            logs = np.where(act_, np.log(np.where(act_, ss, 1.0)) + np.log(np.where(act_, rr, 1.0)), 0.0)
-            phi_ = (wv * (xx - yy) ** 2).sum(axis=(1, 2)) + rho_ * np.where(act_, rr, 0.0).sum(axis=red) - mu_ * logs.sum(axis=red)
+            # inactive entries: ss = rr = 1, so log(ss rr) = 0 and they add a constant rho to sum r
+            phi_ = ((wv * (xx - yy) ** 2).sum(axis=(1, 2)) + rho_ * rr.sum(axis=red)
+                    - mu_ * np.log(ss * rr).sum(axis=red))
             return theta_, phi_
 
         theta0 = np.abs(r_p).sum(axis=red)
-        logs0 = np.where(act, np.log(s) + np.log(r), 0.0).sum(axis=red)
-        phi0 = (wv * (x - y) ** 2).sum(axis=(1, 2)) + rho_n * np.where(act, r, 0.0).sum(axis=red) - mu * logs0
+        phi0 = (wv * (x - y) ** 2).sum(axis=(1, 2)) + rho_n * r.sum(axis=red) - mu * np.log(s * r).sum(axis=red)
         switching = (theta0 <= 1e-4) & (D < 0)
 
         def accept(th, ph, al, t0, p0, sw, d):
@@ -399,11 +400,11 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
         a3 = alpha[:, None, None]
         a4 = alpha[:, None, None, None]
         x = x + a3 * dx
-        r = np.where(act, r + a4 * dr, 1.0)
-        s = np.where(act, s + a4 * ds, 1.0)
+        r = r + a4 * dr  # the steps are 0 where inactive
+        s = s + a4 * ds
         ad4 = alpha_d[:, None, None, None]
-        z = np.where(act, z + ad4 * dz, 0.0)
-        v = np.where(act, v + ad4 * dv, 0.0)
+        z = z + ad4 * dz
+        v = v + ad4 * dv
         # duals stay within a factor of the central path (IPOPT's kappa_sigma safeguard)
         z = np.where(act, np.clip(z, m4 / (1e10 * s), 1e10 * m4 / s), 0.0)
         v = np.where(act, np.clip(v, m4 / (1e10 * r), 1e10 * m4 / r), 0.0)
