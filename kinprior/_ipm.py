@@ -447,7 +447,6 @@ def _regularised_solve(ab: np.ndarray, b: np.ndarray, delta_prev: np.ndarray) ->
 
 def _gather_points(x: np.ndarray, L: _Layout) -> np.ndarray:
     """(N, T, 2) -> (N, K, 4, 2) stencil points of the variables (0 where a point is history / pad)."""
-    N = x.shape[0]
     tt = np.clip(L.t, 0, L.T - 1)
     out = x[:, tt]  # (N, K, 4, 2)
     return out * L.var[None, :, :, None]

@@ -59,7 +59,8 @@ class ProjectionResult:
         success: (N,) bool: feasible input, or solved and verified by the strict audit.
         status: N strings: ``feasible_input``, ``solved``, ``solved_on_retry`` (the adaptive-barrier
             retry succeeded), or the solver's / audit's failure of both tries.
-        iterations: (N,) IPOPT iterations (0 for feasible inputs).
+        iterations: (N,) solver iterations, the interior point's plus IPOPT's where handed on (0 for
+            feasible inputs).
         max_change_m: (N,) max over steps of ``|p_k - y_k|``.
         solve_time_s: (N,) wall time per trajectory; for the batched interior-point solver the
             batch's wall time divided by its size, plus the IPOPT time of a trajectory handed on.
@@ -99,7 +100,7 @@ def _solver(T: int, H: int, dt_s: float, lim: AgentLimits, variant: str = "monot
     def tail(e):
         return e[e.shape[0] - n_keep:, :] if e.shape[0] > n_keep else e
 
-    v, a, j, c = tail(k.velocity_mps), tail(k.acceleration_mps2), tail(k.jerk_mps3), tail(k.central_velocity_mps)
+    v, a, j = tail(k.velocity_mps), tail(k.acceleration_mps2), tail(k.jerk_mps3)
     lon = tail(k.longitudinal_acceleration_mps2)
     lat = tail(k.lateral_acceleration_mps2)
     kappa = tail(k.curvature_1pm)
@@ -142,14 +143,17 @@ def _bounds(lim: AgentLimits, sizes: list[int], gate: np.ndarray) -> tuple[np.nd
     return lb, ub
 
 
+def _curvature_gate(y: np.ndarray, h: np.ndarray | None, dt_s: float, lim: AgentLimits) -> np.ndarray:
+    """(..., n_a) bool: curvature and yaw rate are constrained where the *input* moves at >= v_min
+    (acceleration entries of the kinematics module with this history)."""
+    return K.speed(K.trajectory_kinematics(y, dt_s, history_m=h).central_velocity_mps) >= lim.min_speed_for_curvature_mps
+
+
 def _solve(y, h, dt_s, lim, w, variant, x0=None):
     T = y.shape[0]
     H = 0 if h is None else h.shape[0]
     solver, sizes = _solver(T, H, float(dt_s), lim, variant)
-    full = y if h is None else np.concatenate([h, y])
-    c = K.speed(K.trajectory_kinematics(full, dt_s).central_velocity_mps)[-sizes[5]:]
-    gate = c >= lim.min_speed_for_curvature_mps
-    lb, ub = _bounds(lim, sizes, gate)
+    lb, ub = _bounds(lim, sizes, _curvature_gate(y, h, dt_s, lim))
     p = np.concatenate([y.T.ravel(), h.T.ravel() if H else np.zeros(0), w])
     sol = solver(x0=(y if x0 is None else x0).T.ravel(), p=p, lbg=lb, ubg=ub)
     stats = solver.stats()
@@ -192,9 +196,7 @@ def _project_batch(y: np.ndarray, h: np.ndarray | None, dt_s: float, lim: AgentL
     from kinprior import _ipm
 
     t0 = time.perf_counter()
-    k = K.trajectory_kinematics(y, dt_s, history_m=h)
-    gate = K.speed(k.central_velocity_mps) >= lim.min_speed_for_curvature_mps
-    res = _ipm.solve(y, h, dt_s, lim, w, gate, BOUND_MARGIN)
+    res = _ipm.solve(y, h, dt_s, lim, w, _curvature_gate(y, h, dt_s, lim), BOUND_MARGIN)
     ok = res.converged & is_feasible(res.x_m, dt_s, lim, h, dtype=np.float64)
     per = (time.perf_counter() - t0) / max(len(y), 1)
     out, iters = res.x_m.copy(), res.iterations.copy()
@@ -262,15 +264,12 @@ def project(
         from kinprior._progress import progress_bar
 
         hs = None if h is None else np.ascontiguousarray(h[todo])
-        # batches of at most IPM_BATCH trajectories (the solver's arrays grow with the batch), dealt
-        # round the workers
-        parts = np.array_split(np.arange(todo.size), -(-todo.size // IPM_BATCH))
+        # batches of at most IPM_BATCH trajectories (the solver's arrays grow with the batch), and
+        # at least one per worker, dealt round the workers
+        n_parts = max(-(-todo.size // IPM_BATCH), min(workers, todo.size))
+        parts = np.array_split(np.arange(todo.size), n_parts)
         jobs = [(p[todo[j]], None if hs is None else hs[j], float(dt_s), lim, w) for j in parts]
         n_w = min(workers, len(jobs))
-        if n_w == 1 and len(jobs) == 1 and workers > 1 and todo.size > 1:  # one batch: split it for the workers
-            parts = np.array_split(np.arange(todo.size), min(workers, todo.size))
-            jobs = [(p[todo[j]], None if hs is None else hs[j], float(dt_s), lim, w) for j in parts]
-            n_w = len(jobs)
         if n_w > 1:
             with ProcessPoolExecutor(max_workers=n_w) as pool:
                 results = list(progress_bar(pool.map(_batch_worker, jobs), "projecting (batches)", progress))

@@ -128,9 +128,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"kinprior ipopt: IPOPT iterations median {int(np.median(runs[2][4].iterations))}")
     # the hand-off: IPOPT on what the interior point leaves, from its last iterate or from the input
     from kinprior import _ipm
-    from kinprior.projection import BOUND_MARGIN, _project_one
+    from kinprior.projection import BOUND_MARGIN, _curvature_gate, _project_one
 
-    gate = K.speed(K.trajectory_kinematics(Y, DT).central_velocity_mps) >= lim.min_speed_for_curvature_mps
+    gate = _curvature_gate(Y, None, DT, lim)
     t0 = time.perf_counter()
     res = _ipm.solve(Y, None, DT, lim, np.ones(T), gate, BOUND_MARGIN)
     t_one = time.perf_counter() - t0
