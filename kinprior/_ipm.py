@@ -110,7 +110,7 @@ def _stencil(dt_s: float, lim: AgentLimits, margin: float) -> _Stencil:
     # triangle only, common subexpressions merged
     Bk = ca.hessian(ca.dot(lam, g), x)[0] + G.T @ ca.diag(d) @ G
     tri = ca.vertcat(*[Bk[i, j] for i in range(2 * _W) for j in range(i + 1)])
-    cse = getattr(ca, "cse", lambda e: e)  # CasADi >= 3.6.4; without it the same values, more operations
+    cse = getattr(ca, "cse", lambda e: e)  # merges common subexpressions; without it: same values, more operations
     value = VectorisedSX(ca.Function("stencil_value", [x], cse([g])))
     full = VectorisedSX(ca.Function("stencil_full", [x, lam, d], cse([g, ca.densify(ca.vec(G.T)), ca.densify(tri)])))
     lo, hi = np.array(bounds).T
