@@ -214,7 +214,7 @@ def stencil_quantities(x_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim
 
 
 def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits, w: np.ndarray, gate: np.ndarray,
-          margin: float, tol: float = 1e-8, max_iter: int = 100, rho: float = 100.0, kappa_s: float = 1.0,
+          margin: float, tol: float = 1e-8, max_iter: int = 100, rho: float = 1000.0, kappa_s: float = 1.0,
           theta_cap: float = 1.0, acceptable_tol: float = 1e-4, verbose: bool = False) -> IPMResult:
     """Project a batch.
 
@@ -228,7 +228,8 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
         margin: relative tightening of every bound.
         tol: scaled tolerance of the primal, dual and complementarity errors.
         max_iter: iteration limit.
-        rho: initial l1 penalty of the elastic variables.
+        rho: initial l1 penalty of the elastic variables (in scratch runs 1000 took fewer
+            iterations than 100 at the same share solved; larger penalties gained little).
         kappa_s: initial slack above ``max(c, 0)`` (constraints are scaled to O(1)).
         theta_cap: largest constraint violation ``theta`` a step accepted by the Armijo branch
             may reach (or ten times the present one).
