@@ -146,3 +146,36 @@ def test_large_inputs_are_solved_batch_by_batch_with_the_same_result(rng, monkey
         parts = project(ys, DT, "vehicle", workers=workers)
         assert parts.success.all() and parts.solver == whole.solver
         np.testing.assert_allclose(parts.trajectories_m, whole.trajectories_m, atol=1e-9)
+
+
+def test_band_assembly_matches_dense_assembly_and_inertia_correction_regularises(rng):
+    """The Newton matrix assembled into LAPACK band storage equals the dense sum of the stencil
+    blocks (history and padding points dropped); an indefinite one gets delta > 0 and the
+    returned step solves (A + delta I) dx = b."""
+    from kinprior import _ipm
+
+    for T, H in ((6, 0), (6, 2), (7, 5)):
+        L = _ipm._Layout(T, H)
+        n = 2
+        Bf = rng.normal(size=(n, L.K, 8, 8))
+        Bf = Bf + Bf.transpose(0, 1, 3, 2)
+        tri = np.stack([Bf[:, :, i, j] for i in range(8) for j in range(i + 1)])  # (36, n, K)
+        diag = rng.uniform(1, 2, (n, 2 * T))
+        ab = _ipm._assemble(tri, L, diag)
+        dense = np.zeros((n, 2 * T, 2 * T))
+        for k in range(L.K):
+            v = 2 * (k - L.H) + np.arange(8)
+            ok = (v >= 0) & (v < 2 * T)
+            dense[:, v[ok, None], v[None, ok]] += Bf[:, k][:, ok][:, :, ok]
+        dense[:, np.arange(2 * T), np.arange(2 * T)] += diag
+        for i in range(2 * T):
+            for j in range(i, min(2 * T, i + _ipm._BAND + 1)):
+                np.testing.assert_allclose(ab[:, _ipm._BAND + i - j, j], dense[:, i, j], atol=1e-12)
+        assert np.allclose(np.triu(dense, _ipm._BAND + 1), 0.0)
+    b = rng.normal(size=(n, 2 * T))
+    x, delta = _ipm._regularised_solve(ab, b, np.zeros(n))
+    for i in range(n):
+        if np.linalg.eigvalsh(dense[i]).min() <= 0:
+            assert delta[i] > 0
+        np.testing.assert_allclose((dense[i] + delta[i] * np.eye(2 * T)) @ x[i], b[i], atol=1e-8)
+    assert (delta > 0).any()  # random symmetric blocks: indefinite
