@@ -282,6 +282,7 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
     steps = 0.5 ** np.arange(10)
     delta_prev = np.zeros(N)
     stalled = np.zeros(N, bool)
+    n_stalled = np.zeros(N, np.int64)
     red = (1, 2, 3)
 
     def sel(a, keep):
@@ -299,6 +300,12 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
         g = np.ascontiguousarray(g.T).reshape(n, L.K, _NQ)
         G = np.ascontiguousarray(G.T).reshape(n, L.K, _NQ, _W, 2)
         B_tri = B_tri.reshape(-1, n, L.K)
+        # the yaw rate kappa |c| has no derivative at standstill (|c| = 0): CasADi gives 0/0 there.
+        # Such a stencil's yaw-rate constraint is off (gated by the input's speed) and weighs 0, so
+        # its terms are 0; an active one that reaches standstill gets no curvature information
+        # from that stencil for that step, and the audit still judges the result.
+        if not (np.isfinite(G).all() and np.isfinite(B_tri).all()):
+            G, B_tri = np.nan_to_num(G, nan=0.0, posinf=0.0, neginf=0.0), np.nan_to_num(B_tri, nan=0.0, posinf=0.0, neginf=0.0)
         c = cons(g)
         r_p = np.where(act, c + r - s, 0.0)
         grad_f = 2.0 * wv * (x - y)
@@ -323,15 +330,19 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
             v = np.where(act & stuck[:, None, None, None], v + 9.0 * rho_n[:, None, None, None] / 10.0, v)
             rho4 = rho_n[:, None, None, None]
             vs, rv = np.where(act, v, 1.0), r * v
-        if done.any() or it == max_iter - 1:
-            fin = done if it < max_iter - 1 else np.ones(n, bool)
+        # no step accepted 3 times in a row: the state no longer changes, so nothing will; leave it
+        # unconverged (for IPOPT) instead of holding the batch
+        hopeless = n_stalled >= 3
+        if done.any() or hopeless.any() or it == max_iter - 1:
+            fin = (done | hopeless) if it < max_iter - 1 else np.ones(n, bool)
             out_x[idx[fin]] = x[fin]
             converged[idx[fin]] = done[fin]
             iters[idx[fin]] = it
             keep = ~fin
             if not keep.any():
                 break
-            x, y, hh, act, s, r, z, v, mu, rho_n, idx, delta_prev, stalled = (sel(a, keep) for a in (x, y, hh, act, s, r, z, v, mu, rho_n, idx, delta_prev, stalled))
+            x, y, hh, act, s, r, z, v, mu, rho_n, idx, delta_prev, stalled, n_stalled = (
+                sel(a, keep) for a in (x, y, hh, act, s, r, z, v, mu, rho_n, idx, delta_prev, stalled, n_stalled))
             g, G, c, grad_f, scale_d, e_dual, rho4, r_p, e_primal, sig, zs, vs, sz, rv = (
                 sel(a, keep) for a in (g, G, c, grad_f, scale_d, e_dual, rho4, r_p, e_primal, sig, zs, vs, sz, rv))
             B_tri = B_tri[:, keep]
@@ -360,6 +371,13 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
         dv = np.where(act, -(z + v - rho4) - dz, 0.0)
         ds = np.where(act, (m4 - sz - s * dz) / zs, 0.0)
         dr = np.where(act, (m4 - rv - r * dv) / vs, 0.0)
+        # a step that is not finite (a singular Newton matrix) is not taken
+        finite = np.isfinite(dx).all(axis=(1, 2)) & np.isfinite(ds).all(axis=red) & np.isfinite(dr).all(axis=red) \
+            & np.isfinite(dz).all(axis=red) & np.isfinite(dv).all(axis=red)
+        if not finite.all():
+            bad4 = ~finite[:, None, None, None]
+            dx = np.where(~finite[:, None, None], 0.0, dx)
+            ds, dr, dz, dv = (np.where(bad4, 0.0, a) for a in (ds, dr, dz, dv))
         tau = np.maximum(0.99, 1.0 - mu)
         alpha_p = np.minimum(_max_step(s, ds, tau), _max_step(r, dr, tau))
         alpha_d = np.minimum(_max_step(zs, dz, tau), _max_step(vs, dv, tau))
@@ -399,6 +417,7 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
             back = back[~ok]
         alpha_d = np.where(alpha > 0, alpha_d, 0.0)
         stalled = alpha == 0.0
+        n_stalled = np.where(stalled, n_stalled + 1, 0)
         a3 = alpha[:, None, None]
         a4 = alpha[:, None, None, None]
         x = x + a3 * dx

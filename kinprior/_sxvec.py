@@ -7,7 +7,8 @@ arrays of all points: the expression, its CSE and its derivatives are still CasA
 loop is turned inside out.
 
 Shapes: a function with inputs of ``n_i`` nonzeros each takes ``(n_i, P)`` arrays (P points) and
-returns a list of ``(n_o, P)`` arrays.
+returns a list of ``(n_o, P)`` arrays. Floating-point warnings are silenced: a point where the
+expression is undefined (0/0) comes back as NaN, for the caller to handle.
 """
 
 from __future__ import annotations
@@ -91,6 +92,11 @@ class VectorisedSX:
         buf = self._buf[:, :P]
         w: list[Any] = [None] * self.n_work
         outs = [np.zeros((n, P)) for n in self.n_out]
+        with np.errstate(all="ignore"):  # inf / NaN come back as they are; the caller decides
+            self._run(inputs, buf, w, outs)
+        return outs
+
+    def _run(self, inputs, buf, w, outs) -> None:
         for ins in self._prog:
             kind = ins[0]
             if kind == "bin":
@@ -108,4 +114,3 @@ class VectorisedSX:
                 w[ins[1]] = np.copyto(buf[ins[1]], inputs[ins[2]][ins[3]]) or buf[ins[1]]
             else:
                 outs[ins[2]][ins[3]] = w[ins[1]]
-        return outs

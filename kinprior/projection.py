@@ -197,7 +197,9 @@ def _project_batch(y: np.ndarray, h: np.ndarray | None, dt_s: float, lim: AgentL
 
     t0 = time.perf_counter()
     res = _ipm.solve(y, h, dt_s, lim, w, _curvature_gate(y, h, dt_s, lim), BOUND_MARGIN)
-    ok = res.converged & is_feasible(res.x_m, dt_s, lim, h, dtype=np.float64)
+    finite = np.isfinite(res.x_m).all(axis=(1, 2))
+    res.x_m[~finite] = y[~finite]  # never handed on (or judged) as NaN
+    ok = res.converged & finite & is_feasible(res.x_m, dt_s, lim, h, dtype=np.float64)
     per = (time.perf_counter() - t0) / max(len(y), 1)
     out, iters = res.x_m.copy(), res.iterations.copy()
     status = ["solved" if o else "" for o in ok]

@@ -179,3 +179,16 @@ def test_band_assembly_matches_dense_assembly_and_inertia_correction_regularises
             assert delta[i] > 0
         np.testing.assert_allclose((dense[i] + delta[i] * np.eye(2 * T)) @ x[i], b[i], atol=1e-8)
     assert (delta > 0).any()  # random symmetric blocks: indefinite
+
+
+@pytest.mark.filterwarnings("error::RuntimeWarning")
+@pytest.mark.parametrize("cls", ["pedestrian", "vehicle"])
+def test_standstill_then_a_jump_is_projected_without_nan(cls):
+    """At standstill the yaw rate kappa |c| has no derivative (CasADi's 0/0); the interior point
+    must neither crash nor warn nor hand NaN on."""
+    stand = np.zeros((20, 2))
+    stand[10:, 0] = np.linspace(0.0, 3.0, 10) + 0.5  # 10 steps still, then a 0.5 m jump and a walk
+    r = project(stand, DT, cls)
+    assert r.success[0] and r.solver == ["ipm"], r.status
+    assert np.isfinite(r.trajectories_m).all()
+    assert audit(r.trajectories_m, DT, cls).strictly_feasible.all()
