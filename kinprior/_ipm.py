@@ -37,7 +37,11 @@ and the Newton step, condensed (Nocedal & Wright, *Numerical Optimization*, 2nd 
   ``theta = |c + r - s|_1`` and ``phi = f + rho sum r - mu sum (log s + log r)``, and IPOPT's
   switching rule (Armijo on ``phi`` once nearly feasible and the step is a descent);
 * converged when the scaled dual, complementarity and primal errors are below ``tol``, or below
-  ``acceptable_tol`` when no step is accepted any more (IPOPT's "acceptable" level).
+  ``acceptable_tol`` when no step is accepted any more (IPOPT's "acceptable" level); a
+  trajectory that accepts no step three times in a row is left unconverged (its state would no
+  longer change);
+* at standstill the yaw rate ``kappa |c|`` has no derivative (0/0 in the instruction list): those
+  terms are zeroed, and a step that is not finite is not taken.
 
 What it returns is checked by the caller with the strict audit; anything unconverged or rejected
 goes to IPOPT, started from the last iterate.
