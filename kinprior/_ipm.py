@@ -121,6 +121,17 @@ def _stencil(dt_s: float, lim: AgentLimits, margin: float) -> _Stencil:
     return _Stencil(value, full, lo, hi, scale)
 
 
+def _padded(x: np.ndarray, hist: np.ndarray) -> np.ndarray:
+    """(N, T, 2) and the (N, <= 3, 2) history kept -> ``q = [history, x, last point twice]`` (the
+    two pad points complete the last stencils; what they touch is masked out)."""
+    return np.concatenate([hist, x, np.repeat(x[:, -1:], 2, axis=1)], axis=1)
+
+
+def _history_kept(h_m: np.ndarray | None, N: int, L: "_Layout") -> np.ndarray:
+    """The last ``L.H`` (<= 3) history points: no constraint touches an earlier one."""
+    return np.zeros((N, 0, 2)) if h_m is None else h_m[:, h_m.shape[1] - L.H:]
+
+
 def _windows(q: np.ndarray, n_win: int) -> np.ndarray:
     """(N, Q, 2) padded positions -> (8, N * n_win) stencils, point-major ``(x0, y0, x1, ...)``."""
     N = q.shape[0]
@@ -211,9 +222,7 @@ def stencil_quantities(x_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim
     H = 0 if h_m is None else h_m.shape[1]
     L = _Layout(T, H)
     st = _stencil(float(dt_s), lim, 0.0)
-    hist = np.zeros((N, 0, 2)) if H == 0 else h_m[:, H - L.H:]
-    q = np.concatenate([hist, x_m, np.repeat(x_m[:, -1:], 2, axis=1)], axis=1)
-    g = st.value(_windows(q, L.K))[0].T.reshape(N, L.K, _NQ) * st.scale
+    g = st.value(_windows(_padded(x_m, _history_kept(h_m, N, L)), L.K))[0].T.reshape(N, L.K, _NQ) * st.scale
     return {name: g[:, L.exists[:, o], o] for o, name in enumerate(_QUANTITIES)}
 
 
@@ -244,7 +253,7 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
     H = 0 if h_m is None else h_m.shape[1]
     L = _Layout(T, H)
     st = _stencil(float(dt_s), lim, float(margin))
-    hist = np.zeros((N, 0, 2)) if H == 0 else h_m[:, H - L.H:]
+    hist = _history_kept(h_m, N, L)
     # masks (N, K, 7, 2): side 0 lower, 1 upper
     active = np.broadcast_to(L.exists[None, :, :, None], (N, L.K, _NQ, 2)).copy()
     active[..., 0] &= np.isfinite(st.lower)[None, None]
@@ -256,23 +265,19 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
         active[:, k_acc, o, :] &= gate[:, :, None]
     lo, hi = np.where(np.isfinite(st.lower), st.lower, 0.0), np.where(np.isfinite(st.upper), st.upper, 0.0)
 
-    def q_of(x, hh):
-        return np.concatenate([hh, x, np.repeat(x[:, -1:], 2, axis=1)], axis=1)
-
     def cons(g):  # (N, K, 7) -> (N, K, 7, 2) one-sided values
         return np.stack([g - lo, hi - g], axis=-1)
 
     def evaluate_value(x, hh):
         n = x.shape[0]
-        g = st.value(_windows(q_of(x, hh), L.K))[0].T.reshape(n, L.K, _NQ)
+        g = st.value(_windows(_padded(x, hh), L.K))[0].T.reshape(n, L.K, _NQ)
         return cons(g)
 
     wv = w[None, :, None]
     x = y_m.copy()
     c = evaluate_value(x, hist)
-    # elastic start: c + r = s > 0 with r >= kappa, so the start is interior whatever y violates
-    kappa = kappa_s
-    s = np.where(active, np.maximum(c, 0.0) + kappa, 1.0)
+    # elastic start: c + r = s > 0 with r >= kappa_s, so the start is interior whatever y violates
+    s = np.where(active, np.maximum(c, 0.0) + kappa_s, 1.0)
     r = np.where(active, s - c, 1.0)
     z = np.where(active, 1.0, 0.0)
     v = np.where(active, rho - 1.0, 0.0)
@@ -285,12 +290,8 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
     y, hh, act = y_m, hist, active
     steps = 0.5 ** np.arange(10)
     delta_prev = np.zeros(N)
-    stalled = np.zeros(N, bool)
-    n_stalled = np.zeros(N, np.int64)
+    n_stalled = np.zeros(N, np.int64)  # consecutive iterations without an accepted step
     red = (1, 2, 3)
-
-    def sel(a, keep):
-        return a[keep]
 
     for it in range(max_iter):
         n = x.shape[0]
@@ -298,7 +299,7 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
         zs, vs = np.where(act, z, 1.0), np.where(act, v, 1.0)
         sig = np.where(act, 1.0 / (r / vs + s / zs), 0.0)  # effective S^-1 Z of the elastic pair
         # g, G and the Newton blocks sum lam hess g + sum_o (d_lo + d_up) G_o G_o^T per stencil
-        g, G, B_tri = st.full(_windows(q_of(x, hh), L.K), lam.reshape(n * L.K, _NQ).T, sig.sum(-1).reshape(n * L.K, _NQ).T)
+        g, G, B_tri = st.full(_windows(_padded(x, hh), L.K), lam.reshape(n * L.K, _NQ).T, sig.sum(-1).reshape(n * L.K, _NQ).T)
         # points first, contiguous (a transposed view would make every product with G stride
         # through memory)
         g = np.ascontiguousarray(g.T).reshape(n, L.K, _NQ)
@@ -327,7 +328,7 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
         e_c = np.maximum(sz.max(axis=red), rv.max(axis=red))
         err = np.maximum.reduce([e_dual / scale_d, e_c / scale_d, e_primal])
         # converged; or stalled (last step rejected) at IPOPT's "acceptable" level
-        done = ((err <= tol) | (stalled & (err <= acceptable_tol))) & (e_elastic <= tol)
+        done = ((err <= tol) | ((n_stalled > 0) & (err <= acceptable_tol))) & (e_elastic <= tol)
         stuck = (err <= tol) & (e_elastic > tol)  # an optimum of the penalty problem that is not feasible
         if stuck.any():  # a larger penalty, and go on
             rho_n = np.where(stuck, rho_n * 10.0, rho_n)
@@ -345,10 +346,10 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
             keep = ~fin
             if not keep.any():
                 break
-            x, y, hh, act, s, r, z, v, mu, rho_n, idx, delta_prev, stalled, n_stalled = (
-                sel(a, keep) for a in (x, y, hh, act, s, r, z, v, mu, rho_n, idx, delta_prev, stalled, n_stalled))
+            x, y, hh, act, s, r, z, v, mu, rho_n, idx, delta_prev, n_stalled = (
+                a[keep] for a in (x, y, hh, act, s, r, z, v, mu, rho_n, idx, delta_prev, n_stalled))
             g, G, c, grad_f, scale_d, e_dual, rho4, r_p, e_primal, sig, zs, vs, sz, rv = (
-                sel(a, keep) for a in (g, G, c, grad_f, scale_d, e_dual, rho4, r_p, e_primal, sig, zs, vs, sz, rv))
+                a[keep] for a in (g, G, c, grad_f, scale_d, e_dual, rho4, r_p, e_primal, sig, zs, vs, sz, rv))
             B_tri = B_tri[:, keep]
             n = x.shape[0]
         # barrier parameter: Fiacco-McCormick as IPOPT's monotone mode (decrease once the barrier
@@ -420,8 +421,7 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
             alpha[back[ok]] = a_b[ok]
             back = back[~ok]
         alpha_d = np.where(alpha > 0, alpha_d, 0.0)
-        stalled = alpha == 0.0
-        n_stalled = np.where(stalled, n_stalled + 1, 0)
+        n_stalled = np.where(alpha == 0.0, n_stalled + 1, 0)
         a3 = alpha[:, None, None]
         a4 = alpha[:, None, None, None]
         x = x + a3 * dx

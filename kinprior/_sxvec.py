@@ -1,10 +1,10 @@
 """Vectorised evaluation of a CasADi SX function over many points with numpy.
 
-CasADi's own ``Function.map`` interprets the instruction list once per point (about 7 ns an
-instruction, plus DM conversions), which for the projection's 25,000 stencils an iteration costs
-20-30 ms. Here the instruction list is walked once and every instruction is one numpy operation on
-arrays of all points: the expression, its CSE and its derivatives are still CasADi's, only the
-loop is turned inside out.
+CasADi's own ``Function.map`` interprets the instruction list once per point, plus DM
+conversions; for the projection's tens of thousands of stencils an iteration that was several
+times slower in scratch timings. Here the instruction list is walked once and every instruction
+is one numpy operation on arrays of all points: the expression, its CSE and its derivatives are
+still CasADi's, only the loop is turned inside out.
 
 Shapes: a function with inputs of ``n_i`` nonzeros each takes ``(n_i, P)`` arrays (P points) and
 returns a list of ``(n_o, P)`` arrays. Floating-point warnings are silenced: a point where the

@@ -27,7 +27,6 @@ Reductions: ``"mean"`` averages over valid entries (and the batch), ``"sum"`` ad
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
 
 import torch
 import torch.nn.functional as F
