@@ -170,13 +170,49 @@ class _Layout:
         self.var = (t >= 0) & (t < T)
 
 
-def _scatter_grad(G: np.ndarray, L: _Layout) -> np.ndarray:
-    """(N, K, 4, 2) per-stencil point gradients -> (N, T, 2)."""
-    N = G.shape[0]
+class _Slots:
+    """The one-sided constraints ``c_i >= 0`` of one (T, H, limits) problem, as a flat slot axis.
+
+    Slot i is side ``lower`` (``c = g - l``) or ``upper`` (``c = u - g``) of quantity o at stencil
+    k, for every (k, o) whose quantity exists and whose bound is finite; slot ``M`` is a dummy that
+    is never active (it stands for a missing side in :attr:`lower_of` / :attr:`upper_of`). Slots
+    whose constraint the curvature gate may switch off are listed in :attr:`gated`.
+
+    Attributes:
+        M: number of real slots.
+        kq: (M + 1,) index of slot i's (k, o) in the flattened (K, 7) stencil outputs.
+        sign, off: (M + 1,) ``c_i = sign_i g_kq + off_i`` (0 for the dummy).
+        lower_of, upper_of: (K * 7,) slot of each (k, o)'s lower / upper side, or M.
+        gated: (G,) slots of curvature and yaw rate; gate_col: (G,) their column of the gate.
+    """
+
+    def __init__(self, L: "_Layout", st: _Stencil, k_acc: np.ndarray) -> None:
+        on = np.stack([L.exists & np.isfinite(st.lower)[None], L.exists & np.isfinite(st.upper)[None]], axis=-1)  # (K, 7, 2)
+        k, o, side = np.nonzero(on)
+        self.M = M = k.size
+        kq = k * _NQ + o
+        self.kq = np.append(kq, 0)
+        lo, hi = st.lower[o], st.upper[o]
+        self.sign = np.append(np.where(side == 0, 1.0, -1.0), 0.0)
+        self.off = np.append(np.where(side == 0, -np.where(side == 0, lo, 0.0), np.where(side == 1, hi, 0.0)), 0.0)
+        self.lower_of = np.full(L.K * _NQ, M)
+        self.upper_of = np.full(L.K * _NQ, M)
+        self.lower_of[kq[side == 0]] = np.flatnonzero(side == 0)
+        self.upper_of[kq[side == 1]] = np.flatnonzero(side == 1)
+        col = np.full(L.K, -1)
+        col[k_acc] = np.arange(k_acc.size)
+        g = np.isin(o, (5, 6))
+        self.gated = np.flatnonzero(g)
+        self.gate_col = col[k[g]]
+
+
+def _scatter_grad(Gp: np.ndarray, L: _Layout) -> np.ndarray:
+    """(8, N, K) per-stencil gradients (row ``2a + c``: point a, coordinate c) -> (N, T, 2)."""
+    N = Gp.shape[1]
     out = np.zeros((N, L.T, 2))
     for a in range(_W):
         k0, k1 = max(0, L.H - a), min(L.K, L.T + L.H - a)
-        out[:, k0 + a - L.H:k1 + a - L.H] += G[:, k0:k1, a]
+        out[:, k0 + a - L.H:k1 + a - L.H] += Gp[2 * a:2 * a + 2, :, k0:k1].transpose(1, 2, 0)
     return out
 
 
@@ -185,15 +221,17 @@ _BAND = 2 * (_W - 1) + 1
 
 
 def _assemble(B_tri: np.ndarray, L: _Layout, diag: np.ndarray) -> np.ndarray:
-    """(36, N, K) lower triangles of the stencil blocks + (N, 2T) diagonal -> LAPACK upper band
-    storage (N, _BAND + 1, 2T), ``ab[_BAND + i - j, j] = A[i, j]`` (variables ``i = 2t + c``).
+    """(36, N, K) lower triangles of the stencil blocks + (N, 2T) diagonal -> the Newton matrix in
+    LAPACK's upper band storage, column-major per trajectory: (N, 2T, _BAND + 1) with
+    ``ab[n, j, _BAND + i - j] = A[i, j]`` (variables ``i = 2t + c``), so ``ab[n].T`` is the
+    Fortran-ordered ``(ldab, 2T)`` array LAPACK takes without a copy.
 
     Stencil k touches the 8 consecutive variables from ``2 (k - H)``, so its entry (p, q) lands on
     band row ``_BAND + q - p`` at column ``2 (k - H) + p``: every other column over the stencils,
     one slice addition per entry."""
     N, T = B_tri.shape[1], L.T
     nv = 2 * T
-    ab = np.zeros((N, _BAND + 1, nv))
+    ab = np.zeros((N, _BAND + 1, nv))  # band rows contiguous for the strided slice additions
     base = 2 * (np.arange(L.K) - L.H)
     e = 0
     for p in range(2 * _W):
@@ -205,7 +243,7 @@ def _assemble(B_tri: np.ndarray, L: _Layout, diag: np.ndarray) -> np.ndarray:
                 ab[:, _BAND + q - p, j0:j0 + 2 * (k1 - k0):2] += B_tri[e, :, k0:k1]
             e += 1
     ab[:, _BAND] += diag
-    return ab
+    return np.ascontiguousarray(ab.transpose(0, 2, 1))
 
 
 def stencil_quantities(x_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits) -> dict[str, np.ndarray]:
@@ -228,7 +266,7 @@ def stencil_quantities(x_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim
 
 def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits, w: np.ndarray, gate: np.ndarray,
           margin: float, tol: float = 1e-8, max_iter: int = 100, rho: float = 1000.0, kappa_s: float = 1.0,
-          theta_cap: float = 1.0, acceptable_tol: float = 1e-4, verbose: bool = False) -> IPMResult:
+          theta_cap: float = 1.0, acceptable_tol: float = 1e-4, mu_init: float = 0.1, verbose: bool = False) -> IPMResult:
     """Project a batch.
 
     Args:
@@ -247,6 +285,7 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
         theta_cap: largest constraint violation ``theta`` a step accepted by the Armijo branch
             may reach (or ten times the present one).
         acceptable_tol: tolerance accepted when the line search rejects every step.
+        mu_init: initial barrier parameter.
         verbose: print one line per iteration for the first trajectory of the batch.
     """
     N, T = y_m.shape[:2]
@@ -254,24 +293,24 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
     L = _Layout(T, H)
     st = _stencil(float(dt_s), lim, float(margin))
     hist = _history_kept(h_m, N, L)
-    # masks (N, K, 7, 2): side 0 lower, 1 upper
-    active = np.broadcast_to(L.exists[None, :, :, None], (N, L.K, _NQ, 2)).copy()
-    active[..., 0] &= np.isfinite(st.lower)[None, None]
-    active[..., 1] &= np.isfinite(st.upper)[None, None]
     k_acc = np.flatnonzero(L.exists[:, 1])  # stencils that own an acceleration entry
     if gate.shape != (N, k_acc.size):
         raise ValueError(f"gate must be (N, {k_acc.size}), got {gate.shape}")
-    for o in (5, 6):
-        active[:, k_acc, o, :] &= gate[:, :, None]
-    lo, hi = np.where(np.isfinite(st.lower), st.lower, 0.0), np.where(np.isfinite(st.upper), st.upper, 0.0)
+    S = _Slots(L, st, k_acc)
+    active = np.ones((N, S.M + 1), bool)
+    active[:, S.M] = False  # the dummy slot
+    active[:, S.gated] = gate[:, S.gate_col]
 
-    def cons(g):  # (N, K, 7) -> (N, K, 7, 2) one-sided values
-        return np.stack([g - lo, hi - g], axis=-1)
+    def cons(g):  # (N, K, 7) -> (N, M + 1) one-sided values c_i >= 0
+        return g.reshape(g.shape[0], -1)[:, S.kq] * S.sign + S.off
+
+    def pair(a, sign_lo):  # (N, M + 1) slot values -> (N, K, 7): a_upper + sign_lo a_lower per (k, o)
+        return (a[:, S.upper_of] + sign_lo * a[:, S.lower_of]).reshape(a.shape[0], L.K, _NQ)
 
     def evaluate_value(x, hh):
         n = x.shape[0]
-        g = st.value(_windows(_padded(x, hh), L.K))[0].T.reshape(n, L.K, _NQ)
-        return cons(g)
+        g = st.value(_windows(_padded(x, hh), L.K), reuse=True)[0].T.reshape(n, L.K, _NQ)
+        return cons(g)  # a new array
 
     wv = w[None, :, None]
     x = y_m.copy()
@@ -281,7 +320,7 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
     r = np.where(active, s - c, 1.0)
     z = np.where(active, 1.0, 0.0)
     v = np.where(active, rho - 1.0, 0.0)
-    mu = np.full(N, 0.1)
+    mu = np.full(N, float(mu_init))
     rho_n = np.full(N, float(rho))
     out_x = x.copy()
     converged = np.zeros(N, bool)
@@ -291,32 +330,31 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
     steps = 0.5 ** np.arange(10)
     delta_prev = np.zeros(N)
     n_stalled = np.zeros(N, np.int64)  # consecutive iterations without an accepted step
-    red = (1, 2, 3)
+    red = 1  # the slot axis
 
     for it in range(max_iter):
         n = x.shape[0]
-        lam = z[..., 1] - z[..., 0]  # (n, K, 7): H = 2W + sum lam hess g
+        lam = pair(z, -1.0)  # (n, K, 7) z_upper - z_lower: H = 2W + sum lam hess g
         zs, vs = np.where(act, z, 1.0), np.where(act, v, 1.0)
         sig = np.where(act, 1.0 / (r / vs + s / zs), 0.0)  # effective S^-1 Z of the elastic pair
         # g, G and the Newton blocks sum lam hess g + sum_o (d_lo + d_up) G_o G_o^T per stencil
-        g, G, B_tri = st.full(_windows(_padded(x, hh), L.K), lam.reshape(n * L.K, _NQ).T, sig.sum(-1).reshape(n * L.K, _NQ).T)
-        # points first, contiguous (a transposed view would make every product with G stride
-        # through memory)
+        g, G, B_tri = st.full(_windows(_padded(x, hh), L.K), lam.reshape(n * L.K, _NQ).T, pair(sig, 1.0).reshape(n * L.K, _NQ).T,
+                              reuse=True)  # views, valid until the next iteration's call
         g = np.ascontiguousarray(g.T).reshape(n, L.K, _NQ)
-        G = np.ascontiguousarray(G.T).reshape(n, L.K, _NQ, _W, 2)
+        G = G.reshape(_NQ, 2 * _W, n, L.K)  # G[o, 2a + c, n, k]: as the instruction list writes it
         B_tri = B_tri.reshape(-1, n, L.K)
         # the yaw rate kappa |c| has no derivative at standstill (|c| = 0): CasADi gives 0/0 there.
         # Such a stencil's yaw-rate constraint is off (gated by the input's speed) and weighs 0, so
         # its terms are 0; an active one that reaches standstill gets no curvature information
         # from that stencil for that step, and the audit still judges the result.
-        if not (np.isfinite(G).all() and np.isfinite(B_tri).all()):
+        if not (np.isfinite(G.sum()) and np.isfinite(B_tri.sum())):  # a sum is finite iff every term is (or overflows)
             G, B_tri = np.nan_to_num(G, nan=0.0, posinf=0.0, neginf=0.0), np.nan_to_num(B_tri, nan=0.0, posinf=0.0, neginf=0.0)
         c = cons(g)
         r_p = np.where(act, c + r - s, 0.0)
         grad_f = 2.0 * wv * (x - y)
-        rho4 = rho_n[:, None, None, None]
+        rho4 = rho_n[:, None]
         # optimality errors (IPOPT's scaling of the dual ones)
-        jtz = _scatter_grad(np.einsum("nko,nkoac->nkac", z[..., 0] - z[..., 1], G), L)
+        jtz = _scatter_grad(_jt(-lam, G), L)  # J^T z, J of the lower side = G, of the upper = -G
         scale_d = np.maximum(1.0, (np.abs(z).sum(axis=red) + np.abs(v).sum(axis=red)) / (100.0 * np.maximum(act.sum(axis=red), 1)))
         e_dual = np.maximum(np.abs(grad_f - jtz).max(axis=(1, 2)), np.abs(np.where(act, z + v - rho4, 0.0)).max(axis=red))
 
@@ -332,8 +370,8 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
         stuck = (err <= tol) & (e_elastic > tol)  # an optimum of the penalty problem that is not feasible
         if stuck.any():  # a larger penalty, and go on
             rho_n = np.where(stuck, rho_n * 10.0, rho_n)
-            v = np.where(act & stuck[:, None, None, None], v + 9.0 * rho_n[:, None, None, None] / 10.0, v)
-            rho4 = rho_n[:, None, None, None]
+            v = np.where(act & stuck[:, None], v + 9.0 * rho_n[:, None] / 10.0, v)
+            rho4 = rho_n[:, None]
             vs, rv = np.where(act, v, 1.0), r * v
         # no step accepted 3 times in a row: the state no longer changes, so nothing will; leave it
         # unconverged (for IPOPT) instead of holding the batch
@@ -348,39 +386,38 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
                 break
             x, y, hh, act, s, r, z, v, mu, rho_n, idx, delta_prev, n_stalled = (
                 a[keep] for a in (x, y, hh, act, s, r, z, v, mu, rho_n, idx, delta_prev, n_stalled))
-            g, G, c, grad_f, scale_d, e_dual, rho4, r_p, e_primal, sig, zs, vs, sz, rv = (
-                a[keep] for a in (g, G, c, grad_f, scale_d, e_dual, rho4, r_p, e_primal, sig, zs, vs, sz, rv))
-            B_tri = B_tri[:, keep]
+            g, c, grad_f, scale_d, e_dual, rho4, r_p, e_primal, e_c, sig, zs, vs, sz, rv = (
+                a[keep] for a in (g, c, grad_f, scale_d, e_dual, rho4, r_p, e_primal, e_c, sig, zs, vs, sz, rv))
+            G, B_tri = G[:, :, keep], B_tri[:, keep]
             n = x.shape[0]
         # barrier parameter: Fiacco-McCormick as IPOPT's monotone mode (decrease once the barrier
         # problem is solved to 10 mu)
+        # max |s z - mu| over the active entries is max(max sz - mu, mu - min sz): the extremes once
+        c_lo = np.minimum(np.where(act, sz, np.inf).min(axis=red), np.where(act, rv, np.inf).min(axis=red))
         for _ in range(4):
-            m4 = mu[:, None, None, None]
-            e_mu = np.maximum(np.maximum(e_dual, e_primal), np.maximum(np.abs(np.where(act, sz - m4, 0.0)).max(axis=red),
-                                                 np.abs(np.where(act, rv - m4, 0.0)).max(axis=red))) / scale_d
+            e_mu = np.maximum(np.maximum(e_dual, e_primal), np.maximum(e_c - mu, mu - c_lo)) / scale_d
             dec = e_mu <= 10.0 * mu
             if not dec.any():
                 break
             mu = np.where(dec, np.maximum(tol / 10.0, np.minimum(0.2 * mu, mu ** 1.5)), mu)
-        m4 = mu[:, None, None, None]
+        m4 = mu[:, None]
         e = np.where(act, -r_p - (m4 - rv + r * (z + v - rho4)) / vs + (m4 - sz) / zs, 0.0)
         kcoef = z + sig * e
         A = _assemble(B_tri, L, np.broadcast_to(2.0 * wv, (n, T, 2)).reshape(n, 2 * T))
-        rhs = -grad_f + _scatter_grad(np.einsum("nko,nkoac->nkac", kcoef[..., 0] - kcoef[..., 1], G), L)
+        rhs = -grad_f - _scatter_grad(_jt(pair(kcoef, -1.0), G), L)  # + J^T kcoef
         dx, delta = _regularised_solve(A, rhs.reshape(n, 2 * T), delta_prev)
         delta_prev = delta
         dx = dx.reshape(n, T, 2)
-        Gdx = np.einsum("nkoac,nkac->nko", G, _gather_points(dx, L))
-        Jdx = np.stack([Gdx, -Gdx], -1)
+        Gdx = np.einsum("ojnk,jnk->nko", G, _gather_points(dx, L))
+        Jdx = Gdx.reshape(n, -1)[:, S.kq] * S.sign
         dz = sig * (e - Jdx)  # 0 where inactive (sig = 0)
         dv = np.where(act, -(z + v - rho4) - dz, 0.0)
         ds = np.where(act, (m4 - sz - s * dz) / zs, 0.0)
         dr = np.where(act, (m4 - rv - r * dv) / vs, 0.0)
         # a step that is not finite (a singular Newton matrix) is not taken
-        finite = np.isfinite(dx).all(axis=(1, 2)) & np.isfinite(ds).all(axis=red) & np.isfinite(dr).all(axis=red) \
-            & np.isfinite(dz).all(axis=red) & np.isfinite(dv).all(axis=red)
+        finite = np.isfinite(dx.sum(axis=(1, 2)) + (ds + dr + dz + dv).sum(axis=red))  # finite iff every term is
         if not finite.all():
-            bad4 = ~finite[:, None, None, None]
+            bad4 = ~finite[:, None]
             dx = np.where(~finite[:, None, None], 0.0, dx)
             ds, dr, dz, dv = (np.where(bad4, 0.0, a) for a in (ds, dr, dz, dv))
         tau = np.maximum(0.99, 1.0 - mu)
@@ -407,27 +444,27 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
             filt = (th <= (1.0 - 1e-5) * t0) | (ph <= p0 - 1e-5 * t0 + 1e-14 * np.abs(p0))
             return np.where(sw, armijo & (th <= np.maximum(theta_cap, 10.0 * t0)), filt) & (th <= 1e4)
 
-        th1, ph1 = measures(x + alpha_p[:, None, None] * dx, s + alpha_p[:, None, None, None] * ds,
-                            r + alpha_p[:, None, None, None] * dr, y, hh, act, mu, rho_n)
+        th1, ph1 = measures(x + alpha_p[:, None, None] * dx, s + alpha_p[:, None] * ds,
+                            r + alpha_p[:, None] * dr, y, hh, act, mu, rho_n)
         alpha = np.where(accept(th1, ph1, alpha_p, theta0, phi0, switching, D), alpha_p, 0.0)
         back = np.flatnonzero(alpha == 0.0)
         for step in steps[1:]:  # halve where rejected, evaluating only those
             if not back.size:
                 break
             a_b = alpha_p[back] * step
-            th_b, ph_b = measures(x[back] + a_b[:, None, None] * dx[back], s[back] + a_b[:, None, None, None] * ds[back],
-                                  r[back] + a_b[:, None, None, None] * dr[back], y[back], hh[back], act[back], mu[back], rho_n[back])
+            th_b, ph_b = measures(x[back] + a_b[:, None, None] * dx[back], s[back] + a_b[:, None] * ds[back],
+                                  r[back] + a_b[:, None] * dr[back], y[back], hh[back], act[back], mu[back], rho_n[back])
             ok = accept(th_b, ph_b, a_b, theta0[back], phi0[back], switching[back], D[back])
             alpha[back[ok]] = a_b[ok]
             back = back[~ok]
         alpha_d = np.where(alpha > 0, alpha_d, 0.0)
         n_stalled = np.where(alpha == 0.0, n_stalled + 1, 0)
         a3 = alpha[:, None, None]
-        a4 = alpha[:, None, None, None]
+        a4 = alpha[:, None]
         x = x + a3 * dx
         r = r + a4 * dr  # the steps are 0 where inactive
         s = s + a4 * ds
-        ad4 = alpha_d[:, None, None, None]
+        ad4 = alpha_d[:, None]
         z = z + ad4 * dz
         v = v + ad4 * dv
         # duals stay within a factor of the central path (IPOPT's kappa_sigma safeguard)
@@ -441,45 +478,55 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
 
 
 def _regularised_solve(ab: np.ndarray, b: np.ndarray, delta_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Solve (A + delta I) x = b per batch entry, A in band storage (N, _BAND + 1, n): delta = 0
-    where A is positive definite, else the smallest of ``delta_0 10^k`` that is (inertia
+    """Solve (A + delta I) x = b per batch entry, A as :func:`_assemble` stores it (N, n, _BAND + 1):
+    delta = 0 where A is positive definite, else the smallest of ``delta_0 10^k`` that is (inertia
     correction), ``delta_0`` a third of the previous iteration's delta (IPOPT's rule) or
-    ``1e-8 max|diag A|``."""
-    from scipy.linalg import cho_solve_banded, cholesky_banded
+    ``1e-8 max|diag A|``.
 
+    LAPACK's ``dpbtrf`` / ``dpbtrs`` are called directly: scipy's ``cholesky_banded`` wrapper
+    costs as much as the factorisation at this size (n = 120, 8 bands)."""
+    from scipy.linalg import lapack
+
+    pbtrf, pbtrs = lapack.dpbtrf, lapack.dpbtrs
     N = b.shape[0]
     x = np.empty_like(b)
     delta = np.zeros(N)
     for i in range(N):
-        a_i = ab[i]
-        d0 = delta_prev[i] / 3.0 if delta_prev[i] > 0 else 1e-8 * np.abs(a_i[_BAND]).max()
+        a_i = ab[i].T  # (ldab, n), Fortran order: no copy
+        ch, info = pbtrf(a_i)  # a copy is factorised: a_i is kept for a regularised retry
         d = 0.0
-        for k in range(15):
-            try:
-                if d:
-                    a_i = ab[i].copy()
-                    a_i[_BAND] += d
-                ch = cholesky_banded(a_i, lower=False, check_finite=False)
-                break
-            except np.linalg.LinAlgError:
+        if info != 0:
+            d0 = delta_prev[i] / 3.0 if delta_prev[i] > 0 else 1e-8 * np.abs(a_i[_BAND]).max()
+            for k in range(15):
                 d = d0 * 10.0 ** k
-        else:
-            raise np.linalg.LinAlgError("Newton matrix not positive definite after regularisation")
-        x[i] = cho_solve_banded((ch, False), b[i], check_finite=False)
+                reg = a_i.copy(order="F")
+                reg[_BAND] += d
+                ch, info = pbtrf(reg, overwrite_ab=1)
+                if info == 0:
+                    break
+            else:
+                raise np.linalg.LinAlgError("Newton matrix not positive definite after regularisation")
+        x[i] = pbtrs(ch, b[i])[0]
         delta[i] = d
     return x, delta
 
 
+def _jt(m: np.ndarray, G: np.ndarray) -> np.ndarray:
+    """(N, K, 7) multipliers and (7, 8, N, K) stencil Jacobians -> (8, N, K) ``sum_o m_o grad g_o``."""
+    return np.einsum("onk,ojnk->jnk", np.ascontiguousarray(m.transpose(2, 0, 1)), G)
+
+
 def _gather_points(x: np.ndarray, L: _Layout) -> np.ndarray:
-    """(N, T, 2) -> (N, K, 4, 2) stencil points of the variables (0 where a point is history / pad)."""
+    """(N, T, 2) -> (8, N, K) stencil points of the variables (row ``2a + c``; 0 where a point is
+    history / pad)."""
     tt = np.clip(L.t, 0, L.T - 1)
-    out = x[:, tt]  # (N, K, 4, 2)
-    return out * L.var[None, :, :, None]
+    out = x[:, tt] * L.var[None, :, :, None]  # (N, K, 4, 2)
+    return np.ascontiguousarray(out.reshape(x.shape[0], L.K, 2 * _W).transpose(2, 0, 1))
 
 
-def _max_step(v: np.ndarray, dv: np.ndarray, tau: float) -> np.ndarray:
-    """Largest alpha <= 1 with v + alpha dv >= (1 - tau) v, per trajectory."""
-    tau = np.reshape(tau, np.shape(tau) + (1,) * (v.ndim - np.ndim(tau)))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = np.where(dv < 0, -tau * v / dv, np.inf)
-    return np.minimum(1.0, ratio.min(axis=tuple(range(1, v.ndim))))
+def _max_step(v: np.ndarray, dv: np.ndarray, tau: np.ndarray) -> np.ndarray:
+    """Largest alpha <= 1 with v + alpha dv >= (1 - tau) v (v > 0), per trajectory (axis 0):
+    ``alpha (-dv / v) <= tau`` for every entry, so ``min(1, tau / max(-dv / v))``."""
+    worst = np.max(-dv / v, axis=tuple(range(1, v.ndim)))
+    with np.errstate(divide="ignore"):
+        return np.where(worst > 0, np.minimum(1.0, tau / np.maximum(worst, 1e-300)), 1.0)

@@ -76,8 +76,17 @@ class VectorisedSX:
                 raise ValueError(f"VectorisedSX: CasADi operation code {op} is not supported")
         self._prog = prog
         self._buf: np.ndarray | None = None
+        self._outs: list[np.ndarray] | None = None
 
-    def __call__(self, *inputs: np.ndarray) -> list[np.ndarray]:
+    def __call__(self, *inputs: np.ndarray, reuse: bool = False) -> list[np.ndarray]:
+        """Evaluate at the ``P`` points of the inputs' last axis.
+
+        Args:
+            inputs: ``(n_i, P)`` arrays, one per input of the function.
+            reuse: write the outputs into arrays kept by this evaluator and return views of them,
+                valid until its next call (saves allocating and first touching them, which costs
+                a third of the arithmetic at 26,000 points); by default fresh arrays.
+        """
         if len(inputs) != len(self.n_in):
             raise ValueError(f"expected {len(self.n_in)} inputs, got {len(inputs)}")
         P = inputs[0].shape[-1]
@@ -91,7 +100,12 @@ class VectorisedSX:
             self._buf = np.empty((self.n_work, P))
         buf = self._buf[:, :P]
         w: list[Any] = [None] * self.n_work
-        outs = [np.zeros((n, P)) for n in self.n_out]
+        if reuse:
+            if self._outs is None or self._outs[0].size < self.n_out[0] * P:
+                self._outs = [np.zeros(n * P) for n in self.n_out]
+            outs = [o[:n * P].reshape(n, P) for o, n in zip(self._outs, self.n_out)]  # contiguous
+        else:
+            outs = [np.zeros((n, P)) for n in self.n_out]
         with np.errstate(all="ignore"):  # inf / NaN come back as they are; the caller decides
             self._run(inputs, buf, w, outs)
         return outs

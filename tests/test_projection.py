@@ -170,7 +170,7 @@ def test_band_assembly_matches_dense_assembly_and_inertia_correction_regularises
         dense[:, np.arange(2 * T), np.arange(2 * T)] += diag
         for i in range(2 * T):
             for j in range(i, min(2 * T, i + _ipm._BAND + 1)):
-                np.testing.assert_allclose(ab[:, _ipm._BAND + i - j, j], dense[:, i, j], atol=1e-12)
+                np.testing.assert_allclose(ab[:, j, _ipm._BAND + i - j], dense[:, i, j], atol=1e-12)
         assert np.allclose(np.triu(dense, _ipm._BAND + 1), 0.0)
     b = rng.normal(size=(n, 2 * T))
     x, delta = _ipm._regularised_solve(ab, b, np.zeros(n))
