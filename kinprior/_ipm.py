@@ -483,32 +483,36 @@ def _regularised_solve(ab: np.ndarray, b: np.ndarray, delta_prev: np.ndarray) ->
     correction), ``delta_0`` a third of the previous iteration's delta (IPOPT's rule) or
     ``1e-8 max|diag A|``.
 
-    LAPACK's ``dpbtrf`` / ``dpbtrs`` are called directly: scipy's ``cholesky_banded`` wrapper
-    costs as much as the factorisation at this size (n = 120, 8 bands)."""
+    The batch is one block-diagonal band matrix of N n columns (no band entry couples two
+    trajectories), so LAPACK's ``dpbtrf`` / ``dpbtrs`` factorise and solve it in one call each;
+    where the factorisation stops at a trajectory that is not positive definite, that trajectory
+    is regularised and the factorisation goes on from it (one call per 120 x 120 trajectory would
+    cost three times as much, in call overhead)."""
     from scipy.linalg import lapack
 
-    pbtrf, pbtrs = lapack.dpbtrf, lapack.dpbtrs
-    N = b.shape[0]
-    x = np.empty_like(b)
+    N, n = b.shape
+    flat = ab.reshape(N * n, _BAND + 1)
+    work = flat.copy()  # factorised in place
     delta = np.zeros(N)
-    for i in range(N):
-        a_i = ab[i].T  # (ldab, n), Fortran order: no copy
-        ch, info = pbtrf(a_i)  # a copy is factorised: a_i is kept for a regularised retry
-        d = 0.0
-        if info != 0:
-            d0 = delta_prev[i] / 3.0 if delta_prev[i] > 0 else 1e-8 * np.abs(a_i[_BAND]).max()
-            for k in range(15):
-                d = d0 * 10.0 ** k
-                reg = a_i.copy(order="F")
-                reg[_BAND] += d
-                ch, info = pbtrf(reg, overwrite_ab=1)
-                if info == 0:
-                    break
-            else:
-                raise np.linalg.LinAlgError("Newton matrix not positive definite after regularisation")
-        x[i] = pbtrs(ch, b[i])[0]
-        delta[i] = d
-    return x, delta
+    tries = np.zeros(N, np.int64)
+    start = 0
+    while start < N:
+        _, info = lapack.dpbtrf(work[start * n:].T, overwrite_ab=1)  # (ldab, columns), Fortran order: in place
+        if info == 0:
+            break
+        if info < 0:
+            raise ValueError(f"dpbtrf: argument {-info} is invalid")
+        m = start + (info - 1) // n  # the trajectory whose block is not positive definite
+        if tries[m] >= 15:
+            raise np.linalg.LinAlgError("Newton matrix not positive definite after regularisation")
+        d0 = delta_prev[m] / 3.0 if delta_prev[m] > 0 else 1e-8 * np.abs(ab[m, :, _BAND]).max()
+        delta[m] = d0 * 10.0 ** tries[m]
+        tries[m] += 1
+        work[m * n:(m + 1) * n] = flat[m * n:(m + 1) * n]
+        work[m * n:(m + 1) * n, _BAND] += delta[m]
+        start = m
+    x, info = lapack.dpbtrs(work.T, b.reshape(N * n, 1))
+    return x.reshape(N, n), delta
 
 
 def _jt(m: np.ndarray, G: np.ndarray) -> np.ndarray:
