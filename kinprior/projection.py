@@ -17,10 +17,11 @@ Two solvers of that one problem:
 
 * ``"ipm"`` (default): :mod:`kinprior._ipm`, a primal-dual interior-point method that works on the
   whole batch at once (the constraints as CasADi stencil functions evaluated over every stencil of
-  every trajectory, the banded Newton matrix factorised per trajectory). Whatever it does not
+  every trajectory, the banded Newton matrices factorised together). Whatever it does not
   solve, or whose result fails the strict audit, goes on to IPOPT.
 * ``"ipopt"``: CasADi ``nlpsol`` + IPOPT per trajectory, the same constraints on the whole
-  trajectory's SX symbols, one retry with the adaptive barrier.
+  trajectory's SX symbols, one retry with the adaptive barrier (and, for a hand-off from the
+  interior point, a last try from the input).
 
 Feasible inputs are returned unchanged without a solve. A solve that no solver reports as
 successful, or whose result still fails the strict audit, is reported as failed (``success``
@@ -57,13 +58,14 @@ class ProjectionResult:
     """Attributes:
         trajectories_m: (N, T, 2) projected (inputs unchanged where already feasible).
         success: (N,) bool: feasible input, or solved and verified by the strict audit.
-        status: N strings: ``feasible_input``, ``solved``, ``solved_on_retry`` (the adaptive-barrier
-            retry succeeded), or the solver's / audit's failure of both tries.
+        status: N strings: ``feasible_input``, ``solved``, ``solved_on_retry`` (an IPOPT
+            retry succeeded), or the solver's / audit's failure of every try.
         iterations: (N,) solver iterations, the interior point's plus IPOPT's where handed on (0 for
             feasible inputs).
         max_change_m: (N,) max over steps of ``|p_k - y_k|``.
         solve_time_s: (N,) wall time per trajectory; for the batched interior-point solver the
-            batch's wall time divided by its size, plus the IPOPT time of a trajectory handed on.
+            wall time of its phase (all batches, on all workers) divided by the number of
+            trajectories in it, plus the IPOPT time of a trajectory handed on.
         solver: N strings: ``""`` (feasible input), ``"ipm"``, or ``"ipopt"`` (the solver whose
             result is returned).
     """
@@ -168,20 +170,25 @@ def _solve(y, h, dt_s, lim, w, variant, x0=None):
 
 def _project_one(y: np.ndarray, h: np.ndarray | None, dt_s: float, lim: AgentLimits, w: np.ndarray,
                  x0: np.ndarray | None = None):
-    """One solve (started from ``x0``, by default the input); if IPOPT fails or the audit rejects
-    its result, one retry from the input with the adaptive barrier strategy (a different path
-    often escapes where the first stalled)."""
+    """One solve started from ``x0`` (by default the input); if IPOPT fails or the audit rejects
+    its result, a retry from the same start with the adaptive barrier strategy (a different path
+    often escapes where the first stalled); where ``x0`` was given (the interior point's last
+    iterate), a last try from the input. On the bench's hand-offs, retrying from the interior
+    point's iterate solved more, in less time, than retrying from the input."""
     t0 = time.perf_counter()
-    out, ok, status, iters = _solve(y, h, dt_s, lim, w, "monotone", x0)
-    if not ok:
-        out2, ok2, status2, iters2 = _solve(y, h, dt_s, lim, w, "adaptive")
-        iters += iters2
-        if ok2:
-            out, ok, status = out2, True, "solved_on_retry"
-        else:
-            status = f"{status}; retry: {status2}"
-    if ok and status != "solved_on_retry":
-        status = "solved"
+    tries = [("monotone", x0), ("adaptive", x0)] + ([("monotone", None)] if x0 is not None else [])
+    iters, statuses = 0, []
+    for k, (variant, start) in enumerate(tries):
+        out_k, ok, status, it = _solve(y, h, dt_s, lim, w, variant, start)
+        iters += it
+        statuses.append(status)
+        if k == 0 or ok:
+            out = out_k
+        if ok:
+            status = "solved" if k == 0 else "solved_on_retry"
+            break
+    else:
+        status = "; retry: ".join(statuses)
     return out, ok, status, iters, time.perf_counter() - t0
 
 
@@ -189,32 +196,73 @@ def _worker(args):
     return [_project_one(*a) for a in args]
 
 
-def _project_batch(y: np.ndarray, h: np.ndarray | None, dt_s: float, lim: AgentLimits, w: np.ndarray):
-    """The interior-point solver on the batch, then IPOPT for what it leaves.
-
-    Returns (trajectories, success, status, iterations, time per trajectory, solver names)."""
+def _ipm_batch(y: np.ndarray, h: np.ndarray | None, dt_s: float, lim: AgentLimits, w: np.ndarray):
+    """The interior-point solver on one batch: (last iterates (n, T, 2), solved and verified by the
+    strict audit (n,), iterations (n,)). A non-finite iterate is replaced by the input, so NaN is
+    never handed on or judged."""
     from kinprior import _ipm
 
-    t0 = time.perf_counter()
     res = _ipm.solve(y, h, dt_s, lim, w, _curvature_gate(y, h, dt_s, lim), BOUND_MARGIN)
     finite = np.isfinite(res.x_m).all(axis=(1, 2))
-    res.x_m[~finite] = y[~finite]  # never handed on (or judged) as NaN
+    res.x_m[~finite] = y[~finite]
     ok = res.converged & finite & is_feasible(res.x_m, dt_s, lim, h, dtype=np.float64)
-    per = (time.perf_counter() - t0) / max(len(y), 1)
-    out, iters = res.x_m.copy(), res.iterations.copy()
-    status = ["solved" if o else "" for o in ok]
-    solver = ["ipm" if o else "ipopt" for o in ok]
-    times = np.full(len(y), per)
-    success = ok.copy()
-    for i in np.flatnonzero(~ok):  # IPOPT, started from the interior point's last iterate
-        traj, o, st, it, el = _project_one(y[i], None if h is None else h[i], dt_s, lim, w, res.x_m[i])
-        out[i], success[i], status[i], times[i] = traj, o, st, times[i] + el
+    return res.x_m, ok, res.iterations
+
+
+def _ipm_worker(args):
+    return _ipm_batch(*args)
+
+
+def _project_ipm(p: np.ndarray, h: np.ndarray | None, dt_s: float, lim: AgentLimits, w: np.ndarray, workers: int,
+                 progress: bool):
+    """The interior point on batches of at most :data:`IPM_BATCH` (dealt round the workers), then
+    IPOPT, started from the interior point's last iterate, for whatever it leaves (dealt round the
+    workers too).
+
+    Returns (trajectories, success, status, iterations, time per trajectory, solver names); a
+    trajectory's time is the interior-point phase's wall time over the number of trajectories
+    in it (with two workers, half of what each process spends per trajectory), plus its own IPOPT
+    time where it was handed on."""
+    from kinprior._progress import progress_bar
+
+    N = len(p)
+    n_parts = max(-(-N // IPM_BATCH), min(workers, N))
+    parts = np.array_split(np.arange(N), n_parts)
+    jobs = [(p[j], None if h is None else h[j], float(dt_s), lim, w) for j in parts]
+    n_w = min(workers, len(jobs))
+    pool = ProcessPoolExecutor(max_workers=n_w) if n_w > 1 else None
+    try:
+        t0 = time.perf_counter()
+        if pool is not None:
+            results = list(progress_bar(pool.map(_ipm_worker, jobs), "projecting (batches)", progress))
+        else:
+            results = [_ipm_batch(*job) for job in progress_bar(jobs, "projecting (batches)", progress and len(jobs) > 1)]
+        per = (time.perf_counter() - t0) / max(N, 1)
+        out = np.empty_like(p)
+        ok = np.zeros(N, bool)
+        iters = np.zeros(N, np.int64)
+        for j, (x_j, ok_j, it_j) in zip(parts, results):
+            out[j], ok[j], iters[j] = x_j, ok_j, it_j
+        times = np.full(N, per)
+        status = ["solved" if o else "" for o in ok]
+        solver = ["ipm" if o else "ipopt" for o in ok]
+        success = ok.copy()
+        left = np.flatnonzero(~ok)
+        hand = [(p[i], None if h is None else h[i], float(dt_s), lim, w, out[i]) for i in left]
+        if pool is not None and len(hand) > 1:
+            chunks = [hand[k::n_w] for k in range(n_w)]
+            order = [left[k::n_w] for k in range(n_w)]
+            pairs = [(i, r) for idx, res in zip(order, pool.map(_worker, chunks)) for i, r in zip(idx, res)]
+        else:
+            pairs = [(i, _project_one(*a)) for i, a in zip(left, hand)]
+    finally:
+        if pool is not None:
+            pool.shutdown()
+    for i, (traj, o, st, it, el) in pairs:
+        out[i], success[i], status[i] = traj, o, st
+        times[i] += el
         iters[i] += it
     return out, success, status, iters, times, solver
-
-
-def _batch_worker(args):
-    return _project_batch(*args)
 
 
 def project(
@@ -235,7 +283,8 @@ def project(
         limits: class limits or a class name.
         history_m: optional (N, H, 2) or (H, 2), held fixed (broadcast to every trajectory).
         weights: optional (T,) positive weights of the squared distance per step.
-        workers: processes for the batch (2 uses both cores of a 2-core machine).
+        workers: processes for the batch (2 uses both cores of a 2-core machine): for ``"ipm"``
+            the batches, then the trajectories handed on to IPOPT, are dealt round them.
         progress: progress bar on stderr (per trajectory for ``"ipopt"``, per batch of
             :data:`IPM_BATCH` for ``"ipm"``).
         solver: ``"ipm"`` (batched interior point, IPOPT for what it leaves) or ``"ipopt"``.
@@ -263,25 +312,11 @@ def project(
     todo = np.flatnonzero(~feasible)
     names = ["" for _ in range(N)]
     if solver == "ipm" and todo.size:
-        from kinprior._progress import progress_bar
-
         hs = None if h is None else np.ascontiguousarray(h[todo])
-        # batches of at most IPM_BATCH trajectories (the solver's arrays grow with the batch), and
-        # at least one per worker, dealt round the workers
-        n_parts = max(-(-todo.size // IPM_BATCH), min(workers, todo.size))
-        parts = np.array_split(np.arange(todo.size), n_parts)
-        jobs = [(p[todo[j]], None if hs is None else hs[j], float(dt_s), lim, w) for j in parts]
-        n_w = min(workers, len(jobs))
-        if n_w > 1:
-            with ProcessPoolExecutor(max_workers=n_w) as pool:
-                results = list(progress_bar(pool.map(_batch_worker, jobs), "projecting (batches)", progress))
-        else:
-            results = [_project_batch(*job) for job in progress_bar(jobs, "projecting (batches)", progress and len(jobs) > 1)]
-        for j, (traj, ok, st, it, el, sv) in zip(parts, results):
-            rows = todo[j]
-            out[rows], success[rows], iters[rows], times[rows] = traj, ok, it, el
-            for r_i, st_i, sv_i in zip(rows, st, sv):
-                status[r_i], names[r_i] = st_i, sv_i
+        traj, ok, st, it, el, sv = _project_ipm(p[todo], hs, dt_s, lim, w, workers, progress)
+        out[todo], success[todo], iters[todo], times[todo] = traj, ok, it, el
+        for r_i, st_i, sv_i in zip(todo, st, sv):
+            status[r_i], names[r_i] = st_i, sv_i
         change = np.linalg.norm(out - p, axis=-1).max(axis=-1)
         return ProjectionResult(out, success, status, iters, change, times, names)
     jobs = [(p[i], None if h is None else h[i], float(dt_s), lim, w) for i in todo]

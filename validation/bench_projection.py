@@ -6,9 +6,10 @@ drawn so that most exceed the vehicle limits (lateral / total acceleration, jerk
 Compared on the infeasible ones:
 * ``kinprior ipm``: :func:`kinprior.projection.project` with the default solver, the batched
   interior point (whatever it leaves goes to IPOPT), with 1 and with 2 worker processes; a
-  trajectory's time is the interior point's wall time over the batch size, plus its IPOPT time if
-  it was handed on (``ProjectionResult.solve_time_s``); the wall time of the whole call over the
-  batch size is printed too;
+  trajectory's time is the wall time of the interior-point phase over the number of
+  trajectories, plus its IPOPT time if it was handed on (``ProjectionResult.solve_time_s``; with
+  2 workers the phase runs on both cores, so this is the time per trajectory of the batch mode);
+  the wall time of the whole call over the number of trajectories is printed too;
 * ``kinprior ipopt``: the same function with ``solver="ipopt"`` (nlpsol from SX built once per
   (T, H, dt, limits) and cached, warm-started from the input);
 * ``Opti + IPOPT anew``: CasADi ``Opti`` built for every trajectory with the *round* bounds
