@@ -65,12 +65,13 @@ _QUANTITIES = ("speed_sq", "total_acceleration_sq", "jerk_sq", "longitudinal", "
 _ORDER = np.array([0, 1, 2, 1, 1, 1, 1])
 _NQ = len(_QUANTITIES)
 _W = 4  # points per stencil
+_ND = _W - 1  # differences per stencil: the stencil functions' variables are d_a = q_{a+1} - q_a
 
 
 @dataclass(frozen=True)
 class _Stencil:
-    value: object  # VectorisedSX: q (8, P) -> g (7, P)
-    full: object  # VectorisedSX: q (8, P), lam (7, P), d (7, P) -> g (7, P), G (56, P), lower triangle of B (36, P)
+    value: object  # VectorisedSX: d (6, P) differences -> g (7, P)
+    full: object  # VectorisedSX: d (6, P), lam (7, P), sig (7, P) -> g (7, P), G (42, P), lower triangle of B (21, P)
     lower: np.ndarray  # (7,) scaled lower bounds (-inf: none)
     upper: np.ndarray  # (7,)
     scale: np.ndarray  # (7,) g = quantity / scale
@@ -82,7 +83,11 @@ def _stencil(dt_s: float, lim: AgentLimits, margin: float) -> _Stencil:
 
     from kinprior._sxvec import VectorisedSX
 
-    q = ca.SX.sym("q", 2, _W)  # columns are points: vec(q) = (x0, y0, x1, y1, ...)
+    # every quantity is translation invariant, so a function of the stencil's 3 differences
+    # d_a = q_{a+1} - q_a: 6 variables instead of 8 (a third fewer instructions for the Newton
+    # blocks); the positions are lifted back in _scatter_grad / _gather_diffs / _assemble
+    dq = ca.SX.sym("d", 2, _ND)  # columns are differences: vec(dq) = (dx0, dy0, dx1, dy1, dx2, dy2)
+    q = ca.horzcat(ca.SX.zeros(2, 1), dq[:, 0], dq[:, 0] + dq[:, 1], dq[:, 0] + dq[:, 1] + dq[:, 2])
     k = K.trajectory_kinematics(q.T, dt_s, curvature_eps_mps=AUDIT_CURVATURE_EPS_MPS)
     sq = lambda e: e[0, 0] ** 2 + e[0, 1] ** 2  # noqa: E731  squared magnitude of the first row
     m = 1.0 - margin
@@ -107,13 +112,13 @@ def _stencil(dt_s: float, lim: AgentLimits, margin: float) -> _Stencil:
               two(lim.max_curvature_1pm, lim.max_curvature_1pm, scale[5]),
               two(lim.max_yaw_rate_radps, lim.max_yaw_rate_radps, scale[6])]
     lam = ca.SX.sym("lam", _NQ)
-    x = ca.vec(q)
-    G = ca.jacobian(g, x)  # (7, 8)
+    x = ca.vec(dq)
+    G = ca.jacobian(g, x)  # (7, 6)
     d = ca.SX.sym("d", _NQ)
     # the stencil's block of the Newton matrix, sum_o lam_o hess g_o + G^T diag(d) G, lower
     # triangle only, common subexpressions merged
     Bk = ca.hessian(ca.dot(lam, g), x)[0] + G.T @ ca.diag(d) @ G
-    tri = ca.vertcat(*[Bk[i, j] for i in range(2 * _W) for j in range(i + 1)])
+    tri = ca.vertcat(*[Bk[i, j] for i in range(2 * _ND) for j in range(i + 1)])
     cse = getattr(ca, "cse", lambda e: e)  # merges common subexpressions; without it: same values, more operations
     value = VectorisedSX(ca.Function("stencil_value", [x], cse([g])))
     full = VectorisedSX(ca.Function("stencil_full", [x, lam, d], cse([g, ca.densify(ca.vec(G.T)), ca.densify(tri)])))
@@ -133,10 +138,11 @@ def _history_kept(h_m: np.ndarray | None, N: int, L: "_Layout") -> np.ndarray:
 
 
 def _windows(q: np.ndarray, n_win: int) -> np.ndarray:
-    """(N, Q, 2) padded positions -> (8, N * n_win) stencils, point-major ``(x0, y0, x1, ...)``."""
+    """(N, Q, 2) padded positions -> (6, N * n_win) stencils' differences, ``(dx0, dy0, dx1, ...)``."""
     N = q.shape[0]
-    w = np.stack([q[:, a:a + n_win] for a in range(_W)], axis=2)  # (N, K, 4, 2)
-    return w.reshape(N * n_win, 2 * _W).T
+    dq = np.diff(q, axis=1)
+    w = np.stack([dq[:, a:a + n_win] for a in range(_ND)], axis=2)  # (N, K, 3, 2)
+    return w.reshape(N * n_win, 2 * _ND).T
 
 
 @dataclass
@@ -164,10 +170,6 @@ class _Layout:
         last = np.array([Q - 2, Q - 3, Q - 4])  # largest k of velocity / acceleration / jerk
         first = np.array([self.H - 1, self.H - 2, self.H - 3])
         self.exists = (k[:, None] >= first[_ORDER][None]) & (k[:, None] <= last[_ORDER][None])  # (K, 7)
-        # predicted index of stencil point a at stencil k, and whether it is a variable
-        t = k[:, None] + np.arange(_W)[None] - self.H  # (K, 4)
-        self.t = t
-        self.var = (t >= 0) & (t < T)
 
 
 class _Slots:
@@ -207,43 +209,57 @@ class _Slots:
 
 
 def _scatter_grad(Gp: np.ndarray, L: _Layout) -> np.ndarray:
-    """(8, N, K) per-stencil gradients (row ``2a + c``: point a, coordinate c) -> (N, T, 2)."""
+    """(6, N, K) per-stencil gradients in the stencil's differences (row ``2a + c``: difference
+    a, coordinate c) -> (N, T, 2) gradient in the predicted positions.
+
+    With ``d_j = q_{j+1} - q_j``: ``dF/dq_j = dF/dd_{j-1} - dF/dd_j``."""
     N = Gp.shape[1]
-    out = np.zeros((N, L.T, 2))
-    for a in range(_W):
-        k0, k1 = max(0, L.H - a), min(L.K, L.T + L.H - a)
-        out[:, k0 + a - L.H:k1 + a - L.H] += Gp[2 * a:2 * a + 2, :, k0:k1].transpose(1, 2, 0)
-    return out
+    gd = np.zeros((N, L.K + _ND + 1, 2))  # row j + 1: dF/dd_j (row 0: d_{-1}, none)
+    for a in range(_ND):
+        gd[:, 1 + a:1 + a + L.K] += Gp[2 * a:2 * a + 2].transpose(1, 2, 0)
+    return gd[:, L.H:L.H + L.T] - gd[:, L.H + 1:L.H + L.T + 1]
 
 
 #: Half bandwidth of the Newton matrix in variables: points within 3 steps, 2 coordinates each.
 _BAND = 2 * (_W - 1) + 1
+#: ... and of its blocks in the differences: differences within 2 steps.
+_DBAND = 2 * (_ND - 1) + 1
 
 
 def _assemble(B_tri: np.ndarray, L: _Layout, diag: np.ndarray) -> np.ndarray:
-    """(36, N, K) lower triangles of the stencil blocks + (N, 2T) diagonal -> the Newton matrix in
-    LAPACK's upper band storage, column-major per trajectory: (N, 2T, _BAND + 1) with
-    ``ab[n, j, _BAND + i - j] = A[i, j]`` (variables ``i = 2t + c``), so ``ab[n].T`` is the
-    Fortran-ordered ``(ldab, 2T)`` array LAPACK takes without a copy.
+    """(21, N, K) lower triangles of the stencil blocks (in the differences) + (N, 2T) diagonal ->
+    the Newton matrix in the positions, in LAPACK's upper band storage, column-major per
+    trajectory: (N, 2T, _BAND + 1) with ``ab[n, j, _BAND + i - j] = A[i, j]`` (variables
+    ``i = 2t + c``), so ``ab[n].T`` is the Fortran-ordered ``(ldab, 2T)`` array LAPACK takes
+    without a copy; the entries above the matrix (``i < 0``) are 0, so trajectories can be stacked.
 
-    Stencil k touches the 8 consecutive variables from ``2 (k - H)``, so its entry (p, q) lands on
-    band row ``_BAND + q - p`` at column ``2 (k - H) + p``: every other column over the stencils,
-    one slice addition per entry."""
+    1. The blocks summed in the differences of the padded positions, C (band 5): stencil k's entry
+       (p, q) lands on band row ``p - q`` at column ``2k + p`` (one strided slice addition each).
+    2. Lifted with ``d = D q``: ``A = D^T C D``, i.e. per entry
+       ``A[r, c] = C[r-2, c-2] + C[r, c] - C[r-2, c] - C[r, c-2]`` (a shift of one point is 2
+       variables), which in band storage (offset ``o = c - r``) reads
+       ``a[o, c] = C[o, c-2] + C[o, c] - C[o+2, c] - (C[o-2, c-2] if o >= 2 else C[2-o, c-o])``.
+    3. The predicted points' rows and columns kept (history and pad points are fixed)."""
     N, T = B_tri.shape[1], L.T
-    nv = 2 * T
-    ab = np.zeros((N, _BAND + 1, nv))  # band rows contiguous for the strided slice additions
-    base = 2 * (np.arange(L.K) - L.H)
+    m = 2 * (L.K + _ND - 1)  # the padded positions' differences, 2 coordinates each
+    # cb[:, o, 2 + j] = C[j - o, j]; 2 zero columns each side and 4 zero offsets above for the shifts
+    cb = np.zeros((N, _BAND + 3, m + 4))
     e = 0
-    for p in range(2 * _W):
+    for p in range(2 * _ND):
         for q in range(p + 1):
-            ok = np.flatnonzero((base + q >= 0) & (base + p < nv))
-            if ok.size:
-                k0, k1 = ok[0], ok[-1] + 1
-                j0 = 2 * (k0 - L.H) + p
-                ab[:, _BAND + q - p, j0:j0 + 2 * (k1 - k0):2] += B_tri[e, :, k0:k1]
+            cb[:, p - q, 2 + p:2 + p + 2 * L.K:2] += B_tri[e]
             e += 1
-    ab[:, _BAND] += diag
-    return np.ascontiguousarray(ab.transpose(0, 2, 1))
+    nq = m + 2  # padded positions' variables
+    ab = np.empty((N, _BAND + 1, nq))
+    for o in range(_BAND + 1):
+        last = cb[:, o - 2, 0:nq] if o >= 2 else cb[:, 2 - o, 2 - o:2 - o + nq]
+        ab[:, o] = cb[:, o, 0:nq] + cb[:, o, 2:2 + nq] - cb[:, o + 2, 2:2 + nq] - last
+    v0 = 2 * L.H
+    ab = ab[:, :, v0:v0 + 2 * T]
+    for o in range(1, _BAND + 1):
+        ab[:, o, :o] = 0.0  # rows above the first predicted point: history, fixed
+    ab[:, 0] += diag
+    return np.ascontiguousarray(ab[:, ::-1].transpose(0, 2, 1))
 
 
 def stencil_quantities(x_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits) -> dict[str, np.ndarray]:
@@ -341,7 +357,7 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
         g, G, B_tri = st.full(_windows(_padded(x, hh), L.K), lam.reshape(n * L.K, _NQ).T, pair(sig, 1.0).reshape(n * L.K, _NQ).T,
                               reuse=True)  # views, valid until the next iteration's call
         g = np.ascontiguousarray(g.T).reshape(n, L.K, _NQ)
-        G = G.reshape(_NQ, 2 * _W, n, L.K)  # G[o, 2a + c, n, k]: as the instruction list writes it
+        G = G.reshape(_NQ, 2 * _ND, n, L.K)  # G[o, 2a + c, n, k]: as the instruction list writes it
         B_tri = B_tri.reshape(-1, n, L.K)
         # the yaw rate kappa |c| has no derivative at standstill (|c| = 0): CasADi gives 0/0 there.
         # Such a stencil's yaw-rate constraint is off (gated by the input's speed) and weighs 0, so
@@ -408,7 +424,7 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
         dx, delta = _regularised_solve(A, rhs.reshape(n, 2 * T), delta_prev)
         delta_prev = delta
         dx = dx.reshape(n, T, 2)
-        Gdx = np.einsum("ojnk,jnk->nko", G, _gather_points(dx, L))
+        Gdx = np.einsum("ojnk,jnk->nko", G, _gather_diffs(dx, L))
         Jdx = Gdx.reshape(n, -1)[:, S.kq] * S.sign
         dz = sig * (e - Jdx)  # 0 where inactive (sig = 0)
         dv = np.where(act, -(z + v - rho4) - dz, 0.0)
@@ -516,16 +532,17 @@ def _regularised_solve(ab: np.ndarray, b: np.ndarray, delta_prev: np.ndarray) ->
 
 
 def _jt(m: np.ndarray, G: np.ndarray) -> np.ndarray:
-    """(N, K, 7) multipliers and (7, 8, N, K) stencil Jacobians -> (8, N, K) ``sum_o m_o grad g_o``."""
+    """(N, K, 7) multipliers and (7, 6, N, K) stencil Jacobians -> (6, N, K) ``sum_o m_o grad g_o``."""
     return np.einsum("onk,ojnk->jnk", np.ascontiguousarray(m.transpose(2, 0, 1)), G)
 
 
-def _gather_points(x: np.ndarray, L: _Layout) -> np.ndarray:
-    """(N, T, 2) -> (8, N, K) stencil points of the variables (row ``2a + c``; 0 where a point is
-    history / pad)."""
-    tt = np.clip(L.t, 0, L.T - 1)
-    out = x[:, tt] * L.var[None, :, :, None]  # (N, K, 4, 2)
-    return np.ascontiguousarray(out.reshape(x.shape[0], L.K, 2 * _W).transpose(2, 0, 1))
+def _gather_diffs(dx: np.ndarray, L: _Layout) -> np.ndarray:
+    """(N, T, 2) position steps -> (6, N, K) steps of each stencil's differences (row ``2a + c``;
+    history and pad points do not move)."""
+    N = dx.shape[0]
+    q = np.zeros((N, L.K + _W - 1, 2))
+    q[:, L.H:L.H + L.T] = dx
+    return np.ascontiguousarray(_windows(q, L.K).reshape(2 * _ND, N, L.K))
 
 
 def _max_step(v: np.ndarray, dv: np.ndarray, tau: np.ndarray) -> np.ndarray:

@@ -149,28 +149,36 @@ def test_large_inputs_are_solved_batch_by_batch_with_the_same_result(rng, monkey
 
 
 def test_band_assembly_matches_dense_assembly_and_inertia_correction_regularises(rng):
-    """The Newton matrix assembled into LAPACK band storage equals the dense sum of the stencil
-    blocks (history and padding points dropped); an indefinite one gets delta > 0 and the
-    returned step solves (A + delta I) dx = b."""
+    """The Newton matrix assembled into LAPACK band storage equals the dense ``D^T C D`` of the
+    stencil blocks (C summed over the padded positions' differences, D the difference operator,
+    history and padding points dropped), with nothing above the matrix (so trajectories stack);
+    an indefinite one gets delta > 0 and the returned step solves (A + delta I) dx = b."""
     from kinprior import _ipm
 
     for T, H in ((6, 0), (6, 2), (7, 5)):
         L = _ipm._Layout(T, H)
         n = 2
-        Bf = rng.normal(size=(n, L.K, 8, 8))
+        Bf = rng.normal(size=(n, L.K, 6, 6))
         Bf = Bf + Bf.transpose(0, 1, 3, 2)
-        tri = np.stack([Bf[:, :, i, j] for i in range(8) for j in range(i + 1)])  # (36, n, K)
+        tri = np.stack([Bf[:, :, i, j] for i in range(6) for j in range(i + 1)])  # (21, n, K)
         diag = rng.uniform(1, 2, (n, 2 * T))
         ab = _ipm._assemble(tri, L, diag)
-        dense = np.zeros((n, 2 * T, 2 * T))
+        n_pts = L.K + 3  # padded positions
+        m = 2 * (n_pts - 1)
+        C = np.zeros((n, m, m))
         for k in range(L.K):
-            v = 2 * (k - L.H) + np.arange(8)
-            ok = (v >= 0) & (v < 2 * T)
-            dense[:, v[ok, None], v[None, ok]] += Bf[:, k][:, ok][:, :, ok]
+            C[:, 2 * k:2 * k + 6, 2 * k:2 * k + 6] += Bf[:, k]
+        D = np.zeros((m, 2 * n_pts))
+        for j in range(n_pts - 1):
+            for c in range(2):
+                D[2 * j + c, 2 * (j + 1) + c], D[2 * j + c, 2 * j + c] = 1.0, -1.0
+        v = slice(2 * L.H, 2 * (L.H + T))
+        dense = np.einsum("ai,nab,bj->nij", D, C, D)[:, v, v].copy()
         dense[:, np.arange(2 * T), np.arange(2 * T)] += diag
-        for i in range(2 * T):
-            for j in range(i, min(2 * T, i + _ipm._BAND + 1)):
-                np.testing.assert_allclose(ab[:, j, _ipm._BAND + i - j], dense[:, i, j], atol=1e-12)
+        for j in range(2 * T):
+            for i in range(j - _ipm._BAND, j + 1):
+                want = dense[:, i, j] if i >= 0 else 0.0
+                np.testing.assert_allclose(ab[:, j, _ipm._BAND + i - j], want, atol=1e-12)
         assert np.allclose(np.triu(dense, _ipm._BAND + 1), 0.0)
     b = rng.normal(size=(n, 2 * T))
     x, delta = _ipm._regularised_solve(ab, b, np.zeros(n))
