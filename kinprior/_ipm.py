@@ -52,6 +52,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import Any
 
 import numpy as np
 
@@ -60,11 +61,16 @@ from kinprior.audit import AUDIT_CURVATURE_EPS_MPS
 from kinprior.limits import AgentLimits
 
 #: Stencil quantities, in the order of the window function's outputs.
-_QUANTITIES = ("speed_sq", "total_acceleration_sq", "jerk_sq", "longitudinal", "lateral", "curvature", "yaw_rate")
+_QUANTITIES = ("speed_sq", "total_acceleration_sq", "jerk_sq", "longitudinal", "lateral",
+               "curvature_left", "curvature_right", "yaw_rate_left", "yaw_rate_right")
 #: Which difference each quantity belongs to: 0 velocity, 1 acceleration, 2 jerk.
-_ORDER = np.array([0, 1, 2, 1, 1, 1, 1])
+_ORDER = np.array([0, 1, 2, 1, 1, 1, 1, 1, 1])
+#: Quantities switched off by the curvature gate (curvature and yaw rate, both turning directions).
+_GATED = (5, 6, 7, 8)
 _NQ = len(_QUANTITIES)
 _W = 4  # points per stencil
+import os as _os
+_CAP = float(_os.environ.get("IPM_CAP", "0"))
 _ND = _W - 1  # differences per stencil: the stencil functions' variables are d_a = q_{a+1} - q_a
 
 
@@ -74,7 +80,7 @@ class _Stencil:
     full: object  # VectorisedSX: d (6, P), lam (7, P), sig (7, P) -> g (7, P), G (42, P), lower triangle of B (21, P)
     lower: np.ndarray  # (7,) scaled lower bounds (-inf: none)
     upper: np.ndarray  # (7,)
-    scale: np.ndarray  # (7,) g = quantity / scale
+    scale: np.ndarray  # (7,) g = quantity / scale (the first five)
 
 
 @lru_cache(maxsize=16)
@@ -94,10 +100,11 @@ def _stencil(dt_s: float, lim: AgentLimits, margin: float) -> _Stencil:
     fin = lambda x: x if math.isfinite(x) and x > 0 else 1.0  # noqa: E731  scale of a disabled bound
     lon_scale = fin(max(lim.max_longitudinal_acceleration_mps2, lim.max_longitudinal_deceleration_mps2))
     scale = np.array([fin(lim.max_speed_mps) ** 2, fin(lim.max_total_acceleration_mps2) ** 2, fin(lim.max_jerk_mps3) ** 2,
-                      lon_scale, fin(lim.max_lateral_acceleration_mps2), fin(lim.max_curvature_1pm),
-                      fin(lim.max_yaw_rate_radps)])
-    g = ca.vertcat(sq(k.velocity_mps), sq(k.acceleration_mps2), sq(k.jerk_mps3), k.longitudinal_acceleration_mps2[0],
-                   k.lateral_acceleration_mps2[0], k.curvature_1pm[0], k.yaw_rate_radps[0]) / ca.DM(scale)
+                      lon_scale, fin(lim.max_lateral_acceleration_mps2), 1.0, 1.0, 1.0, 1.0])  # curvature, yaw rate: below
+    R = ca.SX.sym("R")
+    g = ca.vertcat(sq(k.velocity_mps) / scale[0], sq(k.acceleration_mps2) / scale[1], sq(k.jerk_mps3) / scale[2],
+                   k.longitudinal_acceleration_mps2[0] / scale[3], k.lateral_acceleration_mps2[0] / scale[4],
+                   *turning_bounds(k.central_velocity_mps[0, :], k.acceleration_mps2[0, :], R, lim, m))
     inf = math.inf
 
     def two(limit_lo, limit_hi, s):
@@ -109,8 +116,8 @@ def _stencil(dt_s: float, lim: AgentLimits, margin: float) -> _Stencil:
     bounds = [mag(lim.max_speed_mps), mag(lim.max_total_acceleration_mps2), mag(lim.max_jerk_mps3),
               two(lim.max_longitudinal_deceleration_mps2, lim.max_longitudinal_acceleration_mps2, lon_scale),
               two(lim.max_lateral_acceleration_mps2, lim.max_lateral_acceleration_mps2, scale[4]),
-              two(lim.max_curvature_1pm, lim.max_curvature_1pm, scale[5]),
-              two(lim.max_yaw_rate_radps, lim.max_yaw_rate_radps, scale[6])]
+              *[(-inf, 0.0) if math.isfinite(lim.max_curvature_1pm) else (-inf, inf)] * 2,
+              *[(-inf, 0.0) if math.isfinite(lim.max_yaw_rate_radps) else (-inf, inf)] * 2]
     lam = ca.SX.sym("lam", _NQ)
     x = ca.vec(dq)
     G = ca.jacobian(g, x)  # (7, 6)
@@ -120,8 +127,8 @@ def _stencil(dt_s: float, lim: AgentLimits, margin: float) -> _Stencil:
     Bk = ca.hessian(ca.dot(lam, g), x)[0] + G.T @ ca.diag(d) @ G
     tri = ca.vertcat(*[Bk[i, j] for i in range(2 * _ND) for j in range(i + 1)])
     cse = getattr(ca, "cse", lambda e: e)  # merges common subexpressions; without it: same values, more operations
-    value = VectorisedSX(ca.Function("stencil_value", [x], cse([g])))
-    full = VectorisedSX(ca.Function("stencil_full", [x, lam, d], cse([g, ca.densify(ca.vec(G.T)), ca.densify(tri)])))
+    value = VectorisedSX(ca.Function("stencil_value", [x, R], cse([g])))
+    full = VectorisedSX(ca.Function("stencil_full", [x, R, lam, d], cse([g, ca.densify(ca.vec(G.T)), ca.densify(tri)])))
     lo, hi = np.array(bounds).T
     return _Stencil(value, full, lo, hi, scale)
 
@@ -130,6 +137,55 @@ def _padded(x: np.ndarray, hist: np.ndarray) -> np.ndarray:
     """(N, T, 2) and the (N, <= 3, 2) history kept -> ``q = [history, x, last point twice]`` (the
     two pad points complete the last stencils; what they touch is masked out)."""
     return np.concatenate([hist, x, np.repeat(x[:, -1:], 2, axis=1)], axis=1)
+
+
+def turning_bounds(c_mps: Any, a_mps2: Any, R: Any, lim: AgentLimits, m: float) -> list:
+    """The curvature and yaw-rate bounds without the division by ``D^(3/2) = (|c|^2 + eps^2)^(3/2)``,
+    on CasADi symbols ((n, 2) central velocities and accelerations, (n, 1) references R)::
+
+        |kappa| <= kappa_max   <=>  +-cross        <= kappa_max D^(3/2)
+        |omega| <= omega_max   <=>  +-cross |c|    <= omega_max D^(3/2)      (omega = kappa |c|)
+
+    with ``cross, D`` from :func:`kinprior.kinematics.curvature_terms` (the audit's regulariser).
+    ``kappa = cross / D^(3/2)`` has derivatives growing like ``|c|^-4`` as the speed drops: a
+    projection that slows a weaving agent down went there and stalled; these are smooth. Each
+    side is divided by its bound times ``R`` (:func:`curvature_reference`: ``D^(3/2)`` of the
+    *input*, a constant), so that at the input it reads ``|kappa| / kappa_max - 1``.
+
+    Returns:
+        ``[kappa left, kappa right, omega left, omega right]``, each ``<= 0`` where bounded (a
+        disabled, infinite bound leaves ``+-cross / R`` with no bound); ``m`` tightens the bounds.
+    """
+    import casadi as ca
+
+    cx, cy, ax, ay = c_mps[:, 0], c_mps[:, 1], a_mps2[:, 0], a_mps2[:, 1]
+    cross, den = K.curvature_terms(cx, cy, ax, ay, AUDIT_CURVATURE_EPS_MPS)
+    den32 = den * ca.sqrt(den)
+
+    def sides(lhs, limit):
+        if not math.isfinite(limit):
+            return [lhs / R, -lhs / R]
+        lim_m, unit = limit * m, limit if limit > 0 else 1.0  # a zero bound: no turning at all
+        return [(lhs - lim_m * den32) / (unit * R), (-lhs - lim_m * den32) / (unit * R)]
+
+    return sides(cross, lim.max_curvature_1pm) + sides(cross * ca.sqrt(cx * cx + cy * cy), lim.max_yaw_rate_radps)
+
+
+def curvature_reference(c_mps: np.ndarray, lim: AgentLimits) -> np.ndarray:
+    """(..., n, 2) central velocities of the *input* -> (..., n) ``R = D^(3/2)``,
+    ``D = |c|^2 + eps^2`` (at least ``v_min^2``: curvature is bounded only where the input moves at
+    ``v_min`` or faster): the scale of the curvature and yaw-rate bounds written without the
+    division, ``+-cross <= kappa_max D^(3/2)`` (this module's and IPOPT's)."""
+    v = lim.min_speed_for_curvature_mps
+    v_floor = v if math.isfinite(v) and v > 0 else 0.1
+    den = np.maximum((c_mps * c_mps).sum(-1) + AUDIT_CURVATURE_EPS_MPS ** 2, v_floor ** 2)
+    return den * np.sqrt(den)
+
+
+def _reference(q: np.ndarray, n_win: int, dt_s: float, lim: AgentLimits) -> np.ndarray:
+    """(N, Q, 2) padded input positions -> (N, n_win) :func:`curvature_reference` of each
+    stencil's central velocity ``c = (q_2 - q_0) / (2 dt)``."""
+    return curvature_reference((q[:, 2:2 + n_win] - q[:, :n_win]) / (2.0 * dt_s), lim)
 
 
 def _history_kept(h_m: np.ndarray | None, N: int, L: "_Layout") -> np.ndarray:
@@ -203,7 +259,7 @@ class _Slots:
         self.upper_of[kq[side == 1]] = np.flatnonzero(side == 1)
         col = np.full(L.K, -1)
         col[k_acc] = np.arange(k_acc.size)
-        g = np.isin(o, (5, 6))
+        g = np.isin(o, _GATED)
         self.gated = np.flatnonzero(g)
         self.gate_col = col[k[g]]
 
@@ -266,18 +322,26 @@ def stencil_quantities(x_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim
     """The solver's constraint functions, unscaled, in the kinematics module's index convention.
 
     Args:
-        x_m: (N, T, 2); h_m: (N, H, 2) or None.
+        x_m: (N, T, 2); h_m: (N, H, 2) or None; lim: with finite curvature and yaw-rate bounds.
 
     Returns:
-        ``{quantity: (N, n)}`` for the quantities of ``_QUANTITIES`` (squared magnitudes for speed,
-        total acceleration and jerk), for checking against the audit.
+        ``{quantity: (N, n)}``: squared magnitudes for speed, total acceleration and jerk (as
+        ``speed_sq`` ...), ``longitudinal``, ``lateral``, and ``curvature`` and ``yaw_rate`` read back
+        from the left-turn forms evaluated with ``R = D^(3/2)`` of ``x`` itself (where
+        ``g = kappa / kappa_max - 1``), for checking against the audit.
     """
     N, T = x_m.shape[:2]
     H = 0 if h_m is None else h_m.shape[1]
     L = _Layout(T, H)
     st = _stencil(float(dt_s), lim, 0.0)
-    g = st.value(_windows(_padded(x_m, _history_kept(h_m, N, L)), L.K))[0].T.reshape(N, L.K, _NQ) * st.scale
-    return {name: g[:, L.exists[:, o], o] for o, name in enumerate(_QUANTITIES)}
+    q = _padded(x_m, _history_kept(h_m, N, L))
+    c = (q[:, 2:2 + L.K] - q[:, :L.K]) / (2.0 * dt_s)
+    R = ((c * c).sum(-1) + AUDIT_CURVATURE_EPS_MPS ** 2) ** 1.5
+    g = st.value(_windows(q, L.K), R.reshape(1, -1))[0].T.reshape(N, L.K, _NQ) * st.scale
+    out = {name: g[:, L.exists[:, o], o] for o, name in enumerate(_QUANTITIES[:5])}
+    out["curvature"] = (g[:, L.exists[:, 5], 5] + 1.0) * lim.max_curvature_1pm
+    out["yaw_rate"] = (g[:, L.exists[:, 7], 7] + 1.0) * lim.max_yaw_rate_radps
+    return out
 
 
 def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits, w: np.ndarray, gate: np.ndarray,
@@ -323,14 +387,15 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
     def pair(a, sign_lo):  # (N, M + 1) slot values -> (N, K, 7): a_upper + sign_lo a_lower per (k, o)
         return (a[:, S.upper_of] + sign_lo * a[:, S.lower_of]).reshape(a.shape[0], L.K, _NQ)
 
-    def evaluate_value(x, hh):
+    def evaluate_value(x, hh, RR):
         n = x.shape[0]
-        g = st.value(_windows(_padded(x, hh), L.K), reuse=True)[0].T.reshape(n, L.K, _NQ)
+        g = st.value(_windows(_padded(x, hh), L.K), RR.reshape(1, -1), reuse=True)[0].T.reshape(n, L.K, _NQ)
         return cons(g)  # a new array
 
     wv = w[None, :, None]
     x = y_m.copy()
-    c = evaluate_value(x, hist)
+    Rk = _reference(_padded(x, hist), L.K, dt_s, lim)  # (N, K), fixed: the product forms' scale
+    c = evaluate_value(x, hist, Rk)
     # elastic start: c + r = s > 0 with r >= kappa_s, so the start is interior whatever y violates
     s = np.where(active, np.maximum(c, 0.0) + kappa_s, 1.0)
     r = np.where(active, s - c, 1.0)
@@ -354,7 +419,7 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
         zs, vs = np.where(act, z, 1.0), np.where(act, v, 1.0)
         sig = np.where(act, 1.0 / (r / vs + s / zs), 0.0)  # effective S^-1 Z of the elastic pair
         # g, G and the Newton blocks sum lam hess g + sum_o (d_lo + d_up) G_o G_o^T per stencil
-        g, G, B_tri = st.full(_windows(_padded(x, hh), L.K), lam.reshape(n * L.K, _NQ).T, pair(sig, 1.0).reshape(n * L.K, _NQ).T,
+        g, G, B_tri = st.full(_windows(_padded(x, hh), L.K), Rk.reshape(1, -1), lam.reshape(n * L.K, _NQ).T, pair(sig, 1.0).reshape(n * L.K, _NQ).T,
                               reuse=True)  # views, valid until the next iteration's call
         g = np.ascontiguousarray(g.T).reshape(n, L.K, _NQ)
         G = G.reshape(_NQ, 2 * _ND, n, L.K)  # G[o, 2a + c, n, k]: as the instruction list writes it
@@ -400,8 +465,8 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
             keep = ~fin
             if not keep.any():
                 break
-            x, y, hh, act, s, r, z, v, mu, rho_n, idx, delta_prev, n_stalled = (
-                a[keep] for a in (x, y, hh, act, s, r, z, v, mu, rho_n, idx, delta_prev, n_stalled))
+            x, y, hh, Rk, act, s, r, z, v, mu, rho_n, idx, delta_prev, n_stalled = (
+                a[keep] for a in (x, y, hh, Rk, act, s, r, z, v, mu, rho_n, idx, delta_prev, n_stalled))
             g, c, grad_f, scale_d, e_dual, rho4, r_p, e_primal, e_c, sig, zs, vs, sz, rv = (
                 a[keep] for a in (g, c, grad_f, scale_d, e_dual, rho4, r_p, e_primal, e_c, sig, zs, vs, sz, rv))
             G, B_tri = G[:, :, keep], B_tri[:, keep]
@@ -438,13 +503,15 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
             ds, dr, dz, dv = (np.where(bad4, 0.0, a) for a in (ds, dr, dz, dv))
         tau = np.maximum(0.99, 1.0 - mu)
         alpha_p = np.minimum(_max_step(s, ds, tau), _max_step(r, dr, tau))
+        if _CAP > 0:
+            alpha_p = np.minimum(alpha_p, _CAP / np.maximum(np.abs(dx).max(axis=(1, 2)), 1e-300))
         alpha_d = np.minimum(_max_step(zs, dz, tau), _max_step(vs, dv, tau))
         # line search: a one-entry filter on (theta = |c + r - s|_1, phi = barrier objective), with
         # IPOPT's switching rule (Armijo on phi once nearly feasible and the step is a descent)
         D = (grad_f * dx).sum(axis=(1, 2)) + (rho4 * dr - m4 * (ds / s + dr / r)).sum(axis=red)
 
-        def measures(xx, ss, rr, yy, hh_, act_, mu_, rho_):
-            cc = evaluate_value(xx, hh_)
+        def measures(xx, ss, rr, yy, hh_, RR, act_, mu_, rho_):
+            cc = evaluate_value(xx, hh_, RR)
             theta_ = np.abs(np.where(act_, cc + rr - ss, 0.0)).sum(axis=red)
             # inactive entries: ss = rr = 1, so log(ss rr) = 0 and they add a constant rho to sum r
             phi_ = ((wv * (xx - yy) ** 2).sum(axis=(1, 2)) + rho_ * rr.sum(axis=red)
@@ -461,7 +528,7 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
             return np.where(sw, armijo & (th <= np.maximum(theta_cap, 10.0 * t0)), filt) & (th <= 1e4)
 
         th1, ph1 = measures(x + alpha_p[:, None, None] * dx, s + alpha_p[:, None] * ds,
-                            r + alpha_p[:, None] * dr, y, hh, act, mu, rho_n)
+                            r + alpha_p[:, None] * dr, y, hh, Rk, act, mu, rho_n)
         alpha = np.where(accept(th1, ph1, alpha_p, theta0, phi0, switching, D), alpha_p, 0.0)
         back = np.flatnonzero(alpha == 0.0)
         for step in steps[1:]:  # halve where rejected, evaluating only those
@@ -469,7 +536,7 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
                 break
             a_b = alpha_p[back] * step
             th_b, ph_b = measures(x[back] + a_b[:, None, None] * dx[back], s[back] + a_b[:, None] * ds[back],
-                                  r[back] + a_b[:, None] * dr[back], y[back], hh[back], act[back], mu[back], rho_n[back])
+                                  r[back] + a_b[:, None] * dr[back], y[back], hh[back], Rk[back], act[back], mu[back], rho_n[back])
             ok = accept(th_b, ph_b, a_b, theta0[back], phi0[back], switching[back], D[back])
             alpha[back[ok]] = a_b[ok]
             back = back[~ok]

@@ -43,6 +43,7 @@ __all__ = [
     "speed",
     "speed_components",
     "curvature_components",
+    "curvature_terms",
     "longitudinal_lateral_components",
     "heading",
     "longitudinal_lateral",
@@ -93,13 +94,21 @@ def longitudinal_lateral_components(
     return (ax * cx + ay * cy) / norm, (cx * ay - cy * ax) / norm
 
 
+def curvature_terms(cx: Any, cy: Any, ax: Any, ay: Any, eps_mps: float = CURVATURE_EPS_MPS) -> tuple[Any, Any]:
+    """The curvature's numerator and denominator base from components (..., n):
+    ``cross(c, a)`` and ``D = |c|^2 + eps^2``, so that ``kappa = cross / D^(3/2)``. For bounds
+    written without the division (the projection's ``cross^2 <= kappa_max^2 D^3``), which stay
+    polynomial where ``|c|`` goes to 0."""
+    return cx * ay - cy * ax, cx * cx + cy * cy + eps_mps * eps_mps
+
+
 def curvature_components(
     cx: Any, cy: Any, ax: Any, ay: Any, eps_mps: float = CURVATURE_EPS_MPS, xp: Backend | None = None
 ) -> Any:
     """``kappa = cross(c, a) / (|c|^2 + eps^2)^(3/2)`` from components (..., n)."""
     xp = xp or backend_of(cx)
-    denom = cx * cx + cy * cy + eps_mps * eps_mps
-    return (cx * ay - cy * ax) / (denom * xp.sqrt(denom))
+    cross, denom = curvature_terms(cx, cy, ax, ay, eps_mps)
+    return cross / (denom * xp.sqrt(denom))
 
 
 def speed(velocity_mps: Any) -> Any:

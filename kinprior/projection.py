@@ -105,43 +105,45 @@ def _solver(T: int, H: int, dt_s: float, lim: AgentLimits, variant: str = "monot
     v, a, j = tail(k.velocity_mps), tail(k.acceleration_mps2), tail(k.jerk_mps3)
     lon = tail(k.longitudinal_acceleration_mps2)
     lat = tail(k.lateral_acceleration_mps2)
-    kappa = tail(k.curvature_1pm)
-    omega = tail(k.yaw_rate_radps)
+    # curvature and yaw rate without the division by D^(3/2), as the interior point has them
+    from kinprior._ipm import turning_bounds
+
+    c = tail(k.central_velocity_mps)
+    Rs = ca.SX.sym("R", int(c.shape[0]))  # the input's D^(3/2), a parameter
+    turns = turning_bounds(c, a, Rs, lim, 1.0 - BOUND_MARGIN)
     sq = lambda e: e[:, 0] ** 2 + e[:, 1] ** 2  # noqa: E731  squared magnitude of rows
     def scaled_sq(e, limit):  # |e|^2 / (2 limit): smooth, gradient e / limit ~ a unit vector at the bound
         return sq(e) / (2.0 * (limit if math.isfinite(limit) else 1.0))
 
     g = ca.vertcat(scaled_sq(v, lim.max_speed_mps), scaled_sq(a, lim.max_total_acceleration_mps2),
-                   scaled_sq(j, lim.max_jerk_mps3), lon, lat, kappa, omega)
+                   scaled_sq(j, lim.max_jerk_mps3), lon, lat, *turns)
     obj = ca.sum1(W * sq(P - Y))
-    params = ca.vertcat(ca.vec(Y), ca.vec(Hs) if H else ca.DM.zeros(0, 1), W)
+    params = ca.vertcat(ca.vec(Y), ca.vec(Hs) if H else ca.DM.zeros(0, 1), W, Rs)
     nlp = {"x": ca.vec(P), "p": params, "f": obj, "g": g}
     opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": 300,
             "ipopt.tol": 1e-8, "ipopt.acceptable_tol": 1e-6, **_VARIANTS[variant]}
     solver = ca.nlpsol("project", "ipopt", nlp, opts)
-    sizes = [int(v.shape[0]), int(a.shape[0]), int(j.shape[0]), int(lon.shape[0]), int(lat.shape[0]),
-             int(kappa.shape[0]), int(omega.shape[0])]
+    sizes = [int(v.shape[0]), int(a.shape[0]), int(j.shape[0]), int(lon.shape[0]), int(lat.shape[0])] + [int(c.shape[0])] * 4
     return solver, sizes
 
 
 def _bounds(lim: AgentLimits, sizes: list[int], gate: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     m = 1.0 - BOUND_MARGIN
     inf = math.inf
-    nv, na, nj, nlon, nlat, nk, nw = sizes
+    nv, na, nj, nlon, nlat, nk = sizes[:6]
     def sq_bound(limit):  # the bound of scaled_sq in _solver
         return (limit * m) ** 2 / (2.0 * limit) if math.isfinite(limit) else inf
 
     lb = np.concatenate([np.full(nv + na + nj, -inf),
                          np.full(nlon, -lim.max_longitudinal_deceleration_mps2 * m),
                          np.full(nlat, -lim.max_lateral_acceleration_mps2 * m),
-                         np.where(gate, -lim.max_curvature_1pm * m, -inf),
-                         np.where(gate, -lim.max_yaw_rate_radps * m, -inf)])
+                         np.full(4 * nk, -inf)])
     ub = np.concatenate([np.full(nv, sq_bound(lim.max_speed_mps)), np.full(na, sq_bound(lim.max_total_acceleration_mps2)),
                          np.full(nj, sq_bound(lim.max_jerk_mps3)),
                          np.full(nlon, lim.max_longitudinal_acceleration_mps2 * m),
                          np.full(nlat, lim.max_lateral_acceleration_mps2 * m),
-                         np.where(gate, lim.max_curvature_1pm * m, inf),
-                         np.where(gate, lim.max_yaw_rate_radps * m, inf)])
+                         *[np.where(gate, 0.0, inf) if math.isfinite(lim.max_curvature_1pm) else np.full(nk, inf)] * 2,
+                         *[np.where(gate, 0.0, inf) if math.isfinite(lim.max_yaw_rate_radps) else np.full(nk, inf)] * 2])
     return lb, ub
 
 
@@ -156,7 +158,10 @@ def _solve(y, h, dt_s, lim, w, variant, x0=None):
     H = 0 if h is None else h.shape[0]
     solver, sizes = _solver(T, H, float(dt_s), lim, variant)
     lb, ub = _bounds(lim, sizes, _curvature_gate(y, h, dt_s, lim))
-    p = np.concatenate([y.T.ravel(), h.T.ravel() if H else np.zeros(0), w])
+    from kinprior._ipm import curvature_reference
+
+    R = curvature_reference(K.trajectory_kinematics(y, dt_s, history_m=h).central_velocity_mps, lim)
+    p = np.concatenate([y.T.ravel(), h.T.ravel() if H else np.zeros(0), w, R])
     sol = solver(x0=(y if x0 is None else x0).T.ravel(), p=p, lbg=lb, ubg=ub)
     stats = solver.stats()
     out = np.array(sol["x"]).reshape(2, T).T

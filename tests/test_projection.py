@@ -81,8 +81,9 @@ def test_interior_point_constraints_are_the_audits_quantities(rng):
         np.testing.assert_allclose(np.sqrt(q["total_acceleration_sq"][0]), vals["total_acceleration"], rtol=1e-10)
         np.testing.assert_allclose(np.sqrt(q["jerk_sq"][0]), vals["jerk"], rtol=1e-10)
         np.testing.assert_allclose(q["longitudinal"][0], vals["longitudinal_acceleration"], rtol=1e-10, atol=1e-12)
-        for name in ("lateral_acceleration", "curvature", "yaw_rate"):
-            np.testing.assert_allclose(q[name.split("_")[0] if name != "yaw_rate" else name][0], vals[name], rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(q["lateral"][0], vals["lateral_acceleration"], rtol=1e-10, atol=1e-12)
+        for name in ("curvature", "yaw_rate"):  # the forms without the division, read back
+            np.testing.assert_allclose(q[name][0], vals[name], rtol=1e-8, atol=1e-12)
 
 
 def test_interior_point_and_ipopt_find_the_same_projection(rng):
