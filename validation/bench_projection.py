@@ -13,11 +13,14 @@ Compared on the infeasible ones:
 * ``kinprior ipopt``: the same function with ``solver="ipopt"`` (nlpsol from SX built once per
   (T, H, dt, limits) and cached, warm-started from the input);
 * ``Opti + IPOPT anew``: CasADi ``Opti`` built for every trajectory with the *round* bounds
-  (``|v|^2 <= v_max^2`` ...) and the same kinematic definitions, the baseline of the issue.
+  (``|v|^2 <= v_max^2`` ...), the kinematic definitions as they are (curvature and yaw rate with
+  their division) and kinprior's bound margin, so the same feasible set: the baseline of the
+  issue, and IPOPT's optimum of the same problem.
 
-Reports the median time per trajectory, success, the share that passes the strict audit, and
-the distance to the input relative to the baseline's optimum (median, max, and the share within
-1 %, over the trajectories both solved).
+Reports the median (and mean) time per trajectory, success, the share that passes the strict
+audit, and the distance to the input relative to the baseline's optimum (median, max, and the
+share within 1 %, over the trajectories both solved). The problem is not convex: two local
+solvers can stop at different local optima, either way.
 
 Run: ``.venv/bin/python -m validation.bench_projection [--n 100]``
 """
@@ -33,7 +36,7 @@ import numpy as np
 from kinprior import kinematics as K
 from kinprior.audit import AUDIT_CURVATURE_EPS_MPS, is_feasible
 from kinprior.limits import default_limits
-from kinprior.projection import project
+from kinprior.projection import BOUND_MARGIN, project
 
 DT, T = 0.1, 60
 
@@ -60,18 +63,20 @@ def opti_anew(y: np.ndarray, lim) -> tuple[np.ndarray, bool]:
     P = opti.variable(T, 2)
     k = K.trajectory_kinematics(P, DT, curvature_eps_mps=AUDIT_CURVATURE_EPS_MPS)
     sq = lambda e: e[:, 0] ** 2 + e[:, 1] ** 2  # noqa: E731
+    m = 1.0 - BOUND_MARGIN
     opti.minimize(ca.sumsqr(P - y))
-    opti.subject_to(sq(k.velocity_mps) <= lim.max_speed_mps**2)
-    opti.subject_to(sq(k.acceleration_mps2) <= lim.max_total_acceleration_mps2**2)
-    opti.subject_to(sq(k.jerk_mps3) <= lim.max_jerk_mps3**2)
-    opti.subject_to(opti.bounded(-lim.max_longitudinal_deceleration_mps2, k.longitudinal_acceleration_mps2,
-                                 lim.max_longitudinal_acceleration_mps2))
-    opti.subject_to(opti.bounded(-lim.max_lateral_acceleration_mps2, k.lateral_acceleration_mps2, lim.max_lateral_acceleration_mps2))
+    opti.subject_to(sq(k.velocity_mps) <= (m * lim.max_speed_mps) ** 2)
+    opti.subject_to(sq(k.acceleration_mps2) <= (m * lim.max_total_acceleration_mps2) ** 2)
+    opti.subject_to(sq(k.jerk_mps3) <= (m * lim.max_jerk_mps3) ** 2)
+    opti.subject_to(opti.bounded(-m * lim.max_longitudinal_deceleration_mps2, k.longitudinal_acceleration_mps2,
+                                 m * lim.max_longitudinal_acceleration_mps2))
+    opti.subject_to(opti.bounded(-m * lim.max_lateral_acceleration_mps2, k.lateral_acceleration_mps2,
+                                 m * lim.max_lateral_acceleration_mps2))
     c = K.speed(K.trajectory_kinematics(y, DT).central_velocity_mps)
     gate = np.flatnonzero(c >= lim.min_speed_for_curvature_mps)
     if gate.size:
-        opti.subject_to(opti.bounded(-lim.max_curvature_1pm, k.curvature_1pm[gate.tolist()], lim.max_curvature_1pm))
-        opti.subject_to(opti.bounded(-lim.max_yaw_rate_radps, k.yaw_rate_radps[gate.tolist()], lim.max_yaw_rate_radps))
+        opti.subject_to(opti.bounded(-m * lim.max_curvature_1pm, k.curvature_1pm[gate.tolist()], m * lim.max_curvature_1pm))
+        opti.subject_to(opti.bounded(-m * lim.max_yaw_rate_radps, k.yaw_rate_radps[gate.tolist()], m * lim.max_yaw_rate_radps))
     opti.set_initial(P, y)
     opti.solver("ipopt", {"print_time": False}, {"print_level": 0, "sb": "yes", "max_iter": 500})
     try:
@@ -113,13 +118,13 @@ def main(argv: list[str] | None = None) -> int:
     def dist(P):
         return np.sqrt(((P - Y) ** 2).sum(axis=(1, 2)))
 
-    print(f"{'solver':<26} {'median ms':>10} {'p90 ms':>8} {'success':>8} {'passes audit':>13} "
+    print(f"{'solver':<26} {'median ms':>10} {'mean ms':>8} {'p90 ms':>8} {'success':>8} {'passes audit':>13} "
           f"{'dist / baseline: median':>24} {'max':>8} {'<= 1.01':>8} {'< 0.99':>7}")
     for name, P, ok, times, _ in runs:
         audit_ok = is_feasible(P, DT, lim, dtype=np.float64)
         sel = base_ok & ok
         ratio = dist(P)[sel] / dist(base)[sel]
-        print(f"{name:<26} {1e3 * np.median(times):>10.1f} {1e3 * np.percentile(times, 90):>8.1f} {100 * ok.mean():>7.1f}% "
+        print(f"{name:<26} {1e3 * np.median(times):>10.1f} {1e3 * np.mean(times):>8.1f} {1e3 * np.percentile(times, 90):>8.1f} {100 * ok.mean():>7.1f}% "
               f"{100 * audit_ok.mean():>12.1f}% {np.median(ratio):>24.4f} {ratio.max():>8.4f} {100 * (ratio <= 1.01).mean():>7.1f}% "
               f"{100 * (ratio < 0.99).mean():>6.1f}%")
     r_ipm = runs[0][4]
