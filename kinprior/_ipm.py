@@ -69,8 +69,6 @@ _ORDER = np.array([0, 1, 2, 1, 1, 1, 1, 1, 1])
 _GATED = (5, 6, 7, 8)
 _NQ = len(_QUANTITIES)
 _W = 4  # points per stencil
-import os as _os
-_CAP = float(_os.environ.get("IPM_CAP", "0"))
 _ND = _W - 1  # differences per stencil: the stencil functions' variables are d_a = q_{a+1} - q_a
 
 
@@ -503,8 +501,6 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
             ds, dr, dz, dv = (np.where(bad4, 0.0, a) for a in (ds, dr, dz, dv))
         tau = np.maximum(0.99, 1.0 - mu)
         alpha_p = np.minimum(_max_step(s, ds, tau), _max_step(r, dr, tau))
-        if _CAP > 0:
-            alpha_p = np.minimum(alpha_p, _CAP / np.maximum(np.abs(dx).max(axis=(1, 2)), 1e-300))
         alpha_d = np.minimum(_max_step(zs, dz, tau), _max_step(vs, dv, tau))
         # line search: a one-entry filter on (theta = |c + r - s|_1, phi = barrier objective), with
         # IPOPT's switching rule (Armijo on phi once nearly feasible and the step is a descent)
