@@ -190,6 +190,20 @@ def test_band_assembly_matches_dense_assembly_and_inertia_correction_regularises
     assert (delta > 0).any()  # random symmetric blocks: indefinite
 
 
+def test_slowing_weave_is_solved_by_the_interior_point_itself():
+    """A weave (2 m, 2.5 s) while braking from 6 m/s to a stop and back: the input's curvature is 20x the
+    bound where it still moves at 1 m/s, and the projection slows the agent further. With the
+    curvature bound as ``kappa <= kappa_max`` (derivatives growing like |c|^-4) the interior point
+    stalled there and handed the input on to IPOPT; written as ``cross <= kappa_max D^(3/2)`` it
+    converges itself."""
+    t = np.arange(60) * DT
+    s = 6.1 * t - 0.5 * 7.5 / 6.0 * t**2
+    y = np.stack([s, 1.955 * np.sin(2 * np.pi * t / 2.513 + 4.23)], -1)
+    r = project(y, DT, "vehicle")
+    assert r.success[0] and r.solver == ["ipm"], r.status
+    assert audit(r.trajectories_m, DT, "vehicle").strictly_feasible.all()
+
+
 @pytest.mark.filterwarnings("error::RuntimeWarning")
 @pytest.mark.parametrize("cls", ["pedestrian", "vehicle"])
 def test_standstill_then_a_jump_is_projected_without_nan(cls):
