@@ -378,6 +378,7 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
     active = np.ones((N, S.M + 1), bool)
     active[:, S.M] = False  # the dummy slot
     active[:, S.gated] = gate[:, S.gate_col]
+    n_act = np.maximum(active.sum(axis=1), 1)
 
     def cons(g):  # (N, K, 7) -> (N, M + 1) one-sided values c_i >= 0
         return g.reshape(g.shape[0], -1)[:, S.kq] * S.sign + S.off
@@ -434,8 +435,9 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
         rho4 = rho_n[:, None]
         # optimality errors (IPOPT's scaling of the dual ones)
         jtz = _scatter_grad(_jt(-lam, G), L)  # J^T z, J of the lower side = G, of the upper = -G
-        scale_d = np.maximum(1.0, (np.abs(z).sum(axis=red) + np.abs(v).sum(axis=red)) / (100.0 * np.maximum(act.sum(axis=red), 1)))
-        e_dual = np.maximum(np.abs(grad_f - jtz).max(axis=(1, 2)), np.abs(np.where(act, z + v - rho4, 0.0)).max(axis=red))
+        scale_d = np.maximum(1.0, (np.abs(z).sum(axis=red) + np.abs(v).sum(axis=red)) / (100.0 * n_act))
+        zv = np.where(act, z + v - rho4, 0.0)  # the elastic pair's dual residual (0 where inactive)
+        e_dual = np.maximum(np.abs(grad_f - jtz).max(axis=(1, 2)), np.abs(zv).max(axis=red))
 
         # inactive entries hold s = r = 1, z = v = 0 (and zero steps), so products vanish there
         sz, rv = s * z, r * v
@@ -452,6 +454,7 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
             v = np.where(act & stuck[:, None], v + 9.0 * rho_n[:, None] / 10.0, v)
             rho4 = rho_n[:, None]
             vs, rv = np.where(act, v, 1.0), r * v
+            zv = np.where(act, z + v - rho4, 0.0)
         # no step accepted 3 times in a row: the state no longer changes, so nothing will; leave it
         # unconverged (for IPOPT) instead of holding the batch
         hopeless = n_stalled >= 3
@@ -463,10 +466,10 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
             keep = ~fin
             if not keep.any():
                 break
-            x, y, hh, Rk, act, s, r, z, v, mu, rho_n, idx, delta_prev, n_stalled = (
-                a[keep] for a in (x, y, hh, Rk, act, s, r, z, v, mu, rho_n, idx, delta_prev, n_stalled))
-            g, c, grad_f, scale_d, e_dual, rho4, r_p, e_primal, e_c, sig, zs, vs, sz, rv = (
-                a[keep] for a in (g, c, grad_f, scale_d, e_dual, rho4, r_p, e_primal, e_c, sig, zs, vs, sz, rv))
+            x, y, hh, Rk, act, n_act, s, r, z, v, mu, rho_n, idx, delta_prev, n_stalled = (
+                a[keep] for a in (x, y, hh, Rk, act, n_act, s, r, z, v, mu, rho_n, idx, delta_prev, n_stalled))
+            g, c, grad_f, scale_d, e_dual, rho4, r_p, e_primal, e_c, sig, zs, vs, sz, rv, zv = (
+                a[keep] for a in (g, c, grad_f, scale_d, e_dual, rho4, r_p, e_primal, e_c, sig, zs, vs, sz, rv, zv))
             G, B_tri = G[:, :, keep], B_tri[:, keep]
             n = x.shape[0]
         # barrier parameter: Fiacco-McCormick as IPOPT's monotone mode (decrease once the barrier
@@ -480,7 +483,8 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
                 break
             mu = np.where(dec, np.maximum(tol / 10.0, np.minimum(0.2 * mu, mu ** 1.5)), mu)
         m4 = mu[:, None]
-        e = np.where(act, -r_p - (m4 - rv + r * (z + v - rho4)) / vs + (m4 - sz) / zs, 0.0)
+        cs, cr = np.where(act, m4 - sz, 0.0), np.where(act, m4 - rv, 0.0)  # complementarity residuals
+        e = -r_p - (cr + r * zv) / vs + cs / zs  # 0 where inactive (r_p = zv = cs = cr = 0)
         kcoef = z + sig * e
         A = _assemble(B_tri, L, np.broadcast_to(2.0 * wv, (n, T, 2)).reshape(n, 2 * T))
         rhs = -grad_f - _scatter_grad(_jt(pair(kcoef, -1.0), G), L)  # + J^T kcoef
@@ -490,21 +494,23 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
         Gdx = np.einsum("ojnk,jnk->nko", G, _gather_diffs(dx, L))
         Jdx = Gdx.reshape(n, -1)[:, S.kq] * S.sign
         dz = sig * (e - Jdx)  # 0 where inactive (sig = 0)
-        dv = np.where(act, -(z + v - rho4) - dz, 0.0)
-        ds = np.where(act, (m4 - sz - s * dz) / zs, 0.0)
-        dr = np.where(act, (m4 - rv - r * dv) / vs, 0.0)
-        # a step that is not finite (a singular Newton matrix) is not taken
-        finite = np.isfinite(dx.sum(axis=(1, 2)) + (ds + dr + dz + dv).sum(axis=red))  # finite iff every term is
+        dv = -zv - dz  # the steps are 0 where inactive
+        ds = (cs - s * dz) / zs
+        dr = (cr - r * dv) / vs
+        # a step that is not finite (a singular Newton matrix) is not taken; a sum is finite iff
+        # every term is (or it overflows, which is not a step to take either)
+        finite = np.isfinite(dx.sum(axis=(1, 2)) + ds.sum(axis=red) + dr.sum(axis=red) + dz.sum(axis=red) + dv.sum(axis=red))
         if not finite.all():
             bad4 = ~finite[:, None]
             dx = np.where(~finite[:, None, None], 0.0, dx)
             ds, dr, dz, dv = (np.where(bad4, 0.0, a) for a in (ds, dr, dz, dv))
         tau = np.maximum(0.99, 1.0 - mu)
-        alpha_p = np.minimum(_max_step(s, ds, tau), _max_step(r, dr, tau))
-        alpha_d = np.minimum(_max_step(zs, dz, tau), _max_step(vs, dv, tau))
+        qs, qr = ds / s, dr / r  # relative steps: fraction to the boundary, and the barrier's slope
+        alpha_p = np.minimum(_max_step(qs, tau), _max_step(qr, tau))
+        alpha_d = np.minimum(_max_step(dz / zs, tau), _max_step(dv / vs, tau))
         # line search: a one-entry filter on (theta = |c + r - s|_1, phi = barrier objective), with
         # IPOPT's switching rule (Armijo on phi once nearly feasible and the step is a descent)
-        D = (grad_f * dx).sum(axis=(1, 2)) + (rho4 * dr - m4 * (ds / s + dr / r)).sum(axis=red)
+        D = (grad_f * dx).sum(axis=(1, 2)) + rho_n * dr.sum(axis=red) - mu * (qs.sum(axis=red) + qr.sum(axis=red))
 
         def measures(xx, ss, rr, yy, hh_, RR, act_, mu_, rho_):
             cc = evaluate_value(xx, hh_, RR)
@@ -547,8 +553,10 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
         z = z + ad4 * dz
         v = v + ad4 * dv
         # duals stay within a factor of the central path (IPOPT's kappa_sigma safeguard)
-        z = np.where(act, np.clip(z, m4 / (1e10 * s), 1e10 * m4 / s), 0.0)
-        v = np.where(act, np.clip(v, m4 / (1e10 * r), 1e10 * m4 / r), 0.0)
+        q = m4 / s
+        z = np.where(act, np.clip(z, 1e-10 * q, 1e10 * q), 0.0)
+        q = m4 / r
+        v = np.where(act, np.clip(v, 1e-10 * q, 1e10 * q), 0.0)
         iters[idx] = it + 1
         if verbose:
             print(f"it {it:3d} n {n:4d} err {err[0]:.2e} el {e_elastic[0]:.1e} mu {mu[0]:.1e} a_p {alpha_p[0]:.3f} a {alpha[0]:.3e} "
@@ -608,9 +616,10 @@ def _gather_diffs(dx: np.ndarray, L: _Layout) -> np.ndarray:
     return np.ascontiguousarray(_windows(q, L.K).reshape(2 * _ND, N, L.K))
 
 
-def _max_step(v: np.ndarray, dv: np.ndarray, tau: np.ndarray) -> np.ndarray:
-    """Largest alpha <= 1 with v + alpha dv >= (1 - tau) v (v > 0), per trajectory (axis 0):
-    ``alpha (-dv / v) <= tau`` for every entry, so ``min(1, tau / max(-dv / v))``."""
-    worst = np.max(-dv / v, axis=tuple(range(1, v.ndim)))
+def _max_step(q: np.ndarray, tau: np.ndarray) -> np.ndarray:
+    """Largest alpha <= 1 with ``v + alpha dv >= (1 - tau) v`` (v > 0) for every entry, per
+    trajectory (axis 0), from the relative steps ``q = dv / v``: ``alpha (-q) <= tau``, so
+    ``min(1, tau / max(-q))``."""
+    worst = -np.min(q, axis=tuple(range(1, q.ndim)))
     with np.errstate(divide="ignore"):
         return np.where(worst > 0, np.minimum(1.0, tau / np.maximum(worst, 1e-300)), 1.0)
