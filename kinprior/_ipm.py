@@ -288,7 +288,7 @@ def _assemble(B_tri: np.ndarray, L: _Layout, diag: np.ndarray) -> np.ndarray:
     without a copy; the entries above the matrix (``i < 0``) are 0, so trajectories can be stacked.
 
     1. The blocks summed in the differences of the padded positions, C (band 5): stencil k's entry
-       (p, q) lands on band row ``p - q`` at column ``2k + p`` (one strided slice addition each).
+       (p, q) lands on band row ``p - q`` at column ``2k + p``.
     2. Lifted with ``d = D q``: ``A = D^T C D``, i.e. per entry
        ``A[r, c] = C[r-2, c-2] + C[r, c] - C[r-2, c] - C[r, c-2]`` (a shift of one point is 2
        variables), which in band storage (offset ``o = c - r``) reads
@@ -298,18 +298,25 @@ def _assemble(B_tri: np.ndarray, L: _Layout, diag: np.ndarray) -> np.ndarray:
     m = 2 * (L.K + _ND - 1)  # the padded positions' differences, 2 coordinates each
     # cb[:, o, 2 + j] = C[j - o, j]; 2 zero columns each side and 4 zero offsets above for the shifts
     cb = np.zeros((N, _BAND + 3, m + 4))
-    e = 0
-    for p in range(2 * _ND):
-        for q in range(p + 1):
-            cb[:, p - q, 2 + p:2 + p + 2 * L.K:2] += B_tri[e]
-            e += 1
-    nq = m + 2  # padded positions' variables
-    ab = np.empty((N, _BAND + 1, nq))
-    for o in range(_BAND + 1):
-        last = cb[:, o - 2, 0:nq] if o >= 2 else cb[:, 2 - o, 2 - o:2 - o + nq]
-        ab[:, o] = cb[:, o, 0:nq] + cb[:, o, 2:2 + nq] - cb[:, o + 2, 2:2 + nq] - last
+    # entries on the same band row whose columns have the same parity differ by whole stencils:
+    # summed in stencil space first (contiguous), then written to every other column once
+    tri_index = {(p, q): e for e, (p, q) in enumerate((p, q) for p in range(2 * _ND) for q in range(p + 1))}
+    for o in range(2 * _ND):
+        for par in range(2):
+            ps = [p for p in range(o, 2 * _ND) if p % 2 == par]
+            if not ps:
+                continue
+            acc = np.zeros((N, L.K + _ND - 1))
+            for p in ps:
+                sh = (p - par) // 2
+                acc[:, sh:sh + L.K] += B_tri[tri_index[p, p - o]]
+            cb[:, o, 2 + par:2 + par + 2 * acc.shape[1]:2] = acc
     v0 = 2 * L.H
-    ab = ab[:, :, v0:v0 + 2 * T]
+    cols = slice(v0, v0 + 2 * T)  # the predicted points' variables
+    ab = cb[:, 0:_BAND + 1, cols] + cb[:, 0:_BAND + 1, 2 + v0:2 + v0 + 2 * T] - cb[:, 2:_BAND + 3, 2 + v0:2 + v0 + 2 * T]
+    ab[:, 2:] -= cb[:, 0:_BAND - 1, cols]
+    ab[:, 0] -= cb[:, 2, 2 + v0:2 + v0 + 2 * T]
+    ab[:, 1] -= cb[:, 1, 1 + v0:1 + v0 + 2 * T]
     for o in range(1, _BAND + 1):
         ab[:, o, :o] = 0.0  # rows above the first predicted point: history, fixed
     ab[:, 0] += diag
