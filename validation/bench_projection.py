@@ -9,7 +9,9 @@ Compared on the infeasible ones:
   trajectory's time is the wall time of the interior-point phase over the number of
   trajectories, plus its IPOPT time if it was handed on (``ProjectionResult.solve_time_s``; with
   2 workers the phase runs on both cores, so this is the time per trajectory of the batch mode);
-  the wall time of the whole call over the number of trajectories is printed too;
+  the wall time of the whole call over the number of trajectories is printed too; each of these
+  two rows is run ``--repeat`` times (the same results; this machine's speed varies by 10-20 %
+  from one second to the next) and the run of median wall time is reported;
 * ``kinprior ipopt``: the same function with ``solver="ipopt"`` (nlpsol from SX built once per
   (T, H, dt, limits) and cached, warm-started from the input);
 * ``Opti + IPOPT anew``: CasADi ``Opti`` built for every trajectory with the *round* bounds
@@ -22,7 +24,7 @@ audit, and the distance to the input relative to the baseline's optimum (median,
 share within 1 %, over the trajectories both solved). The problem is not convex: two local
 solvers can stop at different local optima, either way.
 
-Run: ``.venv/bin/python -m validation.bench_projection [--n 100]``
+Run: ``.venv/bin/python -m validation.bench_projection [--n 100] [--repeat 3]``
 """
 
 from __future__ import annotations
@@ -89,6 +91,7 @@ def opti_anew(y: np.ndarray, lim) -> tuple[np.ndarray, bool]:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n", type=int, default=100)
+    parser.add_argument("--repeat", type=int, default=3, help="runs of each interior-point row; the run of median wall time is reported")
     args = parser.parse_args(argv)
     lim = default_limits("vehicle")
     Y = make(args.n)
@@ -98,12 +101,18 @@ def main(argv: list[str] | None = None) -> int:
     project(Y[:2], DT, lim)  # build and cache the solvers once, as a user's first call does
     project(Y[:1], DT, lim, solver="ipopt")
     runs = []
-    for name, kw in (("kinprior ipm", {}), ("kinprior ipm, 2 workers", {"workers": 2}), ("kinprior ipopt", {"solver": "ipopt"})):
-        t0 = time.perf_counter()
-        r = project(Y, DT, lim, **kw)
-        wall = time.perf_counter() - t0
+    for name, kw, n_rep in (("kinprior ipm", {}, args.repeat), ("kinprior ipm, 2 workers", {"workers": 2}, args.repeat),
+                            ("kinprior ipopt", {"solver": "ipopt"}, 1)):
+        tries = []
+        for _ in range(n_rep):  # the same results each time; only the times differ
+            t0 = time.perf_counter()
+            r = project(Y, DT, lim, **kw)
+            tries.append((time.perf_counter() - t0, r))
+        tries.sort(key=lambda t: t[0])
+        wall, r = tries[len(tries) // 2]  # the run of median wall time
         runs.append((name, r.trajectories_m, r.success, r.solve_time_s, r))
-        print(f"{name}: wall time {wall:.2f} s for {len(Y)} trajectories = {1e3 * wall / len(Y):.1f} ms each on average")
+        print(f"{name}: wall time {wall:.2f} s for {len(Y)} trajectories = {1e3 * wall / len(Y):.1f} ms each on average"
+              + (f" (median of {n_rep} runs: {', '.join(f'{t:.2f}' for t, _ in tries)} s)" if n_rep > 1 else ""))
     base, base_ok, base_t = [], [], []
     for y in Y:
         t0 = time.perf_counter()
@@ -127,6 +136,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{name:<26} {1e3 * np.median(times):>10.1f} {1e3 * np.mean(times):>8.1f} {1e3 * np.percentile(times, 90):>8.1f} {100 * ok.mean():>7.1f}% "
               f"{100 * audit_ok.mean():>12.1f}% {np.median(ratio):>24.4f} {ratio.max():>8.4f} {100 * (ratio <= 1.01).mean():>7.1f}% "
               f"{100 * (ratio < 0.99).mean():>6.1f}%")
+    speedup = [np.median(runs[3][3]) / np.median(runs[k][3]) for k in (0, 1)]
+    print(f"median time, Opti + IPOPT anew over kinprior ipm: {speedup[0]:.1f}x on one process, {speedup[1]:.1f}x with 2 workers")
     r_ipm = runs[0][4]
     by_ipm = np.array([s == "ipm" for s in r_ipm.solver])
     print(f"kinprior ipm: {100 * by_ipm.mean():.1f}% solved by the interior point, the rest handed to IPOPT; "
