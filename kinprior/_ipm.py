@@ -6,13 +6,17 @@ The problem of :mod:`kinprior.projection`, for a batch of N trajectories at once
 
 where ``q = [history, x]`` and every constraint is a function of one 4-point stencil: the first
 velocity, acceleration (with its longitudinal / lateral parts, curvature and yaw rate) and jerk
-of the window, built by :func:`kinprior.kinematics.trajectory_kinematics` on CasADi symbols.
-CasADi differentiates the stencil function and forms its block of the Newton matrix; the
-instruction list is run over all stencils of all trajectories at once (:mod:`kinprior._sxvec`).
+of the window, built by :func:`kinprior.kinematics.trajectory_kinematics` on CasADi symbols of
+the stencil's 3 differences ``d_a = q_{a+1} - q_a`` (every quantity is translation invariant).
+Curvature and yaw rate are bounded without their division by ``D^(3/2)``
+(:func:`turning_bounds`). CasADi differentiates the stencil function and forms its 6 x 6 block
+of the Newton matrix; the instruction list is run over all stencils of all trajectories at once
+(:mod:`kinprior._sxvec`).
 
-Structure: the Newton matrix couples only points within 3 steps (half bandwidth 7 variables); it
-is assembled from the 8 x 8 stencil blocks straight into LAPACK's band storage and factorised per
-trajectory by the banded Cholesky.
+Structure: the blocks are summed into a band matrix C over the differences and lifted to the
+positions, ``A = D^T C D`` (D the difference operator); A couples only points within 3 steps
+(half bandwidth 7 variables). The batch's matrices are one block-diagonal band matrix, factorised
+by one call of LAPACK's banded Cholesky.
 
 Formulation: each finite bound is a one-sided constraint ``c_i(x) = u - g`` or ``g - l >= 0``,
 made elastic, ``c_i(x) + r_i - s_i = 0`` with ``s_i, r_i >= 0`` and the exact l1 penalty
@@ -40,8 +44,8 @@ and the Newton step, condensed (Nocedal & Wright, *Numerical Optimization*, 2nd 
   ``acceptable_tol`` when no step is accepted any more (IPOPT's "acceptable" level); a
   trajectory that accepts no step three times in a row is left unconverged (its state would no
   longer change);
-* at standstill the yaw rate ``kappa |c|`` has no derivative (0/0 in the instruction list): those
-  terms are zeroed, and a step that is not finite is not taken.
+* at standstill the yaw-rate bound's ``cross |c|`` has no derivative (0/0 in the instruction
+  list): those terms are zeroed, and a step that is not finite is not taken.
 
 What it returns is checked by the caller with the strict audit; anything unconverged or rejected
 goes to IPOPT, started from the last iterate.
@@ -74,11 +78,11 @@ _ND = _W - 1  # differences per stencil: the stencil functions' variables are d_
 
 @dataclass(frozen=True)
 class _Stencil:
-    value: object  # VectorisedSX: d (6, P) differences -> g (7, P)
-    full: object  # VectorisedSX: d (6, P), lam (7, P), sig (7, P) -> g (7, P), G (42, P), lower triangle of B (21, P)
-    lower: np.ndarray  # (7,) scaled lower bounds (-inf: none)
-    upper: np.ndarray  # (7,)
-    scale: np.ndarray  # (7,) g = quantity / scale (the first five)
+    value: object  # VectorisedSX: d (6, P) differences, R (1, P) -> g (9, P)
+    full: object  # VectorisedSX: d (6, P), R (1, P), lam (9, P), sig (9, P) -> g (9, P), G (54, P), lower triangle of B (21, P)
+    lower: np.ndarray  # (9,) scaled lower bounds (-inf: none)
+    upper: np.ndarray  # (9,)
+    scale: np.ndarray  # (9,) g = quantity / scale (the first five)
 
 
 @lru_cache(maxsize=16)
@@ -118,7 +122,7 @@ def _stencil(dt_s: float, lim: AgentLimits, margin: float) -> _Stencil:
               *[(-inf, 0.0) if math.isfinite(lim.max_yaw_rate_radps) else (-inf, inf)] * 2]
     lam = ca.SX.sym("lam", _NQ)
     x = ca.vec(dq)
-    G = ca.jacobian(g, x)  # (7, 6)
+    G = ca.jacobian(g, x)  # (9, 6)
     d = ca.SX.sym("d", _NQ)
     # the stencil's block of the Newton matrix, sum_o lam_o hess g_o + G^T diag(d) G, lower
     # triangle only, common subexpressions merged
@@ -223,7 +227,7 @@ class _Layout:
         # quantity of order r at stencil k exists if it touches a predicted point and fits in q
         last = np.array([Q - 2, Q - 3, Q - 4])  # largest k of velocity / acceleration / jerk
         first = np.array([self.H - 1, self.H - 2, self.H - 3])
-        self.exists = (k[:, None] >= first[_ORDER][None]) & (k[:, None] <= last[_ORDER][None])  # (K, 7)
+        self.exists = (k[:, None] >= first[_ORDER][None]) & (k[:, None] <= last[_ORDER][None])  # (K, 9)
 
 
 class _Slots:
@@ -236,7 +240,7 @@ class _Slots:
 
     Attributes:
         M: number of real slots.
-        kq: (M + 1,) index of slot i's (k, o) in the flattened (K, 7) stencil outputs.
+        kq: (M + 1,) index of slot i's (k, o) in the flattened (K, 9) stencil outputs.
         sign, off: (M + 1,) ``c_i = sign_i g_kq + off_i`` (0 for the dummy).
         lower_of, upper_of: (K * 7,) slot of each (k, o)'s lower / upper side, or M.
         gated: (G,) slots of curvature and yaw rate; gate_col: (G,) their column of the gate.
@@ -387,10 +391,10 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
     active[:, S.gated] = gate[:, S.gate_col]
     n_act = np.maximum(active.sum(axis=1), 1)
 
-    def cons(g):  # (N, K, 7) -> (N, M + 1) one-sided values c_i >= 0
+    def cons(g):  # (N, K, 9) -> (N, M + 1) one-sided values c_i >= 0
         return g.reshape(g.shape[0], -1)[:, S.kq] * S.sign + S.off
 
-    def pair(a, sign_lo):  # (N, M + 1) slot values -> (N, K, 7): a_upper + sign_lo a_lower per (k, o)
+    def pair(a, sign_lo):  # (N, M + 1) slot values -> (N, K, 9): a_upper + sign_lo a_lower per (k, o)
         return (a[:, S.upper_of] + sign_lo * a[:, S.lower_of]).reshape(a.shape[0], L.K, _NQ)
 
     def evaluate_value(x, hh, RR):
@@ -421,7 +425,7 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
 
     for it in range(max_iter):
         n = x.shape[0]
-        lam = pair(z, -1.0)  # (n, K, 7) z_upper - z_lower: H = 2W + sum lam hess g
+        lam = pair(z, -1.0)  # (n, K, 9) z_upper - z_lower: H = 2W + sum lam hess g
         zs, vs = np.where(act, z, 1.0), np.where(act, v, 1.0)
         sig = np.where(act, 1.0 / (r / vs + s / zs), 0.0)  # effective S^-1 Z of the elastic pair
         # g, G and the Newton blocks sum lam hess g + sum_o (d_lo + d_up) G_o G_o^T per stencil
@@ -430,7 +434,7 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
         g = np.ascontiguousarray(g.T).reshape(n, L.K, _NQ)
         G = G.reshape(_NQ, 2 * _ND, n, L.K)  # G[o, 2a + c, n, k]: as the instruction list writes it
         B_tri = B_tri.reshape(-1, n, L.K)
-        # the yaw rate kappa |c| has no derivative at standstill (|c| = 0): CasADi gives 0/0 there.
+        # the yaw-rate bound cross |c| has no derivative at standstill (|c| = 0): CasADi gives 0/0 there.
         # Such a stencil's yaw-rate constraint is off (gated by the input's speed) and weighs 0, so
         # its terms are 0; an active one that reaches standstill gets no curvature information
         # from that stencil for that step, and the audit still judges the result.
@@ -610,7 +614,7 @@ def _regularised_solve(ab: np.ndarray, b: np.ndarray, delta_prev: np.ndarray) ->
 
 
 def _jt(m: np.ndarray, G: np.ndarray) -> np.ndarray:
-    """(N, K, 7) multipliers and (7, 6, N, K) stencil Jacobians -> (6, N, K) ``sum_o m_o grad g_o``."""
+    """(N, K, 9) multipliers and (9, 6, N, K) stencil Jacobians -> (6, N, K) ``sum_o m_o grad g_o``."""
     return np.einsum("onk,ojnk->jnk", np.ascontiguousarray(m.transpose(2, 0, 1)), G)
 
 

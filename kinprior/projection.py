@@ -6,12 +6,15 @@ For a trajectory ``y`` (T, 2) and optional history ``h`` (H, 2) (held fixed), so
     s.t.   |v_k| <= v_max,  |a_k| <= a_max,  |j_k| <= j_max   (as |e|^2 / (2 e_max) <= e_max / 2),
            -decel_max <= a_lon,k <= accel_max,  |a_lat,k| <= a_lat_max,
            |kappa_k| <= kappa_max and |omega_k| <= omega_max where the input moves at >= v_min
+           (as +-cross(c_k, a_k) <= kappa_max D_k^(3/2) and +-cross(c_k, a_k) |c_k| <= omega_max D_k^(3/2),
+           D = |c|^2 + eps^2: the same sets without the division, see kinprior._ipm.turning_bounds)
 
 with every quantity built by :func:`kinprior.kinematics.trajectory_kinematics` on CasADi
-symbols (the same definitions the audit and the losses use; the audit's curvature regulariser). The curvature gate is decided from the
-input and applied through the constraint bounds, so one solver per (T, H, dt, limits) serves
-every trajectory; it is built once, cached, and warm-started from the input. Bounds are
-tightened by :data:`BOUND_MARGIN` so the result passes the strict audit.
+symbols (the same definitions the audit and the losses use; the audit's curvature
+regulariser). The curvature gate is decided from the input and applied through the constraint
+bounds, so one solver per (T, H, dt, limits) serves every trajectory; it is built once, cached,
+and warm-started from the input. Bounds are tightened by :data:`BOUND_MARGIN` so the result
+passes the strict audit.
 
 Two solvers of that one problem:
 
