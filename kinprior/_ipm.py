@@ -209,11 +209,16 @@ class IPMResult:
         x_m: (N, T, 2) last iterate.
         converged: (N,) bool.
         iterations: (N,) int.
+        violation: (N,) the largest elastic variable at the last iterate, in the constraints'
+            scaled units (1: a bound exceeded by its own size; 0 where converged). A trajectory
+            left with a violation of several units after the penalty's 100 iterations is most
+            likely infeasible, e.g. behind a fixed history no continuation can follow.
     """
 
     x_m: np.ndarray
     converged: np.ndarray
     iterations: np.ndarray
+    violation: np.ndarray
 
 
 class _Layout:
@@ -421,6 +426,7 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
     steps = 0.5 ** np.arange(10)
     delta_prev = np.zeros(N)
     n_stalled = np.zeros(N, np.int64)  # consecutive iterations without an accepted step
+    violation = np.zeros(N)
     red = 1  # the slot axis
 
     for it in range(max_iter):
@@ -474,6 +480,7 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
             out_x[idx[fin]] = x[fin]
             converged[idx[fin]] = done[fin]
             iters[idx[fin]] = it
+            violation[idx[fin]] = e_elastic[fin]
             keep = ~fin
             if not keep.any():
                 break
@@ -572,7 +579,7 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
         if verbose:
             print(f"it {it:3d} n {n:4d} err {err[0]:.2e} el {e_elastic[0]:.1e} mu {mu[0]:.1e} a_p {alpha_p[0]:.3f} a {alpha[0]:.3e} "
                   f"a_d {alpha_d[0]:.3f} delta {delta[0]:.1e} f {(w[:, None] * (x[0] - y[0]) ** 2).sum():.4f} D {D[0]:.2e}")
-    return IPMResult(out_x, converged, iters)
+    return IPMResult(out_x, converged, iters, violation)
 
 
 def _regularised_solve(ab: np.ndarray, b: np.ndarray, delta_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -62,7 +62,9 @@ class ProjectionResult:
         trajectories_m: (N, T, 2) projected (inputs unchanged where already feasible).
         success: (N,) bool: feasible input, or solved and verified by the strict audit.
         status: N strings: ``feasible_input``, ``solved``, ``solved_on_retry`` (an IPOPT
-            retry succeeded), or the solver's / audit's failure of every try.
+            retry succeeded), ``infeasible: ...`` (the interior point and IPOPT both found no
+            feasible trajectory, e.g. behind a history that no continuation can follow within
+            the limits), or the solver's / audit's failure of every try.
         iterations: (N,) solver iterations, the interior point's plus IPOPT's where handed on (0 for
             feasible inputs).
         max_change_m: (N,) max over steps of ``|p_k - y_k|``.
@@ -81,6 +83,12 @@ class ProjectionResult:
     solve_time_s: np.ndarray
     solver: list[str] = field(default_factory=list)
 
+
+#: Elastic violation (the constraints' scaled units) above which the interior point's result
+#: marks a trajectory as likely infeasible; IPOPT, from the input, must confirm it. On the bench's
+#: feasible hand-offs the interior point leaves at most 1, on the demo's infeasible junctions
+#: (predictions behind a measured history) at least 12.
+LIKELY_INFEASIBLE = 3.0
 
 #: IPOPT settings of the first solve and of the retry after a failed or unverified one.
 _VARIANTS = {
@@ -177,14 +185,21 @@ def _solve(y, h, dt_s, lim, w, variant, x0=None):
 
 
 def _project_one(y: np.ndarray, h: np.ndarray | None, dt_s: float, lim: AgentLimits, w: np.ndarray,
-                 x0: np.ndarray | None = None):
+                 x0: np.ndarray | None = None, violation: float = 0.0):
     """One solve started from ``x0`` (by default the input); if IPOPT fails or the audit rejects
     its result, a retry from the same start with the adaptive barrier strategy (a different path
     often escapes where the first stalled); where ``x0`` was given (the interior point's last
     iterate), a last try from the input. On the bench's hand-offs, retrying from the interior
-    point's iterate solved more, in less time, than retrying from the input."""
+    point's iterate solved more, in less time, than retrying from the input.
+
+    ``violation``: the interior point's elastic violation. At :data:`LIKELY_INFEASIBLE` or more
+    the input is tried first, and if IPOPT also finds the problem infeasible the trajectory is
+    reported so (status ``infeasible: ...``) without the other tries."""
     t0 = time.perf_counter()
     tries = [("monotone", x0), ("adaptive", x0)] + ([("monotone", None)] if x0 is not None else [])
+    likely = x0 is not None and violation >= LIKELY_INFEASIBLE
+    if likely:
+        tries = [("monotone", None), ("monotone", x0), ("adaptive", x0)]
     iters, statuses = 0, []
     for k, (variant, start) in enumerate(tries):
         out_k, ok, status, it = _solve(y, h, dt_s, lim, w, variant, start)
@@ -194,6 +209,10 @@ def _project_one(y: np.ndarray, h: np.ndarray | None, dt_s: float, lim: AgentLim
             out = out_k
         if ok:
             status = "solved" if k == 0 else "solved_on_retry"
+            break
+        if likely and k == 0 and status == "Infeasible_Problem_Detected":
+            status = (f"infeasible: the interior point's elastic violation stayed at {violation:.1f} times a bound, "
+                      f"and IPOPT from the input: {status}")
             break
     else:
         status = "; retry: ".join(statuses)
@@ -206,15 +225,15 @@ def _worker(args):
 
 def _ipm_batch(y: np.ndarray, h: np.ndarray | None, dt_s: float, lim: AgentLimits, w: np.ndarray):
     """The interior-point solver on one batch: (last iterates (n, T, 2), solved and verified by the
-    strict audit (n,), iterations (n,)). A non-finite iterate is replaced by the input, so NaN is
-    never handed on or judged."""
+    strict audit (n,), iterations (n,), elastic violations (n,)). A non-finite iterate is replaced
+    by the input, so NaN is never handed on or judged."""
     from kinprior import _ipm
 
     res = _ipm.solve(y, h, dt_s, lim, w, _curvature_gate(y, h, dt_s, lim), BOUND_MARGIN)
     finite = np.isfinite(res.x_m).all(axis=(1, 2))
     res.x_m[~finite] = y[~finite]
     ok = res.converged & finite & is_feasible(res.x_m, dt_s, lim, h, dtype=np.float64)
-    return res.x_m, ok, res.iterations
+    return res.x_m, ok, res.iterations, res.violation
 
 
 def _ipm_worker(args):
@@ -249,14 +268,15 @@ def _project_ipm(p: np.ndarray, h: np.ndarray | None, dt_s: float, lim: AgentLim
         out = np.empty_like(p)
         ok = np.zeros(N, bool)
         iters = np.zeros(N, np.int64)
-        for j, (x_j, ok_j, it_j) in zip(parts, results):
-            out[j], ok[j], iters[j] = x_j, ok_j, it_j
+        viol = np.zeros(N)
+        for j, (x_j, ok_j, it_j, v_j) in zip(parts, results):
+            out[j], ok[j], iters[j], viol[j] = x_j, ok_j, it_j, v_j
         times = np.full(N, per)
         status = ["solved" if o else "" for o in ok]
         solver = ["ipm" if o else "ipopt" for o in ok]
         success = ok.copy()
         left = np.flatnonzero(~ok)
-        hand = [(p[i], None if h is None else h[i], float(dt_s), lim, w, out[i]) for i in left]
+        hand = [(p[i], None if h is None else h[i], float(dt_s), lim, w, out[i], float(viol[i])) for i in left]
         if pool is not None and len(hand) > 1:
             chunks = [hand[k::n_w] for k in range(n_w)]
             order = [left[k::n_w] for k in range(n_w)]

@@ -35,16 +35,17 @@ def project_infeasible(pred: np.ndarray, prob: np.ndarray, split, rows: np.ndarr
         ok = is_feasible(pred[b], dt_s, classes[b], history_m=hist[b], dtype=np.float64)
         todo += [(b, k) for k in np.flatnonzero(~ok)]
     todo = todo[:max_trajectories]
-    n_ok = 0
+    n_ok = n_infeasible = 0
     t0 = time.time()
     for cls in sorted({classes[b] for b, _ in todo}):
         sel = [(b, k) for b, k in todo if classes[b] == cls]
         res = project(np.stack([pred[b, k] for b, k in sel]), dt_s, cls, np.stack([hist[b] for b, _ in sel]), workers=2)
-        for (b, k), traj, ok in zip(sel, res.trajectories_m, res.success):
+        for (b, k), traj, ok, st in zip(sel, res.trajectories_m, res.success, res.status):
             if ok:
                 out[b, k] = traj
                 n_ok += int(ok)
-    return out, {"projected": len(todo), "succeeded": n_ok, "seconds": round(time.time() - t0, 1)}
+            n_infeasible += st.startswith("infeasible")
+    return out, {"projected": len(todo), "succeeded": n_ok, "infeasible": n_infeasible, "seconds": round(time.time() - t0, 1)}
 
 
 def _table(results: dict[str, dict]) -> str:
@@ -129,7 +130,9 @@ benchmark (map-free: the road is seen only through a sensor-like BEV), cpu prese
 SIPTraj mADE10 is **{abs(gain):.1f} % {'lower' if gain >= 0 else 'higher'}** than constant velocity on this run.
 `siptraj_projected`: infeasible modes projected onto the class limits by kinprior
 with the observed history held fixed ({proj_info['succeeded']} of {proj_info['projected']} infeasible-after-history
-modes, the first of them in test order, projected successfully in {proj_info['seconds']} s).
+modes, the first of them in test order, projected successfully in {proj_info['seconds']} s;
+{proj_info.get('infeasible', 0)} found infeasible by both solvers: no continuation of that
+history stays within the limits, so the mode is kept as predicted).
 Infeasible modes: share of predicted modes kinprior's strict audit rejects (hard class limits),
 on their own and after the target's last three observed (smoothed) positions. For reference the
 ground truth itself: {100 * gt_feas['feasibility']['infeasible_rate']:.1f} % alone,

@@ -190,6 +190,19 @@ def test_band_assembly_matches_dense_assembly_and_inertia_correction_regularises
     assert (delta > 0).any()  # random symmetric blocks: indefinite
 
 
+def test_a_history_no_continuation_can_follow_is_reported_infeasible():
+    """History accelerating at 200 m/s^2 into its last point: the jerk of the first predicted
+    entry is at least (200 - a_max) / dt whatever the prediction. The interior point is left with a
+    large elastic violation, IPOPT from the input confirms, and the result says so: failed, with
+    status ``infeasible: ...``, after one IPOPT try instead of three."""
+    hist = np.array([[0.0, 0.0], [1.0, 0.0], [4.0, 0.0]])  # 10 m/s, then 30 m/s
+    y = hist[-1] + np.arange(1, 31)[:, None] * np.array([3.0, 0.0]) + np.array([0.0, 0.3]) * np.sin(np.arange(30))[:, None]
+    r = project(y, DT, "vehicle", history_m=hist)
+    assert not r.success[0] and r.status[0].startswith("infeasible:"), r.status
+    assert "retry" not in r.status[0]
+    assert np.isfinite(r.trajectories_m).all()
+
+
 def test_slowing_weave_is_solved_by_the_interior_point_itself():
     """A weave (2 m, 2.5 s) while braking from 6 m/s to a stop and back: the input's curvature is 20x the
     bound where it still moves at 1 m/s, and the projection slows the agent further. With the
