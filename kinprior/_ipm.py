@@ -170,7 +170,7 @@ def turning_bounds(c_mps: Any, a_mps2: Any, R: Any, lim: AgentLimits, m: float) 
         lim_m, unit = limit * m, limit if limit > 0 else 1.0  # a zero bound: no turning at all
         return [(lhs - lim_m * den32) / (unit * R), (-lhs - lim_m * den32) / (unit * R)]
 
-    return sides(cross, lim.max_curvature_1pm) + sides(cross * ca.sqrt(cx * cx + cy * cy), lim.max_yaw_rate_radps)
+    return sides(cross, lim.max_curvature_1pm) + sides(cross * K.speed_components(cx, cy), lim.max_yaw_rate_radps)
 
 
 def curvature_reference(c_mps: np.ndarray, lim: AgentLimits) -> np.ndarray:
@@ -180,14 +180,24 @@ def curvature_reference(c_mps: np.ndarray, lim: AgentLimits) -> np.ndarray:
     division, ``+-cross <= kappa_max D^(3/2)`` (this module's and IPOPT's)."""
     v = lim.min_speed_for_curvature_mps
     v_floor = v if math.isfinite(v) and v > 0 else 0.1
-    den = np.maximum((c_mps * c_mps).sum(-1) + AUDIT_CURVATURE_EPS_MPS ** 2, v_floor ** 2)
+    den = np.maximum(_denominator(c_mps), v_floor ** 2)
     return den * np.sqrt(den)
 
 
+def _denominator(c_mps: np.ndarray) -> np.ndarray:
+    """(..., n, 2) -> (..., n) the curvature's ``D = |c|^2 + eps^2`` (audit's eps)."""
+    return K.curvature_terms(c_mps[..., 0], c_mps[..., 1], 0.0, 0.0, AUDIT_CURVATURE_EPS_MPS)[1]
+
+
+def _central(q: np.ndarray, n_win: int, dt_s: float) -> np.ndarray:
+    """(N, Q, 2) padded positions -> (N, n_win, 2) each stencil's central velocity (the
+    kinematics module's, at the stencil's first acceleration)."""
+    return K.trajectory_kinematics(q, dt_s).central_velocity_mps[:, :n_win]
+
+
 def _reference(q: np.ndarray, n_win: int, dt_s: float, lim: AgentLimits) -> np.ndarray:
-    """(N, Q, 2) padded input positions -> (N, n_win) :func:`curvature_reference` of each
-    stencil's central velocity ``c = (q_2 - q_0) / (2 dt)``."""
-    return curvature_reference((q[:, 2:2 + n_win] - q[:, :n_win]) / (2.0 * dt_s), lim)
+    """(N, Q, 2) padded input positions -> (N, n_win) :func:`curvature_reference` of each stencil."""
+    return curvature_reference(_central(q, n_win, dt_s), lim)
 
 
 def _history_kept(h_m: np.ndarray | None, N: int, L: "_Layout") -> np.ndarray:
@@ -349,8 +359,7 @@ def stencil_quantities(x_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim
     L = _Layout(T, H)
     st = _stencil(float(dt_s), lim, 0.0)
     q = _padded(x_m, _history_kept(h_m, N, L))
-    c = (q[:, 2:2 + L.K] - q[:, :L.K]) / (2.0 * dt_s)
-    R = ((c * c).sum(-1) + AUDIT_CURVATURE_EPS_MPS ** 2) ** 1.5
+    R = _denominator(_central(q, L.K, dt_s)) ** 1.5
     g = st.value(_windows(q, L.K), R.reshape(1, -1))[0].T.reshape(N, L.K, _NQ) * st.scale
     out = {name: g[:, L.exists[:, o], o] for o, name in enumerate(_QUANTITIES[:5])}
     out["curvature"] = (g[:, L.exists[:, 5], 5] + 1.0) * lim.max_curvature_1pm
