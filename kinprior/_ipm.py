@@ -220,7 +220,7 @@ class IPMResult:
         converged: (N,) bool.
         iterations: (N,) int.
         violation: (N,) the largest elastic variable at the last iterate, in the constraints'
-            scaled units (1: a bound exceeded by its own size; 0 where converged). A trajectory
+            scaled units (roughly 1: a bound exceeded by its own size; 0 where converged). A trajectory
             left with a violation of several units after the penalty's 100 iterations is most
             likely infeasible, e.g. behind a fixed history no continuation can follow.
     """

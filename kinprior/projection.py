@@ -211,8 +211,8 @@ def _project_one(y: np.ndarray, h: np.ndarray | None, dt_s: float, lim: AgentLim
             status = "solved" if k == 0 else "solved_on_retry"
             break
         if likely and k == 0 and status == "Infeasible_Problem_Detected":
-            status = (f"infeasible: the interior point's elastic violation stayed at {violation:.1f} times a bound, "
-                      f"and IPOPT from the input: {status}")
+            status = (f"infeasible: the interior point's elastic slack stayed at {violation:.1f} (scaled "
+                      f"constraint units), and IPOPT from the input: {status}")
             break
     else:
         status = "; retry: ".join(statuses)
