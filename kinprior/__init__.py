@@ -1,35 +1,76 @@
 """kinprior: tracked positions in, physics out.
 
 Smoothed kinematics and the SIPTraj physics descriptor from any tracker's output, on one set of
-kinematic definitions (:mod:`kinprior.kinematics`) that runs on numpy, torch and CasADi.
-Importing kinprior does not import torch or CasADi.
+kinematic definitions (:mod:`kinprior.kinematics`) that runs on numpy, torch and CasADi; the
+feasibility audit and the projection onto the feasible set (:mod:`kinprior.feasibility`); motion
+models and an LQR tracker (:mod:`kinprior.dynamics`); torch losses (:mod:`kinprior.losses`).
+
+Rooms:
+
+| subpackage | what |
+| --- | --- |
+| :mod:`kinprior.kinematics` | the definitions and their array backends |
+| :mod:`kinprior.smoothing` | Kalman / RTS smoothing, noise fitting, the physics descriptor |
+| :mod:`kinprior.dynamics` | bicycle / unicycle / CV / CA / CTRV / CTRA rollouts, LQR tracker |
+| :mod:`kinprior.feasibility` | the feasible set, audit, tolerance, projection (interior point, IPOPT) |
+| :mod:`kinprior.io` | tracker tables, AV2, Argoverse 1, KITTI readers; prediction files |
+
+Importing kinprior does not import torch or CasADi: :func:`project` (CasADi) and
+:func:`physics_losses` (torch) are loaded on first use.
 """
 
-from kinprior.descriptor import PhysicsDescriptor, physics_descriptor
 from kinprior.errors import KinpriorInputError
+from kinprior.feasibility.audit import AuditReport, audit, is_feasible
 from kinprior.kinematics import TrajectoryKinematics, trajectory_kinematics
 from kinprior.limits import AGENT_CLASSES, AgentLimits, canonical_class, comfort_limits, default_limits, load_limits_toml
 from kinprior.smoothing import DEFAULT_NOISE, SmoothedTrack, SmootherNoise, fit_noise, smooth_tracks
+from kinprior.smoothing.descriptor import PhysicsDescriptor, physics_descriptor
 from kinprior.tracks import Track
 
 __version__ = "0.1.0"
 
+#: Public names loaded on first use (their modules import CasADi or torch): name -> module.
+_LAZY = {
+    "project": "kinprior.feasibility.projection",
+    "ProjectionResult": "kinprior.feasibility.projection",
+    "physics_losses": "kinprior.losses",
+    "PhysicsLosses": "kinprior.losses",
+}
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        import importlib
+
+        value = getattr(importlib.import_module(_LAZY[name]), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'kinprior' has no attribute {name!r}")
+
+
 __all__ = [
     "AGENT_CLASSES",
     "AgentLimits",
+    "AuditReport",
     "DEFAULT_NOISE",
     "KinpriorInputError",
     "PhysicsDescriptor",
+    "PhysicsLosses",
+    "ProjectionResult",
     "SmoothedTrack",
     "SmootherNoise",
     "Track",
     "TrajectoryKinematics",
+    "audit",
     "canonical_class",
     "comfort_limits",
     "default_limits",
     "fit_noise",
+    "is_feasible",
     "load_limits_toml",
     "physics_descriptor",
+    "physics_losses",
+    "project",
     "smooth_tracks",
     "trajectory_kinematics",
 ]

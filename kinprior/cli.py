@@ -1,4 +1,4 @@
-"""``kinprior`` command line: a thin layer over :mod:`kinprior.describe` and the readers.
+"""``kinprior`` command line: a thin layer over :mod:`kinprior.smoothing.summary` and the readers.
 
 Exit codes: 0 success, 2 bad input (one line on stderr naming the problem); ``project`` exits 1
 when some projection failed (the output still holds every trajectory with its status).
@@ -62,7 +62,7 @@ def _audit(args: argparse.Namespace) -> int:
     import json
 
     from kinprior.io.predictions import read_predictions
-    from kinprior.review import audit_predictions
+    from kinprior.feasibility.review import audit_predictions
 
     preds = read_predictions(args.predictions, args.dt)
     res = audit_predictions(preds, _history_tracks(args), args.default_class)
@@ -102,7 +102,7 @@ def _audit(args: argparse.Namespace) -> int:
 
 def _project(args: argparse.Namespace) -> int:
     from kinprior.io.predictions import read_predictions, write_prediction_table
-    from kinprior.review import project_predictions
+    from kinprior.feasibility.review import project_predictions
 
     if args.out.suffix.lower() not in (".csv", ".parquet"):
         raise KinpriorInputError(f"--out must end in .csv or .parquet, got {args.out.name}", "out")
@@ -117,7 +117,7 @@ def _project(args: argparse.Namespace) -> int:
 
 
 def _describe(args: argparse.Namespace) -> int:
-    from kinprior.describe import describe_tracks, to_csv, to_json, to_table
+    from kinprior.smoothing.summary import describe_tracks, to_csv, to_json, to_table
     from kinprior.io.detect import read_tracks
 
     tracks = read_tracks(args.tracks, args.input_format, default_class=args.default_class, sort=args.sort)

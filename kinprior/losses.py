@@ -8,7 +8,7 @@ For each of acceleration, jerk and curvature there are two terms:
 * **consistency**: the predicted trajectory's quantity against the ground truth's, Huber
   (``delta = 1`` in the quantity's unit) per entry;
 * **feasibility**: the excess over the class limits, exactly the audit's excess
-  (:mod:`kinprior.audit`): acceleration ``relu(|a| - a_max)`` plus the longitudinal
+  (:mod:`kinprior.feasibility.audit`): acceleration ``relu(|a| - a_max)`` plus the longitudinal
   (``relu(a_lon - accel_max) + relu(-a_lon - decel_max)``) and lateral ``relu(|a_lat| - a_lat_max)``
   hinges; jerk ``relu(|j| - j_max)``; curvature ``relu(|kappa| - kappa_max)`` where the speed is
   at least ``v_min``.
@@ -32,7 +32,7 @@ import torch
 import torch.nn.functional as F
 
 from kinprior import kinematics as K
-from kinprior.audit import resolve_limits
+from kinprior.feasibility.audit import resolve_limits
 from kinprior.limits import AgentLimits
 
 __all__ = [

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from kinprior.audit import QUANTITIES
+from kinprior.feasibility.audit import QUANTITIES
 
 UNITS = {"speed": "m/s", "longitudinal_acceleration": "m/s²", "lateral_acceleration": "m/s²",
          "total_acceleration": "m/s²", "jerk": "m/s³", "curvature": "1/m", "yaw_rate": "rad/s"}

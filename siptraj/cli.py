@@ -57,7 +57,7 @@ def main(argv: list[str] | None = None) -> int:
     d.add_argument("--max-minutes", type=float, default=12.0)
     d.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
-    from siptraj.bench.dataset import DatasetError
+    from siptraj.dataset import DatasetError
     from siptraj.config import ConfigError
     from siptraj.train import CheckpointError
 
@@ -70,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def _run(args) -> int:
     if args.cmd == "generate":
-        from siptraj.bench.dataset import generate_split
+        from siptraj.bench.generate import generate_split
 
         cfg = _cfg(args)
         for split in ("train", "val", "test"):
@@ -79,7 +79,7 @@ def _run(args) -> int:
                 print(generate_split(args.out, split, n, cfg, seed=args.seed, workers=args.workers))
         return 0
     if args.cmd == "train":
-        from siptraj.bench.dataset import load_split
+        from siptraj.dataset import load_split
         from siptraj.train import TrainConfig, train
 
         cfg = _cfg(args)
@@ -90,7 +90,7 @@ def _run(args) -> int:
         print(Path(args.out) / "model")
         return 0
     if args.cmd in ("eval", "predict"):
-        from siptraj.bench.dataset import load_split
+        from siptraj.dataset import load_split
         from siptraj.evaluate import evaluate_predictions, predict
         from siptraj.train import load_inference
 

@@ -13,7 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from siptraj.bench.dataset import generate_split, load_split
+from siptraj.bench.generate import generate_split
+from siptraj.dataset import load_split
 from siptraj.config import SIPTrajConfig
 from siptraj.evaluate import constant_velocity, evaluate_predictions, ground_truth_feasibility, predict
 from siptraj.train import TrainConfig, train
@@ -24,8 +25,8 @@ METRICS = ("mADE5", "mADE10", "mFDE1", "mFDE10", "MR")
 def project_infeasible(pred: np.ndarray, prob: np.ndarray, split, rows: np.ndarray, dt_s: float,
                        max_trajectories: int = 400) -> tuple[np.ndarray, dict]:
     """Project the (first ``max_trajectories``) infeasible modes onto the class limits with kinprior."""
-    from kinprior.audit import is_feasible
-    from kinprior.projection import project
+    from kinprior.feasibility.audit import is_feasible
+    from kinprior.feasibility.projection import project
 
     out = pred.copy()
     hist = np.asarray(split.arrays["agent_hist"])[rows, 0, -3:, :2]
@@ -95,7 +96,7 @@ def run_demo(out_dir: str | Path, n_train: int = 6000, n_val: int = 400, n_test:
     (out / "results_full.json").write_text(json.dumps({"results": results, "projection": proj_info,
                                                        "ground_truth": gt_feas, "timings": timings}, indent=1))
     plot_training(out / "training.png", out / "run" / "log.csv")
-    from kinprior.audit import is_feasible
+    from kinprior.feasibility.audit import is_feasible
 
     pics = []
     for i in np.linspace(0, len(te) - 1, 6).astype(int):

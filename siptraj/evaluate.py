@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from siptraj.bench.dataset import Split
+from siptraj.dataset import Split
 from siptraj.metrics import av2_metrics, feasibility_metrics, nuscenes_metrics, prediction_metrics, summarise
 from siptraj.model import SIPTraj
 
@@ -40,7 +40,7 @@ def predict(model: SIPTraj, split: Split, batch_size: int = 64, rows: np.ndarray
 def constant_velocity(split: Split, n_modes: int, dt_s: float, future_steps: int, rows=None):
     """The baseline: the target's current (smoothed) velocity held, K identical modes."""
     rows = np.arange(len(split)) if rows is None else np.asarray(rows)
-    from kinprior.models import rollout_cv
+    from kinprior.dynamics.models import rollout_cv
 
     v = np.asarray(split.arrays["agent_vel"])[rows, 0].astype(np.float64)
     traj = rollout_cv(np.zeros_like(v), v, future_steps, dt_s)[:, 1:]  # the target frame's origin is "now"

@@ -117,7 +117,7 @@ def feasibility_metrics(pred, classes: list[str], dt_s: float, history=None) -> 
         dt_s: step.
         history: optional (B, H, 2) observed points before the prediction (the target's last ones).
     """
-    from kinprior.audit import QUANTITIES, audit
+    from kinprior.feasibility.audit import QUANTITIES, audit
 
     pred = np.asarray(pred, np.float64)
     B, K = pred.shape[:2]

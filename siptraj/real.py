@@ -19,7 +19,7 @@ import numpy as np
 from kinprior.smoothing import smooth_tracks
 from kinprior.tracks import Track
 from siptraj.batch import bev_from_frame
-from siptraj.bench.bev import BEV_CHANNELS, _boxes_mask, cell_centres
+from siptraj.bench.bev import BEV_CHANNELS, boxes_mask, cell_centres
 from siptraj.config import SIPTrajConfig
 from siptraj.sample import SceneAgents, se2, target_centric_sample
 
@@ -88,7 +88,7 @@ def scene_at(tracks: list[Track], t_now_s: float, cfg: SIPTrajConfig, ego_id: st
 
 def read_av2_sweep(path: str | Path) -> np.ndarray:
     """AV2 lidar sweep (feather, ego frame) -> (P, 4) x, y, z (m) and intensity (0-255)."""
-    from kinprior.io._arrow import numeric_column, read_table, require_columns
+    from kinprior.io.arrow import numeric_column, read_table, require_columns
 
     path = Path(path)
     t = read_table(path)
@@ -135,7 +135,7 @@ def lidar_bev(cfg: SIPTrajConfig, points_ego: np.ndarray | None, tracks: list[Tr
             ys.append(pose[2] - yaw_bev)
             ss.append([tr.length_m or DEFAULT_SIZE[tr.object_class][0], tr.width_m or DEFAULT_SIZE[tr.object_class][1]])
         if cs:
-            out[ch] = _boxes_mask(cells, np.array(cs), np.array(ys), np.array(ss), 0.25 * res).reshape(H, W)
+            out[ch] = boxes_mask(cells, np.array(cs), np.array(ys), np.array(ss), 0.25 * res).reshape(H, W)
     return out
 
 

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from kinprior.descriptor import descriptor_scales, physics_descriptor
+from kinprior.smoothing.descriptor import descriptor_scales, physics_descriptor
 from kinprior.limits import AGENT_CLASSES, canonical_class
 from siptraj.config import N_AGENT_FEATURES
 

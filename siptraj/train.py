@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 from siptraj.anchors import fit_class_anchors
-from siptraj.bench.dataset import Split
+from siptraj.dataset import Split
 from siptraj.config import SIPTrajConfig
 from siptraj.losses import last_valid, siptraj_loss
 from siptraj.model import SIPTraj

@@ -18,7 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from siptraj.bench.dataset import generate_split, load_split
+from siptraj.bench.generate import generate_split
+from siptraj.dataset import load_split
 from siptraj.config import SIPTrajConfig
 from siptraj.evaluate import constant_velocity, evaluate_predictions, predict
 from siptraj.train import TrainConfig, train

@@ -1,9 +1,9 @@
 """Audit speed: trajectories of 60 steps judged per second, on one core.
 
-Compares, in one process on the same batch: the strict check :func:`kinprior.audit.is_feasible`
+Compares, in one process on the same batch: the strict check :func:`kinprior.feasibility.audit.is_feasible`
 (float32, cache-sized chunks), the same in float64, a plain float64 numpy version (the same
 check on the whole batch at once, no chunks), and the full per-step report
-:func:`kinprior.audit.audit`.
+:func:`kinprior.feasibility.audit.audit`.
 
 Run: ``OMP_NUM_THREADS=1 .venv/bin/python -m validation.bench_audit [--n 200000]``
 """
@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from kinprior.audit import audit, is_feasible
+from kinprior.feasibility.audit import audit, is_feasible
 
 
 def make(n: int, seed: int = 0) -> np.ndarray:

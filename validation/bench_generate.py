@@ -10,7 +10,7 @@ import shutil
 import tempfile
 import time
 
-from siptraj.bench.dataset import generate_split
+from siptraj.bench.generate import generate_split
 from siptraj.config import SIPTrajConfig
 
 

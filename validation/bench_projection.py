@@ -4,7 +4,7 @@ Trajectories: 60 steps at 10 Hz, a straight drive with a sinusoidal weave and a 
 drawn so that most exceed the vehicle limits (lateral / total acceleration, jerk, curvature).
 
 Compared on the infeasible ones:
-* ``kinprior ipm``: :func:`kinprior.projection.project` with the default solver, the batched
+* ``kinprior ipm``: :func:`kinprior.feasibility.projection.project` with the default solver, the batched
   interior point (whatever it leaves goes to IPOPT), with 1 and with 2 worker processes; a
   trajectory's time is the wall time of the interior-point phase over the number of
   trajectories, plus its IPOPT time if it was handed on (``ProjectionResult.solve_time_s``; with
@@ -36,9 +36,9 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 
 from kinprior import kinematics as K
-from kinprior.audit import AUDIT_CURVATURE_EPS_MPS, is_feasible
+from kinprior.feasibility.audit import AUDIT_CURVATURE_EPS_MPS, is_feasible
 from kinprior.limits import default_limits
-from kinprior.projection import BOUND_MARGIN, project
+from kinprior.feasibility.projection import BOUND_MARGIN, project
 
 DT, T = 0.1, 60
 
@@ -144,17 +144,17 @@ def main(argv: list[str] | None = None) -> int:
           f"iterations median {int(np.median(r_ipm.iterations[by_ipm]))}")
     print(f"kinprior ipopt: IPOPT iterations median {int(np.median(runs[2][4].iterations))}")
     # the hand-off: IPOPT on what the interior point leaves, from its last iterate or from the input
-    from kinprior import _ipm
-    from kinprior.projection import BOUND_MARGIN, _curvature_gate, _project_one
+    from kinprior.feasibility import ipm
+    from kinprior.feasibility.projection import BOUND_MARGIN, curvature_gate, project_with_ipopt
 
-    gate = _curvature_gate(Y, None, DT, lim)
+    gate = curvature_gate(Y, None, DT, lim)
     t0 = time.perf_counter()
-    res = _ipm.solve(Y, None, DT, lim, np.ones(T), gate, BOUND_MARGIN)
+    res = ipm.solve(Y, None, DT, lim, np.ones(T), gate, BOUND_MARGIN)
     t_one = time.perf_counter() - t0
     halves = np.array_split(np.arange(len(Y)), 2)
     t0 = time.perf_counter()
     with ProcessPoolExecutor(max_workers=2) as pool:
-        list(pool.map(_ipm.solve, [Y[j] for j in halves], [None, None], [DT, DT], [lim, lim], [np.ones(T)] * 2,
+        list(pool.map(ipm.solve, [Y[j] for j in halves], [None, None], [DT, DT], [lim, lim], [np.ones(T)] * 2,
                       [gate[j] for j in halves], [BOUND_MARGIN] * 2))
     t_two = time.perf_counter() - t0
     print(f"interior point alone (no hand-off): {1e3 * t_one / len(Y):.1f} ms per trajectory on one process, "
@@ -162,7 +162,7 @@ def main(argv: list[str] | None = None) -> int:
     left = np.flatnonzero(~(res.converged & is_feasible(res.x_m, DT, lim, dtype=np.float64)))
     for name, start in (("its last iterate", lambda i: res.x_m[i]), ("the input", lambda i: None)):
         t0 = time.perf_counter()
-        solved = sum(_project_one(Y[i], None, DT, lim, np.ones(T), start(i))[1] for i in left)
+        solved = sum(project_with_ipopt(Y[i], None, DT, lim, np.ones(T), start(i))[1] for i in left)
         print(f"hand-off of the {left.size} inputs the interior point left, IPOPT from {name}: "
               f"{time.perf_counter() - t0:.1f} s, {solved} solved")
     return 0

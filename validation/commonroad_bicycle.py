@@ -4,7 +4,7 @@
 yaw; inputs steering rate and acceleration) is integrated with scipy's ``solve_ivp`` (RK45,
 rtol 1e-10) under piecewise-constant acceleration and a steering angle held per segment (steering
 rate 0, steering state reset between segments), for random cases within the model's constraints;
-kinprior's :func:`kinprior.models.rollout_bicycle` gets the same controls. Reports the maximum
+kinprior's :func:`kinprior.dynamics.models.rollout_bicycle` gets the same controls. Reports the maximum
 position difference over 6 s.
 
 Needs ``pip install commonroad-vehicle-models`` (for this script only; not a dependency).
@@ -17,7 +17,7 @@ import argparse
 
 import numpy as np
 
-from kinprior.models import rollout_bicycle
+from kinprior.dynamics.models import rollout_bicycle
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from kinprior.audit import audit
+from kinprior.feasibility.audit import audit
 from kinprior.io.av2 import read_av2_sensor_log
 from kinprior.io.kitti import oxts_poses, read_kitti_tracking
 from siptraj.batch import collate

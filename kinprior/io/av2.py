@@ -18,7 +18,7 @@ import numpy as np
 
 from kinprior.errors import KinpriorInputError
 from kinprior.geometry import quat_to_rotation, yaw_of_rotation
-from kinprior.io._arrow import group_rows, numeric_column, read_table, require_columns, string_column
+from kinprior.io.arrow import group_rows, numeric_column, read_table, require_columns, string_column
 from kinprior.limits import canonical_class
 from kinprior.tracks import Track
 

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from kinprior.errors import KinpriorInputError
-from kinprior.io._arrow import numeric_column, read_table, require_columns, string_column
+from kinprior.io.arrow import numeric_column, read_table, require_columns, string_column
 
 __all__ = ["PredictionSet", "read_predictions", "read_av2_submission", "read_nuscenes_predictions", "read_prediction_table",
            "write_prediction_table"]

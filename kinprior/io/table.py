@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from kinprior.errors import KinpriorInputError
-from kinprior.io._arrow import group_rows, numeric_column, read_table, require_columns, string_column
+from kinprior.io.arrow import group_rows, numeric_column, read_table, require_columns, string_column
 from kinprior.limits import canonical_class
 from kinprior.tracks import Track
 

@@ -31,7 +31,7 @@ def cell_centres(cfg) -> np.ndarray:
     return np.stack(np.meshgrid(xs, ys, indexing="xy"), -1)
 
 
-def _boxes_mask(cells: np.ndarray, centres: np.ndarray, yaws: np.ndarray, sizes: np.ndarray, pad: float) -> np.ndarray:
+def boxes_mask(cells: np.ndarray, centres: np.ndarray, yaws: np.ndarray, sizes: np.ndarray, pad: float) -> np.ndarray:
     """Cells (P, 2) inside any of the boxes (A, 2), (A,), (A, 2 = length, width) -> (P,) bool."""
     d = cells[None] - centres[:, None]
     c, s = np.cos(yaws)[:, None], np.sin(yaws)[:, None]
@@ -97,5 +97,5 @@ def render_bev(truth, cfg, ego_pose: np.ndarray, past: list[int], rng: np.random
     for ch, t in zip((3, 4, 5), past):
         cw = truth.centre_m[:, t] @ inv[:2, :2].T + inv[:2, 2]
         yaw = truth.yaw_rad[:, t] - np.arctan2(ego_pose[1, 0], ego_pose[0, 0])
-        out[ch] = _boxes_mask(cells, cw, yaw, sizes, 0.25 * cfg.bev_resolution_m).reshape(H, W)
+        out[ch] = boxes_mask(cells, cw, yaw, sizes, 0.25 * cfg.bev_resolution_m).reshape(H, W)
     return out

@@ -14,10 +14,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from kinprior.audit import audit
+from kinprior.feasibility.audit import audit
 from kinprior.limits import comfort_limits, default_limits
 from kinprior.smoothing import smooth_tracks
-from kinprior.tracking import LQRPathTracker
+from kinprior.dynamics.lqr import LQRPathTracker
 from kinprior.tracks import Track
 from siptraj.bench.bev import render_bev
 from siptraj.bench.roads import Layout, make_layout, path_curvature

@@ -109,7 +109,7 @@ class ModeInitialisation(nn.Module):
         acceleration that covers the path in the horizon (clipped to the class limits).
         (B, K, 2), (B,), B class names -> (B, K, T_f, 2) rear-axle positions (no gradient)."""
         from kinprior.limits import default_limits
-        from kinprior.tracking import LQRPathTracker, resample_path
+        from kinprior.dynamics.lqr import LQRPathTracker, resample_path
 
         cfg = self.config
         T, dt = cfg.future_steps, cfg.dt_s

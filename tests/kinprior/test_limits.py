@@ -80,5 +80,5 @@ def test_docs_table_is_in_sync():
     from pathlib import Path
     from kinprior.limits import limits_markdown
 
-    doc = (Path(__file__).resolve().parents[1] / "docs" / "limits.md").read_text()
+    doc = (Path(__file__).resolve().parents[2] / "docs" / "limits.md").read_text()
     assert limits_markdown() in doc, "regenerate docs/limits.md from kinprior.limits.limits_markdown()"

@@ -7,7 +7,7 @@ For a trajectory ``y`` (T, 2) and optional history ``h`` (H, 2) (held fixed), so
            -decel_max <= a_lon,k <= accel_max,  |a_lat,k| <= a_lat_max,
            |kappa_k| <= kappa_max and |omega_k| <= omega_max where the input moves at >= v_min
            (as +-cross(c_k, a_k) <= kappa_max D_k^(3/2) and +-cross(c_k, a_k) |c_k| <= omega_max D_k^(3/2),
-           D = |c|^2 + eps^2: the same sets without the division, see kinprior._ipm.turning_bounds)
+           D = |c|^2 + eps^2: the same sets without the division, see kinprior.feasibility.ipm.turning_bounds)
 
 with every quantity built by :func:`kinprior.kinematics.trajectory_kinematics` on CasADi
 symbols (the same definitions the audit and the losses use; the audit's curvature
@@ -18,7 +18,7 @@ passes the strict audit.
 
 Two solvers of that one problem:
 
-* ``"ipm"`` (default): :mod:`kinprior._ipm`, a primal-dual interior-point method that works on the
+* ``"ipm"`` (default): :mod:`kinprior.feasibility.ipm`, a primal-dual interior-point method that works on the
   whole batch at once (the constraints as CasADi stencil functions evaluated over every stencil of
   every trajectory, the banded Newton matrices factorised together). Whatever it does not
   solve, or whose result fails the strict audit, goes on to IPOPT.
@@ -44,7 +44,7 @@ from typing import Any
 import numpy as np
 
 from kinprior import kinematics as K
-from kinprior.audit import AUDIT_CURVATURE_EPS_MPS, _check_inputs, is_feasible, resolve_limits
+from kinprior.feasibility.audit import AUDIT_CURVATURE_EPS_MPS, check_trajectory_inputs, is_feasible, resolve_limits
 from kinprior.limits import AgentLimits
 
 __all__ = ["BOUND_MARGIN", "ProjectionResult", "project"]
@@ -117,7 +117,7 @@ def _solver(T: int, H: int, dt_s: float, lim: AgentLimits, variant: str = "monot
     lon = tail(k.longitudinal_acceleration_mps2)
     lat = tail(k.lateral_acceleration_mps2)
     # curvature and yaw rate without the division by D^(3/2), as the interior point has them
-    from kinprior._ipm import turning_bounds
+    from kinprior.feasibility.ipm import turning_bounds
 
     c = tail(k.central_velocity_mps)
     Rs = ca.SX.sym("R", int(c.shape[0]))  # the input's D^(3/2), a parameter
@@ -158,7 +158,7 @@ def _bounds(lim: AgentLimits, sizes: list[int], gate: np.ndarray) -> tuple[np.nd
     return lb, ub
 
 
-def _curvature_gate(y: np.ndarray, h: np.ndarray | None, dt_s: float, lim: AgentLimits) -> np.ndarray:
+def curvature_gate(y: np.ndarray, h: np.ndarray | None, dt_s: float, lim: AgentLimits) -> np.ndarray:
     """(..., n_a) bool: curvature and yaw rate are constrained where the *input* moves at >= v_min
     (acceleration entries of the kinematics module with this history)."""
     return K.speed(K.trajectory_kinematics(y, dt_s, history_m=h).central_velocity_mps) >= lim.min_speed_for_curvature_mps
@@ -168,8 +168,8 @@ def _solve(y, h, dt_s, lim, w, variant, x0=None):
     T = y.shape[0]
     H = 0 if h is None else h.shape[0]
     solver, sizes = _solver(T, H, float(dt_s), lim, variant)
-    lb, ub = _bounds(lim, sizes, _curvature_gate(y, h, dt_s, lim))
-    from kinprior._ipm import curvature_reference
+    lb, ub = _bounds(lim, sizes, curvature_gate(y, h, dt_s, lim))
+    from kinprior.feasibility.ipm import curvature_reference
 
     R = curvature_reference(K.trajectory_kinematics(y, dt_s, history_m=h).central_velocity_mps, lim)
     p = np.concatenate([y.T.ravel(), h.T.ravel() if H else np.zeros(0), w, R])
@@ -184,7 +184,7 @@ def _solve(y, h, dt_s, lim, w, variant, x0=None):
     return out, ok, status, iters
 
 
-def _project_one(y: np.ndarray, h: np.ndarray | None, dt_s: float, lim: AgentLimits, w: np.ndarray,
+def project_with_ipopt(y: np.ndarray, h: np.ndarray | None, dt_s: float, lim: AgentLimits, w: np.ndarray,
                  x0: np.ndarray | None = None, violation: float = 0.0):
     """One solve started from ``x0`` (by default the input); if IPOPT fails or the audit rejects
     its result, a retry from the same start with the adaptive barrier strategy (a different path
@@ -220,16 +220,16 @@ def _project_one(y: np.ndarray, h: np.ndarray | None, dt_s: float, lim: AgentLim
 
 
 def _worker(args):
-    return [_project_one(*a) for a in args]
+    return [project_with_ipopt(*a) for a in args]
 
 
 def _ipm_batch(y: np.ndarray, h: np.ndarray | None, dt_s: float, lim: AgentLimits, w: np.ndarray):
     """The interior-point solver on one batch: (last iterates (n, T, 2), solved and verified by the
     strict audit (n,), iterations (n,), elastic violations (n,)). A non-finite iterate is replaced
     by the input, so NaN is never handed on or judged."""
-    from kinprior import _ipm
+    from kinprior.feasibility import ipm
 
-    res = _ipm.solve(y, h, dt_s, lim, w, _curvature_gate(y, h, dt_s, lim), BOUND_MARGIN)
+    res = ipm.solve(y, h, dt_s, lim, w, curvature_gate(y, h, dt_s, lim), BOUND_MARGIN)
     finite = np.isfinite(res.x_m).all(axis=(1, 2))
     res.x_m[~finite] = y[~finite]
     ok = res.converged & finite & is_feasible(res.x_m, dt_s, lim, h, dtype=np.float64)
@@ -250,7 +250,7 @@ def _project_ipm(p: np.ndarray, h: np.ndarray | None, dt_s: float, lim: AgentLim
     trajectory's time is the interior-point phase's wall time over the number of trajectories
     in it (with two workers, half of what each process spends per trajectory), plus its own IPOPT
     time where it was handed on."""
-    from kinprior._progress import progress_bar
+    from kinprior.progress import progress_bar
 
     N = len(p)
     n_parts = max(-(-N // IPM_BATCH), min(workers, N))
@@ -282,7 +282,7 @@ def _project_ipm(p: np.ndarray, h: np.ndarray | None, dt_s: float, lim: AgentLim
             order = [left[k::n_w] for k in range(n_w)]
             pairs = [(i, r) for idx, res in zip(order, pool.map(_worker, chunks)) for i, r in zip(idx, res)]
         else:
-            pairs = [(i, _project_one(*a)) for i, a in zip(left, hand)]
+            pairs = [(i, project_with_ipopt(*a)) for i, a in zip(left, hand)]
     finally:
         if pool is not None:
             pool.shutdown()
@@ -323,7 +323,7 @@ def project(
     lim = resolve_limits(limits)
     if solver not in ("ipm", "ipopt"):
         raise ValueError(f"solver must be 'ipm' or 'ipopt', got {solver!r}")
-    p, h = _check_inputs(trajectories_m, dt_s, history_m)
+    p, h = check_trajectory_inputs(trajectories_m, dt_s, history_m)
     p = p.astype(np.float64).reshape(-1, p.shape[-2], 2)
     N, T = p.shape[:2]
     if h is not None:
@@ -355,9 +355,9 @@ def project(
             results = list(pool.map(_worker, chunks))
         pairs = [(i, r) for idx, res in zip(order, results) for i, r in zip(idx, res)]
     else:
-        from kinprior._progress import progress_bar
+        from kinprior.progress import progress_bar
 
-        pairs = [(i, _project_one(*job)) for i, job in progress_bar(list(zip(todo, jobs)), "projecting", progress)]
+        pairs = [(i, project_with_ipopt(*job)) for i, job in progress_bar(list(zip(todo, jobs)), "projecting", progress)]
     for i, (traj, ok, st, it, el) in pairs:
         out[i], success[i], status[i], iters[i], times[i] = traj, ok, st, it, el
         names[i] = "ipopt"

@@ -96,7 +96,7 @@ DEFAULT_NOISE: dict[str, SmootherNoise] = {
 assert set(DEFAULT_NOISE) == set(AGENT_CLASSES)
 
 
-def _transition(dt_s: np.ndarray) -> np.ndarray:
+def transition_matrix(dt_s: np.ndarray) -> np.ndarray:
     """dt (...,) -> F (..., 3, 3)."""
     F = np.zeros(dt_s.shape + (3, 3))
     F[..., 0, 0] = F[..., 1, 1] = F[..., 2, 2] = 1.0
@@ -105,7 +105,7 @@ def _transition(dt_s: np.ndarray) -> np.ndarray:
     return F
 
 
-def _process_noise(dt_s: np.ndarray, q: np.ndarray | float) -> np.ndarray:
+def process_noise(dt_s: np.ndarray, q: np.ndarray | float) -> np.ndarray:
     """dt (...,) -> Q (..., 3, 3), continuous white-noise jerk, exact discretisation."""
     d1, d2, d3, d4, d5 = dt_s, dt_s**2, dt_s**3, dt_s**4, dt_s**5
     Q = np.empty(dt_s.shape + (3, 3))
@@ -356,8 +356,8 @@ def smooth_track_filterpy(track: Track, noise: SmootherNoise | None = None) -> S
     Fs, Qs = [np.eye(6)], [np.zeros((6, 6))]
     for dt in np.diff(t):
         F = np.eye(6)
-        F[np.ix_([S.X, S.VX, S.AX], [S.X, S.VX, S.AX])] = _transition(np.asarray(dt))
-        F[np.ix_([S.Y, S.VY, S.AY], [S.Y, S.VY, S.AY])] = _transition(np.asarray(dt))
+        F[np.ix_([S.X, S.VX, S.AX], [S.X, S.VX, S.AX])] = transition_matrix(np.asarray(dt))
+        F[np.ix_([S.Y, S.VY, S.AY], [S.Y, S.VY, S.AY])] = transition_matrix(np.asarray(dt))
         Fs.append(F)
         Qs.append(Q_continuous_white_noise(dim=3, dt=float(dt), spectral_density=q, block_size=2))
     zs = [None if not observed[k] else z[k] - origin for k in range(t.size)]
@@ -424,7 +424,7 @@ def smooth_batch(
     dt[0] = 0.0
     half_dt2 = 0.5 * dt**2
     q = np.broadcast_to(np.asarray(sigma_jerk_mps3, dtype=np.float64) ** 2, (N,))
-    Qm = np.moveaxis(_process_noise(dt, q[None, :]), 1, -1)  # (T, 3, 3, N)
+    Qm = np.moveaxis(process_noise(dt, q[None, :]), 1, -1)  # (T, 3, 3, N)
     r2 = np.broadcast_to(np.asarray(sigma_position_m, dtype=np.float64) ** 2, (N,))
     obs = observed.T.astype(np.float64)  # (T, N)
     z = np.where(observed[..., None], z_m, 0.0).transpose(1, 2, 0)  # (T, 2, N)
@@ -483,7 +483,7 @@ def smooth_batch(
     )
 
 
-def _pack(tracks: Sequence[Track], noises: Sequence[SmootherNoise]) -> dict[str, np.ndarray]:
+def pack_tracks(tracks: Sequence[Track], noises: Sequence[SmootherNoise]) -> dict[str, np.ndarray]:
     """Pad tracks into the arrays :func:`smooth_batch` takes (vectorised over all rows)."""
     N = len(tracks)
     lengths = np.array([tr.timestamps_s.size for tr in tracks])
@@ -550,7 +550,7 @@ def smooth_tracks(
         noises = [table[tr.object_class] for tr in tracks]
     if not tracks:
         return []
-    from kinprior._progress import progress_bar
+    from kinprior.progress import progress_bar
 
     if method == "filterpy":
         return [smooth_track_filterpy(tr, nz) for tr, nz in progress_bar(list(zip(tracks, noises)), "smoothing", progress)]
@@ -558,7 +558,7 @@ def smooth_tracks(
     chunk = 2048
     for start in progress_bar(range(0, len(tracks), chunk), "smoothing", progress and len(tracks) > chunk):
         part, part_noise = tracks[start : start + chunk], noises[start : start + chunk]
-        packed = _pack(part, part_noise)
+        packed = pack_tracks(part, part_noise)
         origins = packed.pop("origins")
         res = smooth_batch(**packed)
         out.extend(_assemble_batch(part, origins, res.states, res.covariance))
@@ -588,7 +588,7 @@ def fit_noise(
     usable = [tr for tr in tracks if tr.num_observed >= 3]
     if not usable:
         raise KinpriorInputError("fit_noise needs tracks with at least 3 observed positions", "tracks")
-    packed = _pack(usable, [initial] * len(usable))
+    packed = pack_tracks(usable, [initial] * len(usable))
     packed.pop("origins")
     first = np.zeros_like(packed["observed"])
     first[np.arange(len(usable)), np.argmax(packed["observed"], axis=1)] = True

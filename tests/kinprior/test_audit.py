@@ -1,10 +1,10 @@
 import numpy as np
 import pytest
 
-from kinprior.audit import QUANTITIES, audit, is_feasible
+from kinprior.feasibility.audit import QUANTITIES, audit, is_feasible
 from kinprior.errors import KinpriorInputError
 from kinprior.limits import default_limits
-from tests.conftest import circle
+from tests.helpers import circle
 
 DT = 0.1
 

@@ -15,7 +15,7 @@ from typing import Sequence
 
 import numpy as np
 
-from kinprior.audit import QUANTITIES, audit
+from kinprior.feasibility.audit import QUANTITIES, audit
 from kinprior.io.predictions import PredictionSet
 from kinprior.limits import canonical_class
 from kinprior.tracks import Track
@@ -45,7 +45,7 @@ def _histories(preds: PredictionSet, tracks: Sequence[Track] | None, default_cla
     flags: list[list[str]] = [[] for _ in range(M)]
     if not tracks:
         return classes, hist, flags
-    from kinprior.smoothing import smooth_tracks
+    from kinprior.smoothing.kalman import smooth_tracks
 
     usable = [t for t in tracks if t.num_observed >= 1]
     smoothed = {st.track_id: st for st in smooth_tracks(usable)}
@@ -100,7 +100,7 @@ def project_predictions(preds: PredictionSet, tracks: Sequence[Track] | None = N
                         workers: int = 1, progress: bool = False):
     """Project every trajectory (history held fixed); returns (trajectories (M, T, 2), the
     per-trajectory columns success / status / iterations / max_change_m / object_class)."""
-    from kinprior.projection import project
+    from kinprior.feasibility.projection import project
 
     classes, hist, flags = _histories(preds, tracks, default_class)
     M = len(preds.track_id)

@@ -98,7 +98,9 @@ def resolve_limits(limits: AgentLimits | str) -> AgentLimits:
     raise KinpriorInputError(f"limits must be AgentLimits or a class name, got {type(limits).__name__}", "limits")
 
 
-def _check_inputs(trajectories_m: Any, dt_s: float, history_m: Any) -> tuple[np.ndarray, np.ndarray | None]:
+def check_trajectory_inputs(trajectories_m: Any, dt_s: float, history_m: Any) -> tuple[np.ndarray, np.ndarray | None]:
+    """Validate (..., T, 2) trajectories, a positive ``dt_s`` and an optional (..., H, 2) history;
+    return them as float arrays or raise :class:`KinpriorInputError` naming the field."""
     p = np.asarray(trajectories_m)
     if p.dtype.kind not in "fiu":
         raise KinpriorInputError(f"trajectories must be numeric, got dtype {p.dtype}", "trajectories")
@@ -256,7 +258,7 @@ def audit(
         KinpriorInputError: NaN, wrong shapes, ``dt_s <= 0``, fewer than 4 points in all.
     """
     lim = resolve_limits(limits)
-    p, h = _check_inputs(trajectories_m, dt_s, history_m)
+    p, h = check_trajectory_inputs(trajectories_m, dt_s, history_m)
     p = p.astype(np.float64)
     q = audit_quantities(p, dt_s, h)
     ex = _excess(q, lim)
@@ -290,7 +292,7 @@ def audit(
     feasible = strict.copy()
     change = None
     if tolerance.name == "position" and not strict.all():
-        from kinprior.projection import project
+        from kinprior.feasibility.projection import project
 
         flat = p.reshape(-1, p.shape[-2], 2)
         hist_flat = None if h is None else np.broadcast_to(h, batch + h.shape[-2:]).reshape(-1, h.shape[-2], 2)
@@ -330,7 +332,7 @@ def is_feasible(
     ``dtype=np.float64`` (or :func:`audit`) for decisions closer to the limits than that.
     """
     lim = resolve_limits(limits)
-    p, h = _check_inputs(trajectories_m, dt_s, history_m)
+    p, h = check_trajectory_inputs(trajectories_m, dt_s, history_m)
     batch, T = p.shape[:-2], p.shape[-2]
     flat = p.reshape(-1, T, 2)
     hflat = None

@@ -4,9 +4,10 @@ import pytest
 from kinprior import kinematics as K
 from kinprior.errors import KinpriorInputError
 from kinprior.smoothing import (DEFAULT_NOISE, SmootherNoise, fit_noise, hold_heading, smooth_batch,
-                                smooth_track_filterpy, smooth_tracks, _pack)
+                                smooth_track_filterpy, smooth_tracks)
+from kinprior.smoothing.kalman import pack_tracks
 from kinprior.tracks import Track
-from tests.conftest import circle
+from tests.helpers import circle
 
 STATE_FIELDS = ["position_m", "velocity_mps", "acceleration_mps2", "jerk_mps3", "speed_mps", "heading_rad",
                 "curvature_1pm", "yaw_rate_radps"]
@@ -133,11 +134,11 @@ def test_hold_heading_holds_and_backfills():
 
 def test_filterpy_q_matches_closed_form():
     from filterpy.common import Q_continuous_white_noise
-    from kinprior.smoothing import _process_noise
+    from kinprior.smoothing.kalman import process_noise
 
     for dt in (0.05, 0.1, 0.37):
         ref = Q_continuous_white_noise(dim=3, dt=dt, spectral_density=4.0)
-        np.testing.assert_allclose(_process_noise(np.asarray(dt), 4.0), ref, rtol=1e-14)
+        np.testing.assert_allclose(process_noise(np.asarray(dt), 4.0), ref, rtol=1e-14)
 
 
 def test_fit_noise_recovers_the_simulation(rng):
@@ -146,8 +147,8 @@ def test_fit_noise_recovers_the_simulation(rng):
     for i in range(60):
         n = 60
         # exact discretisation of white-noise jerk: sample w ~ N(0, Q) per step
-        from kinprior.smoothing import _process_noise, _transition
-        F, Q = _transition(np.asarray(dt)), _process_noise(np.asarray(dt), sigma_j**2)
+        from kinprior.smoothing.kalman import process_noise, transition_matrix
+        F, Q = transition_matrix(np.asarray(dt)), process_noise(np.asarray(dt), sigma_j**2)
         L = np.linalg.cholesky(Q)
         s = np.zeros((3, 2))
         s[1] = rng.normal(0, 5, 2)
@@ -165,7 +166,7 @@ def test_fit_noise_recovers_the_simulation(rng):
 def test_descriptor_state_is_causal(rng):
     """At the last observed row the smoothed state equals the causal filter's: no future leaks."""
     tracks = random_tracks(rng, 10)
-    packed = _pack(tracks, [DEFAULT_NOISE["vehicle"]] * 10)
+    packed = pack_tracks(tracks, [DEFAULT_NOISE["vehicle"]] * 10)
     packed.pop("origins")
     res = smooth_batch(**packed)
     for i, tr in enumerate(tracks):

@@ -1,11 +1,11 @@
 import numpy as np
 import pytest
 
-from kinprior.audit import audit
+from kinprior.feasibility.audit import audit
 from kinprior.limits import comfort_limits, default_limits
-from kinprior.models import (State, inverse_bicycle, inverse_bicycle_from_positions, rollout_bicycle, rollout_ca,
+from kinprior.dynamics.models import (State, inverse_bicycle, inverse_bicycle_from_positions, rollout_bicycle, rollout_ca,
                              rollout_ctra, rollout_ctrv, rollout_cv, rollout_unicycle)
-from kinprior.tracking import LQRPathTracker, resample_path
+from kinprior.dynamics.lqr import LQRPathTracker, resample_path
 
 DT = 0.1
 

@@ -3,10 +3,10 @@ import pytest
 
 pytest.importorskip("casadi")
 
-from kinprior.audit import MEASURED, audit
+from kinprior.feasibility.audit import MEASURED, audit
 from kinprior.errors import KinpriorInputError
-from kinprior.projection import project
-from tests.conftest import circle
+from kinprior.feasibility.projection import project
+from tests.helpers import circle
 
 DT = 0.1
 
@@ -68,14 +68,14 @@ def _weave(rng, n=40):
 
 def test_interior_point_constraints_are_the_audits_quantities(rng):
     """The batched solver's stencil functions give the audit's values (one set of definitions)."""
-    from kinprior import _ipm
+    from kinprior.feasibility import ipm
     from kinprior.limits import default_limits
 
     lim = default_limits("vehicle")
     for H in (0, 1, 2, 5):
         x = _weave(rng)[None] + rng.normal(0, 0.05, (1, 40, 2))
         h = None if H == 0 else x[:, :1] - np.arange(H, 0, -1)[None, :, None] * np.array([1.2, 0.1])
-        q = _ipm.stencil_quantities(x, h, DT, lim)
+        q = ipm.stencil_quantities(x, h, DT, lim)
         vals = audit(x[0], DT, "vehicle", history_m=None if h is None else h[0]).values
         np.testing.assert_allclose(np.sqrt(q["speed_sq"][0]), vals["speed"], rtol=1e-10)
         np.testing.assert_allclose(np.sqrt(q["total_acceleration_sq"][0]), vals["total_acceleration"], rtol=1e-10)
@@ -111,7 +111,7 @@ def test_unknown_solver_is_refused():
 def test_vectorised_sx_matches_casadi_and_names_unsupported_operations(rng):
     import casadi as ca
 
-    from kinprior._sxvec import VectorisedSX
+    from kinprior.feasibility.sxvec import VectorisedSX
 
     u = ca.SX.sym("u", 3)
     f = ca.Function("f", [u], [ca.vertcat(ca.sqrt(u[0] ** 2 + u[1] ** 2) / u[2] - 2.0 * u[0], u[1] * u[1])])
@@ -138,7 +138,7 @@ def test_interior_point_handles_disabled_limits_and_short_horizons(rng):
 
 
 def test_large_inputs_are_solved_batch_by_batch_with_the_same_result(rng, monkeypatch):
-    import kinprior.projection as P
+    import kinprior.feasibility.projection as P
 
     ys = np.stack([_weave(rng) for _ in range(7)])
     whole = project(ys, DT, "vehicle")
@@ -154,16 +154,16 @@ def test_band_assembly_matches_dense_assembly_and_inertia_correction_regularises
     stencil blocks (C summed over the padded positions' differences, D the difference operator,
     history and padding points dropped), with nothing above the matrix (so trajectories stack);
     an indefinite one gets delta > 0 and the returned step solves (A + delta I) dx = b."""
-    from kinprior import _ipm
+    from kinprior.feasibility import ipm
 
     for T, H in ((6, 0), (6, 2), (7, 5)):
-        L = _ipm._Layout(T, H)
+        L = ipm.BandLayout(T, H)
         n = 2
         Bf = rng.normal(size=(n, L.K, 6, 6))
         Bf = Bf + Bf.transpose(0, 1, 3, 2)
         tri = np.stack([Bf[:, :, i, j] for i in range(6) for j in range(i + 1)])  # (21, n, K)
         diag = rng.uniform(1, 2, (n, 2 * T))
-        ab = _ipm._assemble(tri, L, diag)
+        ab = ipm.assemble_band(tri, L, diag)
         n_pts = L.K + 3  # padded positions
         m = 2 * (n_pts - 1)
         C = np.zeros((n, m, m))
@@ -177,12 +177,12 @@ def test_band_assembly_matches_dense_assembly_and_inertia_correction_regularises
         dense = np.einsum("ai,nab,bj->nij", D, C, D)[:, v, v].copy()
         dense[:, np.arange(2 * T), np.arange(2 * T)] += diag
         for j in range(2 * T):
-            for i in range(j - _ipm._BAND, j + 1):
+            for i in range(j - ipm.BAND, j + 1):
                 want = dense[:, i, j] if i >= 0 else 0.0
-                np.testing.assert_allclose(ab[:, j, _ipm._BAND + i - j], want, atol=1e-12)
-        assert np.allclose(np.triu(dense, _ipm._BAND + 1), 0.0)
+                np.testing.assert_allclose(ab[:, j, ipm.BAND + i - j], want, atol=1e-12)
+        assert np.allclose(np.triu(dense, ipm.BAND + 1), 0.0)
     b = rng.normal(size=(n, 2 * T))
-    x, delta = _ipm._regularised_solve(ab, b, np.zeros(n))
+    x, delta = ipm.regularised_band_solve(ab, b, np.zeros(n))
     for i in range(n):
         if np.linalg.eigvalsh(dense[i]).min() <= 0:
             assert delta[i] > 0

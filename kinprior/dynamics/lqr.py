@@ -24,7 +24,7 @@ import numpy as np
 
 from kinprior.geometry import wrap_angle
 from kinprior.limits import AgentLimits
-from kinprior.models import State, rollout_bicycle
+from kinprior.dynamics.models import State, rollout_bicycle
 
 __all__ = ["LQRPathTracker", "SATURATION_MARGIN", "TrackingResult", "resample_path"]
 

@@ -1,6 +1,6 @@
 """Batched primal-dual interior-point solver of the projection problem (the fast path).
 
-The problem of :mod:`kinprior.projection`, for a batch of N trajectories at once::
+The problem of :mod:`kinprior.feasibility.projection`, for a batch of N trajectories at once::
 
     min_x  sum_t w_t |x_t - y_t|^2      s.t.  l_o <= g_o(q_k .. q_{k+3}) <= u_o   for every stencil k, quantity o
 
@@ -11,7 +11,7 @@ the stencil's 3 differences ``d_a = q_{a+1} - q_a`` (every quantity is translati
 Curvature and yaw rate are bounded without their division by ``D^(3/2)``
 (:func:`turning_bounds`). CasADi differentiates the stencil function and forms its 6 x 6 block
 of the Newton matrix; the instruction list is run over all stencils of all trajectories at once
-(:mod:`kinprior._sxvec`).
+(:mod:`kinprior.feasibility.sxvec`).
 
 Structure: the blocks are summed into a band matrix C over the differences and lifted to the
 positions, ``A = D^T C D`` (D the difference operator); A couples only points within 3 steps
@@ -61,7 +61,7 @@ from typing import Any
 import numpy as np
 
 from kinprior import kinematics as K
-from kinprior.audit import AUDIT_CURVATURE_EPS_MPS
+from kinprior.feasibility.audit import AUDIT_CURVATURE_EPS_MPS
 from kinprior.limits import AgentLimits
 
 #: Stencil quantities, in the order of the window function's outputs.
@@ -89,11 +89,11 @@ class _Stencil:
 def _stencil(dt_s: float, lim: AgentLimits, margin: float) -> _Stencil:
     import casadi as ca
 
-    from kinprior._sxvec import VectorisedSX
+    from kinprior.feasibility.sxvec import VectorisedSX
 
     # every quantity is translation invariant, so a function of the stencil's 3 differences
     # d_a = q_{a+1} - q_a: 6 variables instead of 8 (a third fewer instructions for the Newton
-    # blocks); the positions are lifted back in _scatter_grad / _gather_diffs / _assemble
+    # blocks); the positions are lifted back in _scatter_grad / _gather_diffs / assemble_band
     dq = ca.SX.sym("d", 2, _ND)  # columns are differences: vec(dq) = (dx0, dy0, dx1, dy1, dx2, dy2)
     q = ca.horzcat(ca.SX.zeros(2, 1), dq[:, 0], dq[:, 0] + dq[:, 1], dq[:, 0] + dq[:, 1] + dq[:, 2])
     k = K.trajectory_kinematics(q.T, dt_s, curvature_eps_mps=AUDIT_CURVATURE_EPS_MPS)
@@ -200,7 +200,7 @@ def _reference(q: np.ndarray, n_win: int, dt_s: float, lim: AgentLimits) -> np.n
     return curvature_reference(_central(q, n_win, dt_s), lim)
 
 
-def _history_kept(h_m: np.ndarray | None, N: int, L: "_Layout") -> np.ndarray:
+def _history_kept(h_m: np.ndarray | None, N: int, L: "BandLayout") -> np.ndarray:
     """The last ``L.H`` (<= 3) history points: no constraint touches an earlier one."""
     return np.zeros((N, 0, 2)) if h_m is None else h_m[:, h_m.shape[1] - L.H:]
 
@@ -231,7 +231,7 @@ class IPMResult:
     violation: np.ndarray
 
 
-class _Layout:
+class BandLayout:
     """Index bookkeeping of one (T, H) problem: stencils k = 0..K-1 over ``q = [h_last3, x, pad2]``."""
 
     def __init__(self, T: int, H: int) -> None:
@@ -261,7 +261,7 @@ class _Slots:
         gated: (G,) slots of curvature and yaw rate; gate_col: (G,) their column of the gate.
     """
 
-    def __init__(self, L: "_Layout", st: _Stencil, k_acc: np.ndarray) -> None:
+    def __init__(self, L: "BandLayout", st: _Stencil, k_acc: np.ndarray) -> None:
         on = np.stack([L.exists & np.isfinite(st.lower)[None], L.exists & np.isfinite(st.upper)[None]], axis=-1)  # (K, 7, 2)
         k, o, side = np.nonzero(on)
         self.M = M = k.size
@@ -281,7 +281,7 @@ class _Slots:
         self.gate_col = col[k[g]]
 
 
-def _scatter_grad(Gp: np.ndarray, L: _Layout) -> np.ndarray:
+def _scatter_grad(Gp: np.ndarray, L: BandLayout) -> np.ndarray:
     """(6, N, K) per-stencil gradients in the stencil's differences (row ``2a + c``: difference
     a, coordinate c) -> (N, T, 2) gradient in the predicted positions.
 
@@ -294,15 +294,15 @@ def _scatter_grad(Gp: np.ndarray, L: _Layout) -> np.ndarray:
 
 
 #: Half bandwidth of the Newton matrix in variables: points within 3 steps, 2 coordinates each.
-_BAND = 2 * (_W - 1) + 1
+BAND = 2 * (_W - 1) + 1
 #: ... and of its blocks in the differences: differences within 2 steps.
 _DBAND = 2 * (_ND - 1) + 1
 
 
-def _assemble(B_tri: np.ndarray, L: _Layout, diag: np.ndarray) -> np.ndarray:
+def assemble_band(B_tri: np.ndarray, L: BandLayout, diag: np.ndarray) -> np.ndarray:
     """(21, N, K) lower triangles of the stencil blocks (in the differences) + (N, 2T) diagonal ->
     the Newton matrix in the positions, in LAPACK's upper band storage, column-major per
-    trajectory: (N, 2T, _BAND + 1) with ``ab[n, j, _BAND + i - j] = A[i, j]`` (variables
+    trajectory: (N, 2T, BAND + 1) with ``ab[n, j, BAND + i - j] = A[i, j]`` (variables
     ``i = 2t + c``), so ``ab[n].T`` is the Fortran-ordered ``(ldab, 2T)`` array LAPACK takes
     without a copy; the entries above the matrix (``i < 0``) are 0, so trajectories can be stacked.
 
@@ -316,7 +316,7 @@ def _assemble(B_tri: np.ndarray, L: _Layout, diag: np.ndarray) -> np.ndarray:
     N, T = B_tri.shape[1], L.T
     m = 2 * (L.K + _ND - 1)  # the padded positions' differences, 2 coordinates each
     # cb[:, o, 2 + j] = C[j - o, j]; 2 zero columns each side and 4 zero offsets above for the shifts
-    cb = np.zeros((N, _BAND + 3, m + 4))
+    cb = np.zeros((N, BAND + 3, m + 4))
     # entries on the same band row whose columns have the same parity differ by whole stencils:
     # summed in stencil space first (contiguous), then written to every other column once
     tri_index = {(p, q): e for e, (p, q) in enumerate((p, q) for p in range(2 * _ND) for q in range(p + 1))}
@@ -332,11 +332,11 @@ def _assemble(B_tri: np.ndarray, L: _Layout, diag: np.ndarray) -> np.ndarray:
             cb[:, o, 2 + par:2 + par + 2 * acc.shape[1]:2] = acc
     v0 = 2 * L.H
     cols = slice(v0, v0 + 2 * T)  # the predicted points' variables
-    ab = cb[:, 0:_BAND + 1, cols] + cb[:, 0:_BAND + 1, 2 + v0:2 + v0 + 2 * T] - cb[:, 2:_BAND + 3, 2 + v0:2 + v0 + 2 * T]
-    ab[:, 2:] -= cb[:, 0:_BAND - 1, cols]
+    ab = cb[:, 0:BAND + 1, cols] + cb[:, 0:BAND + 1, 2 + v0:2 + v0 + 2 * T] - cb[:, 2:BAND + 3, 2 + v0:2 + v0 + 2 * T]
+    ab[:, 2:] -= cb[:, 0:BAND - 1, cols]
     ab[:, 0] -= cb[:, 2, 2 + v0:2 + v0 + 2 * T]
     ab[:, 1] -= cb[:, 1, 1 + v0:1 + v0 + 2 * T]
-    for o in range(1, _BAND + 1):
+    for o in range(1, BAND + 1):
         ab[:, o, :o] = 0.0  # rows above the first predicted point: history, fixed
     ab[:, 0] += diag
     return np.ascontiguousarray(ab[:, ::-1].transpose(0, 2, 1))
@@ -356,7 +356,7 @@ def stencil_quantities(x_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim
     """
     N, T = x_m.shape[:2]
     H = 0 if h_m is None else h_m.shape[1]
-    L = _Layout(T, H)
+    L = BandLayout(T, H)
     st = _stencil(float(dt_s), lim, 0.0)
     q = _padded(x_m, _history_kept(h_m, N, L))
     R = _denominator(_central(q, L.K, dt_s)) ** 1.5
@@ -393,7 +393,7 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
     """
     N, T = y_m.shape[:2]
     H = 0 if h_m is None else h_m.shape[1]
-    L = _Layout(T, H)
+    L = BandLayout(T, H)
     st = _stencil(float(dt_s), lim, float(margin))
     hist = _history_kept(h_m, N, L)
     k_acc = np.flatnonzero(L.exists[:, 1])  # stencils that own an acceleration entry
@@ -513,9 +513,9 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
         cs, cr = np.where(act, m4 - sz, 0.0), np.where(act, m4 - rv, 0.0)  # complementarity residuals
         e = -r_p - (cr + r * zv) / vs + cs / zs  # 0 where inactive (r_p = zv = cs = cr = 0)
         kcoef = z + sig * e
-        A = _assemble(B_tri, L, np.broadcast_to(2.0 * wv, (n, T, 2)).reshape(n, 2 * T))
+        A = assemble_band(B_tri, L, np.broadcast_to(2.0 * wv, (n, T, 2)).reshape(n, 2 * T))
         rhs = -grad_f - _scatter_grad(_jt(pair(kcoef, -1.0), G), L)  # + J^T kcoef
-        dx, delta = _regularised_solve(A, rhs.reshape(n, 2 * T), delta_prev)
+        dx, delta = regularised_band_solve(A, rhs.reshape(n, 2 * T), delta_prev)
         delta_prev = delta
         dx = dx.reshape(n, T, 2)
         Gdx = np.einsum("ojnk,jnk->nko", G, _gather_diffs(dx, L))
@@ -591,8 +591,8 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
     return IPMResult(out_x, converged, iters, violation)
 
 
-def _regularised_solve(ab: np.ndarray, b: np.ndarray, delta_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Solve (A + delta I) x = b per batch entry, A as :func:`_assemble` stores it (N, n, _BAND + 1):
+def regularised_band_solve(ab: np.ndarray, b: np.ndarray, delta_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Solve (A + delta I) x = b per batch entry, A as :func:`assemble_band` stores it (N, n, BAND + 1):
     delta = 0 where A is positive definite, else the smallest of ``delta_0 10^k`` that is (inertia
     correction), ``delta_0`` a third of the previous iteration's delta (IPOPT's rule) or
     ``1e-8 max|diag A|``.
@@ -605,7 +605,7 @@ def _regularised_solve(ab: np.ndarray, b: np.ndarray, delta_prev: np.ndarray) ->
     from scipy.linalg import lapack
 
     N, n = b.shape
-    flat = ab.reshape(N * n, _BAND + 1)
+    flat = ab.reshape(N * n, BAND + 1)
     work = flat.copy()  # factorised in place
     delta = np.zeros(N)
     tries = np.zeros(N, np.int64)
@@ -619,11 +619,11 @@ def _regularised_solve(ab: np.ndarray, b: np.ndarray, delta_prev: np.ndarray) ->
         m = start + (info - 1) // n  # the trajectory whose block is not positive definite
         if tries[m] >= 15:
             raise np.linalg.LinAlgError("Newton matrix not positive definite after regularisation")
-        d0 = delta_prev[m] / 3.0 if delta_prev[m] > 0 else 1e-8 * np.abs(ab[m, :, _BAND]).max()
+        d0 = delta_prev[m] / 3.0 if delta_prev[m] > 0 else 1e-8 * np.abs(ab[m, :, BAND]).max()
         delta[m] = d0 * 10.0 ** tries[m]
         tries[m] += 1
         work[m * n:(m + 1) * n] = flat[m * n:(m + 1) * n]
-        work[m * n:(m + 1) * n, _BAND] += delta[m]
+        work[m * n:(m + 1) * n, BAND] += delta[m]
         start = m
     x, info = lapack.dpbtrs(work.T, b.reshape(N * n, 1))
     return x.reshape(N, n), delta
@@ -634,7 +634,7 @@ def _jt(m: np.ndarray, G: np.ndarray) -> np.ndarray:
     return np.einsum("onk,ojnk->jnk", np.ascontiguousarray(m.transpose(2, 0, 1)), G)
 
 
-def _gather_diffs(dx: np.ndarray, L: _Layout) -> np.ndarray:
+def _gather_diffs(dx: np.ndarray, L: BandLayout) -> np.ndarray:
     """(N, T, 2) position steps -> (6, N, K) steps of each stencil's differences (row ``2a + c``;
     history and pad points do not move)."""
     N = dx.shape[0]

@@ -2,7 +2,7 @@
 
 Every derived quantity that kinprior's smoother, descriptor, audit, projection and torch losses
 use is defined here exactly once. Each function body runs unchanged on numpy arrays, torch
-tensors (differentiable) and CasADi symbols, through the shim in :mod:`kinprior._backend`.
+tensors (differentiable) and CasADi symbols, through the shim in :mod:`kinprior.kinematics.backend`.
 
 Notation:
     T: number of positions ``p_0 .. p_{T-1}``, sampled every ``dt_s`` seconds.
@@ -32,7 +32,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from kinprior._backend import Backend, backend_of, prepend_history
+from kinprior.kinematics.backend import Backend, backend_of, prepend_history
 
 __all__ = [
     "CURVATURE_EPS_MPS",

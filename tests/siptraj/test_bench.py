@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 import torch
 
-from kinprior.audit import audit
-from siptraj.bench.dataset import DatasetError, generate_split, load_split
+from kinprior.feasibility.audit import audit
+from siptraj.bench.generate import generate_split
+from siptraj.dataset import DatasetError, load_split
 from siptraj.bench.scene import generate_scene
 from siptraj.cli import main as cli_main
 from siptraj.config import SIPTrajConfig

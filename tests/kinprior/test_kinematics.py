@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from kinprior import kinematics as K
-from tests.conftest import circle
+from tests.helpers import circle
 
 FIELDS = list(K.TrajectoryKinematics.__dataclass_fields__)
 

@@ -14,8 +14,8 @@ from typing import Sequence
 
 import numpy as np
 
-from kinprior.descriptor import DESCRIPTOR_FIELDS, describe_smoothed
-from kinprior.smoothing import SmoothedTrack, smooth_tracks
+from kinprior.smoothing.descriptor import DESCRIPTOR_FIELDS, describe_smoothed
+from kinprior.smoothing.kalman import SmoothedTrack, smooth_tracks
 from kinprior.tracks import Track
 
 __all__ = ["TrackDescription", "describe_tracks", "to_json", "to_csv", "to_table"]

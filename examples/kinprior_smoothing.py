@@ -1,11 +1,11 @@
-"""A self-contained kinprior example (the README's main job until the SIPTraj demo lands).
+"""A self-contained kinprior example: smoothing noisy tracks of known motion.
 
 Generates noisy, gappy tracks of known motion (a circle, constant acceleration, a lane change,
 a stop-and-go), writes them as a tracker table, runs ``kinprior describe`` on it, and measures
 what smoothing buys over raw finite differences against the exact kinematics. Writes
 ``report.md``, ``tracks.csv``, ``describe.json`` and ``smoothing.png`` to ``--out``.
 
-Run: ``python -m kinprior.example --out out/example``.
+Run: ``python examples/kinprior_smoothing.py --out out/example``.
 """
 
 from __future__ import annotations
@@ -74,7 +74,7 @@ def _rmse(a: np.ndarray) -> float:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m kinprior.example", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python examples/kinprior_smoothing.py", description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("out/example"))
     parser.add_argument("--noise-m", type=float, default=0.1, help="position noise std (m)")
     parser.add_argument("--seed", type=int, default=0)
@@ -158,7 +158,7 @@ def main(argv: list[str] | None = None) -> int:
 
     lines = ["# kinprior example: smoothing noisy tracks", "",
              f"Four closed-form motions at 10 Hz, position noise {args.noise_m} m, 5 % missed observations, "
-             f"seed {args.seed}. Made by `python -m kinprior.example --out {args.out}`.", "",
+             f"seed {args.seed}. Made by `python examples/kinprior_smoothing.py --out {args.out}`.", "",
              "RMSE against the exact kinematics, away from the track ends (raw = finite differences of the "
              "noisy positions through `kinprior.kinematics`; smoothed = `kinprior describe`):", "",
              "| track | speed raw | speed smoothed | accel raw | accel smoothed | curvature raw | curvature smoothed |",

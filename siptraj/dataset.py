@@ -1,11 +1,11 @@
-"""Generate, cache and load benchmark splits.
+"""The sample cache that ``siptraj train`` / ``eval`` read, whatever made it.
 
-A split is a folder of ``.npy`` arrays (one per sample field, stacked; BEVs once per scene as
-uint8, indexed by ``scene_index``) plus ``manifest.json`` with the contract (dt, T_h, T_f, N,
-BEV size), the seed, the counts and the SHA-256 of every file. The same seed gives identical
-files, bit for bit (scene k of split s is drawn from ``SeedSequence([seed, s, k])`` whatever
-the number of workers). Loading checks the manifest, the hashes and the contract and names
-the file or field that is wrong.
+A split is a folder of ``.npy`` arrays (one per sample field, stacked; BEVs once per scene,
+indexed by ``scene_index``) plus ``manifest.json`` with the contract (dt, T_h, T_f, N, BEV size),
+the seed, the counts and the SHA-256 of every file, and ``info.json`` (one dict per sample).
+Writers: the synthetic benchmark (:func:`siptraj.bench.generate.generate_split`) and the
+Argoverse 1 import (:mod:`siptraj.av1`). Loading checks the manifest, the hashes and the contract
+and names the file or field that is wrong.
 """
 
 from __future__ import annotations
@@ -13,18 +13,17 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 import torch
 
 from siptraj.batch import Batch
-from siptraj.bench.scene import generate_scene
 from siptraj.config import SIPTrajConfig
 
-__all__ = ["DatasetError", "SPLITS", "Split", "generate_split", "load_split"]
+__all__ = ["CONTRACT", "DatasetError", "FIELDS", "SPLITS", "Split", "load_split", "sha256_of", "write_split"]
 
 SPLITS = {"train": 0, "val": 1, "test": 2}
 FIELDS = ("agent_hist", "agent_mask", "agent_pos", "agent_vel", "agent_heading", "phys", "phys_raw",
@@ -38,7 +37,8 @@ class DatasetError(ValueError):
     """A split is missing, corrupt, empty or made for another contract; the message names the file."""
 
 
-def _sha256(path: Path) -> str:
+def sha256_of(path: Path) -> str:
+    """Hex SHA-256 of a file's bytes."""
     h = hashlib.sha256()
     with open(path, "rb") as f:
         for chunk in iter(lambda: f.read(1 << 20), b""):
@@ -46,53 +46,26 @@ def _sha256(path: Path) -> str:
     return h.hexdigest()
 
 
-def _scene_job(args):
-    seed, split_id, k, cfg_dict, targets = args
-    cfg = SIPTrajConfig(**cfg_dict)
-    return generate_scene(np.random.SeedSequence([seed, split_id, k]), cfg, targets)
+def write_split(root: str | Path, split: str, samples: Sequence[dict], bevs: Sequence[np.ndarray],
+                scene_index: Sequence[int], infos: Sequence[dict], config: SIPTrajConfig, seed: int) -> Path:
+    """Write ``root/split`` atomically (the manifest last) and return that folder.
 
-
-def generate_split(root: str | Path, split: str, n_samples: int, config: SIPTrajConfig, seed: int = 0,
-                   workers: int = 2, targets_per_scene: int = 4, progress: bool = True) -> Path:
-    """Generate ``n_samples`` samples of ``split`` into ``root/split`` and return that folder."""
+    Args:
+        samples: one dict per sample with every name in :data:`FIELDS` (numpy arrays).
+        bevs: one (C, H, W) array per scene (uint8 x 255, or float features).
+        scene_index: (n_samples,) index into ``bevs`` for each sample.
+        infos: one JSON-serialisable dict per sample.
+    """
     if split not in SPLITS:
         raise DatasetError(f"split: expected one of {sorted(SPLITS)}, got {split!r}")
-    if n_samples < 1:
-        raise DatasetError(f"n_samples: expected >= 1, got {n_samples}")
+    if not samples:
+        raise DatasetError(f"{split}: no samples to write")
+    if not (len(samples) == len(scene_index) == len(infos)):
+        raise DatasetError(f"{split}: samples, scene_index and infos differ in length "
+                           f"({len(samples)}, {len(scene_index)}, {len(infos)})")
     out = Path(root) / split
     out.mkdir(parents=True, exist_ok=True)
-    samples, bevs, infos, scene_index = [], [], [], []
     cfg_dict = config.to_dict()
-    k = 0
-    chunk = 32
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=n_samples, desc=f"generating {split}", leave=False, dynamic_ncols=True)
-    pool = ProcessPoolExecutor(workers) if workers > 1 else None
-    try:
-        while len(samples) < n_samples:
-            jobs = [(seed, SPLITS[split], k + i, cfg_dict, targets_per_scene) for i in range(chunk)]
-            results = pool.map(_scene_job, jobs) if pool else map(_scene_job, jobs)
-            for s, bev, info in results:
-                if len(samples) >= n_samples:
-                    break
-                take = s[: n_samples - len(samples)]
-                if not take:
-                    continue
-                scene_index += [len(bevs)] * len(take)
-                bevs.append(np.round(np.clip(bev, 0, 1) * 255).astype(np.uint8))
-                samples += take
-                infos += info[: len(take)]
-                if bar is not None:
-                    bar.update(len(take))
-            k += chunk
-    finally:
-        if pool:
-            pool.shutdown()
-        if bar is not None:
-            bar.close()
     files = {}
     for name in FIELDS:
         np.save(out / f"{name}.npy", np.stack([s[name] for s in samples]))
@@ -100,7 +73,7 @@ def generate_split(root: str | Path, split: str, n_samples: int, config: SIPTraj
     np.save(out / "scene_index.npy", np.asarray(scene_index, np.int64))
     (out / "info.json").write_text(json.dumps(infos))
     for p in sorted(out.glob("*.npy")) + [out / "info.json"]:
-        files[p.name] = _sha256(p)
+        files[p.name] = sha256_of(p)
     manifest = {"version": VERSION, "split": split, "seed": seed, "n_samples": len(samples), "n_scenes": len(bevs),
                 "contract": {c: cfg_dict[c] for c in CONTRACT}, "files": files}
     tmp = out / "manifest.json.tmp"
@@ -152,7 +125,7 @@ def load_split(root: str | Path, split: str, config: SIPTrajConfig, verify: bool
         p = path / name
         if not p.exists():
             raise DatasetError(f"{p}: missing file of split {split!r}")
-        if verify and _sha256(p) != digest:
+        if verify and sha256_of(p) != digest:
             raise DatasetError(f"{p}: corrupt (SHA-256 does not match the manifest); regenerate the split")
     try:
         arrays = {name: np.load(path / f"{name}.npy", mmap_mode="r") for name in FIELDS}

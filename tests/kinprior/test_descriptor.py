@@ -3,11 +3,11 @@ import math
 import numpy as np
 import pytest
 
-from kinprior.descriptor import DESCRIPTOR_CLIP, describe_smoothed, descriptor_scales, physics_descriptor
+from kinprior.smoothing.descriptor import DESCRIPTOR_CLIP, describe_smoothed, descriptor_scales, physics_descriptor
 from kinprior.errors import KinpriorInputError
 from kinprior.smoothing import smooth_tracks
 from kinprior.tracks import Track
-from tests.conftest import circle
+from tests.helpers import circle
 
 
 def test_circle_descriptor_values_world_and_agent_frame():

@@ -3,9 +3,9 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from kinprior.audit import audit
+from kinprior.feasibility.audit import audit
 from kinprior.losses import acceleration_loss, curvature_loss, jerk_loss, physics_losses
-from tests.conftest import circle
+from tests.helpers import circle
 
 DT = 0.1
 

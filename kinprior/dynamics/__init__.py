@@ -1,0 +1,6 @@
+"""Motion models and the path tracker.
+
+* :mod:`kinprior.dynamics.models`: bicycle, unicycle, CV, CA, CTRV and CTRA rollouts (RK4) and the
+  inverse bicycle.
+* :mod:`kinprior.dynamics.lqr`: a python-control LQR path tracker on the bicycle model.
+"""

@@ -1,0 +1,47 @@
+"""Kinematic definitions, written once for numpy arrays, torch tensors and CasADi symbols.
+
+* :mod:`kinprior.kinematics.definitions`: the finite differences, speed, heading, longitudinal /
+  lateral components, curvature and yaw rate, and :func:`trajectory_kinematics` over a whole
+  trajectory (equations in ``docs/kinematics.md``).
+* :mod:`kinprior.kinematics.backend`: the small array shim that lets one body run on all three.
+"""
+
+from kinprior.kinematics.backend import Backend, backend_of, prepend_history
+from kinprior.kinematics.definitions import (
+    CURVATURE_EPS_MPS,
+    DIRECTION_EPS_MPS,
+    TrajectoryKinematics,
+    central_average,
+    curvature,
+    curvature_components,
+    curvature_terms,
+    difference,
+    heading,
+    longitudinal_lateral,
+    longitudinal_lateral_components,
+    speed,
+    speed_components,
+    trajectory_kinematics,
+    yaw_rate,
+)
+
+__all__ = [
+    "Backend",
+    "CURVATURE_EPS_MPS",
+    "DIRECTION_EPS_MPS",
+    "TrajectoryKinematics",
+    "backend_of",
+    "central_average",
+    "curvature",
+    "curvature_components",
+    "curvature_terms",
+    "difference",
+    "heading",
+    "longitudinal_lateral",
+    "longitudinal_lateral_components",
+    "prepend_history",
+    "speed",
+    "speed_components",
+    "trajectory_kinematics",
+    "yaw_rate",
+]
