@@ -7,15 +7,20 @@ For each of acceleration, jerk and curvature there are two terms:
 
 * **consistency**: the predicted trajectory's quantity against the ground truth's, Huber
   (``delta = 1`` in the quantity's unit) per entry;
-* **feasibility**: the excess over the class limits, exactly the audit's excess
-  (:mod:`kinprior.feasibility.audit`): acceleration ``relu(|a| - a_max)`` plus the longitudinal
-  (``relu(a_lon - accel_max) + relu(-a_lon - decel_max)``) and lateral ``relu(|a_lat| - a_lat_max)``
-  hinges; jerk ``relu(|j| - j_max)``; curvature ``relu(|kappa| - kappa_max)`` where the speed is
-  at least ``v_min``.
+* **feasibility**: the excess over the class limits, exactly the audit's excess: every
+  constraint of the feasible set (:data:`kinprior.feasibility.constraints.FEASIBLE_SET`) feeds
+  the term of its ``loss_group`` with :meth:`Constraint.excess`, so the hinge is > 0 exactly where
+  the audit reports an excess. By default: velocity ``relu(|v| - v_max)``; acceleration
+  ``relu(|a| - a_max)`` plus the longitudinal (``relu(a_lon - accel_max) + relu(-a_lon -
+  decel_max)``) and lateral ``relu(|a_lat| - a_lat_max)`` hinges; jerk ``relu(|j| - j_max)``;
+  curvature ``relu(|kappa| - kappa_max) + relu(|omega| - omega_max)`` where the prediction's
+  (detached) central speed is at least ``v_min``, the audit's gate. The gated values use the
+  audit's regulariser (1e-3 m/s) with the denominator floored at ``v_min^2``: identical to the
+  audit's where judged, derivatives bounded by ``v_min^-3`` below the gate (standstill included).
 
-Curvature uses ``kinematics.CURVATURE_EPS_MPS`` (0.5 m/s) in its denominator so gradients stay
-bounded at low speed, and its terms are gated by speed: consistency where the ground truth's
-central speed is >= ``v_min``, feasibility where the prediction's (detached) is.
+The curvature *consistency* term uses ``kinematics.CURVATURE_EPS_MPS`` (0.5 m/s) in its
+denominator so gradients stay bounded at low speed, where the ground truth's central speed is
+>= ``v_min``.
 
 Masks: ``mask`` (..., T) marks valid predicted steps (history points are valid). An entry of a
 derived quantity is valid when every point it differences is valid.
@@ -32,7 +37,8 @@ import torch
 import torch.nn.functional as F
 
 from kinprior import kinematics as K
-from kinprior.feasibility.audit import resolve_limits
+from kinprior.feasibility.constraints import FEASIBLE_SET, FeasibleSet, gate_of
+from kinprior.feasibility.inputs import resolve_limits
 from kinprior.limits import AgentLimits
 
 __all__ = [
@@ -40,6 +46,7 @@ __all__ = [
     "PhysicsLosses",
     "acceleration_loss",
     "curvature_loss",
+    "feasibility_hinge",
     "jerk_loss",
     "physics_losses",
 ]
@@ -92,9 +99,36 @@ def _huber(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return F.huber_loss(a, b, reduction="none", delta=HUBER_DELTA)
 
 
+def feasibility_hinge(group: str, pred: torch.Tensor, dt_s: float, lim: AgentLimits, valid: torch.Tensor,
+                      history: torch.Tensor | None = None, feasible_set: FeasibleSet = FEASIBLE_SET) -> torch.Tensor:
+    """(..., n) summed excess of the constraints of ``group`` (one difference order), 0 where
+    ``valid`` is False or a gated constraint is not judged.
+
+    Args:
+        group: a ``loss_group`` of the set (``"velocity"``, ``"acceleration"``, ``"jerk"``,
+            ``"curvature"``); a group with no constraint gives zeros of the entries of ``order``
+            inferred from ``valid``.
+        pred: (..., T, 2); valid: (..., n) entries of the group's order.
+    """
+    members = [c for c in feasible_set if c.loss_group == group]
+    if len({c.order for c in members}) > 1:
+        raise ValueError(f"loss group {group!r} mixes difference orders {sorted({c.order for c in members})}")
+    out = torch.zeros(valid.shape, dtype=pred.dtype, device=pred.device)
+    if not members:
+        return out
+    d = K.trajectory_differences(pred, dt_s, history)
+    floor = lim.min_speed_for_curvature_mps
+    floor = floor if 0 < floor < float("inf") else 0.0
+    gate = gate_of(d, lim).detach() if any(c.gated for c in members) else None
+    for c in members:
+        ex = c.excess(c.value(d, speed_floor_mps=floor if c.gated else 0.0), lim, torch.relu)
+        out = out + (torch.where(gate, ex, torch.zeros_like(ex)) if c.gated else ex)
+    return torch.where(valid, out, torch.zeros_like(out))
+
+
 @dataclass
 class PhysicsLosses:
-    """The six terms (scalars, or per-entry tensors with ``reduction="none"``)."""
+    """The terms (scalars, or per-entry tensors with ``reduction="none"``)."""
 
     acceleration_consistency: torch.Tensor
     acceleration_feasibility: torch.Tensor
@@ -102,14 +136,16 @@ class PhysicsLosses:
     jerk_feasibility: torch.Tensor
     curvature_consistency: torch.Tensor
     curvature_feasibility: torch.Tensor
+    velocity_feasibility: torch.Tensor
 
     def total(self, lambda_a: float = 1.0, lambda_j: float = 1.0, lambda_c: float = 1.0,
-              consistency_weight: float = 1.0, feasibility_weight: float = 1.0) -> torch.Tensor:
-        """``lambda_a L_a + lambda_j L_j + lambda_c L_c`` with ``L_x = w_c consistency + w_f feasibility``."""
+              consistency_weight: float = 1.0, feasibility_weight: float = 1.0, lambda_v: float = 1.0) -> torch.Tensor:
+        """``lambda_a L_a + lambda_j L_j + lambda_c L_c + lambda_v w_f F_v`` with
+        ``L_x = w_c consistency + w_f feasibility`` (speed has a feasibility term only)."""
         la = consistency_weight * self.acceleration_consistency + feasibility_weight * self.acceleration_feasibility
         lj = consistency_weight * self.jerk_consistency + feasibility_weight * self.jerk_feasibility
         lc = consistency_weight * self.curvature_consistency + feasibility_weight * self.curvature_feasibility
-        return lambda_a * la + lambda_j * lj + lambda_c * lc
+        return lambda_a * la + lambda_j * lj + lambda_c * lc + lambda_v * feasibility_weight * self.velocity_feasibility
 
 
 def _kin(traj: torch.Tensor, dt_s: float, history: torch.Tensor | None) -> K.TrajectoryKinematics:
@@ -118,7 +154,7 @@ def _kin(traj: torch.Tensor, dt_s: float, history: torch.Tensor | None) -> K.Tra
 
 def acceleration_loss(pred: torch.Tensor, target: torch.Tensor | None, dt_s: float, limits: AgentLimits | str = "vehicle",
                       mask: torch.Tensor | None = None, history: torch.Tensor | None = None,
-                      reduction: str = "mean") -> tuple[torch.Tensor, torch.Tensor]:
+                      reduction: str = "mean", feasible_set: FeasibleSet = FEASIBLE_SET) -> tuple[torch.Tensor, torch.Tensor]:
     """(consistency, feasibility) of the acceleration; ``target`` None gives a zero consistency.
 
     Args:
@@ -133,14 +169,9 @@ def acceleration_loss(pred: torch.Tensor, target: torch.Tensor | None, dt_s: flo
     lim = resolve_limits(limits)
     kp = _kin(pred, dt_s, history)
     valid = _derived_mask(mask, pred, history, 2)
-    total = K.speed(kp.acceleration_mps2)
-    lon, lat = kp.longitudinal_acceleration_mps2, kp.lateral_acceleration_mps2
-    feas = (F.relu(total - lim.max_total_acceleration_mps2)
-            + F.relu(lon - lim.max_longitudinal_acceleration_mps2)
-            + F.relu(-lon - lim.max_longitudinal_deceleration_mps2)
-            + F.relu(lat.abs() - lim.max_lateral_acceleration_mps2))
+    feas = feasibility_hinge("acceleration", pred, dt_s, lim, valid, history, feasible_set)
     if target is None:
-        cons = torch.zeros_like(total)
+        cons = torch.zeros_like(feas)
     else:
         kt = _kin(target, dt_s, history)
         cons = _huber(kp.acceleration_mps2, kt.acceleration_mps2).sum(-1)
@@ -149,13 +180,13 @@ def acceleration_loss(pred: torch.Tensor, target: torch.Tensor | None, dt_s: flo
 
 def jerk_loss(pred: torch.Tensor, target: torch.Tensor | None, dt_s: float, limits: AgentLimits | str = "vehicle",
               mask: torch.Tensor | None = None, history: torch.Tensor | None = None,
-              reduction: str = "mean") -> tuple[torch.Tensor, torch.Tensor]:
+              reduction: str = "mean", feasible_set: FeasibleSet = FEASIBLE_SET) -> tuple[torch.Tensor, torch.Tensor]:
     """(consistency, feasibility) of the jerk, arguments as :func:`acceleration_loss`."""
     _check(pred, dt_s, history, mask, 3)
     lim = resolve_limits(limits)
     kp = _kin(pred, dt_s, history)
     valid = _derived_mask(mask, pred, history, 3)
-    feas = F.relu(K.speed(kp.jerk_mps3) - lim.max_jerk_mps3)
+    feas = feasibility_hinge("jerk", pred, dt_s, lim, valid, history, feasible_set)
     if target is None:
         cons = torch.zeros_like(feas)
     else:
@@ -165,30 +196,32 @@ def jerk_loss(pred: torch.Tensor, target: torch.Tensor | None, dt_s: float, limi
 
 def curvature_loss(pred: torch.Tensor, target: torch.Tensor | None, dt_s: float, limits: AgentLimits | str = "vehicle",
                    mask: torch.Tensor | None = None, history: torch.Tensor | None = None,
-                   reduction: str = "mean") -> tuple[torch.Tensor, torch.Tensor]:
+                   reduction: str = "mean", feasible_set: FeasibleSet = FEASIBLE_SET) -> tuple[torch.Tensor, torch.Tensor]:
     """(consistency, feasibility) of the curvature, gated by speed (see the module docstring)."""
     _check(pred, dt_s, history, mask, 2)
     lim = resolve_limits(limits)
     kp = _kin(pred, dt_s, history)
     valid = _derived_mask(mask, pred, history, 2)
     v_min = lim.min_speed_for_curvature_mps
-    moving = K.speed(kp.central_velocity_mps).detach() >= v_min
-    feas = F.relu(kp.curvature_1pm.abs() - lim.max_curvature_1pm)  # 0 where the limit is inf
-    feas_valid = valid & moving
+    feas = feasibility_hinge("curvature", pred, dt_s, lim, valid, history, feasible_set)  # gated inside
     if target is None:
         cons, cons_valid = torch.zeros_like(feas), valid
     else:
         kt = _kin(target, dt_s, history)
         cons = _huber(kp.curvature_1pm, kt.curvature_1pm)
         cons_valid = valid & (K.speed(kt.central_velocity_mps) >= v_min)
-    return _reduce(cons, cons_valid, reduction), _reduce(feas, feas_valid, reduction)
+    return _reduce(cons, cons_valid, reduction), _reduce(feas, valid, reduction)
 
 
 def physics_losses(pred: torch.Tensor, target: torch.Tensor | None, dt_s: float, limits: AgentLimits | str = "vehicle",
                    mask: torch.Tensor | None = None, history: torch.Tensor | None = None,
-                   reduction: str = "mean") -> PhysicsLosses:
-    """All six terms at once."""
-    a = acceleration_loss(pred, target, dt_s, limits, mask, history, reduction)
-    j = jerk_loss(pred, target, dt_s, limits, mask, history, reduction)
-    c = curvature_loss(pred, target, dt_s, limits, mask, history, reduction)
-    return PhysicsLosses(a[0], a[1], j[0], j[1], c[0], c[1])
+                   reduction: str = "mean", feasible_set: FeasibleSet = FEASIBLE_SET) -> PhysicsLosses:
+    """All terms at once (``feasible_set``: the constraints the feasibility hinges read)."""
+    a = acceleration_loss(pred, target, dt_s, limits, mask, history, reduction, feasible_set)
+    j = jerk_loss(pred, target, dt_s, limits, mask, history, reduction, feasible_set)
+    c = curvature_loss(pred, target, dt_s, limits, mask, history, reduction, feasible_set)
+    _check(pred, dt_s, history, mask, 1)
+    lim = resolve_limits(limits)
+    valid_v = _derived_mask(mask, pred, history, 1)
+    v = _reduce(feasibility_hinge("velocity", pred, dt_s, lim, valid_v, history, feasible_set), valid_v, reduction)
+    return PhysicsLosses(a[0], a[1], j[0], j[1], c[0], c[1], v)

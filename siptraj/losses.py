@@ -137,7 +137,8 @@ def siptraj_loss(out: SIPTrajOutput, batch: Batch, config: SIPTrajConfig) -> Los
                                 history=hist[rows] if ok else None)
             w = rows.numel() / B
             fw = config.physics_feasibility_weight
-            parts["accel"] = parts["accel"] + w * (pl.acceleration_consistency + fw * pl.acceleration_feasibility)
+            parts["accel"] = parts["accel"] + w * (pl.acceleration_consistency + fw * pl.acceleration_feasibility
+                                                   + fw * pl.velocity_feasibility)
             parts["jerk"] = parts["jerk"] + w * (pl.jerk_consistency + fw * pl.jerk_feasibility)
             parts["curvature"] = parts["curvature"] + w * (pl.curvature_consistency + fw * pl.curvature_feasibility)
         for name, lam in (("accel", config.lambda_a), ("jerk", config.lambda_j), ("curvature", config.lambda_c)):
@@ -149,7 +150,7 @@ def siptraj_loss(out: SIPTrajOutput, batch: Batch, config: SIPTrajConfig) -> Los
             for cls_name, ok, rows in groups:
                 h = hist[rows][:, None].expand(-1, K, -1, -1) if ok else None
                 pl = physics_losses(out.trajectories[rows], None, config.dt_s, cls_name, history=h)
-                feas = feas + rows.numel() / B * (config.lambda_a * pl.acceleration_feasibility
+                feas = feas + rows.numel() / B * (config.lambda_a * (pl.acceleration_feasibility + pl.velocity_feasibility)
                                                   + config.lambda_j * pl.jerk_feasibility
                                                   + config.lambda_c * pl.curvature_feasibility)
             terms["feasibility_all"] = torch.as_tensor(feas, dtype=total.dtype)

@@ -36,7 +36,10 @@ import numpy as np
 
 from kinprior import kinematics as K
 from kinprior.errors import KinpriorInputError
-from kinprior.limits import AgentLimits, default_limits
+from kinprior.feasibility.constraints import AUDIT_CURVATURE_EPS_MPS, FEASIBLE_SET, FeasibleSet
+from kinprior.feasibility.inputs import check_trajectory_inputs, resolve_limits
+from kinprior.feasibility.strict import is_feasible
+from kinprior.limits import AgentLimits
 
 __all__ = [
     "AUDIT_CURVATURE_EPS_MPS",
@@ -51,13 +54,8 @@ __all__ = [
     "resolve_limits",
 ]
 
-#: Quantities judged, in report order.
-QUANTITIES: tuple[str, ...] = ("speed", "longitudinal_acceleration", "lateral_acceleration", "total_acceleration",
-                               "jerk", "curvature", "yaw_rate")
-
-#: Curvature regulariser of the audit. Curvature is judged only above ``v_min`` (>= 0.5 m/s by
-#: default), where 1e-3 m/s changes it by < 1e-5 relative; it only keeps 0/0 out at standstill.
-AUDIT_CURVATURE_EPS_MPS = 1e-3
+#: Quantities judged by default, in report order: the names of :data:`FEASIBLE_SET`.
+QUANTITIES: tuple[str, ...] = FEASIBLE_SET.names
 
 
 @dataclass(frozen=True)
@@ -87,86 +85,30 @@ STRICT = TolerancePolicy("strict", 0.0)
 MEASURED = TolerancePolicy("position", 0.02)
 
 
-def resolve_limits(limits: AgentLimits | str) -> AgentLimits:
-    """An :class:`AgentLimits` or a (dataset or canonical) class name."""
-    if isinstance(limits, AgentLimits):
-        return limits
-    if isinstance(limits, str):
-        from kinprior.limits import canonical_class
-
-        return default_limits(canonical_class(limits))
-    raise KinpriorInputError(f"limits must be AgentLimits or a class name, got {type(limits).__name__}", "limits")
-
-
-def check_trajectory_inputs(trajectories_m: Any, dt_s: float, history_m: Any) -> tuple[np.ndarray, np.ndarray | None]:
-    """Validate (..., T, 2) trajectories, a positive ``dt_s`` and an optional (..., H, 2) history;
-    return them as float arrays or raise :class:`KinpriorInputError` naming the field."""
-    p = np.asarray(trajectories_m)
-    if p.dtype.kind not in "fiu":
-        raise KinpriorInputError(f"trajectories must be numeric, got dtype {p.dtype}", "trajectories")
-    if p.ndim < 2 or p.shape[-1] != 2:
-        raise KinpriorInputError(f"trajectories must have shape (..., T, 2), got {p.shape}", "trajectories")
-    if not isinstance(dt_s, (int, float)) or isinstance(dt_s, bool) or not (dt_s > 0 and math.isfinite(dt_s)):
-        raise KinpriorInputError(f"dt_s must be a finite number > 0 s, got {dt_s!r}", "dt_s")
-    if not np.all(np.isfinite(p)):
-        raise KinpriorInputError("trajectories contain NaN or inf; mask or drop those steps first", "trajectories")
-    h = None
-    if history_m is not None:
-        h = np.asarray(history_m, dtype=np.float64)
-        if h.ndim < 2 or h.shape[-1] != 2:
-            raise KinpriorInputError(f"history must have shape (..., H, 2), got {h.shape}", "history")
-        if not np.all(np.isfinite(h)):
-            raise KinpriorInputError("history contains NaN or inf", "history")
-        try:
-            np.broadcast_shapes(h.shape[:-2], p.shape[:-2])
-        except ValueError:
-            raise KinpriorInputError(f"history batch shape {h.shape[:-2]} does not broadcast to {p.shape[:-2]}", "history") from None
-    n_all = p.shape[-2] + (0 if h is None else h.shape[-2])
-    if n_all < 4:
-        raise KinpriorInputError(f"need at least 4 points (history included) to judge jerk, got {n_all}", "trajectories")
-    return p, h
+def audit_quantities(p: np.ndarray, dt_s: float, history_m: np.ndarray | None = None,
+                     feasible_set: FeasibleSet = FEASIBLE_SET) -> dict[str, np.ndarray]:
+    """Signed per-step values of every judged quantity (:meth:`Constraint.value`), plus the speed
+    aligned with the acceleration (``central_speed``, for the gates). Shapes (..., n_q)."""
+    d = K.trajectory_differences(p, dt_s, history_m)
+    out = {c.name: c.value(d) for c in feasible_set}
+    out["central_speed"] = K.speed_components(d.cx, d.cy, d.xp)
+    return out
 
 
-def audit_quantities(p: np.ndarray, dt_s: float, history_m: np.ndarray | None = None) -> dict[str, np.ndarray]:
-    """Signed per-step values of every judged quantity, plus the speed aligned with the
-    acceleration (``central_speed``, for the gates). Shapes (..., n_q)."""
-    k = K.trajectory_kinematics(p, dt_s, history_m=history_m, curvature_eps_mps=AUDIT_CURVATURE_EPS_MPS)
-    return {
-        "speed": k.speed_mps,
-        "longitudinal_acceleration": k.longitudinal_acceleration_mps2,
-        "lateral_acceleration": k.lateral_acceleration_mps2,
-        "total_acceleration": K.speed(k.acceleration_mps2),
-        "jerk": K.speed(k.jerk_mps3),
-        "curvature": k.curvature_1pm,
-        "yaw_rate": k.yaw_rate_radps,
-        "central_speed": K.speed(k.central_velocity_mps),
-    }
+def _relu(x: np.ndarray) -> np.ndarray:
+    return np.maximum(x, 0.0)
 
 
-def _excess(q: dict[str, np.ndarray], lim: AgentLimits) -> dict[str, np.ndarray]:
-    """Per-step excess over the limit, >= 0 (0 where not judged)."""
+def quantity_excess(q: dict[str, np.ndarray], lim: AgentLimits,
+                    feasible_set: FeasibleSet = FEASIBLE_SET) -> dict[str, np.ndarray]:
+    """Per-step excess over the limit of each constraint, >= 0 (0 where not judged: gated
+    constraints below the gate speed)."""
     gate = q["central_speed"] >= lim.min_speed_for_curvature_mps
-    lon = q["longitudinal_acceleration"]
-    return {
-        "speed": np.maximum(q["speed"] - lim.max_speed_mps, 0.0),
-        "longitudinal_acceleration": np.maximum(np.maximum(lon - lim.max_longitudinal_acceleration_mps2,
-                                                           -lon - lim.max_longitudinal_deceleration_mps2), 0.0),
-        "lateral_acceleration": np.maximum(np.abs(q["lateral_acceleration"]) - lim.max_lateral_acceleration_mps2, 0.0),
-        "total_acceleration": np.maximum(q["total_acceleration"] - lim.max_total_acceleration_mps2, 0.0),
-        "jerk": np.maximum(q["jerk"] - lim.max_jerk_mps3, 0.0),
-        "curvature": np.where(gate, np.maximum(np.abs(q["curvature"]) - lim.max_curvature_1pm, 0.0), 0.0),
-        "yaw_rate": np.where(gate, np.maximum(np.abs(q["yaw_rate"]) - lim.max_yaw_rate_radps, 0.0), 0.0),
-    }
-
-
-def _limit_of(name: str, lim: AgentLimits, value: np.ndarray) -> np.ndarray:
-    """The limit that applies to each value (sided for the longitudinal acceleration)."""
-    if name == "longitudinal_acceleration":
-        return np.where(value >= 0, lim.max_longitudinal_acceleration_mps2, lim.max_longitudinal_deceleration_mps2)
-    single = {"speed": lim.max_speed_mps, "lateral_acceleration": lim.max_lateral_acceleration_mps2,
-              "total_acceleration": lim.max_total_acceleration_mps2, "jerk": lim.max_jerk_mps3,
-              "curvature": lim.max_curvature_1pm, "yaw_rate": lim.max_yaw_rate_radps}[name]
-    return np.full(value.shape, single)
+    out = {}
+    for c in feasible_set:
+        ex = c.excess(q[c.name], lim, _relu)
+        out[c.name] = np.where(gate, ex, 0.0) if c.gated else ex
+    return out
 
 
 @dataclass
@@ -179,12 +121,13 @@ class AuditReport:
         excess: quantity -> (..., n_q) excess over the limit (0 where within or not judged).
         strictly_feasible: (...) bool, no excess anywhere.
         feasible: (...) bool, after the tolerance policy.
-        worst_quantity: (...) index into :data:`QUANTITIES` of the largest ``|value| / limit``.
+        worst_quantity: (...) index into :attr:`quantities` of the largest ``|value| / limit``.
         worst_step: (...) its step index (in that quantity's indices).
         worst_value, worst_limit: (...) its value and limit.
         tolerance: the policy applied.
         projection_change_m: (...) max displacement of the projection where it was run (NaN
             elsewhere), with the ``"position"`` policy.
+        quantities: the names judged, in order (the feasible set's; :data:`QUANTITIES` by default).
     """
 
     values: dict[str, np.ndarray]
@@ -199,6 +142,7 @@ class AuditReport:
     tolerance: TolerancePolicy = STRICT
     projection_change_m: np.ndarray | None = None
     extra: dict = field(default_factory=dict)
+    quantities: tuple[str, ...] = QUANTITIES
 
     def violated(self, quantity: str) -> np.ndarray:
         """(...) bool: the quantity is exceeded at some step."""
@@ -208,7 +152,7 @@ class AuditReport:
         """Per quantity: share of trajectories exceeding it, violating steps, mean and max excess."""
         out = {}
         n = max(int(np.prod(self.feasible.shape)), 1)
-        for q in QUANTITIES:
+        for q in self.quantities:
             ex = self.excess[q]
             viol = ex > 0
             out[q] = {
@@ -225,7 +169,7 @@ class AuditReport:
         """:meth:`summary` as fixed-width text."""
         s = self.summary()
         lines = [f"{'quantity':<26} {'traj. violating':>15} {'steps':>8} {'mean excess':>12} {'max excess':>11}"]
-        for q in QUANTITIES:
+        for q in self.quantities:
             r = s[q]
             lines.append(f"{q:<26} {100 * r['trajectories_violating']:>14.2f}% {r['violating_steps']:>8d} "
                          f"{r['mean_excess']:>12.3f} {r['max_excess']:>11.3f}")
@@ -241,6 +185,7 @@ def audit(
     limits: AgentLimits | str = "vehicle",
     history_m: Any = None,
     tolerance: TolerancePolicy = STRICT,
+    feasible_set: FeasibleSet = FEASIBLE_SET,
 ) -> AuditReport:
     """Judge every step of every trajectory against the limits.
 
@@ -250,6 +195,7 @@ def audit(
         limits: :class:`AgentLimits` or a class name.
         history_m: optional (..., H, 2) observed points before the trajectories (broadcast).
         tolerance: :data:`STRICT` (predictions) or a position policy such as :data:`MEASURED`.
+        feasible_set: the constraints judged (:data:`kinprior.feasibility.constraints.FEASIBLE_SET`).
 
     Returns:
         An :class:`AuditReport`.
@@ -260,11 +206,13 @@ def audit(
     lim = resolve_limits(limits)
     p, h = check_trajectory_inputs(trajectories_m, dt_s, history_m)
     p = p.astype(np.float64)
-    q = audit_quantities(p, dt_s, h)
-    ex = _excess(q, lim)
-    values = {name: q[name] for name in QUANTITIES}
-    limit = {name: _limit_of(name, lim, values[name]) for name in QUANTITIES}
-    strict = ~np.stack([(ex[name] > 0).any(axis=-1) for name in QUANTITIES], axis=-1).any(axis=-1)
+    q = audit_quantities(p, dt_s, h, feasible_set)
+    ex = quantity_excess(q, lim, feasible_set)
+    values = {c.name: q[c.name] for c in feasible_set}
+    limit = {c.name: c.limit_of(values[c.name], lim) for c in feasible_set}
+    strict = np.ones(p.shape[:-2], dtype=bool)
+    for name in feasible_set.names:
+        strict &= ~(ex[name] > 0).any(axis=-1)
 
     # worst: largest |value| / limit over quantities and steps (gated quantities excluded below v_min)
     batch = p.shape[:-2]
@@ -274,11 +222,11 @@ def audit(
     worst_v = np.zeros(batch)
     worst_l = np.zeros(batch)
     gate = q["central_speed"] >= lim.min_speed_for_curvature_mps
-    for i, name in enumerate(QUANTITIES):
-        v, lv = values[name], limit[name]
+    for i, c in enumerate(feasible_set):
+        v, lv = values[c.name], limit[c.name]
         with np.errstate(divide="ignore", invalid="ignore"):
             ratio = np.where(np.isfinite(lv), np.abs(v) / lv, 0.0)
-        if name in ("curvature", "yaw_rate"):
+        if c.gated:
             ratio = np.where(gate, ratio, 0.0)
         k = np.argmax(ratio, axis=-1)
         r = np.take_along_axis(ratio, k[..., None], -1)[..., 0]
@@ -300,74 +248,20 @@ def audit(
         # points by at most d changes |v| by <= 2d/dt, |a| by <= 4d/dt^2 and |j| by <= 8d/dt^3.
         # Where that bound already exceeds the tolerance the trajectory is infeasible, no solve.
         need = np.zeros(batch)
-        for name, scale in (("speed", dt_s / 2), ("total_acceleration", dt_s**2 / 4), ("jerk", dt_s**3 / 8)):
-            need = np.maximum(need, ex[name].max(axis=-1) * scale)
+        for c in feasible_set:
+            scale = c.displacement_scale(dt_s)
+            if scale is not None and ex[c.name].shape[-1]:
+                need = np.maximum(need, ex[c.name].max(axis=-1) * scale)
         hopeless = need > tolerance.position_tolerance_m
         idx = np.flatnonzero((~strict & ~hopeless).reshape(-1))
         change = np.full(flat.shape[0], np.nan)
         feasible_flat = feasible.reshape(-1)
         if idx.size:
-            result = project(flat[idx], dt_s, lim, None if hist_flat is None else hist_flat[idx])
+            result = project(flat[idx], dt_s, lim, None if hist_flat is None else hist_flat[idx],
+                             feasible_set=feasible_set)
             change[idx] = result.max_change_m
             feasible_flat[idx] = result.success & (result.max_change_m <= tolerance.position_tolerance_m)
         feasible = feasible_flat.reshape(batch)
         change = change.reshape(batch)
-    return AuditReport(values, limit, ex, strict, feasible, worst_q, worst_k, worst_v, worst_l, tolerance, change)
-
-
-def is_feasible(
-    trajectories_m: Any,
-    dt_s: float,
-    limits: AgentLimits | str = "vehicle",
-    history_m: Any = None,
-    dtype: Any = np.float32,
-    chunk: int = 2048,
-) -> np.ndarray:
-    """The strict check alone: (...) bool, no limit exceeded at any step.
-
-    The fast path for large batches: the same definitions as :func:`audit`, without the per-step
-    report, in chunks that stay in cache. Positions are taken relative to each trajectory's
-    first point (history included) in float64 and then cast to ``dtype``: in float32 that keeps
-    ~1e-5 m resolution over a few hundred metres, i.e. ~1e-3 m/s^2 in acceleration. Use
-    ``dtype=np.float64`` (or :func:`audit`) for decisions closer to the limits than that.
-    """
-    lim = resolve_limits(limits)
-    p, h = check_trajectory_inputs(trajectories_m, dt_s, history_m)
-    batch, T = p.shape[:-2], p.shape[-2]
-    flat = p.reshape(-1, T, 2)
-    hflat = None
-    if h is not None:
-        hflat = np.broadcast_to(h, batch + h.shape[-2:]).reshape(-1, h.shape[-2], 2)
-    out = np.empty(flat.shape[0], dtype=bool)
-    for start in range(0, flat.shape[0], chunk):
-        part = flat[start:start + chunk]
-        hpart = None if hflat is None else hflat[start:start + chunk]
-        origin = (part if hpart is None else hpart)[:, :1, :].astype(np.float64)
-        part = (part - origin).astype(dtype)
-        if hpart is not None:
-            part = np.concatenate([(hpart - origin).astype(dtype), part], axis=1)
-        out[start:start + chunk] = _strict_check(part, float(dt_s), lim, T)
-    return out.reshape(batch)
-
-
-def _strict_check(p: np.ndarray, dt_s: float, lim: AgentLimits, n_keep: int) -> np.ndarray:
-    """(N, T_all, 2) -> (N,) bool; the last ``n_keep`` entries of each quantity are judged."""
-    px, py = p[..., 0], p[..., 1]
-    # the section-1 definitions, component-wise (no stacking, no heading)
-    vx, vy = K.difference(px, dt_s), K.difference(py, dt_s)
-    ax, ay = K.difference(vx, dt_s), K.difference(vy, dt_s)
-    jx, jy = K.difference(ax, dt_s), K.difference(ay, dt_s)
-    cx, cy = K.central_average(vx), K.central_average(vy)
-    vx, vy, ax, ay, jx, jy, cx, cy = (s[..., -n_keep:] for s in (vx, vy, ax, ay, jx, jy, cx, cy))
-    ok = (K.speed_components(vx, vy) <= lim.max_speed_mps).all(axis=-1)
-    ok &= (K.speed_components(jx, jy) <= lim.max_jerk_mps3).all(axis=-1)
-    ok &= (K.speed_components(ax, ay) <= lim.max_total_acceleration_mps2).all(axis=-1)
-    lon, lat = K.longitudinal_lateral_components(cx, cy, ax, ay)
-    ok &= ((lon <= lim.max_longitudinal_acceleration_mps2) & (-lon <= lim.max_longitudinal_deceleration_mps2)).all(axis=-1)
-    ok &= (np.abs(lat) <= lim.max_lateral_acceleration_mps2).all(axis=-1)
-    c = K.speed_components(cx, cy)
-    gate = c >= lim.min_speed_for_curvature_mps
-    kappa = np.abs(K.curvature_components(cx, cy, ax, ay, AUDIT_CURVATURE_EPS_MPS))
-    ok &= (~gate | (kappa <= lim.max_curvature_1pm)).all(axis=-1)
-    ok &= (~gate | (kappa * c <= lim.max_yaw_rate_radps)).all(axis=-1)
-    return ok
+    return AuditReport(values, limit, ex, strict, feasible, worst_q, worst_k, worst_v, worst_l, tolerance, change,
+                       quantities=feasible_set.names)

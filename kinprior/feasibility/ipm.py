@@ -9,7 +9,7 @@ velocity, acceleration (with its longitudinal / lateral parts, curvature and yaw
 of the window, built by :func:`kinprior.kinematics.trajectory_kinematics` on CasADi symbols of
 the stencil's 3 differences ``d_a = q_{a+1} - q_a`` (every quantity is translation invariant).
 Curvature and yaw rate are bounded without their division by ``D^(3/2)``
-(:func:`turning_bounds`). CasADi differentiates the stencil function and forms its 6 x 6 block
+(the ``turning`` rows of :func:`kinprior.feasibility.constraints.solver_rows`). CasADi differentiates the stencil function and forms its 6 x 6 block
 of the Newton matrix; the instruction list is run over all stencils of all trajectories at once
 (:mod:`kinprior.feasibility.sxvec`).
 
@@ -61,32 +61,36 @@ from typing import Any
 import numpy as np
 
 from kinprior import kinematics as K
-from kinprior.feasibility.audit import AUDIT_CURVATURE_EPS_MPS
+from kinprior.feasibility.constraints import AUDIT_CURVATURE_EPS_MPS, FEASIBLE_SET, FeasibleSet, solver_rows
 from kinprior.limits import AgentLimits
 
-#: Stencil quantities, in the order of the window function's outputs.
-_QUANTITIES = ("speed_sq", "total_acceleration_sq", "jerk_sq", "longitudinal", "lateral",
-               "curvature_left", "curvature_right", "yaw_rate_left", "yaw_rate_right")
-#: Which difference each quantity belongs to: 0 velocity, 1 acceleration, 2 jerk.
-_ORDER = np.array([0, 1, 2, 1, 1, 1, 1, 1, 1])
-#: Quantities switched off by the curvature gate (curvature and yaw rate, both turning directions).
-_GATED = (5, 6, 7, 8)
-_NQ = len(_QUANTITIES)
 _W = 4  # points per stencil
 _ND = _W - 1  # differences per stencil: the stencil functions' variables are d_a = q_{a+1} - q_a
 
 
 @dataclass(frozen=True)
 class _Stencil:
-    value: object  # VectorisedSX: d (6, P) differences, R (1, P) -> g (9, P)
-    full: object  # VectorisedSX: d (6, P), R (1, P), lam (9, P), sig (9, P) -> g (9, P), G (54, P), lower triangle of B (21, P)
-    lower: np.ndarray  # (9,) scaled lower bounds (-inf: none)
-    upper: np.ndarray  # (9,)
-    scale: np.ndarray  # (9,) g = quantity / scale (the first five)
+    """The stencil functions of one (dt, limits, margin, feasible set): Q rows, one per
+    :class:`kinprior.feasibility.constraints.SolverRow` (a turning constraint gives two)."""
+
+    value: object  # VectorisedSX: d (6, P) differences, R (1, P) -> g (Q, P)
+    full: object  # VectorisedSX: d (6, P), R (1, P), lam (Q, P), sig (Q, P) -> g (Q, P), G (6Q, P), lower triangle of B (21, P)
+    lower: np.ndarray  # (Q,) scaled lower bounds (-inf: none)
+    upper: np.ndarray  # (Q,)
+    scale: np.ndarray  # (Q,) g * scale = the quantity (|e|^2 for norms); turning rows: (g + 1) * scale at R = D^(3/2)
+    order: np.ndarray  # (Q,) difference of each row: 0 velocity, 1 acceleration, 2 jerk
+    gated: np.ndarray  # (G,) rows switched off by the curvature gate
+    names: tuple  # (Q,) the constraint of each row
+    sides: np.ndarray  # (Q,) +1 / -1 (the two sides of a turning constraint)
+
+    @property
+    def nq(self) -> int:
+        """Rows per stencil."""
+        return len(self.names)
 
 
 @lru_cache(maxsize=16)
-def _stencil(dt_s: float, lim: AgentLimits, margin: float) -> _Stencil:
+def _stencil(dt_s: float, lim: AgentLimits, margin: float, feasible_set: FeasibleSet = FEASIBLE_SET) -> _Stencil:
     import casadi as ca
 
     from kinprior.feasibility.sxvec import VectorisedSX
@@ -96,34 +100,16 @@ def _stencil(dt_s: float, lim: AgentLimits, margin: float) -> _Stencil:
     # blocks); the positions are lifted back in _scatter_grad / _gather_diffs / assemble_band
     dq = ca.SX.sym("d", 2, _ND)  # columns are differences: vec(dq) = (dx0, dy0, dx1, dy1, dx2, dy2)
     q = ca.horzcat(ca.SX.zeros(2, 1), dq[:, 0], dq[:, 0] + dq[:, 1], dq[:, 0] + dq[:, 1] + dq[:, 2])
-    k = K.trajectory_kinematics(q.T, dt_s, curvature_eps_mps=AUDIT_CURVATURE_EPS_MPS)
-    sq = lambda e: e[0, 0] ** 2 + e[0, 1] ** 2  # noqa: E731  squared magnitude of the first row
-    m = 1.0 - margin
-    fin = lambda x: x if math.isfinite(x) and x > 0 else 1.0  # noqa: E731  scale of a disabled bound
-    lon_scale = fin(max(lim.max_longitudinal_acceleration_mps2, lim.max_longitudinal_deceleration_mps2))
-    scale = np.array([fin(lim.max_speed_mps) ** 2, fin(lim.max_total_acceleration_mps2) ** 2, fin(lim.max_jerk_mps3) ** 2,
-                      lon_scale, fin(lim.max_lateral_acceleration_mps2), 1.0, 1.0, 1.0, 1.0])  # curvature, yaw rate: below
+    diffs = K.trajectory_differences(q.T, dt_s)
     R = ca.SX.sym("R")
-    g = ca.vertcat(sq(k.velocity_mps) / scale[0], sq(k.acceleration_mps2) / scale[1], sq(k.jerk_mps3) / scale[2],
-                   k.longitudinal_acceleration_mps2[0] / scale[3], k.lateral_acceleration_mps2[0] / scale[4],
-                   *turning_bounds(k.central_velocity_mps[0, :], k.acceleration_mps2[0, :], R, lim, m))
-    inf = math.inf
-
-    def two(limit_lo, limit_hi, s):
-        return (-limit_lo * m / s if math.isfinite(limit_lo) else -inf, limit_hi * m / s if math.isfinite(limit_hi) else inf)
-
-    def mag(limit):  # |e|^2 / limit^2 <= m^2
-        return (-inf, m * m) if math.isfinite(limit) else (-inf, inf)
-
-    bounds = [mag(lim.max_speed_mps), mag(lim.max_total_acceleration_mps2), mag(lim.max_jerk_mps3),
-              two(lim.max_longitudinal_deceleration_mps2, lim.max_longitudinal_acceleration_mps2, lon_scale),
-              two(lim.max_lateral_acceleration_mps2, lim.max_lateral_acceleration_mps2, scale[4]),
-              *[(-inf, 0.0) if math.isfinite(lim.max_curvature_1pm) else (-inf, inf)] * 2,
-              *[(-inf, 0.0) if math.isfinite(lim.max_yaw_rate_radps) else (-inf, inf)] * 2]
-    lam = ca.SX.sym("lam", _NQ)
+    # the window's first entry of every row (velocity 0, acceleration 0, jerk 0 of the stencil)
+    rows = solver_rows(diffs, R, lim, margin, "ipm", feasible_set)
+    g = ca.vertcat(*[r.expr[0] for r in rows])
+    nq = len(rows)
+    lam = ca.SX.sym("lam", nq)
     x = ca.vec(dq)
-    G = ca.jacobian(g, x)  # (9, 6)
-    d = ca.SX.sym("d", _NQ)
+    G = ca.jacobian(g, x)  # (Q, 6)
+    d = ca.SX.sym("d", nq)
     # the stencil's block of the Newton matrix, sum_o lam_o hess g_o + G^T diag(d) G, lower
     # triangle only, common subexpressions merged
     Bk = ca.hessian(ca.dot(lam, g), x)[0] + G.T @ ca.diag(d) @ G
@@ -131,46 +117,16 @@ def _stencil(dt_s: float, lim: AgentLimits, margin: float) -> _Stencil:
     cse = getattr(ca, "cse", lambda e: e)  # merges common subexpressions; without it: same values, more operations
     value = VectorisedSX(ca.Function("stencil_value", [x, R], cse([g])))
     full = VectorisedSX(ca.Function("stencil_full", [x, R, lam, d], cse([g, ca.densify(ca.vec(G.T)), ca.densify(tri)])))
-    lo, hi = np.array(bounds).T
-    return _Stencil(value, full, lo, hi, scale)
+    return _Stencil(value, full, np.array([r.lower for r in rows]), np.array([r.upper for r in rows]),
+                    np.array([r.scale for r in rows]), np.array([r.order - 1 for r in rows]),
+                    np.array([i for i, r in enumerate(rows) if r.gated], dtype=np.int64),
+                    tuple(r.constraint for r in rows), np.array([r.side for r in rows]))
 
 
 def _padded(x: np.ndarray, hist: np.ndarray) -> np.ndarray:
     """(N, T, 2) and the (N, <= 3, 2) history kept -> ``q = [history, x, last point twice]`` (the
     two pad points complete the last stencils; what they touch is masked out)."""
     return np.concatenate([hist, x, np.repeat(x[:, -1:], 2, axis=1)], axis=1)
-
-
-def turning_bounds(c_mps: Any, a_mps2: Any, R: Any, lim: AgentLimits, m: float) -> list:
-    """The curvature and yaw-rate bounds without the division by ``D^(3/2) = (|c|^2 + eps^2)^(3/2)``,
-    on CasADi symbols ((n, 2) central velocities and accelerations, (n, 1) references R)::
-
-        |kappa| <= kappa_max   <=>  +-cross        <= kappa_max D^(3/2)
-        |omega| <= omega_max   <=>  +-cross |c|    <= omega_max D^(3/2)      (omega = kappa |c|)
-
-    with ``cross, D`` from :func:`kinprior.kinematics.curvature_terms` (the audit's regulariser).
-    ``kappa = cross / D^(3/2)`` has derivatives growing like ``|c|^-4`` as the speed drops: a
-    projection that slows a weaving agent down went there and stalled; these are smooth. Each
-    side is divided by its bound times ``R`` (:func:`curvature_reference`: ``D^(3/2)`` of the
-    *input*, a constant), so that at the input it reads ``|kappa| / kappa_max - 1``.
-
-    Returns:
-        ``[kappa left, kappa right, omega left, omega right]``, each ``<= 0`` where bounded (a
-        disabled, infinite bound leaves ``+-cross / R`` with no bound); ``m`` tightens the bounds.
-    """
-    import casadi as ca
-
-    cx, cy, ax, ay = c_mps[:, 0], c_mps[:, 1], a_mps2[:, 0], a_mps2[:, 1]
-    cross, den = K.curvature_terms(cx, cy, ax, ay, AUDIT_CURVATURE_EPS_MPS)
-    den32 = den * ca.sqrt(den)
-
-    def sides(lhs, limit):
-        if not math.isfinite(limit):
-            return [lhs / R, -lhs / R]
-        lim_m, unit = limit * m, limit if limit > 0 else 1.0  # a zero bound: no turning at all
-        return [(lhs - lim_m * den32) / (unit * R), (-lhs - lim_m * den32) / (unit * R)]
-
-    return sides(cross, lim.max_curvature_1pm) + sides(cross * K.speed_components(cx, cy), lim.max_yaw_rate_radps)
 
 
 def curvature_reference(c_mps: np.ndarray, lim: AgentLimits) -> np.ndarray:
@@ -232,9 +188,15 @@ class IPMResult:
 
 
 class BandLayout:
-    """Index bookkeeping of one (T, H) problem: stencils k = 0..K-1 over ``q = [h_last3, x, pad2]``."""
+    """Index bookkeeping of one (T, H) problem: stencils k = 0..K-1 over ``q = [h_last3, x, pad2]``.
 
-    def __init__(self, T: int, H: int) -> None:
+    Args:
+        T, H: predicted and history points.
+        order: (Q,) difference order of each stencil row (0 velocity, 1 acceleration, 2 jerk);
+            ``exists`` (K, Q) says which (stencil, row) pairs are constraints of this problem.
+    """
+
+    def __init__(self, T: int, H: int, order: np.ndarray = np.arange(3)) -> None:
         self.T, self.H = T, min(H, 3)
         Q = self.H + T
         self.K = Q - 1
@@ -242,7 +204,7 @@ class BandLayout:
         # quantity of order r at stencil k exists if it touches a predicted point and fits in q
         last = np.array([Q - 2, Q - 3, Q - 4])  # largest k of velocity / acceleration / jerk
         first = np.array([self.H - 1, self.H - 2, self.H - 3])
-        self.exists = (k[:, None] >= first[_ORDER][None]) & (k[:, None] <= last[_ORDER][None])  # (K, 9)
+        self.exists = (k[:, None] >= first[order][None]) & (k[:, None] <= last[order][None])  # (K, Q)
 
 
 class _Slots:
@@ -265,18 +227,18 @@ class _Slots:
         on = np.stack([L.exists & np.isfinite(st.lower)[None], L.exists & np.isfinite(st.upper)[None]], axis=-1)  # (K, 7, 2)
         k, o, side = np.nonzero(on)
         self.M = M = k.size
-        kq = k * _NQ + o
+        kq = k * st.nq + o
         self.kq = np.append(kq, 0)
         lo, hi = st.lower[o], st.upper[o]
         self.sign = np.append(np.where(side == 0, 1.0, -1.0), 0.0)
         self.off = np.append(np.where(side == 0, -np.where(side == 0, lo, 0.0), np.where(side == 1, hi, 0.0)), 0.0)
-        self.lower_of = np.full(L.K * _NQ, M)
-        self.upper_of = np.full(L.K * _NQ, M)
+        self.lower_of = np.full(L.K * st.nq, M)
+        self.upper_of = np.full(L.K * st.nq, M)
         self.lower_of[kq[side == 0]] = np.flatnonzero(side == 0)
         self.upper_of[kq[side == 1]] = np.flatnonzero(side == 1)
         col = np.full(L.K, -1)
         col[k_acc] = np.arange(k_acc.size)
-        g = np.isin(o, _GATED)
+        g = np.isin(o, st.gated)
         self.gated = np.flatnonzero(g)
         self.gate_col = col[k[g]]
 
@@ -342,44 +304,42 @@ def assemble_band(B_tri: np.ndarray, L: BandLayout, diag: np.ndarray) -> np.ndar
     return np.ascontiguousarray(ab[:, ::-1].transpose(0, 2, 1))
 
 
-def stencil_quantities(x_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits) -> dict[str, np.ndarray]:
+def stencil_quantities(x_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits,
+                       feasible_set: FeasibleSet = FEASIBLE_SET) -> dict[str, np.ndarray]:
     """The solver's constraint functions, unscaled, in the kinematics module's index convention.
 
     Args:
         x_m: (N, T, 2); h_m: (N, H, 2) or None; lim: with finite curvature and yaw-rate bounds.
 
     Returns:
-        ``{quantity: (N, n)}``: squared magnitudes for speed, total acceleration and jerk (as
-        ``speed_sq`` ...), ``longitudinal``, ``lateral``, and ``curvature`` and ``yaw_rate`` read back
+        ``{constraint: (N, n)}``: squared magnitudes for the norms (speed, total acceleration,
+        jerk), the signed values of the others, and the turning ones (curvature, yaw rate) read back
         from the left-turn forms evaluated with ``R = D^(3/2)`` of ``x`` itself (where
         ``g = kappa / kappa_max - 1``), for checking against the audit.
     """
     N, T = x_m.shape[:2]
     H = 0 if h_m is None else h_m.shape[1]
-    L = BandLayout(T, H)
-    st = _stencil(float(dt_s), lim, 0.0)
+    st = _stencil(float(dt_s), lim, 0.0, feasible_set)
+    L = BandLayout(T, H, st.order)
     q = _padded(x_m, _history_kept(h_m, N, L))
     R = _denominator(_central(q, L.K, dt_s)) ** 1.5
-    g = st.value(_windows(q, L.K), R.reshape(1, -1))[0].T.reshape(N, L.K, _NQ) * st.scale
-    out = {name: g[:, L.exists[:, o], o] for o, name in enumerate(_QUANTITIES[:5])}
-    out["curvature"] = (g[:, L.exists[:, 5], 5] + 1.0) * lim.max_curvature_1pm
-    out["yaw_rate"] = (g[:, L.exists[:, 7], 7] + 1.0) * lim.max_yaw_rate_radps
+    g = st.value(_windows(q, L.K), R.reshape(1, -1))[0].T.reshape(N, L.K, st.nq)
+    out = {}
+    for o, name in enumerate(st.names):
+        c = feasible_set[name]
+        if c.kind == "turning":
+            if st.sides[o] > 0:  # the left-turn form reads the signed value back
+                out[name] = (g[:, L.exists[:, o], o] + 1.0) * st.scale[o]
+        else:
+            out[name] = g[:, L.exists[:, o], o] * st.scale[o]
     return out
 
 
-def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits, w: np.ndarray, gate: np.ndarray,
-          margin: float, tol: float = 1e-8, max_iter: int = 100, rho: float = 1000.0, kappa_s: float = 1.0,
-          theta_cap: float = 1.0, acceptable_tol: float = 1e-4, mu_init: float = 0.1, verbose: bool = False) -> IPMResult:
-    """Project a batch.
+@dataclass(frozen=True)
+class IPMOptions:
+    """Tuning of :func:`solve`.
 
-    Args:
-        y_m: (N, T, 2) inputs.
-        h_m: (N, H, 2) fixed history or None.
-        dt_s, lim: step and limits.
-        w: (T,) objective weights.
-        gate: (N, K_a) bool, curvature / yaw-rate constraints on (acceleration indices of the
-            kinematics module with this history).
-        margin: relative tightening of every bound.
+    Attributes:
         tol: scaled tolerance of the primal, dual and complementarity errors.
         max_iter: iteration limit.
         rho: initial l1 penalty of the elastic variables (in scratch runs 1000 took fewer
@@ -391,12 +351,49 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
         mu_init: initial barrier parameter.
         verbose: print one line per iteration for the first trajectory of the batch.
     """
+
+    tol: float = 1e-8
+    max_iter: int = 100
+    rho: float = 1000.0
+    kappa_s: float = 1.0
+    theta_cap: float = 1.0
+    acceptable_tol: float = 1e-4
+    mu_init: float = 0.1
+    verbose: bool = False
+
+    def __post_init__(self) -> None:
+        for name in ("tol", "rho", "kappa_s", "theta_cap", "acceptable_tol", "mu_init"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and v > 0 and math.isfinite(v)):
+                raise ValueError(f"IPMOptions.{name} must be a finite number > 0, got {v!r}")
+        if not (isinstance(self.max_iter, int) and self.max_iter >= 1):
+            raise ValueError(f"IPMOptions.max_iter must be an integer >= 1, got {self.max_iter!r}")
+
+
+def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits, w: np.ndarray, gate: np.ndarray,
+          margin: float, options: IPMOptions | None = None, feasible_set: FeasibleSet = FEASIBLE_SET) -> IPMResult:
+    """Project a batch.
+
+    Args:
+        y_m: (N, T, 2) inputs.
+        h_m: (N, H, 2) fixed history or None.
+        dt_s, lim: step and limits.
+        w: (T,) objective weights.
+        gate: (N, K_a) bool, curvature / yaw-rate constraints on (acceleration indices of the
+            kinematics module with this history).
+        margin: relative tightening of every bound.
+        options: :class:`IPMOptions` (defaults when None).
+        feasible_set: the constraints (:data:`kinprior.feasibility.constraints.FEASIBLE_SET`).
+    """
+    o = options or IPMOptions()
+    tol, max_iter, rho, kappa_s = o.tol, o.max_iter, o.rho, o.kappa_s
+    theta_cap, acceptable_tol, mu_init, verbose = o.theta_cap, o.acceptable_tol, o.mu_init, o.verbose
     N, T = y_m.shape[:2]
     H = 0 if h_m is None else h_m.shape[1]
-    L = BandLayout(T, H)
-    st = _stencil(float(dt_s), lim, float(margin))
+    st = _stencil(float(dt_s), lim, float(margin), feasible_set)
+    L = BandLayout(T, H, st.order)
     hist = _history_kept(h_m, N, L)
-    k_acc = np.flatnonzero(L.exists[:, 1])  # stencils that own an acceleration entry
+    k_acc = np.flatnonzero(BandLayout(T, H, np.array([1])).exists[:, 0])  # stencils that own an acceleration entry
     if gate.shape != (N, k_acc.size):
         raise ValueError(f"gate must be (N, {k_acc.size}), got {gate.shape}")
     S = _Slots(L, st, k_acc)
@@ -409,11 +406,11 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
         return g.reshape(g.shape[0], -1)[:, S.kq] * S.sign + S.off
 
     def pair(a, sign_lo):  # (N, M + 1) slot values -> (N, K, 9): a_upper + sign_lo a_lower per (k, o)
-        return (a[:, S.upper_of] + sign_lo * a[:, S.lower_of]).reshape(a.shape[0], L.K, _NQ)
+        return (a[:, S.upper_of] + sign_lo * a[:, S.lower_of]).reshape(a.shape[0], L.K, st.nq)
 
     def evaluate_value(x, hh, RR):
         n = x.shape[0]
-        g = st.value(_windows(_padded(x, hh), L.K), RR.reshape(1, -1), reuse=True)[0].T.reshape(n, L.K, _NQ)
+        g = st.value(_windows(_padded(x, hh), L.K), RR.reshape(1, -1), reuse=True)[0].T.reshape(n, L.K, st.nq)
         return cons(g)  # a new array
 
     wv = w[None, :, None]
@@ -444,10 +441,10 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
         zs, vs = np.where(act, z, 1.0), np.where(act, v, 1.0)
         sig = np.where(act, 1.0 / (r / vs + s / zs), 0.0)  # effective S^-1 Z of the elastic pair
         # g, G and the Newton blocks sum lam hess g + sum_o (d_lo + d_up) G_o G_o^T per stencil
-        g, G, B_tri = st.full(_windows(_padded(x, hh), L.K), Rk.reshape(1, -1), lam.reshape(n * L.K, _NQ).T, pair(sig, 1.0).reshape(n * L.K, _NQ).T,
+        g, G, B_tri = st.full(_windows(_padded(x, hh), L.K), Rk.reshape(1, -1), lam.reshape(n * L.K, st.nq).T, pair(sig, 1.0).reshape(n * L.K, st.nq).T,
                               reuse=True)  # views, valid until the next iteration's call
-        g = np.ascontiguousarray(g.T).reshape(n, L.K, _NQ)
-        G = G.reshape(_NQ, 2 * _ND, n, L.K)  # G[o, 2a + c, n, k]: as the instruction list writes it
+        g = np.ascontiguousarray(g.T).reshape(n, L.K, st.nq)
+        G = G.reshape(st.nq, 2 * _ND, n, L.K)  # G[o, 2a + c, n, k]: as the instruction list writes it
         B_tri = B_tri.reshape(-1, n, L.K)
         # the yaw-rate bound cross |c| has no derivative at standstill (|c| = 0): CasADi gives 0/0 there.
         # Such a stencil's yaw-rate constraint is off (gated by the input's speed) and weighs 0, so

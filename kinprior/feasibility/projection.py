@@ -7,7 +7,7 @@ For a trajectory ``y`` (T, 2) and optional history ``h`` (H, 2) (held fixed), so
            -decel_max <= a_lon,k <= accel_max,  |a_lat,k| <= a_lat_max,
            |kappa_k| <= kappa_max and |omega_k| <= omega_max where the input moves at >= v_min
            (as +-cross(c_k, a_k) <= kappa_max D_k^(3/2) and +-cross(c_k, a_k) |c_k| <= omega_max D_k^(3/2),
-           D = |c|^2 + eps^2: the same sets without the division, see kinprior.feasibility.ipm.turning_bounds)
+           D = |c|^2 + eps^2: the same sets without the division, see kinprior.feasibility.constraints)
 
 with every quantity built by :func:`kinprior.kinematics.trajectory_kinematics` on CasADi
 symbols (the same definitions the audit and the losses use; the audit's curvature
@@ -44,7 +44,9 @@ from typing import Any
 import numpy as np
 
 from kinprior import kinematics as K
-from kinprior.feasibility.audit import AUDIT_CURVATURE_EPS_MPS, check_trajectory_inputs, is_feasible, resolve_limits
+from kinprior.feasibility.constraints import FEASIBLE_SET, FeasibleSet, solver_rows
+from kinprior.feasibility.inputs import check_trajectory_inputs, resolve_limits
+from kinprior.feasibility.strict import is_feasible
 from kinprior.limits import AgentLimits
 
 __all__ = ["BOUND_MARGIN", "ProjectionResult", "project"]
@@ -98,64 +100,49 @@ _VARIANTS = {
 
 
 @lru_cache(maxsize=32)
-def _solver(T: int, H: int, dt_s: float, lim: AgentLimits, variant: str = "monotone"):
+def _solver(T: int, H: int, dt_s: float, lim: AgentLimits, variant: str = "monotone",
+            feasible_set: FeasibleSet = FEASIBLE_SET):
+    """IPOPT on the whole trajectory's symbols: the feasible set's rows (IPOPT scaling), the
+    history and the input's ``D^(3/2)`` (the turning rows' scale) as parameters. Returns the
+    solver and the rows (for their bounds)."""
     import casadi as ca
 
     P = ca.SX.sym("p", T, 2)
     Y = ca.SX.sym("y", T, 2)
     Hs = ca.SX.sym("h", H, 2) if H else None
     W = ca.SX.sym("w", T)
-    # history as a symbol: trajectory_kinematics wants numpy history for CasADi, so prepend here
     full = ca.vertcat(Hs, P) if H else P
-    k = K.trajectory_kinematics(full, dt_s, curvature_eps_mps=AUDIT_CURVATURE_EPS_MPS)
-    n_keep = T
-
-    def tail(e):
-        return e[e.shape[0] - n_keep:, :] if e.shape[0] > n_keep else e
-
-    v, a, j = tail(k.velocity_mps), tail(k.acceleration_mps2), tail(k.jerk_mps3)
-    lon = tail(k.longitudinal_acceleration_mps2)
-    lat = tail(k.lateral_acceleration_mps2)
-    # curvature and yaw rate without the division by D^(3/2), as the interior point has them
-    from kinprior.feasibility.ipm import turning_bounds
-
-    c = tail(k.central_velocity_mps)
-    Rs = ca.SX.sym("R", int(c.shape[0]))  # the input's D^(3/2), a parameter
-    turns = turning_bounds(c, a, Rs, lim, 1.0 - BOUND_MARGIN)
-    sq = lambda e: e[:, 0] ** 2 + e[:, 1] ** 2  # noqa: E731  squared magnitude of rows
-    def scaled_sq(e, limit):  # |e|^2 / (2 limit): smooth, gradient e / limit ~ a unit vector at the bound
-        return sq(e) / (2.0 * (limit if math.isfinite(limit) else 1.0))
-
-    g = ca.vertcat(scaled_sq(v, lim.max_speed_mps), scaled_sq(a, lim.max_total_acceleration_mps2),
-                   scaled_sq(j, lim.max_jerk_mps3), lon, lat, *turns)
-    obj = ca.sum1(W * sq(P - Y))
+    xp = K.backend_of(full)
+    px, py = xp.components(full)
+    d = K.differences(px, py, dt_s, T, xp)  # the entries that touch a predicted point
+    Rs = ca.SX.sym("R", int(d.cx.shape[0]))  # the input's D^(3/2), a parameter
+    rows = solver_rows(d, Rs, lim, BOUND_MARGIN, "ipopt", feasible_set)
+    # norms, then the signed accelerations, then the turning rows: the order IPOPT's linear
+    # algebra has always seen (row order changes its pivoting, so its path on hard cases)
+    rank = {"norm": 0, "abs": 1, "interval": 1, "turning": 2}
+    rows.sort(key=lambda r: rank[feasible_set[r.constraint].kind])
+    g = ca.vertcat(*[r.expr for r in rows])
+    obj = ca.sum1(W * ((P - Y)[:, 0] ** 2 + (P - Y)[:, 1] ** 2))
     params = ca.vertcat(ca.vec(Y), ca.vec(Hs) if H else ca.DM.zeros(0, 1), W, Rs)
     nlp = {"x": ca.vec(P), "p": params, "f": obj, "g": g}
     opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": 300,
             "ipopt.tol": 1e-8, "ipopt.acceptable_tol": 1e-6, **_VARIANTS[variant]}
     solver = ca.nlpsol("project", "ipopt", nlp, opts)
-    sizes = [int(v.shape[0]), int(a.shape[0]), int(j.shape[0]), int(lon.shape[0]), int(lat.shape[0])] + [int(c.shape[0])] * 4
-    return solver, sizes
+    sizes = [int(r.expr.shape[0]) for r in rows]
+    return solver, [(r.lower, r.upper, r.gated) for r in rows], sizes
 
 
-def _bounds(lim: AgentLimits, sizes: list[int], gate: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    m = 1.0 - BOUND_MARGIN
-    inf = math.inf
-    nv, na, nj, nlon, nlat, nk = sizes[:6]
-    def sq_bound(limit):  # the bound of scaled_sq in _solver
-        return (limit * m) ** 2 / (2.0 * limit) if math.isfinite(limit) else inf
-
-    lb = np.concatenate([np.full(nv + na + nj, -inf),
-                         np.full(nlon, -lim.max_longitudinal_deceleration_mps2 * m),
-                         np.full(nlat, -lim.max_lateral_acceleration_mps2 * m),
-                         np.full(4 * nk, -inf)])
-    ub = np.concatenate([np.full(nv, sq_bound(lim.max_speed_mps)), np.full(na, sq_bound(lim.max_total_acceleration_mps2)),
-                         np.full(nj, sq_bound(lim.max_jerk_mps3)),
-                         np.full(nlon, lim.max_longitudinal_acceleration_mps2 * m),
-                         np.full(nlat, lim.max_lateral_acceleration_mps2 * m),
-                         *[np.where(gate, 0.0, inf) if math.isfinite(lim.max_curvature_1pm) else np.full(nk, inf)] * 2,
-                         *[np.where(gate, 0.0, inf) if math.isfinite(lim.max_yaw_rate_radps) else np.full(nk, inf)] * 2])
-    return lb, ub
+def _bounds(rows: list[tuple[float, float, bool]], sizes: list[int], gate: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Row bounds, each row's entries in one block; gated rows unbounded where the gate is off."""
+    lb, ub = [], []
+    for (lo, hi, gated), n in zip(rows, sizes):
+        if gated:
+            lb.append(np.where(gate, lo, -math.inf))
+            ub.append(np.where(gate, hi, math.inf))
+        else:
+            lb.append(np.full(n, lo))
+            ub.append(np.full(n, hi))
+    return np.concatenate(lb), np.concatenate(ub)
 
 
 def curvature_gate(y: np.ndarray, h: np.ndarray | None, dt_s: float, lim: AgentLimits) -> np.ndarray:
@@ -164,11 +151,11 @@ def curvature_gate(y: np.ndarray, h: np.ndarray | None, dt_s: float, lim: AgentL
     return K.speed(K.trajectory_kinematics(y, dt_s, history_m=h).central_velocity_mps) >= lim.min_speed_for_curvature_mps
 
 
-def _solve(y, h, dt_s, lim, w, variant, x0=None):
+def _solve(y, h, dt_s, lim, w, variant, x0=None, feasible_set: FeasibleSet = FEASIBLE_SET):
     T = y.shape[0]
     H = 0 if h is None else h.shape[0]
-    solver, sizes = _solver(T, H, float(dt_s), lim, variant)
-    lb, ub = _bounds(lim, sizes, curvature_gate(y, h, dt_s, lim))
+    solver, rows, sizes = _solver(T, H, float(dt_s), lim, variant, feasible_set)
+    lb, ub = _bounds(rows, sizes, curvature_gate(y, h, dt_s, lim))
     from kinprior.feasibility.ipm import curvature_reference
 
     R = curvature_reference(K.trajectory_kinematics(y, dt_s, history_m=h).central_velocity_mps, lim)
@@ -179,13 +166,14 @@ def _solve(y, h, dt_s, lim, w, variant, x0=None):
     status = str(stats.get("return_status", "unknown"))
     iters = int(stats.get("iter_count", -1))
     ok = bool(stats.get("success", False))
-    if ok and not bool(is_feasible(out, dt_s, lim, h, dtype=np.float64)):
+    if ok and not bool(is_feasible(out, dt_s, lim, h, dtype=np.float64, feasible_set=feasible_set)):
         ok, status = False, "audit_failed_after_solve"
     return out, ok, status, iters
 
 
 def project_with_ipopt(y: np.ndarray, h: np.ndarray | None, dt_s: float, lim: AgentLimits, w: np.ndarray,
-                 x0: np.ndarray | None = None, violation: float = 0.0):
+                       x0: np.ndarray | None = None, violation: float = 0.0,
+                       feasible_set: FeasibleSet = FEASIBLE_SET):
     """One solve started from ``x0`` (by default the input); if IPOPT fails or the audit rejects
     its result, a retry from the same start with the adaptive barrier strategy (a different path
     often escapes where the first stalled); where ``x0`` was given (the interior point's last
@@ -202,7 +190,7 @@ def project_with_ipopt(y: np.ndarray, h: np.ndarray | None, dt_s: float, lim: Ag
         tries = [("monotone", None), ("monotone", x0), ("adaptive", x0)]
     iters, statuses = 0, []
     for k, (variant, start) in enumerate(tries):
-        out_k, ok, status, it = _solve(y, h, dt_s, lim, w, variant, start)
+        out_k, ok, status, it = _solve(y, h, dt_s, lim, w, variant, start, feasible_set)
         iters += it
         statuses.append(status)
         if k == 0 or ok:
@@ -223,16 +211,17 @@ def _worker(args):
     return [project_with_ipopt(*a) for a in args]
 
 
-def _ipm_batch(y: np.ndarray, h: np.ndarray | None, dt_s: float, lim: AgentLimits, w: np.ndarray):
+def _ipm_batch(y: np.ndarray, h: np.ndarray | None, dt_s: float, lim: AgentLimits, w: np.ndarray,
+               feasible_set: FeasibleSet = FEASIBLE_SET):
     """The interior-point solver on one batch: (last iterates (n, T, 2), solved and verified by the
     strict audit (n,), iterations (n,), elastic violations (n,)). A non-finite iterate is replaced
     by the input, so NaN is never handed on or judged."""
     from kinprior.feasibility import ipm
 
-    res = ipm.solve(y, h, dt_s, lim, w, curvature_gate(y, h, dt_s, lim), BOUND_MARGIN)
+    res = ipm.solve(y, h, dt_s, lim, w, curvature_gate(y, h, dt_s, lim), BOUND_MARGIN, feasible_set=feasible_set)
     finite = np.isfinite(res.x_m).all(axis=(1, 2))
     res.x_m[~finite] = y[~finite]
-    ok = res.converged & finite & is_feasible(res.x_m, dt_s, lim, h, dtype=np.float64)
+    ok = res.converged & finite & is_feasible(res.x_m, dt_s, lim, h, dtype=np.float64, feasible_set=feasible_set)
     return res.x_m, ok, res.iterations, res.violation
 
 
@@ -241,7 +230,7 @@ def _ipm_worker(args):
 
 
 def _project_ipm(p: np.ndarray, h: np.ndarray | None, dt_s: float, lim: AgentLimits, w: np.ndarray, workers: int,
-                 progress: bool):
+                 progress: bool, feasible_set: FeasibleSet = FEASIBLE_SET):
     """The interior point on batches of at most :data:`IPM_BATCH` (dealt round the workers), then
     IPOPT, started from the interior point's last iterate, for whatever it leaves (dealt round the
     workers too).
@@ -255,7 +244,7 @@ def _project_ipm(p: np.ndarray, h: np.ndarray | None, dt_s: float, lim: AgentLim
     N = len(p)
     n_parts = max(-(-N // IPM_BATCH), min(workers, N))
     parts = np.array_split(np.arange(N), n_parts)
-    jobs = [(p[j], None if h is None else h[j], float(dt_s), lim, w) for j in parts]
+    jobs = [(p[j], None if h is None else h[j], float(dt_s), lim, w, feasible_set) for j in parts]
     n_w = min(workers, len(jobs))
     pool = ProcessPoolExecutor(max_workers=n_w) if n_w > 1 else None
     try:
@@ -276,7 +265,8 @@ def _project_ipm(p: np.ndarray, h: np.ndarray | None, dt_s: float, lim: AgentLim
         solver = ["ipm" if o else "ipopt" for o in ok]
         success = ok.copy()
         left = np.flatnonzero(~ok)
-        hand = [(p[i], None if h is None else h[i], float(dt_s), lim, w, out[i], float(viol[i])) for i in left]
+        hand = [(p[i], None if h is None else h[i], float(dt_s), lim, w, out[i], float(viol[i]), feasible_set)
+                for i in left]
         if pool is not None and len(hand) > 1:
             chunks = [hand[k::n_w] for k in range(n_w)]
             order = [left[k::n_w] for k in range(n_w)]
@@ -302,6 +292,7 @@ def project(
     workers: int = 1,
     progress: bool = False,
     solver: str = "ipm",
+    feasible_set: FeasibleSet = FEASIBLE_SET,
 ) -> ProjectionResult:
     """Nearest feasible trajectories.
 
@@ -316,6 +307,8 @@ def project(
         progress: progress bar on stderr (per trajectory for ``"ipopt"``, per batch of
             :data:`IPM_BATCH` for ``"ipm"``).
         solver: ``"ipm"`` (batched interior point, IPOPT for what it leaves) or ``"ipopt"``.
+        feasible_set: the constraints projected onto
+            (:data:`kinprior.feasibility.constraints.FEASIBLE_SET`).
 
     Returns:
         A :class:`ProjectionResult` (batch axis first, N = 1 for a single trajectory).
@@ -331,7 +324,7 @@ def project(
     w = np.ones(T) if weights is None else np.asarray(weights, dtype=np.float64)
     if w.shape != (T,) or not np.all(w > 0):
         raise ValueError(f"weights must be (T,) = ({T},) positive numbers")
-    feasible = is_feasible(p, dt_s, lim, h, dtype=np.float64)
+    feasible = is_feasible(p, dt_s, lim, h, dtype=np.float64, feasible_set=feasible_set)
     out = p.copy()
     success = feasible.copy()
     status = ["feasible_input" if f else "" for f in feasible]
@@ -341,13 +334,13 @@ def project(
     names = ["" for _ in range(N)]
     if solver == "ipm" and todo.size:
         hs = None if h is None else np.ascontiguousarray(h[todo])
-        traj, ok, st, it, el, sv = _project_ipm(p[todo], hs, dt_s, lim, w, workers, progress)
+        traj, ok, st, it, el, sv = _project_ipm(p[todo], hs, dt_s, lim, w, workers, progress, feasible_set)
         out[todo], success[todo], iters[todo], times[todo] = traj, ok, it, el
         for r_i, st_i, sv_i in zip(todo, st, sv):
             status[r_i], names[r_i] = st_i, sv_i
         change = np.linalg.norm(out - p, axis=-1).max(axis=-1)
         return ProjectionResult(out, success, status, iters, change, times, names)
-    jobs = [(p[i], None if h is None else h[i], float(dt_s), lim, w) for i in todo]
+    jobs = [(p[i], None if h is None else h[i], float(dt_s), lim, w, None, 0.0, feasible_set) for i in todo]
     if workers > 1 and len(jobs) > 1:
         chunks = [jobs[i::workers] for i in range(workers)]
         order = [todo[i::workers] for i in range(workers)]

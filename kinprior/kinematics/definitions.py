@@ -159,6 +159,47 @@ def yaw_rate(velocity_mps: Any, acceleration_mps2: Any, eps_mps: float = CURVATU
     return curvature(velocity_mps, acceleration_mps2, eps_mps) * speed(velocity_mps)
 
 
+def _tail(xp: Backend, series: Any, n_keep: int) -> Any:
+    n = xp.tlen(series)
+    return series if n_keep >= n else xp.tslice(series, n - n_keep, None)
+
+
+@dataclass(frozen=True)
+class Differences:
+    """The finite differences of a trajectory, component-wise, in the kinematics index convention.
+
+    Attributes (each (..., n) in the input's array type, CasADi ``(n, 1)``):
+        vx, vy: velocity ``v_k = (p_{k+1} - p_k) / dt`` (n_v entries).
+        ax, ay: acceleration ``a_k = (v_{k+1} - v_k) / dt`` (n_a entries).
+        cx, cy: central velocity ``c_k = (v_k + v_{k+1}) / 2``, aligned with ``a_k`` (n_a).
+        jx, jy: jerk ``j_k = (a_{k+1} - a_k) / dt`` (n_j entries).
+        xp: the array backend they live on (resolved once by the caller).
+    """
+
+    vx: Any
+    vy: Any
+    ax: Any
+    ay: Any
+    cx: Any
+    cy: Any
+    jx: Any
+    jy: Any
+    xp: Backend
+
+
+def differences(px: Any, py: Any, dt_s: float, n_keep: int, xp: Backend) -> Differences:
+    """Component-wise differences of (..., N) position series (history included), keeping the
+    last ``n_keep`` entries of each (those that touch a predicted point)."""
+    # v_k = (p_{k+1} - p_k)/dt ; a_k = (v_{k+1} - v_k)/dt ; j_k = (a_{k+1} - a_k)/dt
+    vx, vy = difference(px, dt_s, xp), difference(py, dt_s, xp)
+    ax, ay = difference(vx, dt_s, xp), difference(vy, dt_s, xp)
+    jx, jy = difference(ax, dt_s, xp), difference(ay, dt_s, xp)
+    # c_k = (v_k + v_{k+1})/2, aligned with a_k
+    cx, cy = central_average(vx, xp), central_average(vy, xp)
+    vx, vy, ax, ay, cx, cy, jx, jy = (_tail(xp, s, n_keep) for s in (vx, vy, ax, ay, cx, cy, jx, jy))
+    return Differences(vx, vy, ax, ay, cx, cy, jx, jy, xp)
+
+
 @dataclass(frozen=True)
 class TrajectoryKinematics:
     """Every derived quantity of a sampled trajectory (see the module docstring for indices).
@@ -191,9 +232,32 @@ class TrajectoryKinematics:
     jerk_mps3: Any
 
 
-def _tail(xp: Backend, series: Any, n_keep: int) -> Any:
-    n = xp.tlen(series)
-    return series if n_keep >= n else xp.tslice(series, n - n_keep, None)
+def trajectory_differences(positions_m: Any, dt_s: float, history_m: Any = None) -> Differences:
+    """The component-wise :class:`Differences` of a uniformly sampled trajectory.
+
+    Args:
+        positions_m: (..., T, 2) positions (numpy, torch) or a ``(T, 2)`` CasADi matrix.
+        dt_s: sampling interval, > 0.
+        history_m: optional (..., H, 2) or (H, 2) observed points before ``positions_m``
+            (broadcast over the batch); for CasADi a numpy (H, 2) array or a CasADi matrix.
+            Differences run over ``[history, positions]`` and keep the entries that touch a
+            predicted point.
+
+    Raises:
+        ValueError: ``dt_s <= 0`` or fewer than two points in all.
+    """
+    if isinstance(dt_s, (int, float)) and not dt_s > 0:
+        raise ValueError(f"dt_s must be > 0 s, got {dt_s!r}")
+    xp = backend_of(positions_m)  # resolved once, passed down
+    px, py = xp.components(positions_m)
+    n_pred = xp.tlen(px)
+    if history_m is not None:
+        hx, hy = backend_of(history_m).components(history_m)
+        px, py = prepend_history(xp, hx, px), prepend_history(xp, hy, py)
+    n_all = xp.tlen(px)
+    if n_all < 2:
+        raise ValueError(f"a trajectory needs at least 2 points (history included), got {n_all}")
+    return differences(px, py, dt_s, n_pred, xp)
 
 
 def trajectory_kinematics(
@@ -218,41 +282,23 @@ def trajectory_kinematics(
     Raises:
         ValueError: ``dt_s <= 0`` or fewer than two points in all.
     """
-    if isinstance(dt_s, (int, float)) and not dt_s > 0:
-        raise ValueError(f"dt_s must be > 0 s, got {dt_s!r}")
-    xp = backend_of(positions_m)
-    px, py = xp.components(positions_m)
-    n_pred = xp.tlen(px)
-    if history_m is not None:
-        hx, hy = backend_of(history_m).components(history_m)
-        px, py = prepend_history(xp, hx, px), prepend_history(xp, hy, py)
-    n_all = xp.tlen(px)
-    if n_all < 2:
-        raise ValueError(f"a trajectory needs at least 2 points (history included), got {n_all}")
-
-    # v_k = (p_{k+1} - p_k)/dt ; a_k = (v_{k+1} - v_k)/dt ; j_k = (a_{k+1} - a_k)/dt
-    vx, vy = difference(px, dt_s, xp), difference(py, dt_s, xp)
-    ax, ay = difference(vx, dt_s, xp), difference(vy, dt_s, xp)
-    jx, jy = difference(ax, dt_s, xp), difference(ay, dt_s, xp)
-    # c_k = (v_k + v_{k+1})/2, aligned with a_k
-    cx, cy = central_average(vx, xp), central_average(vy, xp)
-
-    def keep(series: Any) -> Any:
-        return _tail(xp, series, n_pred)
-
-    velocity = xp.stack2(keep(vx), keep(vy))
-    acceleration = xp.stack2(keep(ax), keep(ay))
-    central = xp.stack2(keep(cx), keep(cy))
-    lon, lat = longitudinal_lateral(central, acceleration)
+    d = trajectory_differences(positions_m, dt_s, history_m)
+    xp = d.xp
+    velocity = xp.stack2(d.vx, d.vy)
+    acceleration = xp.stack2(d.ax, d.ay)
+    central = xp.stack2(d.cx, d.cy)
+    lon, lat = longitudinal_lateral_components(d.cx, d.cy, d.ax, d.ay, xp=xp)
+    v_c = speed_components(d.cx, d.cy, xp)
+    kappa = curvature_components(d.cx, d.cy, d.ax, d.ay, curvature_eps_mps, xp)
     return TrajectoryKinematics(
         velocity_mps=velocity,
-        speed_mps=speed(velocity),
-        heading_rad=heading(velocity),
+        speed_mps=speed_components(d.vx, d.vy, xp),
+        heading_rad=xp.atan2(d.vy, d.vx),
         acceleration_mps2=acceleration,
         central_velocity_mps=central,
         longitudinal_acceleration_mps2=lon,
         lateral_acceleration_mps2=lat,
-        curvature_1pm=curvature(central, acceleration, curvature_eps_mps),
-        yaw_rate_radps=yaw_rate(central, acceleration, curvature_eps_mps),
-        jerk_mps3=xp.stack2(keep(jx), keep(jy)),
+        curvature_1pm=kappa,
+        yaw_rate_radps=kappa * v_c,
+        jerk_mps3=xp.stack2(d.jx, d.jy),
     )

@@ -77,11 +77,11 @@ def test_interior_point_constraints_are_the_audits_quantities(rng):
         h = None if H == 0 else x[:, :1] - np.arange(H, 0, -1)[None, :, None] * np.array([1.2, 0.1])
         q = ipm.stencil_quantities(x, h, DT, lim)
         vals = audit(x[0], DT, "vehicle", history_m=None if h is None else h[0]).values
-        np.testing.assert_allclose(np.sqrt(q["speed_sq"][0]), vals["speed"], rtol=1e-10)
-        np.testing.assert_allclose(np.sqrt(q["total_acceleration_sq"][0]), vals["total_acceleration"], rtol=1e-10)
-        np.testing.assert_allclose(np.sqrt(q["jerk_sq"][0]), vals["jerk"], rtol=1e-10)
-        np.testing.assert_allclose(q["longitudinal"][0], vals["longitudinal_acceleration"], rtol=1e-10, atol=1e-12)
-        np.testing.assert_allclose(q["lateral"][0], vals["lateral_acceleration"], rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(np.sqrt(q["speed"][0]), vals["speed"], rtol=1e-10)
+        np.testing.assert_allclose(np.sqrt(q["total_acceleration"][0]), vals["total_acceleration"], rtol=1e-10)
+        np.testing.assert_allclose(np.sqrt(q["jerk"][0]), vals["jerk"], rtol=1e-10)
+        np.testing.assert_allclose(q["longitudinal_acceleration"][0], vals["longitudinal_acceleration"], rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(q["lateral_acceleration"][0], vals["lateral_acceleration"], rtol=1e-10, atol=1e-12)
         for name in ("curvature", "yaw_rate"):  # the forms without the division, read back
             np.testing.assert_allclose(q[name][0], vals[name], rtol=1e-8, atol=1e-12)
 

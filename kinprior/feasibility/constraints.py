@@ -1,0 +1,359 @@
+"""The feasible set, declared once: which quantity, which limit, which sides, which gate.
+
+Every consumer reads :data:`FEASIBLE_SET`: the audit's report and its strict check
+(:mod:`kinprior.feasibility.audit`), both projection solvers' constraint rows
+(:mod:`kinprior.feasibility.projection`, :mod:`kinprior.feasibility.ipm`) and the torch
+feasibility hinges (:mod:`kinprior.losses`). A limit added here (or removed) is judged, projected
+onto and penalised everywhere; nothing else lists the limits.
+
+Notation:
+    ``...``: batch shape; n: entries of the quantity's difference order (``n_v``, ``n_a``, ``n_j``
+    of :class:`kinprior.kinematics.TrajectoryKinematics`).
+
+Each :class:`Constraint` is a value computed from the trajectory's :class:`kinprior.kinematics.Differences`
+with :mod:`kinprior.kinematics` (numpy, torch or CasADi alike) and one of four forms:
+
+| kind | judged | value | solver row(s) |
+| --- | --- | --- | --- |
+| ``"norm"`` | ``|e| <= u`` | ``|e|`` of a difference vector ``e`` | ``|e|^2 / s <= (u m)^2 / s`` |
+| ``"abs"`` | ``|x| <= u`` | a signed scalar | ``-u m / s <= x / s <= u m / s`` |
+| ``"interval"`` | ``-l <= x <= u`` | a signed scalar | ``-l m / s <= x / s <= u m / s`` |
+| ``"turning"`` | ``|x| <= u`` where gated | ``cross(c, a) |c|^p / D^(3/2)`` | ``+-cross |c|^p <= u m D^(3/2)``, two rows |
+
+with ``u``, ``l`` fields of :class:`kinprior.limits.AgentLimits`, ``m = 1 - margin`` the solvers'
+tightening, ``s`` the row's scale (see :func:`solver_rows`) and ``D = |c|^2 + eps^2`` with the
+audit's regulariser :data:`AUDIT_CURVATURE_EPS_MPS`. A gated constraint is judged only where the
+central speed ``|c_k|`` is at least ``min_speed_for_curvature_mps``; the ``turning`` form is the
+division-free one (``kappa = cross / D^(3/2)`` has derivatives growing like ``|c|^-4`` as the speed
+drops; the product form is smooth), each side divided by its bound times ``R``, the *input's*
+``D^(3/2)``, so it reads ``|kappa| / kappa_max - 1`` at the input.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Callable, Iterator
+
+from kinprior import kinematics as K
+from kinprior.errors import KinpriorInputError
+from kinprior.kinematics import Backend, Differences
+from kinprior.limits import AgentLimits
+
+__all__ = [
+    "AUDIT_CURVATURE_EPS_MPS",
+    "Constraint",
+    "FEASIBLE_SET",
+    "FeasibleSet",
+    "SolverRow",
+    "backend_relu",
+    "gate_of",
+    "solver_rows",
+]
+
+#: Curvature regulariser of the feasible set. Curvature is judged only above ``v_min`` (>= 0.5
+#: m/s by default), where 1e-3 m/s changes it by < 1e-5 relative; it only keeps 0/0 out at standstill.
+AUDIT_CURVATURE_EPS_MPS = 1e-3
+
+KINDS = ("norm", "abs", "interval", "turning")
+#: Difference order -> the name of its entries.
+ORDER_NAMES = {1: "velocity", 2: "acceleration", 3: "jerk"}
+
+
+def velocity_vector(d: Differences) -> tuple[Any, Any]:
+    """``v_k`` components (n_v)."""
+    return d.vx, d.vy
+
+
+def acceleration_vector(d: Differences) -> tuple[Any, Any]:
+    """``a_k`` components (n_a)."""
+    return d.ax, d.ay
+
+
+def jerk_vector(d: Differences) -> tuple[Any, Any]:
+    """``j_k`` components (n_j)."""
+    return d.jx, d.jy
+
+
+def longitudinal_acceleration(d: Differences) -> Any:
+    """``a_k . c_k / |c_k|`` (n_a), m/s^2."""
+    return K.longitudinal_lateral_components(d.cx, d.cy, d.ax, d.ay, xp=d.xp)[0]
+
+
+def lateral_acceleration(d: Differences) -> Any:
+    """``cross(c_k, a_k) / |c_k|`` (n_a), m/s^2, positive to the left."""
+    return K.longitudinal_lateral_components(d.cx, d.cy, d.ax, d.ay, xp=d.xp)[1]
+
+
+@dataclass(frozen=True)
+class Constraint:
+    """One limit of the feasible set.
+
+    Attributes:
+        name: the quantity's name in the audit report (``"speed"``, ``"jerk"``, ...).
+        kind: ``"norm"``, ``"abs"``, ``"interval"`` or ``"turning"`` (module table).
+        order: difference order of its entries: 1 velocity, 2 acceleration, 3 jerk.
+        upper: the :class:`AgentLimits` field bounding ``|value|`` (or the value from above).
+        lower: for ``"interval"``, the field bounding ``-value`` (a deceleration).
+        vector: for ``"norm"``, the difference vector's components from the differences.
+        scalar: for ``"abs"`` / ``"interval"``, the signed value from the differences.
+        speed_power: for ``"turning"``, ``p`` in ``cross |c|^p / D^(3/2)``: 0 curvature (1/m),
+            1 yaw rate (rad/s).
+        gated: judged only where ``|c_k| >= min_speed_for_curvature_mps`` (order 2 only).
+        loss_group: the :class:`kinprior.losses.PhysicsLosses` feasibility term it feeds
+            (``"velocity"``, ``"acceleration"``, ``"jerk"``, ``"curvature"``).
+    """
+
+    name: str
+    kind: str
+    order: int
+    upper: str
+    lower: str | None = None
+    vector: Callable[[Differences], tuple[Any, Any]] | None = None
+    scalar: Callable[[Differences], Any] | None = None
+    speed_power: int = 0
+    gated: bool = False
+    loss_group: str = "acceleration"
+
+    def __post_init__(self) -> None:
+        limit_fields = set(AgentLimits.__dataclass_fields__)
+        if self.kind not in KINDS:
+            raise KinpriorInputError(f"constraint {self.name!r}: kind must be one of {KINDS}, got {self.kind!r}", "kind")
+        if self.order not in ORDER_NAMES:
+            raise KinpriorInputError(f"constraint {self.name!r}: order must be 1, 2 or 3, got {self.order!r}", "order")
+        for side in (self.upper, self.lower):
+            if side is not None and side not in limit_fields:
+                raise KinpriorInputError(f"constraint {self.name!r}: {side!r} is not a field of AgentLimits", "upper")
+        if (self.kind == "interval") != (self.lower is not None):
+            raise KinpriorInputError(f"constraint {self.name!r}: a lower limit field goes with kind 'interval' only", "lower")
+        if (self.kind == "norm") != (self.vector is not None):
+            raise KinpriorInputError(f"constraint {self.name!r}: kind 'norm' needs `vector` (and only it)", "vector")
+        if (self.kind in ("abs", "interval")) != (self.scalar is not None):
+            raise KinpriorInputError(f"constraint {self.name!r}: kinds 'abs' / 'interval' need `scalar`", "scalar")
+        if (self.kind == "turning" or self.gated) and self.order != 2:
+            raise KinpriorInputError(f"constraint {self.name!r}: turning and gated constraints are of order 2", "order")
+
+    # -- values ---------------------------------------------------------------------------------
+    def value(self, d: Differences, speed_floor_mps: float = 0.0) -> Any:
+        """(..., n) the signed value the audit reports (``|e|`` for a norm).
+
+        ``speed_floor_mps``: for ``turning``, ``D = max(|c|^2 + eps^2, floor^2)``. With the gate
+        speed as the floor the value is unchanged wherever the constraint is judged (``|c| >=
+        v_min`` there) and its derivatives stay bounded by ``v_min^-3`` elsewhere (the losses)."""
+        xp = d.xp
+        if self.kind == "norm":
+            return K.speed_components(*self.vector(d), xp)
+        if self.kind == "turning":
+            cross, den = K.curvature_terms(d.cx, d.cy, d.ax, d.ay, AUDIT_CURVATURE_EPS_MPS)
+            if speed_floor_mps > 0:
+                f = speed_floor_mps * speed_floor_mps
+                den = (den + f + abs(den - f)) * 0.5  # max(D, floor^2) on any backend
+            kappa = cross / (den * xp.sqrt(den))  # kappa = cross(c, a) / D^(3/2)
+            return kappa * K.speed_components(d.cx, d.cy, xp) ** self.speed_power if self.speed_power else kappa
+        return self.scalar(d)
+
+    def upper_limit(self, lim: AgentLimits) -> float:
+        """The bound of ``|value|`` (or of ``value`` from above)."""
+        return float(getattr(lim, self.upper))
+
+    def lower_limit(self, lim: AgentLimits) -> float:
+        """The bound of ``-value`` (``interval``), else the same as :meth:`upper_limit`."""
+        return float(getattr(lim, self.lower)) if self.lower else self.upper_limit(lim)
+
+    def excess(self, value: Any, lim: AgentLimits, relu: Callable[[Any], Any]) -> Any:
+        """``max(|value| - u, 0)``, or ``max(value - u, -value - l, 0)`` for ``interval``; any
+        backend, with ``relu`` its ``max(., 0)``. An infinite bound gives 0."""
+        u = self.upper_limit(lim)
+        if self.kind == "interval":
+            lo = self.lower_limit(lim)
+            out = 0.0 * value
+            if math.isfinite(u):
+                out = out + relu(value - u)
+            if math.isfinite(lo):
+                out = out + relu(-value - lo)
+            return out
+        if not math.isfinite(u):
+            return 0.0 * value
+        magnitude = value if self.kind == "norm" else abs(value)
+        return relu(magnitude - u)
+
+    def limit_of(self, value: Any, lim: AgentLimits) -> Any:
+        """(..., n) numpy: the bound that applies to each value (its side, for ``interval``)."""
+        import numpy as np
+
+        if self.kind == "interval":
+            return np.where(value >= 0, self.upper_limit(lim), self.lower_limit(lim))
+        return np.full(np.shape(value), self.upper_limit(lim))
+
+    def holds(self, value: Any, lim: AgentLimits) -> Any:
+        """(..., n) bool: the value is within its bound(s) (gating not applied)."""
+        u = self.upper_limit(lim)
+        if self.kind == "interval":
+            return (value <= u) & (-value <= self.lower_limit(lim))
+        return (value if self.kind == "norm" else abs(value)) <= u
+
+    def displacement_scale(self, dt_s: float) -> float | None:
+        """For a norm of an order-r difference, moving every point by at most ``d`` changes it by
+        at most ``2^r d / dt^r``: the excess times ``dt^r / 2^r`` is a lower bound on the
+        displacement any fix needs. None for the other kinds (not linear in the positions)."""
+        return dt_s ** self.order / 2 ** self.order if self.kind == "norm" else None
+
+
+@dataclass(frozen=True)
+class FeasibleSet:
+    """An ordered, named collection of constraints (hashable: solvers are cached per set).
+
+    Refuses two constraints of one name. ``with_constraint`` / ``without`` give modified sets.
+    """
+
+    constraints: tuple[Constraint, ...]
+    names: tuple[str, ...] = field(init=False)
+
+    def __post_init__(self) -> None:
+        names = tuple(c.name for c in self.constraints)
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise KinpriorInputError(f"feasible set: duplicate constraint names {dup}", "constraints")
+        object.__setattr__(self, "names", names)
+
+    def __iter__(self) -> Iterator[Constraint]:
+        return iter(self.constraints)
+
+    def __len__(self) -> int:
+        return len(self.constraints)
+
+    def __getitem__(self, name: str) -> Constraint:
+        for c in self.constraints:
+            if c.name == name:
+                return c
+        raise KeyError(name)
+
+    def with_constraint(self, constraint: Constraint) -> "FeasibleSet":
+        """This set plus ``constraint`` (appended)."""
+        return FeasibleSet(self.constraints + (constraint,))
+
+    def without(self, *names: str) -> "FeasibleSet":
+        """This set less the named constraints."""
+        missing = [n for n in names if n not in self.names]
+        if missing:
+            raise KinpriorInputError(f"feasible set: no constraint named {missing}", "constraints")
+        return FeasibleSet(tuple(c for c in self.constraints if c.name not in names))
+
+    @property
+    def has_gate(self) -> bool:
+        """Some constraint is gated by the central speed."""
+        return any(c.gated for c in self.constraints)
+
+
+#: The class limits of :class:`kinprior.limits.AgentLimits`, as the audit, the projection and the
+#: losses judge them (``docs/feasibility.md``).
+FEASIBLE_SET = FeasibleSet((
+    Constraint("speed", "norm", 1, "max_speed_mps", vector=velocity_vector, loss_group="velocity"),
+    Constraint("longitudinal_acceleration", "interval", 2, "max_longitudinal_acceleration_mps2",
+               lower="max_longitudinal_deceleration_mps2", scalar=longitudinal_acceleration),
+    Constraint("lateral_acceleration", "abs", 2, "max_lateral_acceleration_mps2", scalar=lateral_acceleration),
+    Constraint("total_acceleration", "norm", 2, "max_total_acceleration_mps2", vector=acceleration_vector),
+    Constraint("jerk", "norm", 3, "max_jerk_mps3", vector=jerk_vector, loss_group="jerk"),
+    Constraint("curvature", "turning", 2, "max_curvature_1pm", speed_power=0, gated=True, loss_group="curvature"),
+    Constraint("yaw_rate", "turning", 2, "max_yaw_rate_radps", speed_power=1, gated=True, loss_group="curvature"),
+))
+
+
+def gate_of(d: Differences, lim: AgentLimits) -> Any:
+    """(..., n_a) bool: where gated constraints are judged, ``|c_k| >= min_speed_for_curvature_mps``."""
+    return K.speed_components(d.cx, d.cy, d.xp) >= lim.min_speed_for_curvature_mps
+
+
+# -- the solvers' rows ------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class SolverRow:
+    """One scalar constraint row ``lower <= expr <= upper`` of a projection solver.
+
+    Attributes:
+        constraint: the name of the constraint it comes from.
+        expr: the CasADi expression (column, one entry per difference of the constraint's order).
+        order: difference order of its entries.
+        lower, upper: bounds (``-inf`` / ``inf``: none), already tightened by the margin.
+        scale: the row's scale: ``expr * scale`` is the quantity in its own unit (``|e|^2`` for
+            norms), or for ``turning`` rows ``(expr + 1) * u`` reads the value back at ``R = D^(3/2)``.
+        gated: switched off where the input's central speed is below the gate.
+        side: ``+1`` left / upper side, ``-1`` right (``turning`` rows come in pairs).
+    """
+
+    constraint: str
+    expr: Any
+    order: int
+    lower: float
+    upper: float
+    scale: float
+    gated: bool
+    side: int = 1
+
+
+def _finite_or_one(x: float) -> float:
+    """The scale of a disabled (infinite or zero) bound."""
+    return x if math.isfinite(x) and x > 0 else 1.0
+
+
+def solver_rows(d: Differences, R: Any, lim: AgentLimits, margin: float, style: str,
+                feasible_set: FeasibleSet = FEASIBLE_SET) -> list[SolverRow]:
+    """The constraint rows of a projection solver, on CasADi differences.
+
+    Args:
+        d: differences of CasADi symbols (``d.xp`` the CasADi backend).
+        R: CasADi symbol(s) of the input's ``D^(3/2)`` at the acceleration entries (the scale of
+            the division-free turning rows, see :func:`kinprior.feasibility.ipm.curvature_reference`).
+        lim: the class limits.
+        margin: relative tightening of every bound (``m = 1 - margin``).
+        style: ``"ipm"`` scales every row to O(1) (``|e|^2 / u^2 <= m^2``, ``x / max(l, u)``);
+            ``"ipopt"`` keeps the earlier IPOPT scaling (``|e|^2 / (2u) <= (u m)^2 / (2u)``,
+            accelerations in m/s^2). The sets are the same.
+        feasible_set: the set to build.
+
+    Returns:
+        Rows in the set's order; a ``turning`` constraint gives two (left, right).
+    """
+    import casadi as ca
+
+    if style not in ("ipm", "ipopt"):
+        raise ValueError(f"style must be 'ipm' or 'ipopt', got {style!r}")
+    m = 1.0 - margin
+    inf = math.inf
+    rows: list[SolverRow] = []
+    for c in feasible_set:
+        u, lo = c.upper_limit(lim), c.lower_limit(lim)
+        if c.kind == "norm":
+            ex, ey = c.vector(d)
+            sq = ex * ex + ey * ey
+            s = _finite_or_one(u) ** 2 if style == "ipm" else 2.0 * _finite_or_one(u)
+            hi = (u * m) ** 2 / s if math.isfinite(u) else inf
+            rows.append(SolverRow(c.name, sq / s, c.order, -inf, hi, s, c.gated))
+        elif c.kind in ("abs", "interval"):
+            x = c.scalar(d)
+            s = _finite_or_one(max(u, lo)) if style == "ipm" else 1.0
+            rows.append(SolverRow(c.name, x / s, c.order, -lo * m / s if math.isfinite(lo) else -inf,
+                                  u * m / s if math.isfinite(u) else inf, s, c.gated))
+        else:  # turning: +-cross |c|^p <= u m D^(3/2), each side / (u R)
+            cross, den = K.curvature_terms(d.cx, d.cy, d.ax, d.ay, AUDIT_CURVATURE_EPS_MPS)
+            lhs = cross * K.speed_components(d.cx, d.cy, d.xp) ** c.speed_power if c.speed_power else cross
+            den32 = den * ca.sqrt(den)
+            if math.isfinite(u):
+                unit = u if u > 0 else 1.0  # a zero bound: no turning at all
+                left, right = (lhs - u * m * den32) / (unit * R), (-lhs - u * m * den32) / (unit * R)
+                hi = 0.0
+            else:
+                left, right, hi = lhs / R, -lhs / R, inf
+            rows.append(SolverRow(c.name, left, c.order, -inf, hi, u, c.gated, +1))
+            rows.append(SolverRow(c.name, right, c.order, -inf, hi, u, c.gated, -1))
+    return rows
+
+
+def backend_relu(xp: Backend) -> Callable[[Any], Any]:
+    """``max(x, 0)`` on the backend's arrays (numpy, torch)."""
+    if xp.name == "torch":
+        import torch
+
+        return torch.relu
+    import numpy as np
+
+    return lambda x: np.maximum(x, 0.0)

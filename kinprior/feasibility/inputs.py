@@ -1,0 +1,52 @@
+"""Validation of the feasibility entry points' inputs (shared by the audit, the strict check and
+the projection)."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from kinprior.errors import KinpriorInputError
+from kinprior.limits import AgentLimits, canonical_class, default_limits
+
+__all__ = ["check_trajectory_inputs", "resolve_limits"]
+
+
+def resolve_limits(limits: AgentLimits | str) -> AgentLimits:
+    """An :class:`AgentLimits` or a (dataset or canonical) class name."""
+    if isinstance(limits, AgentLimits):
+        return limits
+    if isinstance(limits, str):
+        return default_limits(canonical_class(limits))
+    raise KinpriorInputError(f"limits must be AgentLimits or a class name, got {type(limits).__name__}", "limits")
+
+
+def check_trajectory_inputs(trajectories_m: Any, dt_s: float, history_m: Any) -> tuple[np.ndarray, np.ndarray | None]:
+    """Validate (..., T, 2) trajectories, a positive ``dt_s`` and an optional (..., H, 2) history;
+    return them as float arrays or raise :class:`KinpriorInputError` naming the field."""
+    p = np.asarray(trajectories_m)
+    if p.dtype.kind not in "fiu":
+        raise KinpriorInputError(f"trajectories must be numeric, got dtype {p.dtype}", "trajectories")
+    if p.ndim < 2 or p.shape[-1] != 2:
+        raise KinpriorInputError(f"trajectories must have shape (..., T, 2), got {p.shape}", "trajectories")
+    if not isinstance(dt_s, (int, float)) or isinstance(dt_s, bool) or not (dt_s > 0 and math.isfinite(dt_s)):
+        raise KinpriorInputError(f"dt_s must be a finite number > 0 s, got {dt_s!r}", "dt_s")
+    if not np.all(np.isfinite(p)):
+        raise KinpriorInputError("trajectories contain NaN or inf; mask or drop those steps first", "trajectories")
+    h = None
+    if history_m is not None:
+        h = np.asarray(history_m, dtype=np.float64)
+        if h.ndim < 2 or h.shape[-1] != 2:
+            raise KinpriorInputError(f"history must have shape (..., H, 2), got {h.shape}", "history")
+        if not np.all(np.isfinite(h)):
+            raise KinpriorInputError("history contains NaN or inf", "history")
+        try:
+            np.broadcast_shapes(h.shape[:-2], p.shape[:-2])
+        except ValueError:
+            raise KinpriorInputError(f"history batch shape {h.shape[:-2]} does not broadcast to {p.shape[:-2]}", "history") from None
+    n_all = p.shape[-2] + (0 if h is None else h.shape[-2])
+    if n_all < 4:
+        raise KinpriorInputError(f"need at least 4 points (history included) to judge jerk, got {n_all}", "trajectories")
+    return p, h
