@@ -20,6 +20,8 @@ import numpy as np
 from scipy.ndimage import binary_erosion
 from scipy.spatial import cKDTree
 
+#: Box (length, width) in m of each class in the synthetic scenes.
+SIZES = {"vehicle": (4.6, 1.9), "cyclist": (1.8, 0.6), "pedestrian": (0.6, 0.6)}
 BEV_CHANNELS = ("road_returns", "curb_returns", "lane_paint", "occupancy_now", "occupancy_0.5s", "occupancy_1.0s")
 
 
@@ -42,8 +44,6 @@ def boxes_mask(cells: np.ndarray, centres: np.ndarray, yaws: np.ndarray, sizes: 
 
 def render_bev(truth, cfg, ego_pose: np.ndarray, past: list[int], rng: np.random.Generator) -> np.ndarray:
     """(6, H, W) float32 in the frame of ``ego_pose`` (world_from_ego)."""
-    from siptraj.bench.scene import SIZES
-
     if cfg.bev_channels != len(BEV_CHANNELS):
         raise ValueError(f"bev_channels: the synthetic benchmark renders {len(BEV_CHANNELS)} channels "
                          f"{BEV_CHANNELS}, the config asks for {cfg.bev_channels}")

@@ -19,7 +19,7 @@ from kinprior.limits import comfort_limits, default_limits
 from kinprior.smoothing import smooth_tracks
 from kinprior.dynamics.lqr import LQRPathTracker
 from kinprior.tracks import Track
-from siptraj.bench.bev import render_bev
+from siptraj.bench.bev import SIZES, render_bev
 from siptraj.bench.roads import Layout, make_layout, path_curvature
 from siptraj.config import SIPTrajConfig
 from siptraj.batch import bev_from_frame
@@ -27,7 +27,6 @@ from siptraj.sample import SceneAgents, se2, target_centric_sample
 
 SIM_DT_S = 0.1
 WARMUP_STEPS = 10
-SIZES = {"vehicle": (4.6, 1.9), "cyclist": (1.8, 0.6), "pedestrian": (0.6, 0.6)}
 NOISE_M = {"vehicle": 0.10, "cyclist": 0.10, "pedestrian": 0.08}
 MISS_PROB = 0.05
 
