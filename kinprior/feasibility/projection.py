@@ -38,6 +38,7 @@ import math
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
+from enum import StrEnum
 from functools import lru_cache
 from typing import Any
 
@@ -49,7 +50,7 @@ from kinprior.feasibility.inputs import check_trajectory_inputs, resolve_limits
 from kinprior.feasibility.strict import is_feasible
 from kinprior.limits import AgentLimits
 
-__all__ = ["BOUND_MARGIN", "ProjectionResult", "project"]
+__all__ = ["BOUND_MARGIN", "ProjectionResult", "ProjectionStatus", "project"]
 
 #: Relative tightening of every bound inside the solver.
 BOUND_MARGIN = 1e-4
@@ -58,15 +59,33 @@ BOUND_MARGIN = 1e-4
 #: 60-step trajectory); larger inputs are solved batch by batch.
 IPM_BATCH = 512
 
+class ProjectionStatus(StrEnum):
+    """How one trajectory's projection ended (a ``str``: compares equal to its value).
+
+    * ``FEASIBLE_INPUT``: the input passed the strict check; returned unchanged, no solve.
+    * ``SOLVED``: the first solver's result passed the strict check.
+    * ``SOLVED_ON_RETRY``: an IPOPT retry (adaptive barrier, or from the input) succeeded.
+    * ``INFEASIBLE``: the interior point and IPOPT both found no feasible trajectory (e.g. behind
+      a history that no continuation can follow within the limits).
+    * ``FAILED``: every try failed or was rejected by the strict check; the message says how.
+    """
+
+    FEASIBLE_INPUT = "feasible_input"
+    SOLVED = "solved"
+    SOLVED_ON_RETRY = "solved_on_retry"
+    INFEASIBLE = "infeasible"
+    FAILED = "failed"
+
+
 @dataclass
 class ProjectionResult:
     """Attributes:
         trajectories_m: (N, T, 2) projected (inputs unchanged where already feasible).
         success: (N,) bool: feasible input, or solved and verified by the strict audit.
-        status: N strings: ``feasible_input``, ``solved``, ``solved_on_retry`` (an IPOPT
-            retry succeeded), ``infeasible: ...`` (the interior point and IPOPT both found no
-            feasible trajectory, e.g. behind a history that no continuation can follow within
-            the limits), or the solver's / audit's failure of every try.
+        status: N :class:`ProjectionStatus`.
+        message: N strings: the detail behind the status (IPOPT's return status of each try,
+            ``audit_failed_after_solve``, the interior point's elastic violation); ``""`` where
+            there is nothing to add.
         iterations: (N,) solver iterations, the interior point's plus IPOPT's where handed on (0 for
             feasible inputs).
         max_change_m: (N,) max over steps of ``|p_k - y_k|``.
@@ -79,11 +98,12 @@ class ProjectionResult:
 
     trajectories_m: np.ndarray
     success: np.ndarray
-    status: list[str]
+    status: list[ProjectionStatus]
     iterations: np.ndarray
     max_change_m: np.ndarray
     solve_time_s: np.ndarray
     solver: list[str] = field(default_factory=list)
+    message: list[str] = field(default_factory=list)
 
 
 #: Elastic violation (the constraints' scaled units) above which the interior point's result
@@ -182,29 +202,34 @@ def project_with_ipopt(y: np.ndarray, h: np.ndarray | None, dt_s: float, lim: Ag
 
     ``violation``: the interior point's elastic violation. At :data:`LIKELY_INFEASIBLE` or more
     the input is tried first, and if IPOPT also finds the problem infeasible the trajectory is
-    reported so (status ``infeasible: ...``) without the other tries."""
+    reported so (:attr:`ProjectionStatus.INFEASIBLE`) without the other tries.
+
+    Returns (trajectory, success, status, message, iterations, seconds)."""
     t0 = time.perf_counter()
     tries = [("monotone", x0), ("adaptive", x0)] + ([("monotone", None)] if x0 is not None else [])
     likely = x0 is not None and violation >= LIKELY_INFEASIBLE
     if likely:
         tries = [("monotone", None), ("monotone", x0), ("adaptive", x0)]
     iters, statuses = 0, []
+    message = ""
     for k, (variant, start) in enumerate(tries):
-        out_k, ok, status, it = _solve(y, h, dt_s, lim, w, variant, start, feasible_set)
+        out_k, ok, ipopt_status, it = _solve(y, h, dt_s, lim, w, variant, start, feasible_set)
         iters += it
-        statuses.append(status)
+        statuses.append(ipopt_status)
         if k == 0 or ok:
             out = out_k
         if ok:
-            status = "solved" if k == 0 else "solved_on_retry"
+            status = ProjectionStatus.SOLVED if k == 0 else ProjectionStatus.SOLVED_ON_RETRY
+            message = "; ".join(statuses) if k else ""
             break
-        if likely and k == 0 and status == "Infeasible_Problem_Detected":
-            status = (f"infeasible: the interior point's elastic slack stayed at {violation:.1f} (scaled "
-                      f"constraint units), and IPOPT from the input: {status}")
+        if likely and k == 0 and ipopt_status == "Infeasible_Problem_Detected":
+            status = ProjectionStatus.INFEASIBLE
+            message = (f"the interior point's elastic slack stayed at {violation:.1f} (scaled constraint units), "
+                       f"and IPOPT from the input: {ipopt_status}")
             break
     else:
-        status = "; retry: ".join(statuses)
-    return out, ok, status, iters, time.perf_counter() - t0
+        status, message = ProjectionStatus.FAILED, "; retry: ".join(statuses)
+    return out, ok, status, message, iters, time.perf_counter() - t0
 
 
 def _worker(args):
@@ -261,7 +286,8 @@ def _project_ipm(p: np.ndarray, h: np.ndarray | None, dt_s: float, lim: AgentLim
         for j, (x_j, ok_j, it_j, v_j) in zip(parts, results):
             out[j], ok[j], iters[j], viol[j] = x_j, ok_j, it_j, v_j
         times = np.full(N, per)
-        status = ["solved" if o else "" for o in ok]
+        status = [ProjectionStatus.SOLVED if o else ProjectionStatus.FAILED for o in ok]
+        message = ["" for _ in ok]
         solver = ["ipm" if o else "ipopt" for o in ok]
         success = ok.copy()
         left = np.flatnonzero(~ok)
@@ -276,11 +302,11 @@ def _project_ipm(p: np.ndarray, h: np.ndarray | None, dt_s: float, lim: AgentLim
     finally:
         if pool is not None:
             pool.shutdown()
-    for i, (traj, o, st, it, el) in pairs:
-        out[i], success[i], status[i] = traj, o, st
+    for i, (traj, o, st, msg, it, el) in pairs:
+        out[i], success[i], status[i], message[i] = traj, o, st, msg
         times[i] += el
         iters[i] += it
-    return out, success, status, iters, times, solver
+    return out, success, status, message, iters, times, solver
 
 
 def project(
@@ -327,19 +353,20 @@ def project(
     feasible = is_feasible(p, dt_s, lim, h, dtype=np.float64, feasible_set=feasible_set)
     out = p.copy()
     success = feasible.copy()
-    status = ["feasible_input" if f else "" for f in feasible]
+    status = [ProjectionStatus.FEASIBLE_INPUT if f else ProjectionStatus.FAILED for f in feasible]
+    message = ["" for _ in feasible]
     iters = np.zeros(N, dtype=np.int64)
     times = np.zeros(N)
     todo = np.flatnonzero(~feasible)
     names = ["" for _ in range(N)]
     if solver == "ipm" and todo.size:
         hs = None if h is None else np.ascontiguousarray(h[todo])
-        traj, ok, st, it, el, sv = _project_ipm(p[todo], hs, dt_s, lim, w, workers, progress, feasible_set)
+        traj, ok, st, msg, it, el, sv = _project_ipm(p[todo], hs, dt_s, lim, w, workers, progress, feasible_set)
         out[todo], success[todo], iters[todo], times[todo] = traj, ok, it, el
-        for r_i, st_i, sv_i in zip(todo, st, sv):
-            status[r_i], names[r_i] = st_i, sv_i
+        for r_i, st_i, msg_i, sv_i in zip(todo, st, msg, sv, strict=True):
+            status[r_i], message[r_i], names[r_i] = st_i, msg_i, sv_i
         change = np.linalg.norm(out - p, axis=-1).max(axis=-1)
-        return ProjectionResult(out, success, status, iters, change, times, names)
+        return ProjectionResult(out, success, status, iters, change, times, names, message)
     jobs = [(p[i], None if h is None else h[i], float(dt_s), lim, w, None, 0.0, feasible_set) for i in todo]
     if workers > 1 and len(jobs) > 1:
         chunks = [jobs[i::workers] for i in range(workers)]
@@ -351,8 +378,8 @@ def project(
         from kinprior.progress import progress_bar
 
         pairs = [(i, project_with_ipopt(*job)) for i, job in progress_bar(list(zip(todo, jobs)), "projecting", progress)]
-    for i, (traj, ok, st, it, el) in pairs:
-        out[i], success[i], status[i], iters[i], times[i] = traj, ok, st, it, el
+    for i, (traj, ok, st, msg, it, el) in pairs:
+        out[i], success[i], status[i], message[i], iters[i], times[i] = traj, ok, st, msg, it, el
         names[i] = "ipopt"
     change = np.linalg.norm(out - p, axis=-1).max(axis=-1)
-    return ProjectionResult(out, success, status, iters, change, times, names)
+    return ProjectionResult(out, success, status, iters, change, times, names, message)

@@ -15,14 +15,76 @@ from typing import Sequence
 
 import numpy as np
 
-from kinprior.feasibility.audit import QUANTITIES, audit
+from kinprior.errors import KinpriorInputError
+from kinprior.feasibility.audit import MEASURED, QUANTITIES, STRICT, TolerancePolicy, audit
 from kinprior.io.predictions import PredictionSet
 from kinprior.limits import canonical_class
 from kinprior.tracks import Track
 
-__all__ = ["HISTORY_POINTS", "ReviewResult", "audit_predictions", "project_predictions"]
+__all__ = ["HISTORY_POINTS", "JUMP_LIMIT_M", "JUMP_WINDOW", "TOLERANCES", "residual_jump", "ReviewResult", "TrackReview", "audit_predictions", "audit_tracks",
+           "project_predictions", "tolerance_name", "tolerance_policy", "uniform_runs"]
 
 HISTORY_POINTS = 3
+#: Named tolerance policies of the command line: ``strict`` (predictions' default) and
+#: ``measured`` (smoothed measured tracks' default, 2 cm in position).
+TOLERANCES: dict[str, TolerancePolicy] = {"strict": STRICT, "measured": MEASURED}
+#: Relative spread of the sampling interval within one audited run of a track.
+TRACK_DT_RTOL = 0.01
+#: Quantities whose entry k lives at t_{k+1} (acceleration indices); speed lives at
+#: (t_k + t_{k+1}) / 2 and jerk at (t_{k+1} + t_{k+2}) / 2 (docs/kinematics.md, index conventions).
+ACCELERATION_INDEXED = ("longitudinal_acceleration", "lateral_acceleration", "total_acceleration", "curvature", "yaw_rate")
+
+
+#: Window (observations) of the jump statistic of :func:`residual_jump`.
+JUMP_WINDOW = 5
+#: A track whose observations jump by more than this against its smoothed positions (the
+#: statistic of :func:`residual_jump`) is infeasible (``position_jump``): the smoother spreads a
+#: teleport (an ID switch) over ~2 s, within every limit, but its residuals step. Chosen on the
+#: AV2 sensor logs and KITTI 0000-0010 (vehicles): max 1.36 m over 450 real tracks, >= 1.29 m
+#: for a 3 m teleport (``validation/tracks_qa.py`` measures it on held-out Argoverse 1 tracks).
+JUMP_LIMIT_M = 1.2
+
+
+def residual_jump(observed_m: np.ndarray, smoothed_m: np.ndarray, observed: np.ndarray,
+                  window: int = JUMP_WINDOW) -> tuple[float, int]:
+    """(T, 2) observations, (T, 2) smoothed positions, (T,) observed mask -> (largest step of the
+    residual ``observed - smoothed`` in metres, the row k where it steps), the step at k being
+    ``|mean(r[k:k+w]) - mean(r[k-w:k])|`` over windows of ``w`` rows all observed; (0, -1)
+    when the track is shorter than ``2 w``."""
+    r = np.where(observed[:, None], observed_m - smoothed_m, 0.0)
+    T = r.shape[0]
+    if T < 2 * window:
+        return 0.0, -1
+    c = np.concatenate([np.zeros((1, 2)), np.cumsum(r, axis=0)])
+    n = np.concatenate([[0], np.cumsum(observed.astype(np.int64))])
+    k = np.arange(window, T - window + 1)
+    before, after = (c[k] - c[k - window]) / window, (c[k + window] - c[k]) / window
+    full = ((n[k] - n[k - window]) == window) & ((n[k + window] - n[k]) == window)
+    step = np.where(full, np.linalg.norm(after - before, axis=-1), 0.0)
+    i = int(np.argmax(step))
+    return float(step[i]), int(k[i])
+
+
+def tolerance_name(policy: TolerancePolicy) -> str:
+    """The command-line name of a policy in :data:`TOLERANCES`, else its own ``name``."""
+    return next((k for k, v in TOLERANCES.items() if v == policy), policy.name)
+
+
+def tolerance_policy(name: str | TolerancePolicy) -> TolerancePolicy:
+    """A :class:`TolerancePolicy` or one of the names in :data:`TOLERANCES`."""
+    if isinstance(name, TolerancePolicy):
+        return name
+    if name not in TOLERANCES:
+        raise KinpriorInputError(f"tolerance must be one of {', '.join(TOLERANCES)}, got {name!r}", "tolerance")
+    return TOLERANCES[name]
+
+
+def check_finite_report(rep, what: str) -> None:
+    """Every judged value finite, else :class:`KinpriorInputError` (coordinates or dt so extreme
+    that the differences overflow)."""
+    for q in QUANTITIES:
+        if not np.all(np.isfinite(rep.values[q])):
+            raise KinpriorInputError(f"{what}: {q} is not finite (coordinates or dt out of range)", q)
 
 
 @dataclass
@@ -67,8 +129,11 @@ def _histories(preds: PredictionSet, tracks: Sequence[Track] | None, default_cla
     return classes, hist, flags
 
 
-def audit_predictions(preds: PredictionSet, tracks: Sequence[Track] | None = None, default_class: str = "vehicle") -> ReviewResult:
-    """Audit every trajectory, grouped by class and by whether it has a history."""
+def audit_predictions(preds: PredictionSet, tracks: Sequence[Track] | None = None, default_class: str = "vehicle",
+                      tolerance: str | TolerancePolicy = STRICT) -> ReviewResult:
+    """Audit every trajectory, grouped by class and by whether it has a history, with the
+    tolerance policy (a :class:`TolerancePolicy` or ``"strict"`` / ``"measured"``)."""
+    policy = tolerance_policy(tolerance)
     classes, hist, flags = _histories(preds, tracks, default_class)
     M = len(preds.track_id)
     feasible = np.zeros(M, dtype=bool)
@@ -80,7 +145,8 @@ def audit_predictions(preds: PredictionSet, tracks: Sequence[Track] | None = Non
     for (cls, has_hist), idx in groups.items():
         idx_arr = np.array(idx)
         h = np.stack([hist[m] for m in idx]) if has_hist else None
-        rep = audit(preds.trajectories_m[idx_arr], preds.dt_s, cls, history_m=h)
+        rep = audit(preds.trajectories_m[idx_arr], preds.dt_s, cls, history_m=h, tolerance=policy)
+        check_finite_report(rep, "predictions")
         reports.append((idx_arr, rep))
         for j, m in enumerate(idx):
             feasible[m] = bool(rep.feasible[j])
@@ -92,20 +158,21 @@ def audit_predictions(preds: PredictionSet, tracks: Sequence[Track] | None = Non
             per_q[q] += int(rep.violated(q).sum())
     summary = {"trajectories": M, "infeasible": int((~feasible).sum()),
                "infeasible_rate": float((~feasible).mean()) if M else 0.0,
-               "violations_by_quantity": per_q, "dt_s": preds.dt_s}
+               "strictly_infeasible": int(sum(int((~rep.strictly_feasible).sum()) for _, rep in reports)),
+               "violations_by_quantity": per_q, "dt_s": preds.dt_s, "tolerance": tolerance_name(policy)}
     return ReviewResult(feasible, worst, classes, hist, flags, reports, summary)
 
 
 def project_predictions(preds: PredictionSet, tracks: Sequence[Track] | None = None, default_class: str = "vehicle",
                         workers: int = 1, progress: bool = False):
     """Project every trajectory (history held fixed); returns (trajectories (M, T, 2), the
-    per-trajectory columns success / status / iterations / max_change_m / object_class)."""
+    per-trajectory columns success / status / message / iterations / max_change_m / object_class)."""
     from kinprior.feasibility.projection import project
 
     classes, hist, flags = _histories(preds, tracks, default_class)
     M = len(preds.track_id)
     out = preds.trajectories_m.copy()
-    cols = {"success": np.zeros(M, dtype=bool), "status": np.empty(M, dtype=object),
+    cols = {"success": np.zeros(M, dtype=bool), "status": np.empty(M, dtype=object), "message": np.empty(M, dtype=object),
             "iterations": np.zeros(M, dtype=np.int64), "max_change_m": np.zeros(M)}
     groups: dict[tuple[str, bool], list[int]] = {}
     for m in range(M):
@@ -116,8 +183,133 @@ def project_predictions(preds: PredictionSet, tracks: Sequence[Track] | None = N
         r = project(preds.trajectories_m[idx_arr], preds.dt_s, cls, history_m=h, workers=workers, progress=progress)
         out[idx_arr] = r.trajectories_m
         cols["success"][idx_arr] = r.success
-        cols["status"][idx_arr] = np.array(r.status, dtype=object)
+        cols["status"][idx_arr] = np.array([str(st) for st in r.status], dtype=object)
+        cols["message"][idx_arr] = np.array(r.message, dtype=object)
         cols["iterations"][idx_arr] = r.iterations
         cols["max_change_m"][idx_arr] = r.max_change_m
     cols["object_class"] = np.array(classes, dtype=object)
     return out, cols
+
+
+@dataclass
+class TrackReview:
+    """Per track (N rows) of :func:`audit_tracks`.
+
+    Attributes:
+        track_id, object_class: N strings.
+        judged: (N,) bool, False where no run of >= 4 uniformly spaced points exists.
+        feasible: (N,) bool, every run feasible after the tolerance (True where not judged).
+        strictly_feasible: (N,) bool, every run free of any excess (True where not judged).
+        worst: N dicts ``quantity, time_s, value, limit`` (``{}`` where not judged): the largest
+            ``|value| / limit`` over the infeasible runs, or over all runs for a feasible track.
+        violated: N lists of the quantities exceeded in the infeasible runs.
+        projection_change_m: (N,) largest projection displacement over the runs where the
+            tolerance ran a projection (NaN elsewhere).
+        jump_m: (N,) the residual jump statistic (:func:`residual_jump`); above
+            :data:`JUMP_LIMIT_M` the track is infeasible with quantity ``position_jump``.
+        flags: N lists (``too_short``, ``split_runs:<n>`` where gaps cut the track, and the
+            smoother's flags).
+        summary: counts.
+    """
+
+    track_id: list[str]
+    object_class: list[str]
+    judged: np.ndarray
+    feasible: np.ndarray
+    strictly_feasible: np.ndarray
+    worst: list[dict]
+    violated: list[list[str]]
+    projection_change_m: np.ndarray
+    flags: list[list[str]]
+    jump_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    summary: dict = field(default_factory=dict)
+
+
+def uniform_runs(timestamps_s: np.ndarray, rtol: float = TRACK_DT_RTOL) -> list[tuple[int, int, float]]:
+    """(T,) increasing times -> ``(start, stop, dt_s)`` of each maximal run of >= 4 points whose
+    steps are within ``rtol`` of the run's first step (``stop`` exclusive)."""
+    t = np.asarray(timestamps_s, dtype=np.float64)
+    runs, start = [], 0
+    d = np.diff(t)
+    while start + 3 < t.size:
+        ref = d[start]
+        stop = start + 1
+        while stop < d.size and abs(d[stop] - ref) <= rtol * ref:
+            stop += 1
+        # d[start:stop] are uniform: points start..stop
+        if stop - start >= 3 and ref > 0:
+            seg = d[start:stop]
+            runs.append((start, stop + 1, float(seg.mean())))
+        start = stop
+    return runs
+
+
+def audit_tracks(tracks: Sequence[Track], tolerance: str | TolerancePolicy = MEASURED, progress: bool = False) -> TrackReview:
+    """Smooth every track (class defaults) and audit its smoothed positions against its class
+    limits, each run of uniform sampling (see :func:`uniform_runs`) on its own.
+
+    A QA check of a tracker's output. The smoother spreads a teleport (an ID switch) over about
+    2 s, often within every limit, so each track's residuals are checked too: a jump of the
+    residual above :data:`JUMP_LIMIT_M` (:func:`residual_jump`) makes the track infeasible with
+    quantity ``position_jump`` at the time of the jump. Runs of equal length, class and
+    (3-digit) dt are audited as one batch.
+    """
+    from kinprior.smoothing.kalman import smooth_tracks
+
+    policy = tolerance_policy(tolerance)
+    usable = [t for t in tracks if t.num_observed >= 1]
+    smoothed = smooth_tracks(usable, progress=progress)
+    N = len(smoothed)
+    judged = np.zeros(N, dtype=bool)
+    feasible = np.ones(N, dtype=bool)
+    strict = np.ones(N, dtype=bool)
+    change = np.full(N, np.nan)
+    flags = [list(st.flags) for st in smoothed]
+    violated: list[list[str]] = [[] for _ in range(N)]
+    best: list[tuple] = [(-1.0, False, None)] * N  # (ratio, from an infeasible run, worst dict)
+    groups: dict[tuple, list[tuple[int, int, int]]] = {}
+    for n, st in enumerate(smoothed):
+        runs = uniform_runs(st.timestamps_s)
+        if not runs:
+            flags[n].append("too_short")
+            continue
+        if len(runs) > 1:
+            flags[n].append(f"split_runs:{len(runs)}")
+        judged[n] = True
+        for start, stop, dt in runs:
+            groups.setdefault((st.object_class, float(f"{dt:.3g}"), stop - start), []).append((n, start, stop))
+    for (cls, dt, _), members in groups.items():
+        P = np.stack([smoothed[n].position_m[a:b] for n, a, b in members])
+        rep = audit(P, dt, cls, tolerance=policy)
+        check_finite_report(rep, "tracks")
+        for j, (n, a, b) in enumerate(members):
+            t = smoothed[n].timestamps_s[a:b]
+            ok = bool(rep.feasible[j])
+            feasible[n] &= ok
+            strict[n] &= bool(rep.strictly_feasible[j])
+            if rep.projection_change_m is not None and np.isfinite(rep.projection_change_m[j]):
+                change[n] = np.fmax(change[n], rep.projection_change_m[j])
+            if not ok:
+                violated[n] += [q for q in QUANTITIES if rep.violated(q)[j] and q not in violated[n]]
+            q = QUANTITIES[int(rep.worst_quantity[j])]
+            k = int(rep.worst_step[j])
+            time_s = (t[k] + t[k + 1]) / 2 if q == "speed" else (t[k + 1] if q in ACCELERATION_INDEXED else (t[k + 1] + t[k + 2]) / 2)
+            ratio = abs(float(rep.worst_value[j])) / float(rep.worst_limit[j])
+            if (not ok, ratio) > (best[n][1], best[n][0]):
+                best[n] = (ratio, not ok, {"quantity": q, "time_s": float(time_s), "value": float(rep.worst_value[j]),
+                                           "limit": float(rep.worst_limit[j])})
+    jump = np.zeros(N)
+    for n, (tr, st) in enumerate(zip(usable, smoothed)):
+        jump[n], k = residual_jump(tr.positions_m, st.position_m, st.observed)
+        if judged[n] and jump[n] > JUMP_LIMIT_M:
+            feasible[n] = strict[n] = False
+            violated[n].insert(0, "position_jump")
+            best[n] = (np.inf, True, {"quantity": "position_jump", "time_s": float(st.timestamps_s[k]),
+                                      "value": float(jump[n]), "limit": JUMP_LIMIT_M})
+    worst = [b[2] or {} for b in best]
+    summary = {"tracks": N, "judged": int(judged.sum()), "infeasible": int((~feasible).sum()),
+               "strictly_infeasible": int((~strict).sum()), "tolerance": tolerance_name(policy),
+               "violations_by_quantity": {q: sum(q in v for v in violated) for q in ("position_jump",) + QUANTITIES},
+               "skipped_without_observations": len(tracks) - len(usable)}
+    return TrackReview([st.track_id for st in smoothed], [st.object_class for st in smoothed], judged, feasible, strict,
+                       worst, violated, change, flags, jump, summary)

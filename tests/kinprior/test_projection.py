@@ -5,7 +5,7 @@ pytest.importorskip("casadi")
 
 from kinprior.feasibility.audit import MEASURED, audit
 from kinprior.errors import KinpriorInputError
-from kinprior.feasibility.projection import project
+from kinprior.feasibility.projection import ProjectionStatus, project
 from tests.helpers import circle
 
 DT = 0.1
@@ -97,10 +97,11 @@ def test_interior_point_and_ipopt_find_the_same_projection(rng):
         assert a.success.all(), a.status
         assert set(a.solver) <= {"ipm", "ipopt"} and "ipm" in a.solver  # none was feasible as given
         assert audit(a.trajectories_m, DT, "vehicle", history_m=h).strictly_feasible.all()
-        both = b.success
-        d_a = np.sqrt(((a.trajectories_m - ys) ** 2).sum(axis=(1, 2)))[both]
-        d_b = np.sqrt(((b.trajectories_m - ys) ** 2).sum(axis=(1, 2)))[both]
-        assert (d_a <= 1.01 * d_b).all(), (d_a, d_b)
+        assert b.success.all() and set(b.solver) == {"ipopt"}, b.status  # IPOPT's optimum is the reference
+        d_a = np.sqrt(((a.trajectories_m - ys) ** 2).sum(axis=(1, 2)))
+        d_b = np.sqrt(((b.trajectories_m - ys) ** 2).sum(axis=(1, 2)))
+        assert (d_b > 0.1).all()  # they had to move
+        assert (d_a <= 1.01 * d_b).all(), (d_a, d_b)  # the nearest, within 1 % of IPOPT's
 
 
 def test_unknown_solver_is_refused():
@@ -194,12 +195,12 @@ def test_a_history_no_continuation_can_follow_is_reported_infeasible():
     """History accelerating at 200 m/s^2 into its last point: the jerk of the first predicted
     entry is at least (200 - a_max) / dt whatever the prediction. The interior point is left with a
     large elastic violation, IPOPT from the input confirms, and the result says so: failed, with
-    status ``infeasible: ...``, after one IPOPT try instead of three."""
+    status ``INFEASIBLE``, after one IPOPT try instead of three."""
     hist = np.array([[0.0, 0.0], [1.0, 0.0], [4.0, 0.0]])  # 10 m/s, then 30 m/s
     y = hist[-1] + np.arange(1, 31)[:, None] * np.array([3.0, 0.0]) + np.array([0.0, 0.3]) * np.sin(np.arange(30))[:, None]
     r = project(y, DT, "vehicle", history_m=hist)
-    assert not r.success[0] and r.status[0].startswith("infeasible:"), r.status
-    assert "retry" not in r.status[0]
+    assert not r.success[0] and r.status[0] == ProjectionStatus.INFEASIBLE, (r.status, r.message)
+    assert "retry" not in r.message[0] and "IPOPT from the input" in r.message[0]
     assert np.isfinite(r.trajectories_m).all()
 
 
