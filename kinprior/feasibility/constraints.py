@@ -18,15 +18,16 @@ with :mod:`kinprior.kinematics` (numpy, torch or CasADi alike) and one of four f
 | ``"norm"`` | ``|e| <= u`` | ``|e|`` of a difference vector ``e`` | ``|e|^2 / s <= (u m)^2 / s`` |
 | ``"abs"`` | ``|x| <= u`` | a signed scalar | ``-u m / s <= x / s <= u m / s`` |
 | ``"interval"`` | ``-l <= x <= u`` | a signed scalar | ``-l m / s <= x / s <= u m / s`` |
-| ``"turning"`` | ``|x| <= u`` where gated | ``cross(c, a) |c|^p / D^(3/2)`` | ``+-cross |c|^p <= u m D^(3/2)``, two rows |
+| ``"turning"`` | ``|x| <= u`` where gated | ``cross(c, a) |c|^p / D^(3/2)`` | ``+-cross <= u m D_f^((3 - p)/2)``, two rows |
 
 with ``u``, ``l`` fields of :class:`kinprior.limits.AgentLimits`, ``m = 1 - margin`` the solvers'
 tightening, ``s`` the row's scale (see :func:`solver_rows`) and ``D = |c|^2 + eps^2`` with the
 audit's regulariser :data:`AUDIT_CURVATURE_EPS_MPS`. A gated constraint is judged only where the
-central speed ``|c_k|`` is at least ``min_speed_for_curvature_mps``; the ``turning`` form is the
-division-free one (``kappa = cross / D^(3/2)`` has derivatives growing like ``|c|^-4`` as the speed
-drops; the product form is smooth), each side divided by its bound times ``R``, the *input's*
-``D^(3/2)``, so it reads ``|kappa| / kappa_max - 1`` at the input.
+central speed ``|c_k|`` is at least ``min_speed_for_curvature_mps``; the solvers' ``turning`` rows are
+division-free (``kappa = cross / D^(3/2)`` has derivatives growing like ``|c|^-4`` as the speed
+drops; the product form is smooth) and gate-free, on ``D_f``, a smooth floor of ``D`` at the gate
+speed (:func:`gate_floor`: a subset of the audit's set), each side divided by its bound times the
+*input's* ``D^(3/2)`` (or ``D``), so it reads about ``|kappa| / kappa_max - 1`` at the input.
 """
 
 from __future__ import annotations
@@ -47,6 +48,7 @@ __all__ = [
     "FeasibleSet",
     "SolverRow",
     "backend_relu",
+    "gate_floor",
     "gate_of",
     "solver_rows",
 ]
@@ -75,14 +77,20 @@ def jerk_vector(d: Differences) -> tuple[Any, Any]:
     return d.jx, d.jy
 
 
-def longitudinal_acceleration(d: Differences) -> Any:
-    """``a_k . c_k / |c_k|`` (n_a), m/s^2."""
-    return K.longitudinal_lateral_components(d.cx, d.cy, d.ax, d.ay, xp=d.xp)[0]
+def _direction_norm(d: Differences) -> Any:
+    """``sqrt(|c_k|^2 + eps^2)``, the lon / lat split's denominator (``DIRECTION_EPS_MPS``)."""
+    return d.xp.sqrt(d.cx * d.cx + d.cy * d.cy + K.DIRECTION_EPS_MPS ** 2)
 
 
-def lateral_acceleration(d: Differences) -> Any:
-    """``cross(c_k, a_k) / |c_k|`` (n_a), m/s^2, positive to the left."""
-    return K.longitudinal_lateral_components(d.cx, d.cy, d.ax, d.ay, xp=d.xp)[1]
+def longitudinal_acceleration(d: Differences) -> tuple[Any, Any]:
+    """``a_k . c_k / |c_k|`` (n_a), m/s^2, as (numerator, denominator) (the definition of
+    :func:`kinprior.kinematics.longitudinal_lateral_components`)."""
+    return d.ax * d.cx + d.ay * d.cy, _direction_norm(d)
+
+
+def lateral_acceleration(d: Differences) -> tuple[Any, Any]:
+    """``cross(c_k, a_k) / |c_k|`` (n_a), m/s^2, positive to the left, as (numerator, denominator)."""
+    return d.cx * d.ay - d.cy * d.ax, _direction_norm(d)
 
 
 @dataclass(frozen=True)
@@ -96,7 +104,11 @@ class Constraint:
         upper: the :class:`AgentLimits` field bounding ``|value|`` (or the value from above).
         lower: for ``"interval"``, the field bounding ``-value`` (a deceleration).
         vector: for ``"norm"``, the difference vector's components from the differences.
-        scalar: for ``"abs"`` / ``"interval"``, the signed value from the differences.
+        scalar: for ``"abs"`` / ``"interval"``, the signed value from the differences; or
+        ratio: instead of ``scalar``, the value as ``(numerator, denominator > 0)``.
+        implied_by: the name of a ``norm`` constraint with ``|value| <= |e|`` everywhere (the
+            longitudinal and lateral parts of the acceleration, by ``total_acceleration``): the
+            interior point drops a side whose bound is at least that norm's bound (it cannot bind).
         speed_power: for ``"turning"``, ``p`` in ``cross |c|^p / D^(3/2)``: 0 curvature (1/m),
             1 yaw rate (rad/s).
         gated: judged only where ``|c_k| >= min_speed_for_curvature_mps`` (order 2 only).
@@ -111,6 +123,8 @@ class Constraint:
     lower: str | None = None
     vector: Callable[[Differences], tuple[Any, Any]] | None = None
     scalar: Callable[[Differences], Any] | None = None
+    ratio: Callable[[Differences], tuple[Any, Any]] | None = None
+    implied_by: str | None = None
     speed_power: int = 0
     gated: bool = False
     loss_group: str = "acceleration"
@@ -128,8 +142,9 @@ class Constraint:
             raise KinpriorInputError(f"constraint {self.name!r}: a lower limit field goes with kind 'interval' only", "lower")
         if (self.kind == "norm") != (self.vector is not None):
             raise KinpriorInputError(f"constraint {self.name!r}: kind 'norm' needs `vector` (and only it)", "vector")
-        if (self.kind in ("abs", "interval")) != (self.scalar is not None):
-            raise KinpriorInputError(f"constraint {self.name!r}: kinds 'abs' / 'interval' need `scalar`", "scalar")
+        if (self.kind in ("abs", "interval")) != ((self.scalar is not None) ^ (self.ratio is not None)):
+            raise KinpriorInputError(f"constraint {self.name!r}: kinds 'abs' / 'interval' need one of `scalar`, `ratio`",
+                                     "scalar")
         if (self.kind == "turning" or self.gated) and self.order != 2:
             raise KinpriorInputError(f"constraint {self.name!r}: turning and gated constraints are of order 2", "order")
 
@@ -150,6 +165,9 @@ class Constraint:
                 den = (den + f + abs(den - f)) * 0.5  # max(D, floor^2) on any backend
             kappa = cross / (den * xp.sqrt(den))  # kappa = cross(c, a) / D^(3/2)
             return kappa * K.speed_components(d.cx, d.cy, xp) ** self.speed_power if self.speed_power else kappa
+        if self.ratio is not None:
+            num, den = self.ratio(d)
+            return num / den
         return self.scalar(d)
 
     def upper_limit(self, lim: AgentLimits) -> float:
@@ -250,8 +268,10 @@ class FeasibleSet:
 FEASIBLE_SET = FeasibleSet((
     Constraint("speed", "norm", 1, "max_speed_mps", vector=velocity_vector, loss_group="velocity"),
     Constraint("longitudinal_acceleration", "interval", 2, "max_longitudinal_acceleration_mps2",
-               lower="max_longitudinal_deceleration_mps2", scalar=longitudinal_acceleration),
-    Constraint("lateral_acceleration", "abs", 2, "max_lateral_acceleration_mps2", scalar=lateral_acceleration),
+               lower="max_longitudinal_deceleration_mps2", ratio=longitudinal_acceleration,
+               implied_by="total_acceleration"),
+    Constraint("lateral_acceleration", "abs", 2, "max_lateral_acceleration_mps2", ratio=lateral_acceleration,
+               implied_by="total_acceleration"),
     Constraint("total_acceleration", "norm", 2, "max_total_acceleration_mps2", vector=acceleration_vector),
     Constraint("jerk", "norm", 3, "max_jerk_mps3", vector=jerk_vector, loss_group="jerk"),
     Constraint("curvature", "turning", 2, "max_curvature_1pm", speed_power=0, gated=True, loss_group="curvature"),
@@ -275,7 +295,8 @@ class SolverRow:
         order: difference order of its entries.
         lower, upper: bounds (``-inf`` / ``inf``: none), already tightened by the margin.
         scale: the row's scale: ``expr * scale`` is the quantity in its own unit (``|e|^2`` for
-            norms), or for ``turning`` rows ``(expr + 1) * u`` reads the value back at ``R = D^(3/2)``.
+            norms, the value of a scalar); a ratio row's ``s``; a turning row's bound ``u``
+            (:func:`kinprior.feasibility.ipm.stencil_quantities` reads the values back).
         gated: switched off where the input's central speed is below the gate.
         side: ``+1`` left / upper side, ``-1`` right (``turning`` rows come in pairs).
     """
@@ -288,6 +309,33 @@ class SolverRow:
     scale: float
     gated: bool
     side: int = 1
+
+
+#: ``delta / v_min^2`` of :func:`gate_floor`: the width of the floor's bend.
+GATE_FLOOR_SMOOTHING = 0.01
+
+
+def gate_floor(den: Any, floor: float, sqrt: Callable[[Any], Any]) -> Any:
+    """A smooth maximum from below, ``D_f = (D + f + sqrt((D - f)^2 + delta^2) - delta) / 2`` with
+    ``f = v_min^2`` and ``delta = GATE_FLOOR_SMOOTHING f``: ``max(D, f) - delta / 2 <= D_f <= max(D, f)``.
+
+    The turning rows use ``D_f`` for ``D`` on every step, with no gate decided from the input:
+
+    * where the output moves at ``|c| >= v_min`` (the audit judges curvature there), ``D_f <= D``, so
+      ``cross <= kappa_max D_f^(3/2)`` implies the audit's ``|kappa| <= kappa_max``: the solvers' set
+      is inside the audit's, tighter by at most ``delta / (2 D)`` relative in ``D`` (0.5 % at the
+      gate speed);
+    * below ``v_min`` (not judged) it still bounds ``cross`` by about ``kappa_max v_min^3``, a slab
+      around standstill instead of the cusp ``cross <= kappa_max |c|^3``, where both solvers
+      stalled (a parked car's jitter, braking to a stop).
+
+    The yaw-rate rows also replace ``|c|`` by ``sqrt(D_f)`` (``cross <= omega_max D_f``): the same
+    argument, and no ``|c|`` whose derivative is 0/0 at standstill.
+    """
+    if floor <= 0:
+        return den
+    delta = GATE_FLOOR_SMOOTHING * floor
+    return (den + floor + sqrt((den - floor) * (den - floor) + delta * delta) - delta) * 0.5
 
 
 def _finite_or_one(x: float) -> float:
@@ -329,22 +377,34 @@ def solver_rows(d: Differences, R: Any, lim: AgentLimits, margin: float, style: 
             hi = (u * m) ** 2 / s if math.isfinite(u) else inf
             rows.append(SolverRow(c.name, sq / s, c.order, -inf, hi, s, c.gated))
         elif c.kind in ("abs", "interval"):
-            x = c.scalar(d)
-            s = _finite_or_one(max(u, lo)) if style == "ipm" else 1.0
+            if style == "ipm" and c.implied_by and c.implied_by in feasible_set.names:
+                # |x| <= |e| for the norm it is implied by: a side whose bound is at least the
+                # norm's bound can never bind. The interior point drops it (near standstill its
+                # derivatives grow like 1/|c| and a parked car's jitter stalled the solver);
+                # IPOPT keeps it (on the bench's hard hand-offs it converged more often with it)
+                cap = feasible_set[c.implied_by].upper_limit(lim)
+                u, lo = (inf if u >= cap else u), (inf if lo >= cap else lo)
+                if not (math.isfinite(u) or math.isfinite(lo)):
+                    continue
+            x = c.value(d)
+            s = _finite_or_one(max(u if math.isfinite(u) else 0.0, lo if math.isfinite(lo) else 0.0)) if style == "ipm" else 1.0
             rows.append(SolverRow(c.name, x / s, c.order, -lo * m / s if math.isfinite(lo) else -inf,
                                   u * m / s if math.isfinite(u) else inf, s, c.gated))
-        else:  # turning: +-cross |c|^p <= u m D^(3/2), each side / (u R)
+        else:  # turning, division-free and gate-free (see gate_floor): two sides
+            v = lim.min_speed_for_curvature_mps
+            if not math.isfinite(v) or not math.isfinite(u):
+                continue  # never judged, or unbounded
             cross, den = K.curvature_terms(d.cx, d.cy, d.ax, d.ay, AUDIT_CURVATURE_EPS_MPS)
-            lhs = cross * K.speed_components(d.cx, d.cy, d.xp) ** c.speed_power if c.speed_power else cross
-            den32 = den * ca.sqrt(den)
-            if math.isfinite(u):
-                unit = u if u > 0 else 1.0  # a zero bound: no turning at all
-                left, right = (lhs - u * m * den32) / (unit * R), (-lhs - u * m * den32) / (unit * R)
-                hi = 0.0
+            den = gate_floor(den, v * v, ca.sqrt)
+            unit = u if u > 0 else 1.0  # a zero bound: no turning at all
+            if c.speed_power == 0:  # +-cross <= u m D_f^(3/2), scaled by u R
+                rhs, ref = u * m * den * ca.sqrt(den), unit * R
+            elif c.speed_power == 1:  # +-cross <= u m D_f (|c| replaced by sqrt(D_f)), scaled by u R^(2/3)
+                rhs, ref = u * m * den, unit * R ** (2.0 / 3.0)
             else:
-                left, right, hi = lhs / R, -lhs / R, inf
-            rows.append(SolverRow(c.name, left, c.order, -inf, hi, u, c.gated, +1))
-            rows.append(SolverRow(c.name, right, c.order, -inf, hi, u, c.gated, -1))
+                raise ValueError(f"constraint {c.name!r}: speed_power must be 0 or 1 for the solvers")
+            rows.append(SolverRow(c.name, (cross - rhs) / ref, c.order, -inf, 0.0, u, False, +1))
+            rows.append(SolverRow(c.name, (-cross - rhs) / ref, c.order, -inf, 0.0, u, False, -1))
     return rows
 
 

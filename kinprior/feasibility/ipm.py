@@ -61,7 +61,13 @@ from typing import Any
 import numpy as np
 
 from kinprior import kinematics as K
-from kinprior.feasibility.constraints import AUDIT_CURVATURE_EPS_MPS, FEASIBLE_SET, FeasibleSet, solver_rows
+from kinprior.feasibility.constraints import (
+    AUDIT_CURVATURE_EPS_MPS,
+    FEASIBLE_SET,
+    FeasibleSet,
+    gate_floor,
+    solver_rows,
+)
 from kinprior.limits import AgentLimits
 
 _W = 4  # points per stencil
@@ -313,25 +319,39 @@ def stencil_quantities(x_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim
 
     Returns:
         ``{constraint: (N, n)}``: squared magnitudes for the norms (speed, total acceleration,
-        jerk), the signed values of the others, and the turning ones (curvature, yaw rate) read back
-        from the left-turn forms evaluated with ``R = D^(3/2)`` of ``x`` itself (where
-        ``g = kappa / kappa_max - 1``), for checking against the audit.
+        jerk); the signed values of the others (the turning ones read back from their
+        division-free left-side rows with ``x``'s own references), for checking the rows against
+        the audit's values. A constraint the solvers drop (a side that cannot bind) is absent.
     """
     N, T = x_m.shape[:2]
     H = 0 if h_m is None else h_m.shape[1]
     st = _stencil(float(dt_s), lim, 0.0, feasible_set)
     L = BandLayout(T, H, st.order)
     q = _padded(x_m, _history_kept(h_m, N, L))
-    R = _denominator(_central(q, L.K, dt_s)) ** 1.5
+    c_m = _central(q, L.K, dt_s)  # (N, K, 2) each stencil's central velocity
+    D = _denominator(c_m)
+    R = D ** 1.5
     g = st.value(_windows(q, L.K), R.reshape(1, -1))[0].T.reshape(N, L.K, st.nq)
+    speed = np.sqrt((c_m ** 2).sum(-1))
     out = {}
     for o, name in enumerate(st.names):
-        c = feasible_set[name]
-        if c.kind == "turning":
-            if st.sides[o] > 0:  # the left-turn form reads the signed value back
-                out[name] = (g[:, L.exists[:, o], o] + 1.0) * st.scale[o]
+        c, e = feasible_set[name], L.exists[:, o]
+        if c.kind == "norm":
+            out[name] = g[:, e, o] * st.scale[o]
+            continue
+        if st.sides[o] < 0:  # the +1 side reads the signed value back
+            continue
+        bound = c.upper_limit(lim)
+        if c.kind == "turning":  # g = (cross - u D_f^((3-p)/2)) / (u D^((3-p)/2)) at R = D^(3/2)
+            v = lim.min_speed_for_curvature_mps
+            ratio = gate_floor(D, v * v, np.sqrt) / D
+            if c.speed_power == 0:
+                val = (g[..., o] + ratio ** 1.5) * bound
+            else:  # cross / D, times |c| / sqrt(D): the audit's cross |c| / D^(3/2)
+                val = (g[..., o] + ratio) * bound * speed / np.sqrt(D)
+            out[name] = val[:, e]
         else:
-            out[name] = g[:, L.exists[:, o], o] * st.scale[o]
+            out[name] = g[:, e, o] * st.scale[o]
     return out
 
 

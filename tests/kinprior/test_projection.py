@@ -80,8 +80,10 @@ def test_interior_point_constraints_are_the_audits_quantities(rng):
         np.testing.assert_allclose(np.sqrt(q["speed"][0]), vals["speed"], rtol=1e-10)
         np.testing.assert_allclose(np.sqrt(q["total_acceleration"][0]), vals["total_acceleration"], rtol=1e-10)
         np.testing.assert_allclose(np.sqrt(q["jerk"][0]), vals["jerk"], rtol=1e-10)
-        np.testing.assert_allclose(q["longitudinal_acceleration"][0], vals["longitudinal_acceleration"], rtol=1e-10, atol=1e-12)
-        np.testing.assert_allclose(q["lateral_acceleration"][0], vals["lateral_acceleration"], rtol=1e-10, atol=1e-12)
+        assert "lateral_acceleration" not in q  # implied by the total acceleration for a vehicle: dropped
+        q_c = ipm.stencil_quantities(x, h, DT, default_limits("cyclist"))  # 5 m/s^2 < 8 m/s^2: kept
+        np.testing.assert_allclose(q_c["longitudinal_acceleration"][0], vals["longitudinal_acceleration"],
+                                   rtol=1e-10, atol=1e-12)
         for name in ("curvature", "yaw_rate"):  # the forms without the division, read back
             np.testing.assert_allclose(q[name][0], vals[name], rtol=1e-8, atol=1e-12)
 
@@ -229,3 +231,28 @@ def test_standstill_then_a_jump_is_projected_without_nan(cls):
     assert r.success[0] and r.solver == ["ipm"], r.status
     assert np.isfinite(r.trajectories_m).all()
     assert audit(r.trajectories_m, DT, cls).strictly_feasible.all()
+
+
+def test_a_parked_cars_jitter_is_projected_by_the_interior_point():
+    """A parked car's 2-15 cm jitter (speeds of ~1 m/s by differences, curvature everywhere):
+    the turning rows on the gate floor leave standstill inside a slab, not a cusp, so the
+    interior point solves it (it stalled before, and IPOPT took 300 iterations three times)."""
+    from validation.families import parked_jitter
+
+    y = parked_jitter(np.random.default_rng(5), 6, 60, DT)
+    r = project(y, DT, "vehicle")
+    assert r.success.all() and r.solver == ["ipm"] * 6, (r.status, r.message)
+    assert audit(r.trajectories_m, DT, "vehicle").strictly_feasible.all()
+
+
+def test_braking_to_a_standstill_gives_no_nan_in_either_solver():
+    from validation.families import brake_to_stop
+
+    y = brake_to_stop(np.random.default_rng(2), 4, 40, DT)
+    r = project(y, DT, "vehicle")
+    assert r.success.all() and np.isfinite(r.trajectories_m).all(), (r.status, r.message)
+    # IPOPT alone: no NaN in its Jacobian (the yaw-rate rows have no |c| any more), whether or
+    # not it converges within its iterations
+    r = project(y[:1], DT, "vehicle", solver="ipopt")
+    assert np.isfinite(r.trajectories_m).all()
+    assert not any("NaN" in m or "nlp_jac_g" in m or "Invalid_Number" in m for m in r.message), r.message
