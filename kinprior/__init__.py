@@ -16,13 +16,20 @@ Rooms:
 | :mod:`kinprior.io` | tracker tables, AV2, Argoverse 1, KITTI readers; prediction files |
 
 Importing kinprior does not import torch or CasADi: :func:`project` (CasADi) and
-:func:`physics_losses` (torch) are loaded on first use.
+:func:`physics_losses` and :func:`bounded_rollout` (torch) are loaded on first use.
 """
 
 from kinprior.errors import KinpriorInputError
 from kinprior.feasibility.audit import AuditReport, audit, is_feasible
 from kinprior.kinematics import TrajectoryKinematics, trajectory_kinematics
-from kinprior.limits import AGENT_CLASSES, AgentLimits, canonical_class, comfort_limits, default_limits, load_limits_toml
+from kinprior.limits import (
+    AGENT_CLASSES,
+    AgentLimits,
+    canonical_class,
+    comfort_limits,
+    default_limits,
+    load_limits_toml,
+)
 from kinprior.smoothing import DEFAULT_NOISE, SmoothedTrack, SmootherNoise, fit_noise, smooth_tracks
 from kinprior.smoothing.descriptor import PhysicsDescriptor, physics_descriptor
 from kinprior.tracks import Track
@@ -35,6 +42,7 @@ _LAZY = {
     "ProjectionResult": "kinprior.feasibility.projection",
     "physics_losses": "kinprior.losses",
     "PhysicsLosses": "kinprior.losses",
+    "bounded_rollout": "kinprior.dynamics.rollout",
 }
 
 
@@ -62,6 +70,7 @@ __all__ = [
     "Track",
     "TrajectoryKinematics",
     "audit",
+    "bounded_rollout",
     "canonical_class",
     "comfort_limits",
     "default_limits",

@@ -65,9 +65,7 @@ class AgentLimits:
         for f in fields(self):
             value = getattr(self, f.name)
             if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise KinpriorInputError(
-                    f"limit {f.name} must be a number, got {value!r}", field=f.name
-                )
+                raise KinpriorInputError(f"limit {f.name} must be a number, got {value!r}", field=f.name)
             if math.isnan(value) or value < 0:
                 raise KinpriorInputError(
                     f"limit {f.name} must be >= 0 (inf disables the check), got {value!r}",
@@ -172,8 +170,7 @@ LIMIT_SOURCES: dict[str, dict[str, str]] = {
         "no standard gives a hard jerk bound",
         "max_curvature_1pm": "waymax KinematicsInfeasibilityMetric and its bicycle (0.3 1/m); "
         "AASHTO design passenger car min turning radius 7.3 m is 0.14 1/m",
-        "max_yaw_rate_radps": "derived: max over v of min(kappa_max v, a_lat_max / v) = "
-        "sqrt(a_lat_max kappa_max)",
+        "max_yaw_rate_radps": "derived: max over v of min(kappa_max v, a_lat_max / v) = sqrt(a_lat_max kappa_max)",
         "min_speed_for_curvature_mps": "waymax ignores steering below 0.6 m/s",
         "wheelbase_m": "typical passenger car (2.6-2.8 m)",
         "rear_axle_offset_m": "half the wheelbase (box centre near the wheelbase middle)",
@@ -219,12 +216,22 @@ LIMIT_SOURCES: dict[str, dict[str, str]] = {
         "wheelbase_m": "not used (no bicycle model)",
         "rear_axle_offset_m": "not used",
     },
-    "other": {name: "loosest road-user bound (vehicle), turning not judged" for name in (
-        "max_speed_mps", "max_longitudinal_acceleration_mps2",
-        "max_longitudinal_deceleration_mps2", "max_lateral_acceleration_mps2",
-        "max_total_acceleration_mps2", "max_jerk_mps3", "max_curvature_1pm",
-        "max_yaw_rate_radps", "min_speed_for_curvature_mps", "wheelbase_m",
-        "rear_axle_offset_m")},
+    "other": {
+        name: "loosest road-user bound (vehicle), turning not judged"
+        for name in (
+            "max_speed_mps",
+            "max_longitudinal_acceleration_mps2",
+            "max_longitudinal_deceleration_mps2",
+            "max_lateral_acceleration_mps2",
+            "max_total_acceleration_mps2",
+            "max_jerk_mps3",
+            "max_curvature_1pm",
+            "max_yaw_rate_radps",
+            "min_speed_for_curvature_mps",
+            "wheelbase_m",
+            "rear_axle_offset_m",
+        )
+    },
 }
 
 COMFORT_SOURCE = (
@@ -297,53 +304,99 @@ def _register(dataset_names: Mapping[str, tuple[str, ...]]) -> None:
             _CLASS_MAP[name.lower()] = canonical
 
 
-_register({  # canonical names themselves
-    c: (c,) for c in AGENT_CLASSES
-})
-_register({  # Argoverse 2 motion forecasting (10 object types)
-    "vehicle": ("vehicle",),
-    "large_vehicle": ("bus",),
-    "cyclist": ("cyclist", "motorcyclist", "riderless_bicycle"),
-    "pedestrian": ("pedestrian",),
-    "other": ("static", "background", "construction", "unknown"),
-})
-_register({  # Argoverse 2 sensor dataset (3D annotation categories)
-    "vehicle": ("regular_vehicle", "railed_vehicle"),
-    "large_vehicle": ("large_vehicle", "box_truck", "truck", "truck_cab", "vehicular_trailer",
-                      "school_bus", "articulated_bus", "message_board_trailer",
-                      "traffic_light_trailer"),
-    "cyclist": ("bicycle", "bicyclist", "motorcycle", "wheeled_rider", "wheeled_device"),
-    "pedestrian": ("stroller", "wheelchair", "official_signaler", "dog", "animal"),
-    "other": ("bollard", "construction_cone", "construction_barrel", "stop_sign", "sign",
-              "mobile_pedestrian_sign", "mobile_pedestrian_crossing_sign"),
-})
-_register({  # nuScenes detection / prediction classes (also matched as category prefixes)
-    "vehicle": ("car", "vehicle.car", "vehicle.emergency.police", "vehicle.emergency.ambulance",
-                "emergency"),
-    "large_vehicle": ("truck", "bus", "trailer", "construction_vehicle", "vehicle.truck",
-                      "vehicle.bus.bendy", "vehicle.bus.rigid", "vehicle.trailer",
-                      "vehicle.construction"),
-    "cyclist": ("bicycle", "vehicle.bicycle", "vehicle.motorcycle"),
-    "pedestrian": ("human.pedestrian.adult", "human.pedestrian.child",
-                   "human.pedestrian.construction_worker", "human.pedestrian.police_officer",
-                   "human.pedestrian.stroller", "human.pedestrian.wheelchair",
-                   "human.pedestrian.personal_mobility", "animal"),
-    "other": ("traffic_cone", "barrier", "movable_object.barrier", "movable_object.trafficcone",
-              "movable_object.pushable_pullable", "movable_object.debris",
-              "static_object.bicycle_rack"),
-})
-_register({  # Waymo Open Dataset object types (5)
-    "vehicle": ("type_vehicle",),
-    "cyclist": ("type_cyclist",),
-    "pedestrian": ("type_pedestrian",),
-    "other": ("type_sign", "type_unset", "type_other"),
-})
-_register({  # KITTI tracking / object types
-    "vehicle": ("van",),
-    "large_vehicle": ("tram",),
-    "pedestrian": ("person_sitting", "person"),
-    "other": ("misc",),
-})
+_register(
+    {  # canonical names themselves
+        c: (c,) for c in AGENT_CLASSES
+    }
+)
+_register(
+    {  # Argoverse 2 motion forecasting (10 object types)
+        "vehicle": ("vehicle",),
+        "large_vehicle": ("bus",),
+        "cyclist": ("cyclist", "motorcyclist", "riderless_bicycle"),
+        "pedestrian": ("pedestrian",),
+        "other": ("static", "background", "construction", "unknown"),
+    }
+)
+_register(
+    {  # Argoverse 2 sensor dataset (3D annotation categories)
+        "vehicle": ("regular_vehicle", "railed_vehicle"),
+        "large_vehicle": (
+            "large_vehicle",
+            "box_truck",
+            "truck",
+            "truck_cab",
+            "vehicular_trailer",
+            "school_bus",
+            "articulated_bus",
+            "message_board_trailer",
+            "traffic_light_trailer",
+        ),
+        "cyclist": ("bicycle", "bicyclist", "motorcycle", "wheeled_rider", "wheeled_device"),
+        "pedestrian": ("stroller", "wheelchair", "official_signaler", "dog", "animal"),
+        "other": (
+            "bollard",
+            "construction_cone",
+            "construction_barrel",
+            "stop_sign",
+            "sign",
+            "mobile_pedestrian_sign",
+            "mobile_pedestrian_crossing_sign",
+        ),
+    }
+)
+_register(
+    {  # nuScenes detection / prediction classes (also matched as category prefixes)
+        "vehicle": ("car", "vehicle.car", "vehicle.emergency.police", "vehicle.emergency.ambulance", "emergency"),
+        "large_vehicle": (
+            "truck",
+            "bus",
+            "trailer",
+            "construction_vehicle",
+            "vehicle.truck",
+            "vehicle.bus.bendy",
+            "vehicle.bus.rigid",
+            "vehicle.trailer",
+            "vehicle.construction",
+        ),
+        "cyclist": ("bicycle", "vehicle.bicycle", "vehicle.motorcycle"),
+        "pedestrian": (
+            "human.pedestrian.adult",
+            "human.pedestrian.child",
+            "human.pedestrian.construction_worker",
+            "human.pedestrian.police_officer",
+            "human.pedestrian.stroller",
+            "human.pedestrian.wheelchair",
+            "human.pedestrian.personal_mobility",
+            "animal",
+        ),
+        "other": (
+            "traffic_cone",
+            "barrier",
+            "movable_object.barrier",
+            "movable_object.trafficcone",
+            "movable_object.pushable_pullable",
+            "movable_object.debris",
+            "static_object.bicycle_rack",
+        ),
+    }
+)
+_register(
+    {  # Waymo Open Dataset object types (5)
+        "vehicle": ("type_vehicle",),
+        "cyclist": ("type_cyclist",),
+        "pedestrian": ("type_pedestrian",),
+        "other": ("type_sign", "type_unset", "type_other"),
+    }
+)
+_register(
+    {  # KITTI tracking / object types
+        "vehicle": ("van",),
+        "large_vehicle": ("tram",),
+        "pedestrian": ("person_sitting", "person"),
+        "other": ("misc",),
+    }
+)
 _CLASS_MAP["motorcycle"] = "cyclist"
 
 

@@ -57,7 +57,9 @@ HUBER_DELTA = 1.0
 _ORDER = {"velocity": 1, "acceleration": 2, "jerk": 3}
 
 
-def _check(pred: torch.Tensor, dt_s: float, history: torch.Tensor | None, mask: torch.Tensor | None, order: int) -> None:
+def _check(
+    pred: torch.Tensor, dt_s: float, history: torch.Tensor | None, mask: torch.Tensor | None, order: int
+) -> None:
     if not torch.is_tensor(pred) or pred.ndim < 2 or pred.shape[-1] != 2:
         raise ValueError(f"pred must be a tensor of shape (..., T, 2), got {getattr(pred, 'shape', type(pred))}")
     if not (isinstance(dt_s, (int, float)) and dt_s > 0):
@@ -71,7 +73,9 @@ def _check(pred: torch.Tensor, dt_s: float, history: torch.Tensor | None, mask: 
         raise ValueError("pred contains NaN or inf")
 
 
-def _derived_mask(mask: torch.Tensor | None, pred: torch.Tensor, history: torch.Tensor | None, order: int) -> torch.Tensor:
+def _derived_mask(
+    mask: torch.Tensor | None, pred: torch.Tensor, history: torch.Tensor | None, order: int
+) -> torch.Tensor:
     """(..., T) point mask -> (..., n) mask of entries of a derivative of the given order,
     aligned with :func:`kinprior.kinematics.trajectory_kinematics`'s entries."""
     T = pred.shape[-2]
@@ -99,8 +103,15 @@ def _huber(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return F.huber_loss(a, b, reduction="none", delta=HUBER_DELTA)
 
 
-def feasibility_hinge(group: str, pred: torch.Tensor, dt_s: float, lim: AgentLimits, valid: torch.Tensor,
-                      history: torch.Tensor | None = None, feasible_set: FeasibleSet = FEASIBLE_SET) -> torch.Tensor:
+def feasibility_hinge(
+    group: str,
+    pred: torch.Tensor,
+    dt_s: float,
+    lim: AgentLimits,
+    valid: torch.Tensor,
+    history: torch.Tensor | None = None,
+    feasible_set: FeasibleSet = FEASIBLE_SET,
+) -> torch.Tensor:
     """(..., n) summed excess of the constraints of ``group`` (one difference order), 0 where
     ``valid`` is False or a gated constraint is not judged.
 
@@ -138,8 +149,15 @@ class PhysicsLosses:
     curvature_feasibility: torch.Tensor
     velocity_feasibility: torch.Tensor
 
-    def total(self, lambda_a: float = 1.0, lambda_j: float = 1.0, lambda_c: float = 1.0,
-              consistency_weight: float = 1.0, feasibility_weight: float = 1.0, lambda_v: float = 1.0) -> torch.Tensor:
+    def total(
+        self,
+        lambda_a: float = 1.0,
+        lambda_j: float = 1.0,
+        lambda_c: float = 1.0,
+        consistency_weight: float = 1.0,
+        feasibility_weight: float = 1.0,
+        lambda_v: float = 1.0,
+    ) -> torch.Tensor:
         """``lambda_a L_a + lambda_j L_j + lambda_c L_c + lambda_v w_f F_v`` with
         ``L_x = w_c consistency + w_f feasibility`` (speed has a feasibility term only)."""
         la = consistency_weight * self.acceleration_consistency + feasibility_weight * self.acceleration_feasibility
@@ -152,9 +170,16 @@ def _kin(traj: torch.Tensor, dt_s: float, history: torch.Tensor | None) -> K.Tra
     return K.trajectory_kinematics(traj, dt_s, history_m=history)
 
 
-def acceleration_loss(pred: torch.Tensor, target: torch.Tensor | None, dt_s: float, limits: AgentLimits | str = "vehicle",
-                      mask: torch.Tensor | None = None, history: torch.Tensor | None = None,
-                      reduction: str = "mean", feasible_set: FeasibleSet = FEASIBLE_SET) -> tuple[torch.Tensor, torch.Tensor]:
+def acceleration_loss(
+    pred: torch.Tensor,
+    target: torch.Tensor | None,
+    dt_s: float,
+    limits: AgentLimits | str = "vehicle",
+    mask: torch.Tensor | None = None,
+    history: torch.Tensor | None = None,
+    reduction: str = "mean",
+    feasible_set: FeasibleSet = FEASIBLE_SET,
+) -> tuple[torch.Tensor, torch.Tensor]:
     """(consistency, feasibility) of the acceleration; ``target`` None gives a zero consistency.
 
     Args:
@@ -178,9 +203,16 @@ def acceleration_loss(pred: torch.Tensor, target: torch.Tensor | None, dt_s: flo
     return _reduce(cons, valid, reduction), _reduce(feas, valid, reduction)
 
 
-def jerk_loss(pred: torch.Tensor, target: torch.Tensor | None, dt_s: float, limits: AgentLimits | str = "vehicle",
-              mask: torch.Tensor | None = None, history: torch.Tensor | None = None,
-              reduction: str = "mean", feasible_set: FeasibleSet = FEASIBLE_SET) -> tuple[torch.Tensor, torch.Tensor]:
+def jerk_loss(
+    pred: torch.Tensor,
+    target: torch.Tensor | None,
+    dt_s: float,
+    limits: AgentLimits | str = "vehicle",
+    mask: torch.Tensor | None = None,
+    history: torch.Tensor | None = None,
+    reduction: str = "mean",
+    feasible_set: FeasibleSet = FEASIBLE_SET,
+) -> tuple[torch.Tensor, torch.Tensor]:
     """(consistency, feasibility) of the jerk, arguments as :func:`acceleration_loss`."""
     _check(pred, dt_s, history, mask, 3)
     lim = resolve_limits(limits)
@@ -194,9 +226,16 @@ def jerk_loss(pred: torch.Tensor, target: torch.Tensor | None, dt_s: float, limi
     return _reduce(cons, valid, reduction), _reduce(feas, valid, reduction)
 
 
-def curvature_loss(pred: torch.Tensor, target: torch.Tensor | None, dt_s: float, limits: AgentLimits | str = "vehicle",
-                   mask: torch.Tensor | None = None, history: torch.Tensor | None = None,
-                   reduction: str = "mean", feasible_set: FeasibleSet = FEASIBLE_SET) -> tuple[torch.Tensor, torch.Tensor]:
+def curvature_loss(
+    pred: torch.Tensor,
+    target: torch.Tensor | None,
+    dt_s: float,
+    limits: AgentLimits | str = "vehicle",
+    mask: torch.Tensor | None = None,
+    history: torch.Tensor | None = None,
+    reduction: str = "mean",
+    feasible_set: FeasibleSet = FEASIBLE_SET,
+) -> tuple[torch.Tensor, torch.Tensor]:
     """(consistency, feasibility) of the curvature, gated by speed (see the module docstring)."""
     _check(pred, dt_s, history, mask, 2)
     lim = resolve_limits(limits)
@@ -213,9 +252,16 @@ def curvature_loss(pred: torch.Tensor, target: torch.Tensor | None, dt_s: float,
     return _reduce(cons, cons_valid, reduction), _reduce(feas, valid, reduction)
 
 
-def physics_losses(pred: torch.Tensor, target: torch.Tensor | None, dt_s: float, limits: AgentLimits | str = "vehicle",
-                   mask: torch.Tensor | None = None, history: torch.Tensor | None = None,
-                   reduction: str = "mean", feasible_set: FeasibleSet = FEASIBLE_SET) -> PhysicsLosses:
+def physics_losses(
+    pred: torch.Tensor,
+    target: torch.Tensor | None,
+    dt_s: float,
+    limits: AgentLimits | str = "vehicle",
+    mask: torch.Tensor | None = None,
+    history: torch.Tensor | None = None,
+    reduction: str = "mean",
+    feasible_set: FeasibleSet = FEASIBLE_SET,
+) -> PhysicsLosses:
     """All terms at once (``feasible_set``: the constraints the feasibility hinges read)."""
     a = acceleration_loss(pred, target, dt_s, limits, mask, history, reduction, feasible_set)
     j = jerk_loss(pred, target, dt_s, limits, mask, history, reduction, feasible_set)

@@ -47,9 +47,13 @@ class Track:
         t = np.asarray(self.timestamps_s, dtype=np.float64)
         p = np.asarray(self.positions_m, dtype=np.float64)
         if t.ndim != 1 or t.size == 0:
-            raise KinpriorInputError(f"{where}: timestamps_s must be a non-empty 1-D array, got shape {t.shape}", "timestamps_s")
+            raise KinpriorInputError(
+                f"{where}: timestamps_s must be a non-empty 1-D array, got shape {t.shape}", "timestamps_s"
+            )
         if p.shape != (t.size, 2):
-            raise KinpriorInputError(f"{where}: positions_m must have shape ({t.size}, 2), got {p.shape}", "positions_m")
+            raise KinpriorInputError(
+                f"{where}: positions_m must have shape ({t.size}, 2), got {p.shape}", "positions_m"
+            )
         if not np.all(np.isfinite(t)):
             raise KinpriorInputError(f"{where}: timestamps_s contains NaN or inf", "timestamps_s")
         dt = np.diff(t)
@@ -64,7 +68,9 @@ class Track:
             )
         partial = np.isnan(p).any(axis=1) & ~np.isnan(p).all(axis=1)
         if np.any(np.isinf(p)) or np.any(partial):
-            raise KinpriorInputError(f"{where}: positions_m has inf or half-NaN rows; expected finite x and y or both NaN", "positions_m")
+            raise KinpriorInputError(
+                f"{where}: positions_m has inf or half-NaN rows; expected finite x and y or both NaN", "positions_m"
+            )
         self.timestamps_s, self.positions_m = t, p
         if self.yaw_rad is not None:
             yaw = np.asarray(self.yaw_rad, dtype=np.float64)
@@ -80,4 +86,5 @@ class Track:
 
     @property
     def num_observed(self) -> int:
+        """Rows with a finite position."""
         return int(self.observed.sum())

@@ -74,6 +74,7 @@ class SIPTrajConfig:
     bev_adapter: str = "conv"          # "conv" (raw sensor-like channels) or "linear" (backbone features)
     pcar_dim: int = 64                 # width of PCAR's trajectory tokens
     trajectory_basis: int = 8          # 0: per-step residuals (paper); n: projected onto n cubic B-splines
+    output_head: str = "positions"     # "positions" (paper) or "bounded_rollout" (controls integrated by kinprior)
     # ablation switches
     a2s: bool = True
     s2a_rel: bool = True
@@ -98,9 +99,10 @@ class SIPTrajConfig:
     # ------------------------------------------------------------------ construction
     @classmethod
     def preset(cls, name: str) -> "SIPTrajConfig":
-        """``"paper"`` (the paper's sizes) or ``"cpu"`` (trains on 2 cores in minutes)."""
+        """``"paper"`` (the paper's sizes), ``"cpu"`` (trains on 2 cores in minutes) or ``"av1"``
+        (Argoverse 1 forecasting: 0.1 s, 20 / 30 steps, K = 6)."""
         if name == "cpu":
-            return cls()
+            return cls(output_head="bounded_rollout")
         if name == "paper":
             return cls(
                 name="paper", dt_s=0.1, history_steps=21, future_steps=60, max_agents=32,
@@ -108,9 +110,20 @@ class SIPTrajConfig:
                 hidden_dim=256, n_heads=8, temporal_layers=1, social_layers=2,
                 n_scene_queries=256, scene_extent_m=51.2, scene_layers=3, k_scene=16, k_neighbours=8,
                 n_modes=10, n_anchors=64, decoder_layers=6, deform_points=4, deform_offset_m=4.0,
-                bev_adapter="linear", pcar_dim=128, trajectory_basis=0,
+                bev_adapter="linear", pcar_dim=128, trajectory_basis=0, output_head="positions",
             )
-        raise ConfigError(f"preset: unknown preset {name!r}; expected one of 'paper', 'cpu'")
+        if name == "av1":
+            # Argoverse 1 forecasting (docs/argoverse1.md): 10 Hz, 20 observed + 30 future frames,
+            # K = 6 (the benchmark's), a track-derived BEV 64 x 48 cells of 1.25 m (80 m along the
+            # target's heading, 60 m across), sized to train on 2 cores within a 25-minute budget.
+            return cls(
+                name="av1", dt_s=0.1, history_steps=20, future_steps=30, max_agents=16,
+                bev_channels=6, bev_height=48, bev_width=64, bev_resolution_m=1.25,
+                hidden_dim=48, n_heads=4, n_scene_queries=25, scene_extent_m=36.0,
+                n_modes=6, n_anchors=36, decoder_layers=2, trajectory_basis=8, pcar_dim=32,
+                physics_history_steps=3,
+            )
+        raise ConfigError(f"preset: unknown preset {name!r}; expected one of 'paper', 'cpu', 'av1'")
 
     @classmethod
     def from_dict(cls, values: dict[str, Any], base: "SIPTrajConfig | None" = None) -> "SIPTrajConfig":
@@ -189,6 +202,8 @@ class SIPTrajConfig:
         if self.trajectory_basis != 0 and not 4 <= self.trajectory_basis:
             raise ConfigError(f"trajectory_basis: expected 0 (per step) or >= 4 cubic B-spline control points, "
                               f"got {self.trajectory_basis}")
+        if self.output_head not in ("positions", "bounded_rollout"):
+            raise ConfigError(f"output_head: expected 'positions' or 'bounded_rollout', got {self.output_head!r}")
         if self.bev_adapter not in ("conv", "linear"):
             raise ConfigError(f"bev_adapter: expected 'conv' or 'linear', got {self.bev_adapter!r}")
         if self.pcar_dim % self.n_heads:

@@ -26,10 +26,30 @@ from siptraj.config import SIPTrajConfig
 __all__ = ["CONTRACT", "DatasetError", "FIELDS", "SPLITS", "Split", "load_split", "sha256_of", "write_split"]
 
 SPLITS = {"train": 0, "val": 1, "test": 2}
-FIELDS = ("agent_hist", "agent_mask", "agent_pos", "agent_vel", "agent_heading", "phys", "phys_raw",
-          "bev_from_target", "fut", "fut_mask", "agent_fut", "agent_fut_mask")
-CONTRACT = ("dt_s", "history_steps", "future_steps", "max_agents", "bev_channels", "bev_height", "bev_width",
-            "bev_resolution_m")
+FIELDS = (
+    "agent_hist",
+    "agent_mask",
+    "agent_pos",
+    "agent_vel",
+    "agent_heading",
+    "phys",
+    "phys_raw",
+    "bev_from_target",
+    "fut",
+    "fut_mask",
+    "agent_fut",
+    "agent_fut_mask",
+)
+CONTRACT = (
+    "dt_s",
+    "history_steps",
+    "future_steps",
+    "max_agents",
+    "bev_channels",
+    "bev_height",
+    "bev_width",
+    "bev_resolution_m",
+)
 VERSION = 1
 
 
@@ -46,8 +66,16 @@ def sha256_of(path: Path) -> str:
     return h.hexdigest()
 
 
-def write_split(root: str | Path, split: str, samples: Sequence[dict], bevs: Sequence[np.ndarray],
-                scene_index: Sequence[int], infos: Sequence[dict], config: SIPTrajConfig, seed: int) -> Path:
+def write_split(
+    root: str | Path,
+    split: str,
+    samples: Sequence[dict],
+    bevs: Sequence[np.ndarray],
+    scene_index: Sequence[int],
+    infos: Sequence[dict],
+    config: SIPTrajConfig,
+    seed: int,
+) -> Path:
     """Write ``root/split`` atomically (the manifest last) and return that folder.
 
     Args:
@@ -61,8 +89,10 @@ def write_split(root: str | Path, split: str, samples: Sequence[dict], bevs: Seq
     if not samples:
         raise DatasetError(f"{split}: no samples to write")
     if not (len(samples) == len(scene_index) == len(infos)):
-        raise DatasetError(f"{split}: samples, scene_index and infos differ in length "
-                           f"({len(samples)}, {len(scene_index)}, {len(infos)})")
+        raise DatasetError(
+            f"{split}: samples, scene_index and infos differ in length "
+            f"({len(samples)}, {len(scene_index)}, {len(infos)})"
+        )
     out = Path(root) / split
     out.mkdir(parents=True, exist_ok=True)
     cfg_dict = config.to_dict()
@@ -74,8 +104,15 @@ def write_split(root: str | Path, split: str, samples: Sequence[dict], bevs: Seq
     (out / "info.json").write_text(json.dumps(infos))
     for p in sorted(out.glob("*.npy")) + [out / "info.json"]:
         files[p.name] = sha256_of(p)
-    manifest = {"version": VERSION, "split": split, "seed": seed, "n_samples": len(samples), "n_scenes": len(bevs),
-                "contract": {c: cfg_dict[c] for c in CONTRACT}, "files": files}
+    manifest = {
+        "version": VERSION,
+        "split": split,
+        "seed": seed,
+        "n_samples": len(samples),
+        "n_scenes": len(bevs),
+        "contract": {c: cfg_dict[c] for c in CONTRACT},
+        "files": files,
+    }
     tmp = out / "manifest.json.tmp"
     tmp.write_text(json.dumps(manifest, indent=1, sort_keys=True))
     os.replace(tmp, out / "manifest.json")
@@ -96,6 +133,7 @@ class Split:
         return len(self.scene_index)
 
     def batch(self, rows: np.ndarray) -> Batch:
+        """The samples ``rows`` as a :class:`siptraj.Batch` (BEVs scaled to [0, 1] if uint8)."""
         rows = np.asarray(rows)
         t = {name: torch.from_numpy(np.ascontiguousarray(self.arrays[name][rows])) for name in FIELDS}
         raw = self.bev[self.scene_index[rows]]
@@ -119,8 +157,9 @@ def load_split(root: str | Path, split: str, config: SIPTrajConfig, verify: bool
     want = {c: getattr(config, c) for c in CONTRACT}
     for c, v in want.items():
         if manifest["contract"].get(c) != v:
-            raise DatasetError(f"{manifest_path}: made for {c}={manifest['contract'].get(c)!r}, "
-                               f"the config has {c}={v!r}")
+            raise DatasetError(
+                f"{manifest_path}: made for {c}={manifest['contract'].get(c)!r}, the config has {c}={v!r}"
+            )
     for name, digest in manifest["files"].items():
         p = path / name
         if not p.exists():

@@ -50,10 +50,13 @@ def project_infeasible(pred: np.ndarray, prob: np.ndarray, split, rows: np.ndarr
 
 
 def _table(results: dict[str, dict]) -> str:
-    lines = ["| model | " + " | ".join(METRICS) + " | infeasible modes | ... after the history |",
-             "|---" * (len(METRICS) + 3) + "|"]
+    """Metrics and both infeasibility definitions: the modes alone, and after the smoothed
+    history the model was given (its last three points)."""
+    lines = ["| model | " + " | ".join(METRICS) + " | minADE6 | infeasible modes | ... after the smoothed history |",
+             "|---" * (len(METRICS) + 4) + "|"]
     for name, r in results.items():
         lines.append(f"| {name} | " + " | ".join(f"{r['all'][m]:.3f}" for m in METRICS)
+                     + f" | {r.get('av2', {}).get('minADE', float('nan')):.3f}"
                      + f" | {100 * r['feasibility']['infeasible_rate']:.1f} %"
                      + f" | {100 * r['feasibility_junction']['infeasible_rate']:.1f} % |")
     return "\n".join(lines)
@@ -121,7 +124,7 @@ Produced by `python -m siptraj demo --out {out}` (seed {seed}) in {timings['tota
 (generation {timings['generate_s']:.0f} s, training {timings['train_s']:.0f} s).
 Benchmark: {len(tr)} train / {len(va)} val / {len(te)} test samples of the synthetic driving
 benchmark (map-free: the road is seen only through a sensor-like BEV), cpu preset
-(D={cfg.hidden_dim}, K={cfg.n_modes}, {cfg.future_steps} steps of {cfg.dt_s} s), {epochs_run} of {tc.epochs} epochs
+(D={cfg.hidden_dim}, K={cfg.n_modes}, {cfg.future_steps} steps of {cfg.dt_s} s, output head `{cfg.output_head}`), {epochs_run} of {tc.epochs} epochs
 (a {max_minutes:g}-minute guard ends training after the epoch that crosses it).
 
 ## Test split
@@ -135,7 +138,9 @@ modes, the first of them in test order, projected successfully in {proj_info['se
 {proj_info.get('infeasible', 0)} found infeasible by both solvers: no continuation of that
 history stays within the limits, so the mode is kept as predicted).
 Infeasible modes: share of predicted modes kinprior's strict audit rejects (hard class limits),
-on their own and after the target's last three observed (smoothed) positions. For reference the
+on their own and after the target's last three smoothed history positions, the history the model
+was given (with the `bounded_rollout` head the same three points its rollout starts from, so its
+modes pass both by construction wherever that state is inside the rollout's invariant). For reference the
 ground truth itself: {100 * gt_feas['feasibility']['infeasible_rate']:.1f} % alone,
 {100 * gt_feas['feasibility_junction']['infeasible_rate']:.1f} % after the observed history (the
 junction of a true future with a *measured* history carries the tracker's noise: at 5 Hz a 4 cm

@@ -11,7 +11,7 @@ from siptraj.batch import Batch
 from siptraj.config import SIPTrajConfig
 from siptraj.modules.a2s import AgentToScene
 from siptraj.modules.bev import BEVAdapter
-from siptraj.modules.decoder import DecoderLayer
+from siptraj.modules.decoder import ControlIntegrator, DecoderLayer
 from siptraj.modules.gsf import DenseFuture, GlobalSceneFusion
 from siptraj.modules.mode_init import ModeInitialisation
 from siptraj.modules.pcar import PCAR
@@ -31,6 +31,8 @@ class SIPTrajOutput:
         gmm: per decoder layer (B, K, T_f, 5) ``[mu_x, mu_y, log_sx, log_sy, rho]``.
         logits: per decoder layer (B, K).
         refined: per decoder layer the PCAR output Y^j_p (B, K, T_f, 2).
+        controls: per decoder layer the GMM means' controls (B, K, T_f, 2) with the
+            ``bounded_rollout`` head (empty with ``positions``).
         intention: (B, K, 2) dynamic intention points; anchor_weights (B, K, P).
         initial: (B, K, T_f, 2) Y^0.
         dense_future: (B, N, T_f, 4) or None.
@@ -42,6 +44,7 @@ class SIPTrajOutput:
     gmm: list[torch.Tensor] = field(default_factory=list)
     logits: list[torch.Tensor] = field(default_factory=list)
     refined: list[torch.Tensor] = field(default_factory=list)
+    controls: list[torch.Tensor] = field(default_factory=list)
     intention: torch.Tensor | None = None
     anchor_weights: torch.Tensor | None = None
     initial: torch.Tensor | None = None
@@ -60,6 +63,11 @@ class SIPTraj(nn.Module):
         F, Z     --S2A + relations--> F~ --GSF--> C --dense future--> C (B, N, D)
         phys, G, C, BEV --mode init--> I (B, K, 2), Y^0, C^0
         for j in decoder layers: Y^j --PCAR--> Y^j_p, T~^j; C^j --layer--> C^{j+1}, GMM^{j+1}, logits
+
+    With ``output_head="bounded_rollout"`` every trajectory (Y^0, each Y^j_p and each GMM mean)
+    is the integration of controls by :func:`kinprior.bounded_rollout` from the target's smoothed
+    state (:class:`siptraj.modules.decoder.ControlIntegrator`); PCAR and the GMM head refine
+    controls instead of positions.
     """
 
     def __init__(self, config: SIPTrajConfig) -> None:
@@ -96,17 +104,26 @@ class SIPTraj(nn.Module):
         dense = None
         if self.dense is not None:
             C, dense = self.dense(C, valid)
+        integrate = ControlIntegrator(batch, cfg) if cfg.output_head == "bounded_rollout" else None
         init = self.mode_init(batch.phys, C, valid, batch.agent_pos, batch.agent_vel[:, 0].norm(dim=-1),
                               batch.target_class_index,
-                              bev_value, batch.bev_from_target)
+                              bev_value, batch.bev_from_target, target_velocity_mps=batch.agent_vel[:, 0],
+                              integrate=integrate)
         Y, content = init["trajectory"], init["content"]
+        U = init.get("controls")
         out = SIPTrajOutput(trajectories=Y, probabilities=Y.new_zeros(Y.shape[:2]), intention=init["intention"],
                             anchor_weights=init["anchor_weights"], initial=Y, dense_future=dense,
                             scene_memory=Z, context=C)
         for pcar, layer in zip(self.pcar, self.decoder):
-            Y_p, tokens = pcar(Y, batch.phys)
-            content, gmm, logits = layer(content, init["intention_pos"], Y_p, tokens, C, valid, batch.agent_pos,
-                                         bev_value, batch.bev_from_target)
+            if integrate is not None:
+                Y_p, tokens, U_p = pcar(Y, batch.phys, U, integrate)
+                content, gmm, logits, U = layer(content, init["intention_pos"], Y_p, tokens, C, valid,
+                                                batch.agent_pos, bev_value, batch.bev_from_target, U_p, integrate)
+                out.controls.append(U)
+            else:
+                Y_p, tokens = pcar(Y, batch.phys)
+                content, gmm, logits = layer(content, init["intention_pos"], Y_p, tokens, C, valid, batch.agent_pos,
+                                             bev_value, batch.bev_from_target)
             out.refined.append(Y_p)
             out.gmm.append(gmm)
             out.logits.append(logits)

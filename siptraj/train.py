@@ -26,7 +26,7 @@ from siptraj.config import SIPTrajConfig
 from siptraj.losses import last_valid, siptraj_loss
 from siptraj.model import SIPTraj
 
-__all__ = ["CheckpointError", "TrainConfig", "load_checkpoint", "load_inference", "save_inference", "train"]
+__all__ = ["CheckpointError", "TrainConfig", "init_from_model", "load_checkpoint", "lr_time_factor", "load_inference", "save_inference", "train"]
 
 
 class CheckpointError(ValueError):
@@ -44,8 +44,9 @@ class TrainConfig:
     grad_clip: float = 1.0
     seed: int = 0
     threads: int = 2
-    max_minutes: float = 0.0   # 0: no limit; else stop after the epoch that crosses it
+    max_minutes: float = 0.0   # 0: no limit; else stop after the epoch that crosses it (timed_schedule: at the step)
     tensorboard: bool = False
+    timed_schedule: bool = False  # with max_minutes: the schedule runs on elapsed time, ending at max_minutes (see train())
 
     def __post_init__(self) -> None:
         for name in ("epochs", "batch_size", "threads"):
@@ -63,6 +64,14 @@ def _lr_factor(step: int, steps_per_epoch: int, tc: TrainConfig) -> float:
         return (step + 1) / warm
     t = (step - warm) / (total - warm)
     return tc.min_lr_ratio + (1 - tc.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * min(t, 1.0)))
+
+
+def lr_time_factor(u: float, min_lr_ratio: float, warm: float = 0.05) -> float:
+    """Learning-rate factor at the elapsed share ``u`` of a time budget (see ``timed_schedule`` in train())."""
+    if u < warm:
+        return max(u, 1e-3) / warm
+    t = min(1.0, (u - warm) / (1 - warm))
+    return min_lr_ratio + (1 - min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * t))
 
 
 def _atomic_save(obj, path: Path) -> None:
@@ -130,6 +139,22 @@ def fit_model_anchors(model: SIPTraj, split: Split) -> None:
     model.set_anchors(torch.from_numpy(fit_class_anchors(ends, classes, model.config.n_anchors, seed=0)).float())
 
 
+def init_from_model(model: SIPTraj, model_dir: str | Path) -> tuple[int, int]:
+    """Copy every tensor of ``model_dir/model.safetensors`` whose name and shape match ``model``'s
+    (e.g. the synthetic benchmark's weights into the av1 preset); returns (copied, total)."""
+    from safetensors.torch import load_file
+
+    path = Path(model_dir) / "model.safetensors"
+    if not path.exists():
+        raise CheckpointError(f"{path}: missing (--init expects a model folder written by siptraj train)")
+    src = load_file(str(path))
+    own = model.state_dict()
+    take = {k: v for k, v in src.items() if k in own and own[k].shape == v.shape and k.rsplit(".", 1)[-1] != "anchors"}
+    own.update(take)
+    model.load_state_dict(own)
+    return len(take), len(own)
+
+
 def _dist():
     if int(os.environ.get("WORLD_SIZE", "1")) > 1:
         import torch.distributed as dist
@@ -142,7 +167,7 @@ def _dist():
 
 def train(config: SIPTrajConfig, tc: TrainConfig, train_split: Split, out_dir: str | Path,
           val_split: Split | None = None, resume: bool = True, progress: bool = True,
-          stop_after_epochs: int | None = None) -> SIPTraj:
+          stop_after_epochs: int | None = None, init_from: str | Path | None = None) -> SIPTraj:
     """Train, writing ``out_dir/checkpoint.pt`` each epoch, ``log.csv`` and finally ``model/``.
 
     ``stop_after_epochs`` ends the run early (as a kill would) after that many epochs in this
@@ -155,6 +180,10 @@ def train(config: SIPTrajConfig, tc: TrainConfig, train_split: Split, out_dir: s
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(tc.seed)
     model = SIPTraj(config)
+    if init_from is not None:
+        copied, total = init_from_model(model, init_from)
+        if rank == 0 and progress:
+            print(f"initialised {copied} of {total} tensors from {init_from}")
     fit_model_anchors(model, train_split)
     decay = [p for n, p in model.named_parameters() if p.dim() > 1]
     no_decay = [p for n, p in model.named_parameters() if p.dim() <= 1]
@@ -163,8 +192,15 @@ def train(config: SIPTrajConfig, tc: TrainConfig, train_split: Split, out_dir: s
     n = len(train_split)
     per_rank = tc.batch_size // world if world > 1 else tc.batch_size
     steps_per_epoch = max(1, n // tc.batch_size)
+    # timed_schedule (a time budget): the learning rate follows the elapsed share u = t / max_minutes of
+    # the budget instead of the step, lr = lr0 u / 0.05 while u < 0.05, then
+    # lr0 (r + (1 - r) (1 + cos(pi (u - 0.05) / 0.95)) / 2); training stops at u = 1 (or after
+    # ``epochs``). Whatever the machine's speed, the schedule completes; the number of steps (and so
+    # the result) depends on the machine. Elapsed time is kept in the checkpoint for resuming.
+    timed = bool(tc.timed_schedule and tc.max_minutes)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: _lr_factor(s, steps_per_epoch, tc))
     start_epoch = 0
+    elapsed_before_s = 0.0
     ck_path = out / "checkpoint.pt"
     if resume and ck_path.exists():
         ck = load_checkpoint(ck_path, config)
@@ -175,6 +211,7 @@ def train(config: SIPTrajConfig, tc: TrainConfig, train_split: Split, out_dir: s
         sched.load_state_dict(ck["scheduler"])
         torch.set_rng_state(ck["torch_rng"])
         start_epoch = ck["epoch"] + 1
+        elapsed_before_s = float(ck.get("elapsed_s", 0.0))
     net = model
     if world > 1:
         net = torch.nn.parallel.DistributedDataParallel(model)
@@ -184,9 +221,11 @@ def train(config: SIPTrajConfig, tc: TrainConfig, train_split: Split, out_dir: s
 
         writer = SummaryWriter(str(out / "tensorboard"))
     log_path = out / "log.csv"
-    t_start = time.time()
+    t_start = time.time() - (elapsed_before_s if start_epoch else 0.0)
     done_here = 0
-    for epoch in range(start_epoch, tc.epochs):
+    epoch = start_epoch
+    global_step = start_epoch * steps_per_epoch
+    while global_step < tc.epochs * steps_per_epoch:
         net.train()
         order = np.random.default_rng([tc.seed, epoch]).permutation(n)
         sums: dict[str, float] = {}
@@ -194,8 +233,15 @@ def train(config: SIPTrajConfig, tc: TrainConfig, train_split: Split, out_dir: s
         if progress and rank == 0:
             from tqdm import tqdm
 
-            bar = tqdm(bar, desc=f"epoch {epoch + 1}/{tc.epochs}", leave=False, dynamic_ncols=True)
+            bar = tqdm(bar, desc=f"epoch {epoch + 1}", leave=False, dynamic_ncols=True)
+        out_of_time = False
         for step in bar:
+            if timed and (time.time() - t_start) / 60 > tc.max_minutes:
+                out_of_time = True
+                break
+            if timed:
+                for g in opt.param_groups:
+                    g["lr"] = tc.lr * lr_time_factor((time.time() - t_start) / (60 * tc.max_minutes), tc.min_lr_ratio)
             rows = order[step * tc.batch_size:(step + 1) * tc.batch_size]
             rows = rows[rank * per_rank:(rank + 1) * per_rank] if world > 1 else rows
             batch = train_split.batch(np.sort(rows))
@@ -205,11 +251,15 @@ def train(config: SIPTrajConfig, tc: TrainConfig, train_split: Split, out_dir: s
             loss.total.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), tc.grad_clip)
             opt.step()
-            sched.step()
+            if not timed:
+                sched.step()
+            global_step += 1
             for k, v in loss.as_floats().items():
                 sums[k] = sums.get(k, 0.0) + v
+        if out_of_time and not sums:
+            break
         row = {"epoch": epoch + 1, "lr": opt.param_groups[0]["lr"], "seconds": round(time.time() - t_start, 1),
-               **{f"train_{k}": v / steps_per_epoch for k, v in sums.items()}}
+               **{f"train_{k}": v / max(1, step + (not out_of_time)) for k, v in sums.items()}}
         if val_split is not None and rank == 0:
             from siptraj.evaluate import predict
             from siptraj.metrics import prediction_metrics, summarise
@@ -230,11 +280,12 @@ def train(config: SIPTrajConfig, tc: TrainConfig, train_split: Split, out_dir: s
                     writer.add_scalar(k, v, epoch + 1)
             _atomic_save({"complete": True, "epoch": epoch, "model": model.state_dict(), "optimizer": opt.state_dict(),
                           "scheduler": sched.state_dict(), "torch_rng": torch.get_rng_state(),
-                          "config": config.to_dict(), "train_config": asdict(tc)}, ck_path)
+                          "config": config.to_dict(), "train_config": asdict(tc), "elapsed_s": time.time() - t_start}, ck_path)
         done_here += 1
+        epoch += 1
         if stop_after_epochs is not None and done_here >= stop_after_epochs:
             return model
-        if tc.max_minutes and (time.time() - t_start) / 60 > tc.max_minutes:
+        if out_of_time or (tc.max_minutes and (time.time() - t_start) / 60 > tc.max_minutes):
             break
     if rank == 0:
         save_inference(model, out / "model")

@@ -81,7 +81,7 @@ def find_cycles(graph: dict[str, set[str]]) -> list[list[str]]:
             if n == m:
                 continue
             if state.get(n) == 1:
-                cycles.append(stack[stack.index(n):] + [n])
+                cycles.append(stack[stack.index(n) :] + [n])
             elif n not in state:
                 visit(n)
         stack.pop()
@@ -113,8 +113,12 @@ def private_uses(modules: dict[str, Path]) -> list[str]:
             elif kind == "import" and project:
                 aliases[what or mod.split(".")[0]] = mod
         for node in ast.walk(tree):
-            if (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name)
-                    and node.value.id in aliases and _is_private(node.attr)):
+            if (
+                isinstance(node, ast.Attribute)
+                and isinstance(node.value, ast.Name)
+                and node.value.id in aliases
+                and _is_private(node.attr)
+            ):
                 bad.append(f"{path.name}:{node.lineno}: {node.value.id}.{node.attr}")
     return bad
 
@@ -124,13 +128,17 @@ def test_no_private_name_crosses_a_module_boundary():
     assert not bad, "private names used across modules:\n" + "\n".join(bad)
 
 
-@pytest.mark.parametrize("source, flagged", [
-    ("from kinprior.feasibility.audit import _x\n", True),
-    ("from kinprior.feasibility import ipm\nipm._x\n", True),
-    ("import kinprior.feasibility.ipm as m\nm._x\n", True),
-    ("from kinprior.feasibility.audit import audit\nfrom numpy import _NoValue\n", False),
-    ("class A:\n    def f(self):\n        return self._x\n", False),
-], ids=["from-import", "module-attribute", "import-as", "public-and-third-party", "own-attribute"])
+@pytest.mark.parametrize(
+    "source, flagged",
+    [
+        ("from kinprior.feasibility.audit import _x\n", True),
+        ("from kinprior.feasibility import ipm\nipm._x\n", True),
+        ("import kinprior.feasibility.ipm as m\nm._x\n", True),
+        ("from kinprior.feasibility.audit import audit\nfrom numpy import _NoValue\n", False),
+        ("class A:\n    def f(self):\n        return self._x\n", False),
+    ],
+    ids=["from-import", "module-attribute", "import-as", "public-and-third-party", "own-attribute"],
+)
 def test_the_private_name_check_can_fail(tmp_path, source, flagged):
     """The checker flags what it should and nothing else (a check that cannot fail proves nothing)."""
     f = tmp_path / "probe.py"

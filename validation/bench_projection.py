@@ -24,7 +24,10 @@ audit, and the distance to the input relative to the baseline's optimum (median,
 share within 1 %, over the trajectories both solved). The problem is not convex: two local
 solvers can stop at different local optima, either way.
 
-Run: ``.venv/bin/python -m validation.bench_projection [--n 100] [--repeat 3]``
+With ``--families N``: N trajectories of each family of :mod:`validation.families` (the
+hard corners the solvers were not tuned on), projected in one call each with two workers.
+
+Run: ``.venv/bin/python -m validation.bench_projection [--n 100] [--repeat 3]`` or ``--families 100``
 """
 
 from __future__ import annotations
@@ -88,12 +91,43 @@ def opti_anew(y: np.ndarray, lim) -> tuple[np.ndarray, bool]:
         return np.array(opti.debug.value(P)), False
 
 
+def families(n: int, lim) -> int:
+    """Per family: share feasible after, hand-offs, per-trajectory time (median, mean, p90, max of
+    ``solve_time_s``) and the whole call's wall time per trajectory, solvers built beforehand."""
+    from validation.families import make_families
+
+    fams = make_families(n, seed=1)
+    for y in fams.values():  # build and cache each (T, limits) solver, as a user's first call does
+        project(y[:2], DT, lim)
+    print(f"{n} trajectories per family, vehicle limits, project(..., workers=2)")
+    print(f"{'family':<18} {'T':>4} {'infeasible in':>13} {'feasible after':>14} {'hand-offs':>9} {'median ms':>9} "
+          f"{'mean ms':>8} {'p90 ms':>8} {'max ms':>8} {'wall ms/traj':>12}")
+    walls, counts = 0.0, 0
+    for name, y in fams.items():
+        bad_in = ~is_feasible(y, DT, lim, dtype=np.float64)
+        t0 = time.perf_counter()
+        r = project(y, DT, lim, workers=2)
+        wall = time.perf_counter() - t0
+        walls, counts = walls + wall, counts + len(y)
+        ok = is_feasible(r.trajectories_m, DT, lim, dtype=np.float64)
+        t = r.solve_time_s[bad_in] if bad_in.any() else np.zeros(1)
+        print(f"{name:<18} {y.shape[1]:>4} {100 * bad_in.mean():>12.1f}% {100 * ok.mean():>13.1f}% "
+              f"{r.solver.count('ipopt'):>9d} {1e3 * np.median(t):>9.1f} {1e3 * t.mean():>8.1f} "
+              f"{1e3 * np.percentile(t, 90):>8.1f} {1e3 * t.max():>8.1f} {1e3 * wall / len(y):>12.1f}")
+    print(f"all families: {1e3 * walls / counts:.1f} ms wall per trajectory")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n", type=int, default=100)
     parser.add_argument("--repeat", type=int, default=3, help="runs of each interior-point row; the run of median wall time is reported")
+    parser.add_argument("--families", type=int, default=0, metavar="N",
+                        help="instead: N trajectories of each family of validation.families, projected with 2 workers")
     args = parser.parse_args(argv)
     lim = default_limits("vehicle")
+    if args.families:
+        return families(args.families, lim)
     Y = make(args.n)
     infeasible = ~is_feasible(Y, DT, lim, dtype=np.float64)
     Y = Y[infeasible]

@@ -39,27 +39,37 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=5, help="best of this many runs for each path")
     args = parser.parse_args(argv)
     tracks = make_tracks(args.tracks, args.steps)
+    # a quarter of the tracks parked (the stationary model's branch is exercised too)
+    rng = np.random.default_rng(1)
+    for i in range(0, len(tracks), 4):
+        tr = tracks[i]
+        p = np.where(np.isnan(tr.positions_m), np.nan, tr.positions_m[0] + rng.normal(0, 0.1, tr.positions_m.shape))
+        tracks[i] = Track(tr.track_id, tr.timestamps_s, p, "vehicle")
     smooth_tracks(tracks[:5], method="filterpy")  # imports and warm-up
     smooth_tracks(tracks[:5])
-    times = {"filterpy": [], "batched": []}
-    for _ in range(args.repeats):
-        for method in ("filterpy", "batched"):
-            t0 = time.perf_counter()
-            result = smooth_tracks(tracks, method=method)
-            times[method].append(time.perf_counter() - t0)
-            if method == "filterpy":
-                ref = result
-            else:
-                fast = result
-    worst_state = max(max(np.abs(getattr(a, f) - getattr(b, f)).max()
-                          for f in ("position_m", "velocity_mps", "acceleration_mps2"))
-                      for a, b in zip(ref, fast))
-    tf, tb = min(times["filterpy"]), min(times["batched"])
     print(f"{args.tracks} tracks x {args.steps} steps, best of {args.repeats}")
-    print(f"filterpy (reference): {tf * 1e3:9.1f} ms")
-    print(f"batched  (numpy):     {tb * 1e3:9.1f} ms")
-    print(f"speed-up:             {tf / tb:9.1f} x")
-    print(f"max |state difference| (position, velocity, acceleration): {worst_state:.2e}")
+    for label, stationary in (("default (CA + stationary model)", True), ("CA only (detect_stationary=False)", False)):
+        times = {"filterpy": [], "batched": []}
+        for _ in range(args.repeats):
+            for method in ("filterpy", "batched"):
+                t0 = time.perf_counter()
+                result = smooth_tracks(tracks, method=method, detect_stationary=stationary)
+                times[method].append(time.perf_counter() - t0)
+                if method == "filterpy":
+                    ref = result
+                else:
+                    fast = result
+        worst_state = max(max(np.abs(getattr(a, f) - getattr(b, f)).max()
+                              for f in ("position_m", "velocity_mps", "acceleration_mps2"))
+                          for a, b in zip(ref, fast))
+        same_flags = all(a.flags == b.flags for a, b in zip(ref, fast))
+        n_stat = sum("stationary" in st.flags for st in fast)
+        tf, tb = min(times["filterpy"]), min(times["batched"])
+        print(f"\n{label}: {n_stat} tracks stationary, flags identical: {same_flags}")
+        print(f"filterpy (reference): {tf * 1e3:9.1f} ms")
+        print(f"batched  (numpy):     {tb * 1e3:9.1f} ms")
+        print(f"speed-up:             {tf / tb:9.1f} x")
+        print(f"max |state difference| (position, velocity, acceleration): {worst_state:.2e}")
     return 0
 
 

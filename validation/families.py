@@ -108,8 +108,9 @@ FAMILIES: dict[str, Family] = {
 }
 
 
-def make_families(n_per_family: int, T: int = 60, dt_s: float = 0.1, seed: int = 0,
-                  long_T: int = 250) -> dict[str, np.ndarray]:
+def make_families(
+    n_per_family: int, T: int = 60, dt_s: float = 0.1, seed: int = 0, long_T: int = 250
+) -> dict[str, np.ndarray]:
     """``{family: (n, T, 2)}`` for every family, plus ``long_input``: a mix of the families at
     ``long_T`` steps (n each)."""
     rng = np.random.default_rng(seed)

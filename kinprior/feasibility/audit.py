@@ -3,13 +3,14 @@
 Notation:
     ``...``: any batch shape (e.g. agents x modes), T: steps, H: history points.
 
-Each quantity is computed with :mod:`kinprior.kinematics` (the definitions the torch losses and
-the CasADi projection use) and compared with the class's :class:`kinprior.limits.AgentLimits`:
+Each quantity is a constraint of the feasible set (:data:`kinprior.feasibility.constraints.
+FEASIBLE_SET`, the one list the torch losses and both projection solvers read too), computed with
+:mod:`kinprior.kinematics` and compared with the class's :class:`kinprior.limits.AgentLimits`:
 
 | quantity | value | limit | indices |
 | --- | --- | --- | --- |
 | ``speed`` | ``|v_k|`` | ``max_speed_mps`` | velocity |
-| ``longitudinal_acceleration`` | ``a_k . c_k / |c_k|`` | ``+max_longitudinal_acceleration``, ``-max_longitudinal_deceleration`` | acceleration |
+| ``longitudinal_acceleration`` | ``a_k . c_k / |c_k|`` | ``+max_long._accel.``, ``-max_long._decel.`` | acc. |
 | ``lateral_acceleration`` | ``|cross(c_k, a_k)| / |c_k|`` | ``max_lateral_acceleration`` | acceleration |
 | ``total_acceleration`` | ``|a_k|`` | ``max_total_acceleration`` | acceleration |
 | ``jerk`` | ``|j_k|`` | ``max_jerk`` | jerk |
@@ -85,8 +86,9 @@ STRICT = TolerancePolicy("strict", 0.0)
 MEASURED = TolerancePolicy("position", 0.02)
 
 
-def audit_quantities(p: np.ndarray, dt_s: float, history_m: np.ndarray | None = None,
-                     feasible_set: FeasibleSet = FEASIBLE_SET) -> dict[str, np.ndarray]:
+def audit_quantities(
+    p: np.ndarray, dt_s: float, history_m: np.ndarray | None = None, feasible_set: FeasibleSet = FEASIBLE_SET
+) -> dict[str, np.ndarray]:
     """Signed per-step values of every judged quantity (:meth:`Constraint.value`), plus the speed
     aligned with the acceleration (``central_speed``, for the gates). Shapes (..., n_q)."""
     d = K.trajectory_differences(p, dt_s, history_m)
@@ -99,8 +101,9 @@ def _relu(x: np.ndarray) -> np.ndarray:
     return np.maximum(x, 0.0)
 
 
-def quantity_excess(q: dict[str, np.ndarray], lim: AgentLimits,
-                    feasible_set: FeasibleSet = FEASIBLE_SET) -> dict[str, np.ndarray]:
+def quantity_excess(
+    q: dict[str, np.ndarray], lim: AgentLimits, feasible_set: FeasibleSet = FEASIBLE_SET
+) -> dict[str, np.ndarray]:
     """Per-step excess over the limit of each constraint, >= 0 (0 where not judged: gated
     constraints below the gate speed)."""
     gate = q["central_speed"] >= lim.min_speed_for_curvature_mps
@@ -161,8 +164,11 @@ class AuditReport:
                 "mean_excess": float(ex[viol].mean()) if viol.any() else 0.0,
                 "max_excess": float(ex.max()) if ex.size else 0.0,
             }
-        out["all"] = {"trajectories": n, "strictly_infeasible_rate": 1.0 - float(self.strictly_feasible.mean()),
-                      "infeasible_rate": 1.0 - float(self.feasible.mean())}
+        out["all"] = {
+            "trajectories": n,
+            "strictly_infeasible_rate": 1.0 - float(self.strictly_feasible.mean()),
+            "infeasible_rate": 1.0 - float(self.feasible.mean()),
+        }
         return out
 
     def summary_table(self) -> str:
@@ -171,11 +177,15 @@ class AuditReport:
         lines = [f"{'quantity':<26} {'traj. violating':>15} {'steps':>8} {'mean excess':>12} {'max excess':>11}"]
         for q in self.quantities:
             r = s[q]
-            lines.append(f"{q:<26} {100 * r['trajectories_violating']:>14.2f}% {r['violating_steps']:>8d} "
-                         f"{r['mean_excess']:>12.3f} {r['max_excess']:>11.3f}")
+            lines.append(
+                f"{q:<26} {100 * r['trajectories_violating']:>14.2f}% {r['violating_steps']:>8d} "
+                f"{r['mean_excess']:>12.3f} {r['max_excess']:>11.3f}"
+            )
         a = s["all"]
-        lines.append(f"{a['trajectories']} trajectories, infeasible {100 * a['infeasible_rate']:.2f}% "
-                     f"(strict {100 * a['strictly_infeasible_rate']:.2f}%, tolerance {self.tolerance.name})")
+        lines.append(
+            f"{a['trajectories']} trajectories, infeasible {100 * a['infeasible_rate']:.2f}% "
+            f"(strict {100 * a['strictly_infeasible_rate']:.2f}%, tolerance {self.tolerance.name})"
+        )
         return "\n".join(lines)
 
 
@@ -257,11 +267,24 @@ def audit(
         change = np.full(flat.shape[0], np.nan)
         feasible_flat = feasible.reshape(-1)
         if idx.size:
-            result = project(flat[idx], dt_s, lim, None if hist_flat is None else hist_flat[idx],
-                             feasible_set=feasible_set)
+            result = project(
+                flat[idx], dt_s, lim, None if hist_flat is None else hist_flat[idx], feasible_set=feasible_set
+            )
             change[idx] = result.max_change_m
             feasible_flat[idx] = result.success & (result.max_change_m <= tolerance.position_tolerance_m)
         feasible = feasible_flat.reshape(batch)
         change = change.reshape(batch)
-    return AuditReport(values, limit, ex, strict, feasible, worst_q, worst_k, worst_v, worst_l, tolerance, change,
-                       quantities=feasible_set.names)
+    return AuditReport(
+        values,
+        limit,
+        ex,
+        strict,
+        feasible,
+        worst_q,
+        worst_k,
+        worst_v,
+        worst_l,
+        tolerance,
+        change,
+        quantities=feasible_set.names,
+    )

@@ -18,7 +18,7 @@ with :mod:`kinprior.kinematics` (numpy, torch or CasADi alike) and one of four f
 | ``"norm"`` | ``|e| <= u`` | ``|e|`` of a difference vector ``e`` | ``|e|^2 / s <= (u m)^2 / s`` |
 | ``"abs"`` | ``|x| <= u`` | a signed scalar | ``-u m / s <= x / s <= u m / s`` |
 | ``"interval"`` | ``-l <= x <= u`` | a signed scalar | ``-l m / s <= x / s <= u m / s`` |
-| ``"turning"`` | ``|x| <= u`` where gated | ``cross(c, a) |c|^p / D^(3/2)`` | ``+-cross <= u m D_f^((3 - p)/2)``, two rows |
+| ``"turning"`` | ``|x| <= u`` gated | ``cross(c, a) |c|^p / D^(3/2)`` | ``+-cross <= u m D_f^((3 - p)/2)``, 2 rows |
 
 with ``u``, ``l`` fields of :class:`kinprior.limits.AgentLimits`, ``m = 1 - margin`` the solvers'
 tightening, ``s`` the row's scale (see :func:`solver_rows`) and ``D = |c|^2 + eps^2`` with the
@@ -79,7 +79,7 @@ def jerk_vector(d: Differences) -> tuple[Any, Any]:
 
 def _direction_norm(d: Differences) -> Any:
     """``sqrt(|c_k|^2 + eps^2)``, the lon / lat split's denominator (``DIRECTION_EPS_MPS``)."""
-    return d.xp.sqrt(d.cx * d.cx + d.cy * d.cy + K.DIRECTION_EPS_MPS ** 2)
+    return d.xp.sqrt(d.cx * d.cx + d.cy * d.cy + K.DIRECTION_EPS_MPS**2)
 
 
 def longitudinal_acceleration(d: Differences) -> tuple[Any, Any]:
@@ -132,19 +132,24 @@ class Constraint:
     def __post_init__(self) -> None:
         limit_fields = set(AgentLimits.__dataclass_fields__)
         if self.kind not in KINDS:
-            raise KinpriorInputError(f"constraint {self.name!r}: kind must be one of {KINDS}, got {self.kind!r}", "kind")
+            raise KinpriorInputError(
+                f"constraint {self.name!r}: kind must be one of {KINDS}, got {self.kind!r}", "kind"
+            )
         if self.order not in ORDER_NAMES:
             raise KinpriorInputError(f"constraint {self.name!r}: order must be 1, 2 or 3, got {self.order!r}", "order")
         for side in (self.upper, self.lower):
             if side is not None and side not in limit_fields:
                 raise KinpriorInputError(f"constraint {self.name!r}: {side!r} is not a field of AgentLimits", "upper")
         if (self.kind == "interval") != (self.lower is not None):
-            raise KinpriorInputError(f"constraint {self.name!r}: a lower limit field goes with kind 'interval' only", "lower")
+            raise KinpriorInputError(
+                f"constraint {self.name!r}: a lower limit field goes with kind 'interval' only", "lower"
+            )
         if (self.kind == "norm") != (self.vector is not None):
             raise KinpriorInputError(f"constraint {self.name!r}: kind 'norm' needs `vector` (and only it)", "vector")
         if (self.kind in ("abs", "interval")) != ((self.scalar is not None) ^ (self.ratio is not None)):
-            raise KinpriorInputError(f"constraint {self.name!r}: kinds 'abs' / 'interval' need one of `scalar`, `ratio`",
-                                     "scalar")
+            raise KinpriorInputError(
+                f"constraint {self.name!r}: kinds 'abs' / 'interval' need one of `scalar`, `ratio`", "scalar"
+            )
         if (self.kind == "turning" or self.gated) and self.order != 2:
             raise KinpriorInputError(f"constraint {self.name!r}: turning and gated constraints are of order 2", "order")
 
@@ -214,7 +219,7 @@ class Constraint:
         """For a norm of an order-r difference, moving every point by at most ``d`` changes it by
         at most ``2^r d / dt^r``: the excess times ``dt^r / 2^r`` is a lower bound on the
         displacement any fix needs. None for the other kinds (not linear in the positions)."""
-        return dt_s ** self.order / 2 ** self.order if self.kind == "norm" else None
+        return dt_s**self.order / 2**self.order if self.kind == "norm" else None
 
 
 @dataclass(frozen=True)
@@ -265,18 +270,32 @@ class FeasibleSet:
 
 #: The class limits of :class:`kinprior.limits.AgentLimits`, as the audit, the projection and the
 #: losses judge them (``docs/feasibility.md``).
-FEASIBLE_SET = FeasibleSet((
-    Constraint("speed", "norm", 1, "max_speed_mps", vector=velocity_vector, loss_group="velocity"),
-    Constraint("longitudinal_acceleration", "interval", 2, "max_longitudinal_acceleration_mps2",
-               lower="max_longitudinal_deceleration_mps2", ratio=longitudinal_acceleration,
-               implied_by="total_acceleration"),
-    Constraint("lateral_acceleration", "abs", 2, "max_lateral_acceleration_mps2", ratio=lateral_acceleration,
-               implied_by="total_acceleration"),
-    Constraint("total_acceleration", "norm", 2, "max_total_acceleration_mps2", vector=acceleration_vector),
-    Constraint("jerk", "norm", 3, "max_jerk_mps3", vector=jerk_vector, loss_group="jerk"),
-    Constraint("curvature", "turning", 2, "max_curvature_1pm", speed_power=0, gated=True, loss_group="curvature"),
-    Constraint("yaw_rate", "turning", 2, "max_yaw_rate_radps", speed_power=1, gated=True, loss_group="curvature"),
-))
+FEASIBLE_SET = FeasibleSet(
+    (
+        Constraint("speed", "norm", 1, "max_speed_mps", vector=velocity_vector, loss_group="velocity"),
+        Constraint(
+            "longitudinal_acceleration",
+            "interval",
+            2,
+            "max_longitudinal_acceleration_mps2",
+            lower="max_longitudinal_deceleration_mps2",
+            ratio=longitudinal_acceleration,
+            implied_by="total_acceleration",
+        ),
+        Constraint(
+            "lateral_acceleration",
+            "abs",
+            2,
+            "max_lateral_acceleration_mps2",
+            ratio=lateral_acceleration,
+            implied_by="total_acceleration",
+        ),
+        Constraint("total_acceleration", "norm", 2, "max_total_acceleration_mps2", vector=acceleration_vector),
+        Constraint("jerk", "norm", 3, "max_jerk_mps3", vector=jerk_vector, loss_group="jerk"),
+        Constraint("curvature", "turning", 2, "max_curvature_1pm", speed_power=0, gated=True, loss_group="curvature"),
+        Constraint("yaw_rate", "turning", 2, "max_yaw_rate_radps", speed_power=1, gated=True, loss_group="curvature"),
+    )
+)
 
 
 def gate_of(d: Differences, lim: AgentLimits) -> Any:
@@ -343,8 +362,9 @@ def _finite_or_one(x: float) -> float:
     return x if math.isfinite(x) and x > 0 else 1.0
 
 
-def solver_rows(d: Differences, R: Any, lim: AgentLimits, margin: float, style: str,
-                feasible_set: FeasibleSet = FEASIBLE_SET) -> list[SolverRow]:
+def solver_rows(
+    d: Differences, R: Any, lim: AgentLimits, margin: float, style: str, feasible_set: FeasibleSet = FEASIBLE_SET
+) -> list[SolverRow]:
     """The constraint rows of a projection solver, on CasADi differences.
 
     Args:
@@ -387,9 +407,22 @@ def solver_rows(d: Differences, R: Any, lim: AgentLimits, margin: float, style: 
                 if not (math.isfinite(u) or math.isfinite(lo)):
                     continue
             x = c.value(d)
-            s = _finite_or_one(max(u if math.isfinite(u) else 0.0, lo if math.isfinite(lo) else 0.0)) if style == "ipm" else 1.0
-            rows.append(SolverRow(c.name, x / s, c.order, -lo * m / s if math.isfinite(lo) else -inf,
-                                  u * m / s if math.isfinite(u) else inf, s, c.gated))
+            s = (
+                _finite_or_one(max(u if math.isfinite(u) else 0.0, lo if math.isfinite(lo) else 0.0))
+                if style == "ipm"
+                else 1.0
+            )
+            rows.append(
+                SolverRow(
+                    c.name,
+                    x / s,
+                    c.order,
+                    -lo * m / s if math.isfinite(lo) else -inf,
+                    u * m / s if math.isfinite(u) else inf,
+                    s,
+                    c.gated,
+                )
+            )
         else:  # turning, division-free and gate-free (see gate_floor): two sides
             v = lim.min_speed_for_curvature_mps
             if not math.isfinite(v) or not math.isfinite(u):

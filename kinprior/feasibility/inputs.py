@@ -45,8 +45,12 @@ def check_trajectory_inputs(trajectories_m: Any, dt_s: float, history_m: Any) ->
         try:
             np.broadcast_shapes(h.shape[:-2], p.shape[:-2])
         except ValueError:
-            raise KinpriorInputError(f"history batch shape {h.shape[:-2]} does not broadcast to {p.shape[:-2]}", "history") from None
+            raise KinpriorInputError(
+                f"history batch shape {h.shape[:-2]} does not broadcast to {p.shape[:-2]}", "history"
+            ) from None
     n_all = p.shape[-2] + (0 if h is None else h.shape[-2])
     if n_all < 4:
-        raise KinpriorInputError(f"need at least 4 points (history included) to judge jerk, got {n_all}", "trajectories")
+        raise KinpriorInputError(
+            f"need at least 4 points (history included) to judge jerk, got {n_all}", "trajectories"
+        )
     return p, h

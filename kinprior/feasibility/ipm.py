@@ -9,7 +9,8 @@ velocity, acceleration (with its longitudinal / lateral parts, curvature and yaw
 of the window, built by :func:`kinprior.kinematics.trajectory_kinematics` on CasADi symbols of
 the stencil's 3 differences ``d_a = q_{a+1} - q_a`` (every quantity is translation invariant).
 Curvature and yaw rate are bounded without their division by ``D^(3/2)``
-(the ``turning`` rows of :func:`kinprior.feasibility.constraints.solver_rows`). CasADi differentiates the stencil function and forms its 6 x 6 block
+(the ``turning`` rows of :func:`kinprior.feasibility.constraints.solver_rows`). CasADi differentiates
+the stencil function and forms its 6 x 6 block
 of the Newton matrix; the instruction list is run over all stencils of all trajectories at once
 (:mod:`kinprior.feasibility.sxvec`).
 
@@ -56,7 +57,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import Any
 
 import numpy as np
 
@@ -80,7 +80,8 @@ class _Stencil:
     :class:`kinprior.feasibility.constraints.SolverRow` (a turning constraint gives two)."""
 
     value: object  # VectorisedSX: d (6, P) differences, R (1, P) -> g (Q, P)
-    full: object  # VectorisedSX: d (6, P), R (1, P), lam (Q, P), sig (Q, P) -> g (Q, P), G (6Q, P), lower triangle of B (21, P)
+    # VectorisedSX: d (6, P), R (1, P), lam (Q, P), sig (Q, P) -> g (Q, P), G (6Q, P), lower triangle of B (21, P)
+    full: object
     lower: np.ndarray  # (Q,) scaled lower bounds (-inf: none)
     upper: np.ndarray  # (Q,)
     scale: np.ndarray  # (Q,) g * scale = the quantity (|e|^2 for norms); turning rows: (g + 1) * scale at R = D^(3/2)
@@ -123,10 +124,17 @@ def _stencil(dt_s: float, lim: AgentLimits, margin: float, feasible_set: Feasibl
     cse = getattr(ca, "cse", lambda e: e)  # merges common subexpressions; without it: same values, more operations
     value = VectorisedSX(ca.Function("stencil_value", [x, R], cse([g])))
     full = VectorisedSX(ca.Function("stencil_full", [x, R, lam, d], cse([g, ca.densify(ca.vec(G.T)), ca.densify(tri)])))
-    return _Stencil(value, full, np.array([r.lower for r in rows]), np.array([r.upper for r in rows]),
-                    np.array([r.scale for r in rows]), np.array([r.order - 1 for r in rows]),
-                    np.array([i for i, r in enumerate(rows) if r.gated], dtype=np.int64),
-                    tuple(r.constraint for r in rows), np.array([r.side for r in rows]))
+    return _Stencil(
+        value,
+        full,
+        np.array([r.lower for r in rows]),
+        np.array([r.upper for r in rows]),
+        np.array([r.scale for r in rows]),
+        np.array([r.order - 1 for r in rows]),
+        np.array([i for i, r in enumerate(rows) if r.gated], dtype=np.int64),
+        tuple(r.constraint for r in rows),
+        np.array([r.side for r in rows]),
+    )
 
 
 def _padded(x: np.ndarray, hist: np.ndarray) -> np.ndarray:
@@ -142,7 +150,7 @@ def curvature_reference(c_mps: np.ndarray, lim: AgentLimits) -> np.ndarray:
     division, ``+-cross <= kappa_max D^(3/2)`` (this module's and IPOPT's)."""
     v = lim.min_speed_for_curvature_mps
     v_floor = v if math.isfinite(v) and v > 0 else 0.1
-    den = np.maximum(_denominator(c_mps), v_floor ** 2)
+    den = np.maximum(_denominator(c_mps), v_floor**2)
     return den * np.sqrt(den)
 
 
@@ -164,27 +172,27 @@ def _reference(q: np.ndarray, n_win: int, dt_s: float, lim: AgentLimits) -> np.n
 
 def _history_kept(h_m: np.ndarray | None, N: int, L: "BandLayout") -> np.ndarray:
     """The last ``L.H`` (<= 3) history points: no constraint touches an earlier one."""
-    return np.zeros((N, 0, 2)) if h_m is None else h_m[:, h_m.shape[1] - L.H:]
+    return np.zeros((N, 0, 2)) if h_m is None else h_m[:, h_m.shape[1] - L.H :]
 
 
 def _windows(q: np.ndarray, n_win: int) -> np.ndarray:
     """(N, Q, 2) padded positions -> (6, N * n_win) stencils' differences, ``(dx0, dy0, dx1, ...)``."""
     N = q.shape[0]
     dq = np.diff(q, axis=1)
-    w = np.stack([dq[:, a:a + n_win] for a in range(_ND)], axis=2)  # (N, K, 3, 2)
+    w = np.stack([dq[:, a : a + n_win] for a in range(_ND)], axis=2)  # (N, K, 3, 2)
     return w.reshape(N * n_win, 2 * _ND).T
 
 
 @dataclass
 class IPMResult:
     """Attributes (batch axis first):
-        x_m: (N, T, 2) last iterate.
-        converged: (N,) bool.
-        iterations: (N,) int.
-        violation: (N,) the largest elastic variable at the last iterate, in the constraints'
-            scaled units (roughly 1: a bound exceeded by its own size; 0 where converged). A trajectory
-            left with a violation of several units after the penalty's 100 iterations is most
-            likely infeasible, e.g. behind a fixed history no continuation can follow.
+    x_m: (N, T, 2) last iterate.
+    converged: (N,) bool.
+    iterations: (N,) int.
+    violation: (N,) the largest elastic variable at the last iterate, in the constraints'
+        scaled units (roughly 1: a bound exceeded by its own size; 0 where converged). A trajectory
+        left with a violation of several units after the penalty's 100 iterations is most
+        likely infeasible, e.g. behind a fixed history no continuation can follow.
     """
 
     x_m: np.ndarray
@@ -202,7 +210,8 @@ class BandLayout:
             ``exists`` (K, Q) says which (stencil, row) pairs are constraints of this problem.
     """
 
-    def __init__(self, T: int, H: int, order: np.ndarray = np.arange(3)) -> None:
+    def __init__(self, T: int, H: int, order: np.ndarray | None = None) -> None:
+        order = np.arange(3) if order is None else order
         self.T, self.H = T, min(H, 3)
         Q = self.H + T
         self.K = Q - 1
@@ -230,7 +239,9 @@ class _Slots:
     """
 
     def __init__(self, L: "BandLayout", st: _Stencil, k_acc: np.ndarray) -> None:
-        on = np.stack([L.exists & np.isfinite(st.lower)[None], L.exists & np.isfinite(st.upper)[None]], axis=-1)  # (K, 7, 2)
+        on = np.stack(
+            [L.exists & np.isfinite(st.lower)[None], L.exists & np.isfinite(st.upper)[None]], axis=-1
+        )  # (K, 7, 2)
         k, o, side = np.nonzero(on)
         self.M = M = k.size
         kq = k * st.nq + o
@@ -257,8 +268,8 @@ def _scatter_grad(Gp: np.ndarray, L: BandLayout) -> np.ndarray:
     N = Gp.shape[1]
     gd = np.zeros((N, L.K + _ND + 1, 2))  # row j + 1: dF/dd_j (row 0: d_{-1}, none)
     for a in range(_ND):
-        gd[:, 1 + a:1 + a + L.K] += Gp[2 * a:2 * a + 2].transpose(1, 2, 0)
-    return gd[:, L.H:L.H + L.T] - gd[:, L.H + 1:L.H + L.T + 1]
+        gd[:, 1 + a : 1 + a + L.K] += Gp[2 * a : 2 * a + 2].transpose(1, 2, 0)
+    return gd[:, L.H : L.H + L.T] - gd[:, L.H + 1 : L.H + L.T + 1]
 
 
 #: Half bandwidth of the Newton matrix in variables: points within 3 steps, 2 coordinates each.
@@ -296,22 +307,27 @@ def assemble_band(B_tri: np.ndarray, L: BandLayout, diag: np.ndarray) -> np.ndar
             acc = np.zeros((N, L.K + _ND - 1))
             for p in ps:
                 sh = (p - par) // 2
-                acc[:, sh:sh + L.K] += B_tri[tri_index[p, p - o]]
-            cb[:, o, 2 + par:2 + par + 2 * acc.shape[1]:2] = acc
+                acc[:, sh : sh + L.K] += B_tri[tri_index[p, p - o]]
+            cb[:, o, 2 + par : 2 + par + 2 * acc.shape[1] : 2] = acc
     v0 = 2 * L.H
     cols = slice(v0, v0 + 2 * T)  # the predicted points' variables
-    ab = cb[:, 0:BAND + 1, cols] + cb[:, 0:BAND + 1, 2 + v0:2 + v0 + 2 * T] - cb[:, 2:BAND + 3, 2 + v0:2 + v0 + 2 * T]
-    ab[:, 2:] -= cb[:, 0:BAND - 1, cols]
-    ab[:, 0] -= cb[:, 2, 2 + v0:2 + v0 + 2 * T]
-    ab[:, 1] -= cb[:, 1, 1 + v0:1 + v0 + 2 * T]
+    ab = (
+        cb[:, 0 : BAND + 1, cols]
+        + cb[:, 0 : BAND + 1, 2 + v0 : 2 + v0 + 2 * T]
+        - cb[:, 2 : BAND + 3, 2 + v0 : 2 + v0 + 2 * T]
+    )
+    ab[:, 2:] -= cb[:, 0 : BAND - 1, cols]
+    ab[:, 0] -= cb[:, 2, 2 + v0 : 2 + v0 + 2 * T]
+    ab[:, 1] -= cb[:, 1, 1 + v0 : 1 + v0 + 2 * T]
     for o in range(1, BAND + 1):
         ab[:, o, :o] = 0.0  # rows above the first predicted point: history, fixed
     ab[:, 0] += diag
     return np.ascontiguousarray(ab[:, ::-1].transpose(0, 2, 1))
 
 
-def stencil_quantities(x_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits,
-                       feasible_set: FeasibleSet = FEASIBLE_SET) -> dict[str, np.ndarray]:
+def stencil_quantities(
+    x_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits, feasible_set: FeasibleSet = FEASIBLE_SET
+) -> dict[str, np.ndarray]:
     """The solver's constraint functions, unscaled, in the kinematics module's index convention.
 
     Args:
@@ -330,9 +346,9 @@ def stencil_quantities(x_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim
     q = _padded(x_m, _history_kept(h_m, N, L))
     c_m = _central(q, L.K, dt_s)  # (N, K, 2) each stencil's central velocity
     D = _denominator(c_m)
-    R = D ** 1.5
+    R = D**1.5
     g = st.value(_windows(q, L.K), R.reshape(1, -1))[0].T.reshape(N, L.K, st.nq)
-    speed = np.sqrt((c_m ** 2).sum(-1))
+    speed = np.sqrt((c_m**2).sum(-1))
     out = {}
     for o, name in enumerate(st.names):
         c, e = feasible_set[name], L.exists[:, o]
@@ -346,7 +362,7 @@ def stencil_quantities(x_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim
             v = lim.min_speed_for_curvature_mps
             ratio = gate_floor(D, v * v, np.sqrt) / D
             if c.speed_power == 0:
-                val = (g[..., o] + ratio ** 1.5) * bound
+                val = (g[..., o] + ratio**1.5) * bound
             else:  # cross / D, times |c| / sqrt(D): the audit's cross |c| / D^(3/2)
                 val = (g[..., o] + ratio) * bound * speed / np.sqrt(D)
             out[name] = val[:, e]
@@ -390,8 +406,17 @@ class IPMOptions:
             raise ValueError(f"IPMOptions.max_iter must be an integer >= 1, got {self.max_iter!r}")
 
 
-def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits, w: np.ndarray, gate: np.ndarray,
-          margin: float, options: IPMOptions | None = None, feasible_set: FeasibleSet = FEASIBLE_SET) -> IPMResult:
+def solve(
+    y_m: np.ndarray,
+    h_m: np.ndarray | None,
+    dt_s: float,
+    lim: AgentLimits,
+    w: np.ndarray,
+    gate: np.ndarray,
+    margin: float,
+    options: IPMOptions | None = None,
+    feasible_set: FeasibleSet = FEASIBLE_SET,
+) -> IPMResult:
     """Project a batch.
 
     Args:
@@ -461,8 +486,13 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
         zs, vs = np.where(act, z, 1.0), np.where(act, v, 1.0)
         sig = np.where(act, 1.0 / (r / vs + s / zs), 0.0)  # effective S^-1 Z of the elastic pair
         # g, G and the Newton blocks sum lam hess g + sum_o (d_lo + d_up) G_o G_o^T per stencil
-        g, G, B_tri = st.full(_windows(_padded(x, hh), L.K), Rk.reshape(1, -1), lam.reshape(n * L.K, st.nq).T, pair(sig, 1.0).reshape(n * L.K, st.nq).T,
-                              reuse=True)  # views, valid until the next iteration's call
+        g, G, B_tri = st.full(
+            _windows(_padded(x, hh), L.K),
+            Rk.reshape(1, -1),
+            lam.reshape(n * L.K, st.nq).T,
+            pair(sig, 1.0).reshape(n * L.K, st.nq).T,
+            reuse=True,
+        )  # views, valid until the next iteration's call
         g = np.ascontiguousarray(g.T).reshape(n, L.K, st.nq)
         G = G.reshape(st.nq, 2 * _ND, n, L.K)  # G[o, 2a + c, n, k]: as the instruction list writes it
         B_tri = B_tri.reshape(-1, n, L.K)
@@ -471,7 +501,10 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
         # its terms are 0; an active one that reaches standstill gets no curvature information
         # from that stencil for that step, and the audit still judges the result.
         if not (np.isfinite(G.sum()) and np.isfinite(B_tri.sum())):  # a sum is finite iff every term is (or overflows)
-            G, B_tri = np.nan_to_num(G, nan=0.0, posinf=0.0, neginf=0.0), np.nan_to_num(B_tri, nan=0.0, posinf=0.0, neginf=0.0)
+            G, B_tri = (
+                np.nan_to_num(G, nan=0.0, posinf=0.0, neginf=0.0),
+                np.nan_to_num(B_tri, nan=0.0, posinf=0.0, neginf=0.0),
+            )
         c = cons(g)
         r_p = np.where(act, c + r - s, 0.0)
         grad_f = 2.0 * wv * (x - y)
@@ -511,9 +544,11 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
             if not keep.any():
                 break
             x, y, hh, Rk, act, n_act, s, r, z, v, mu, rho_n, idx, delta_prev, n_stalled = (
-                a[keep] for a in (x, y, hh, Rk, act, n_act, s, r, z, v, mu, rho_n, idx, delta_prev, n_stalled))
+                a[keep] for a in (x, y, hh, Rk, act, n_act, s, r, z, v, mu, rho_n, idx, delta_prev, n_stalled)
+            )
             g, c, grad_f, scale_d, e_dual, rho4, r_p, e_primal, e_c, sig, zs, vs, sz, rv, zv = (
-                a[keep] for a in (g, c, grad_f, scale_d, e_dual, rho4, r_p, e_primal, e_c, sig, zs, vs, sz, rv, zv))
+                a[keep] for a in (g, c, grad_f, scale_d, e_dual, rho4, r_p, e_primal, e_c, sig, zs, vs, sz, rv, zv)
+            )
             G, B_tri = G[:, :, keep], B_tri[:, keep]
             n = x.shape[0]
         # barrier parameter: Fiacco-McCormick as IPOPT's monotone mode (decrease once the barrier
@@ -525,7 +560,7 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
             dec = e_mu <= 10.0 * mu
             if not dec.any():
                 break
-            mu = np.where(dec, np.maximum(tol / 10.0, np.minimum(0.2 * mu, mu ** 1.5)), mu)
+            mu = np.where(dec, np.maximum(tol / 10.0, np.minimum(0.2 * mu, mu**1.5)), mu)
         m4 = mu[:, None]
         cs, cr = np.where(act, m4 - sz, 0.0), np.where(act, m4 - rv, 0.0)  # complementarity residuals
         e = -r_p - (cr + r * zv) / vs + cs / zs  # 0 where inactive (r_p = zv = cs = cr = 0)
@@ -543,7 +578,9 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
         dr = (cr - r * dv) / vs
         # a step that is not finite (a singular Newton matrix) is not taken; a sum is finite iff
         # every term is (or it overflows, which is not a step to take either)
-        finite = np.isfinite(dx.sum(axis=(1, 2)) + ds.sum(axis=red) + dr.sum(axis=red) + dz.sum(axis=red) + dv.sum(axis=red))
+        finite = np.isfinite(
+            dx.sum(axis=(1, 2)) + ds.sum(axis=red) + dr.sum(axis=red) + dz.sum(axis=red) + dv.sum(axis=red)
+        )
         if not finite.all():
             bad4 = ~finite[:, None]
             dx = np.where(~finite[:, None, None], 0.0, dx)
@@ -560,8 +597,9 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
             cc = evaluate_value(xx, hh_, RR)
             theta_ = np.abs(np.where(act_, cc + rr - ss, 0.0)).sum(axis=red)
             # inactive entries: ss = rr = 1, so log(ss rr) = 0 and they add a constant rho to sum r
-            phi_ = ((wv * (xx - yy) ** 2).sum(axis=(1, 2)) + rho_ * rr.sum(axis=red)
-                    - mu_ * np.log(ss * rr).sum(axis=red))
+            phi_ = (
+                (wv * (xx - yy) ** 2).sum(axis=(1, 2)) + rho_ * rr.sum(axis=red) - mu_ * np.log(ss * rr).sum(axis=red)
+            )
             return theta_, phi_
 
         theta0 = np.abs(r_p).sum(axis=red)
@@ -573,16 +611,34 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
             filt = (th <= (1.0 - 1e-5) * t0) | (ph <= p0 - 1e-5 * t0 + 1e-14 * np.abs(p0))
             return np.where(sw, armijo & (th <= np.maximum(theta_cap, 10.0 * t0)), filt) & (th <= 1e4)
 
-        th1, ph1 = measures(x + alpha_p[:, None, None] * dx, s + alpha_p[:, None] * ds,
-                            r + alpha_p[:, None] * dr, y, hh, Rk, act, mu, rho_n)
+        th1, ph1 = measures(
+            x + alpha_p[:, None, None] * dx,
+            s + alpha_p[:, None] * ds,
+            r + alpha_p[:, None] * dr,
+            y,
+            hh,
+            Rk,
+            act,
+            mu,
+            rho_n,
+        )
         alpha = np.where(accept(th1, ph1, alpha_p, theta0, phi0, switching, D), alpha_p, 0.0)
         back = np.flatnonzero(alpha == 0.0)
         for step in steps[1:]:  # halve where rejected, evaluating only those
             if not back.size:
                 break
             a_b = alpha_p[back] * step
-            th_b, ph_b = measures(x[back] + a_b[:, None, None] * dx[back], s[back] + a_b[:, None] * ds[back],
-                                  r[back] + a_b[:, None] * dr[back], y[back], hh[back], Rk[back], act[back], mu[back], rho_n[back])
+            th_b, ph_b = measures(
+                x[back] + a_b[:, None, None] * dx[back],
+                s[back] + a_b[:, None] * ds[back],
+                r[back] + a_b[:, None] * dr[back],
+                y[back],
+                hh[back],
+                Rk[back],
+                act[back],
+                mu[back],
+                rho_n[back],
+            )
             ok = accept(th_b, ph_b, a_b, theta0[back], phi0[back], switching[back], D[back])
             alpha[back[ok]] = a_b[ok]
             back = back[~ok]
@@ -603,8 +659,11 @@ def solve(y_m: np.ndarray, h_m: np.ndarray | None, dt_s: float, lim: AgentLimits
         v = np.where(act, np.clip(v, 1e-10 * q, 1e10 * q), 0.0)
         iters[idx] = it + 1
         if verbose:
-            print(f"it {it:3d} n {n:4d} err {err[0]:.2e} el {e_elastic[0]:.1e} mu {mu[0]:.1e} a_p {alpha_p[0]:.3f} a {alpha[0]:.3e} "
-                  f"a_d {alpha_d[0]:.3f} delta {delta[0]:.1e} f {(w[:, None] * (x[0] - y[0]) ** 2).sum():.4f} D {D[0]:.2e}")
+            print(
+                f"it {it:3d} n {n:4d} err {err[0]:.2e} el {e_elastic[0]:.1e} mu {mu[0]:.1e} "
+                f"a_p {alpha_p[0]:.3f} a {alpha[0]:.3e} a_d {alpha_d[0]:.3f} delta {delta[0]:.1e} "
+                f"f {(w[:, None] * (x[0] - y[0]) ** 2).sum():.4f} D {D[0]:.2e}"
+            )
     return IPMResult(out_x, converged, iters, violation)
 
 
@@ -628,7 +687,7 @@ def regularised_band_solve(ab: np.ndarray, b: np.ndarray, delta_prev: np.ndarray
     tries = np.zeros(N, np.int64)
     start = 0
     while start < N:
-        _, info = lapack.dpbtrf(work[start * n:].T, overwrite_ab=1)  # (ldab, columns), Fortran order: in place
+        _, info = lapack.dpbtrf(work[start * n :].T, overwrite_ab=1)  # (ldab, columns), Fortran order: in place
         if info == 0:
             break
         if info < 0:
@@ -639,8 +698,8 @@ def regularised_band_solve(ab: np.ndarray, b: np.ndarray, delta_prev: np.ndarray
         d0 = delta_prev[m] / 3.0 if delta_prev[m] > 0 else 1e-8 * np.abs(ab[m, :, BAND]).max()
         delta[m] = d0 * 10.0 ** tries[m]
         tries[m] += 1
-        work[m * n:(m + 1) * n] = flat[m * n:(m + 1) * n]
-        work[m * n:(m + 1) * n, BAND] += delta[m]
+        work[m * n : (m + 1) * n] = flat[m * n : (m + 1) * n]
+        work[m * n : (m + 1) * n, BAND] += delta[m]
         start = m
     x, info = lapack.dpbtrs(work.T, b.reshape(N * n, 1))
     return x.reshape(N, n), delta
@@ -656,7 +715,7 @@ def _gather_diffs(dx: np.ndarray, L: BandLayout) -> np.ndarray:
     history and pad points do not move)."""
     N = dx.shape[0]
     q = np.zeros((N, L.K + _W - 1, 2))
-    q[:, L.H:L.H + L.T] = dx
+    q[:, L.H : L.H + L.T] = dx
     return np.ascontiguousarray(_windows(q, L.K).reshape(2 * _ND, N, L.K))
 
 

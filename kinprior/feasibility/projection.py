@@ -59,6 +59,7 @@ BOUND_MARGIN = 1e-4
 #: 60-step trajectory); larger inputs are solved batch by batch.
 IPM_BATCH = 512
 
+
 class ProjectionStatus(StrEnum):
     """How one trajectory's projection ended (a ``str``: compares equal to its value).
 
@@ -80,20 +81,20 @@ class ProjectionStatus(StrEnum):
 @dataclass
 class ProjectionResult:
     """Attributes:
-        trajectories_m: (N, T, 2) projected (inputs unchanged where already feasible).
-        success: (N,) bool: feasible input, or solved and verified by the strict audit.
-        status: N :class:`ProjectionStatus`.
-        message: N strings: the detail behind the status (IPOPT's return status of each try,
-            ``audit_failed_after_solve``, the interior point's elastic violation); ``""`` where
-            there is nothing to add.
-        iterations: (N,) solver iterations, the interior point's plus IPOPT's where handed on (0 for
-            feasible inputs).
-        max_change_m: (N,) max over steps of ``|p_k - y_k|``.
-        solve_time_s: (N,) wall time per trajectory; for the batched interior-point solver the
-            wall time of its phase (all batches, on all workers) divided by the number of
-            trajectories in it, plus the IPOPT time of a trajectory handed on.
-        solver: N strings: ``""`` (feasible input), ``"ipm"``, or ``"ipopt"`` (the solver whose
-            result is returned).
+    trajectories_m: (N, T, 2) projected (inputs unchanged where already feasible).
+    success: (N,) bool: feasible input, or solved and verified by the strict audit.
+    status: N :class:`ProjectionStatus`.
+    message: N strings: the detail behind the status (IPOPT's return status of each try,
+        ``audit_failed_after_solve``, the interior point's elastic violation); ``""`` where
+        there is nothing to add.
+    iterations: (N,) solver iterations, the interior point's plus IPOPT's where handed on (0 for
+        feasible inputs).
+    max_change_m: (N,) max over steps of ``|p_k - y_k|``.
+    solve_time_s: (N,) wall time per trajectory; for the batched interior-point solver the
+        wall time of its phase (all batches, on all workers) divided by the number of
+        trajectories in it, plus the IPOPT time of a trajectory handed on.
+    solver: N strings: ``""`` (feasible input), ``"ipm"``, or ``"ipopt"`` (the solver whose
+        result is returned).
     """
 
     trajectories_m: np.ndarray
@@ -120,8 +121,9 @@ _VARIANTS = {
 
 
 @lru_cache(maxsize=32)
-def _solver(T: int, H: int, dt_s: float, lim: AgentLimits, variant: str = "monotone",
-            feasible_set: FeasibleSet = FEASIBLE_SET):
+def _solver(
+    T: int, H: int, dt_s: float, lim: AgentLimits, variant: str = "monotone", feasible_set: FeasibleSet = FEASIBLE_SET
+):
     """IPOPT on the whole trajectory's symbols: the feasible set's rows (IPOPT scaling), the
     history and the input's ``D^(3/2)`` (the turning rows' scale) as parameters. Returns the
     solver and the rows (for their bounds)."""
@@ -145,8 +147,15 @@ def _solver(T: int, H: int, dt_s: float, lim: AgentLimits, variant: str = "monot
     obj = ca.sum1(W * ((P - Y)[:, 0] ** 2 + (P - Y)[:, 1] ** 2))
     params = ca.vertcat(ca.vec(Y), ca.vec(Hs) if H else ca.DM.zeros(0, 1), W, Rs)
     nlp = {"x": ca.vec(P), "p": params, "f": obj, "g": g}
-    opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": 300,
-            "ipopt.tol": 1e-8, "ipopt.acceptable_tol": 1e-6, **_VARIANTS[variant]}
+    opts = {
+        "ipopt.print_level": 0,
+        "print_time": False,
+        "ipopt.sb": "yes",
+        "ipopt.max_iter": 300,
+        "ipopt.tol": 1e-8,
+        "ipopt.acceptable_tol": 1e-6,
+        **_VARIANTS[variant],
+    }
     solver = ca.nlpsol("project", "ipopt", nlp, opts)
     sizes = [int(r.expr.shape[0]) for r in rows]
     return solver, [(r.lower, r.upper, r.gated) for r in rows], sizes
@@ -168,7 +177,9 @@ def _bounds(rows: list[tuple[float, float, bool]], sizes: list[int], gate: np.nd
 def curvature_gate(y: np.ndarray, h: np.ndarray | None, dt_s: float, lim: AgentLimits) -> np.ndarray:
     """(..., n_a) bool: curvature and yaw rate are constrained where the *input* moves at >= v_min
     (acceleration entries of the kinematics module with this history)."""
-    return K.speed(K.trajectory_kinematics(y, dt_s, history_m=h).central_velocity_mps) >= lim.min_speed_for_curvature_mps
+    return (
+        K.speed(K.trajectory_kinematics(y, dt_s, history_m=h).central_velocity_mps) >= lim.min_speed_for_curvature_mps
+    )
 
 
 def _solve(y, h, dt_s, lim, w, variant, x0=None, feasible_set: FeasibleSet = FEASIBLE_SET):
@@ -191,9 +202,16 @@ def _solve(y, h, dt_s, lim, w, variant, x0=None, feasible_set: FeasibleSet = FEA
     return out, ok, status, iters
 
 
-def project_with_ipopt(y: np.ndarray, h: np.ndarray | None, dt_s: float, lim: AgentLimits, w: np.ndarray,
-                       x0: np.ndarray | None = None, violation: float = 0.0,
-                       feasible_set: FeasibleSet = FEASIBLE_SET):
+def project_with_ipopt(
+    y: np.ndarray,
+    h: np.ndarray | None,
+    dt_s: float,
+    lim: AgentLimits,
+    w: np.ndarray,
+    x0: np.ndarray | None = None,
+    violation: float = 0.0,
+    feasible_set: FeasibleSet = FEASIBLE_SET,
+):
     """One solve started from ``x0`` (by default the input); if IPOPT fails or the audit rejects
     its result, a retry from the same start with the adaptive barrier strategy (a different path
     often escapes where the first stalled); where ``x0`` was given (the interior point's last
@@ -224,8 +242,10 @@ def project_with_ipopt(y: np.ndarray, h: np.ndarray | None, dt_s: float, lim: Ag
             break
         if likely and k == 0 and ipopt_status == "Infeasible_Problem_Detected":
             status = ProjectionStatus.INFEASIBLE
-            message = (f"the interior point's elastic slack stayed at {violation:.1f} (scaled constraint units), "
-                       f"and IPOPT from the input: {ipopt_status}")
+            message = (
+                f"the interior point's elastic slack stayed at {violation:.1f} (scaled constraint units), "
+                f"and IPOPT from the input: {ipopt_status}"
+            )
             break
     else:
         status, message = ProjectionStatus.FAILED, "; retry: ".join(statuses)
@@ -236,8 +256,14 @@ def _worker(args):
     return [project_with_ipopt(*a) for a in args]
 
 
-def _ipm_batch(y: np.ndarray, h: np.ndarray | None, dt_s: float, lim: AgentLimits, w: np.ndarray,
-               feasible_set: FeasibleSet = FEASIBLE_SET):
+def _ipm_batch(
+    y: np.ndarray,
+    h: np.ndarray | None,
+    dt_s: float,
+    lim: AgentLimits,
+    w: np.ndarray,
+    feasible_set: FeasibleSet = FEASIBLE_SET,
+):
     """The interior-point solver on one batch: (last iterates (n, T, 2), solved and verified by the
     strict audit (n,), iterations (n,), elastic violations (n,)). A non-finite iterate is replaced
     by the input, so NaN is never handed on or judged."""
@@ -254,8 +280,16 @@ def _ipm_worker(args):
     return _ipm_batch(*args)
 
 
-def _project_ipm(p: np.ndarray, h: np.ndarray | None, dt_s: float, lim: AgentLimits, w: np.ndarray, workers: int,
-                 progress: bool, feasible_set: FeasibleSet = FEASIBLE_SET):
+def _project_ipm(
+    p: np.ndarray,
+    h: np.ndarray | None,
+    dt_s: float,
+    lim: AgentLimits,
+    w: np.ndarray,
+    workers: int,
+    progress: bool,
+    feasible_set: FeasibleSet = FEASIBLE_SET,
+):
     """The interior point on batches of at most :data:`IPM_BATCH` (dealt round the workers), then
     IPOPT, started from the interior point's last iterate, for whatever it leaves (dealt round the
     workers too).
@@ -277,7 +311,9 @@ def _project_ipm(p: np.ndarray, h: np.ndarray | None, dt_s: float, lim: AgentLim
         if pool is not None:
             results = list(progress_bar(pool.map(_ipm_worker, jobs), "projecting (batches)", progress))
         else:
-            results = [_ipm_batch(*job) for job in progress_bar(jobs, "projecting (batches)", progress and len(jobs) > 1)]
+            results = [
+                _ipm_batch(*job) for job in progress_bar(jobs, "projecting (batches)", progress and len(jobs) > 1)
+            ]
         per = (time.perf_counter() - t0) / max(N, 1)
         out = np.empty_like(p)
         ok = np.zeros(N, bool)
@@ -291,8 +327,9 @@ def _project_ipm(p: np.ndarray, h: np.ndarray | None, dt_s: float, lim: AgentLim
         solver = ["ipm" if o else "ipopt" for o in ok]
         success = ok.copy()
         left = np.flatnonzero(~ok)
-        hand = [(p[i], None if h is None else h[i], float(dt_s), lim, w, out[i], float(viol[i]), feasible_set)
-                for i in left]
+        hand = [
+            (p[i], None if h is None else h[i], float(dt_s), lim, w, out[i], float(viol[i]), feasible_set) for i in left
+        ]
         if pool is not None and len(hand) > 1:
             chunks = [hand[k::n_w] for k in range(n_w)]
             order = [left[k::n_w] for k in range(n_w)]
@@ -377,7 +414,9 @@ def project(
     else:
         from kinprior.progress import progress_bar
 
-        pairs = [(i, project_with_ipopt(*job)) for i, job in progress_bar(list(zip(todo, jobs)), "projecting", progress)]
+        pairs = [
+            (i, project_with_ipopt(*job)) for i, job in progress_bar(list(zip(todo, jobs)), "projecting", progress)
+        ]
     for i, (traj, ok, st, msg, it, el) in pairs:
         out[i], success[i], status[i], message[i], iters[i], times[i] = traj, ok, st, msg, it, el
         names[i] = "ipopt"

@@ -21,8 +21,23 @@ from kinprior.io.predictions import PredictionSet
 from kinprior.limits import canonical_class
 from kinprior.tracks import Track
 
-__all__ = ["HISTORY_POINTS", "JUMP_LIMIT_M", "JUMP_WINDOW", "TOLERANCES", "residual_jump", "ReviewResult", "TrackReview", "audit_predictions", "audit_tracks",
-           "project_predictions", "tolerance_name", "tolerance_policy", "uniform_runs"]
+__all__ = [
+    "HISTORY_POINTS",
+    "JUMP_LIMIT_M",
+    "JUMP_WINDOW",
+    "TOLERANCES",
+    "residual_jump",
+    "ReviewResult",
+    "TrackReview",
+    "audit_predictions",
+    "audit_tracks",
+    "project_predictions",
+    "resample_smoothed",
+    "sampling_runs",
+    "tolerance_name",
+    "tolerance_policy",
+    "uniform_runs",
+]
 
 HISTORY_POINTS = 3
 #: Named tolerance policies of the command line: ``strict`` (predictions' default) and
@@ -32,7 +47,13 @@ TOLERANCES: dict[str, TolerancePolicy] = {"strict": STRICT, "measured": MEASURED
 TRACK_DT_RTOL = 0.01
 #: Quantities whose entry k lives at t_{k+1} (acceleration indices); speed lives at
 #: (t_k + t_{k+1}) / 2 and jerk at (t_{k+1} + t_{k+2}) / 2 (docs/kinematics.md, index conventions).
-ACCELERATION_INDEXED = ("longitudinal_acceleration", "lateral_acceleration", "total_acceleration", "curvature", "yaw_rate")
+ACCELERATION_INDEXED = (
+    "longitudinal_acceleration",
+    "lateral_acceleration",
+    "total_acceleration",
+    "curvature",
+    "yaw_rate",
+)
 
 
 #: Window (observations) of the jump statistic of :func:`residual_jump`.
@@ -40,13 +61,15 @@ JUMP_WINDOW = 5
 #: A track whose observations jump by more than this against its smoothed positions (the
 #: statistic of :func:`residual_jump`) is infeasible (``position_jump``): the smoother spreads a
 #: teleport (an ID switch) over ~2 s, within every limit, but its residuals step. Chosen on the
-#: AV2 sensor logs and KITTI 0000-0010 (vehicles): max 1.36 m over 450 real tracks, >= 1.29 m
-#: for a 3 m teleport (``validation/tracks_qa.py`` measures it on held-out Argoverse 1 tracks).
+#: AV2 sensor logs and KITTI 0000-0010 (vehicles, a scratch check, not a script): max 1.36 m over
+#: 450 real tracks, >= 1.29 m for a 3 m teleport. ``validation/feasibility_heldout.py --qa``
+#: measures it on Argoverse 1 (docs/validation.md).
 JUMP_LIMIT_M = 1.2
 
 
-def residual_jump(observed_m: np.ndarray, smoothed_m: np.ndarray, observed: np.ndarray,
-                  window: int = JUMP_WINDOW) -> tuple[float, int]:
+def residual_jump(
+    observed_m: np.ndarray, smoothed_m: np.ndarray, observed: np.ndarray, window: int = JUMP_WINDOW
+) -> tuple[float, int]:
     """(T, 2) observations, (T, 2) smoothed positions, (T,) observed mask -> (largest step of the
     residual ``observed - smoothed`` in metres, the row k where it steps), the step at k being
     ``|mean(r[k:k+w]) - mean(r[k-w:k])|`` over windows of ``w`` rows all observed; (0, -1)
@@ -129,8 +152,12 @@ def _histories(preds: PredictionSet, tracks: Sequence[Track] | None, default_cla
     return classes, hist, flags
 
 
-def audit_predictions(preds: PredictionSet, tracks: Sequence[Track] | None = None, default_class: str = "vehicle",
-                      tolerance: str | TolerancePolicy = STRICT) -> ReviewResult:
+def audit_predictions(
+    preds: PredictionSet,
+    tracks: Sequence[Track] | None = None,
+    default_class: str = "vehicle",
+    tolerance: str | TolerancePolicy = STRICT,
+) -> ReviewResult:
     """Audit every trajectory, grouped by class and by whether it has a history, with the
     tolerance policy (a :class:`TolerancePolicy` or ``"strict"`` / ``"measured"``)."""
     policy = tolerance_policy(tolerance)
@@ -150,21 +177,35 @@ def audit_predictions(preds: PredictionSet, tracks: Sequence[Track] | None = Non
         reports.append((idx_arr, rep))
         for j, m in enumerate(idx):
             feasible[m] = bool(rep.feasible[j])
-            worst[m] = {"quantity": QUANTITIES[int(rep.worst_quantity[j])], "step": int(rep.worst_step[j]),
-                        "value": float(rep.worst_value[j]), "limit": float(rep.worst_limit[j])}
+            worst[m] = {
+                "quantity": QUANTITIES[int(rep.worst_quantity[j])],
+                "step": int(rep.worst_step[j]),
+                "value": float(rep.worst_value[j]),
+                "limit": float(rep.worst_limit[j]),
+            }
     per_q = {q: 0 for q in QUANTITIES}
-    for idx_arr, rep in reports:
+    for _, rep in reports:
         for q in QUANTITIES:
             per_q[q] += int(rep.violated(q).sum())
-    summary = {"trajectories": M, "infeasible": int((~feasible).sum()),
-               "infeasible_rate": float((~feasible).mean()) if M else 0.0,
-               "strictly_infeasible": int(sum(int((~rep.strictly_feasible).sum()) for _, rep in reports)),
-               "violations_by_quantity": per_q, "dt_s": preds.dt_s, "tolerance": tolerance_name(policy)}
+    summary = {
+        "trajectories": M,
+        "infeasible": int((~feasible).sum()),
+        "infeasible_rate": float((~feasible).mean()) if M else 0.0,
+        "strictly_infeasible": int(sum(int((~rep.strictly_feasible).sum()) for _, rep in reports)),
+        "violations_by_quantity": per_q,
+        "dt_s": preds.dt_s,
+        "tolerance": tolerance_name(policy),
+    }
     return ReviewResult(feasible, worst, classes, hist, flags, reports, summary)
 
 
-def project_predictions(preds: PredictionSet, tracks: Sequence[Track] | None = None, default_class: str = "vehicle",
-                        workers: int = 1, progress: bool = False):
+def project_predictions(
+    preds: PredictionSet,
+    tracks: Sequence[Track] | None = None,
+    default_class: str = "vehicle",
+    workers: int = 1,
+    progress: bool = False,
+):
     """Project every trajectory (history held fixed); returns (trajectories (M, T, 2), the
     per-trajectory columns success / status / message / iterations / max_change_m / object_class)."""
     from kinprior.feasibility.projection import project
@@ -172,8 +213,13 @@ def project_predictions(preds: PredictionSet, tracks: Sequence[Track] | None = N
     classes, hist, flags = _histories(preds, tracks, default_class)
     M = len(preds.track_id)
     out = preds.trajectories_m.copy()
-    cols = {"success": np.zeros(M, dtype=bool), "status": np.empty(M, dtype=object), "message": np.empty(M, dtype=object),
-            "iterations": np.zeros(M, dtype=np.int64), "max_change_m": np.zeros(M)}
+    cols = {
+        "success": np.zeros(M, dtype=bool),
+        "status": np.empty(M, dtype=object),
+        "message": np.empty(M, dtype=object),
+        "iterations": np.zeros(M, dtype=np.int64),
+        "max_change_m": np.zeros(M),
+    }
     groups: dict[tuple[str, bool], list[int]] = {}
     for m in range(M):
         groups.setdefault((classes[m], hist[m] is not None), []).append(m)
@@ -238,15 +284,82 @@ def uniform_runs(timestamps_s: np.ndarray, rtol: float = TRACK_DT_RTOL) -> list[
             stop += 1
         # d[start:stop] are uniform: points start..stop
         if stop - start >= 3 and ref > 0:
-            seg = d[start:stop]
-            runs.append((start, stop + 1, float(seg.mean())))
+            runs.append((start, stop + 1, float(d[start:stop].mean())))
         start = stop
     return runs
 
 
-def audit_tracks(tracks: Sequence[Track], tolerance: str | TolerancePolicy = MEASURED, progress: bool = False) -> TrackReview:
-    """Smooth every track (class defaults) and audit its smoothed positions against its class
-    limits, each run of uniform sampling (see :func:`uniform_runs`) on its own.
+#: Steps longer than this many times a track's median step are gaps: the track is cut there.
+GAP_FACTOR = 1.5
+
+
+def sampling_runs(timestamps_s: np.ndarray, rtol: float = TRACK_DT_RTOL) -> list[tuple[int, int, float, bool]]:
+    """(T,) increasing times -> ``(start, stop, dt_s, uniform)`` of each run of >= 4 points.
+
+    A track is cut at gaps (a step over :data:`GAP_FACTOR` times its median step). A piece
+    whose steps all lie within ``rtol`` of their mean is ``uniform``; otherwise (a jittering
+    clock, e.g. Argoverse 1's +-6 % around 0.1 s) it is one run with ``uniform`` False and
+    ``dt_s`` its median step, to be resampled (:func:`resample_smoothed`)."""
+    t = np.asarray(timestamps_s, dtype=np.float64)
+    if t.size < 4:
+        return []
+    d = np.diff(t)
+    med = float(np.median(d))
+    cuts = np.flatnonzero(d > GAP_FACTOR * med)
+    bounds = np.concatenate([[0], cuts + 1, [t.size]])
+    runs = []
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        if b - a < 4:
+            continue
+        seg = d[a : b - 1]
+        mean = float(seg.mean())
+        if np.all(np.abs(seg - mean) <= rtol * mean):
+            runs.append((int(a), int(b), mean, True))
+        else:
+            sub = uniform_runs(t[a:b], rtol)
+            if sub and sum(q - p for p, q, _ in sub) == b - a:  # uniform pieces with a step change between them
+                runs += [(int(a + p), int(a + q), dt, True) for p, q, dt in sub]
+            else:
+                runs.append((int(a), int(b), float(np.round(np.median(seg), 4)), False))
+    return runs
+
+
+def resample_smoothed(
+    timestamps_s: np.ndarray,
+    position_m: np.ndarray,
+    velocity_mps: np.ndarray,
+    acceleration_mps2: np.ndarray,
+    dt_s: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Smoothed states at (T,) increasing times, (T, 2) each -> (grid (n,), positions (n, 2)) on
+    the uniform grid ``t_0 + k dt_s`` within ``[t_0, t_{T-1}]``, by quintic Hermite
+    interpolation of position, velocity and acceleration on each interval (C2, exact for
+    polynomials of degree <= 5, so a constant-acceleration segment stays one)."""
+    t = np.asarray(timestamps_s, dtype=np.float64)
+    n = int(np.floor((t[-1] - t[0]) / dt_s + 1e-9)) + 1
+    grid = t[0] + np.arange(n) * dt_s
+    i = np.clip(np.searchsorted(t, grid, side="right") - 1, 0, t.size - 2)
+    h = (t[i + 1] - t[i])[:, None]
+    s = (grid - t[i])[:, None] / h
+    s2, s3 = s * s, s * s * s
+    s4, s5 = s3 * s, s3 * s2
+    h0 = 1 - 10 * s3 + 15 * s4 - 6 * s5
+    h1 = s - 6 * s3 + 8 * s4 - 3 * s5
+    h2 = 0.5 * s2 - 1.5 * s3 + 1.5 * s4 - 0.5 * s5
+    h3 = 0.5 * s3 - s4 + 0.5 * s5
+    h4 = -4 * s3 + 7 * s4 - 3 * s5
+    h5 = 10 * s3 - 15 * s4 + 6 * s5
+    p, v, a = position_m, velocity_mps, acceleration_mps2
+    out = h0 * p[i] + h1 * h * v[i] + h2 * h * h * a[i] + h3 * h * h * a[i + 1] + h4 * h * v[i + 1] + h5 * p[i + 1]
+    return grid, out
+
+
+def audit_tracks(
+    tracks: Sequence[Track], tolerance: str | TolerancePolicy = MEASURED, progress: bool = False, noise=None
+) -> TrackReview:
+    """Smooth every track (class defaults, or ``noise`` as :func:`smooth_tracks` takes it) and
+    audit its smoothed positions against its class limits, each run (:func:`sampling_runs`:
+    cut at gaps, resampled to a uniform grid where the clock jitters) on its own.
 
     A QA check of a tracker's output. The smoother spreads a teleport (an ID switch) over about
     2 s, often within every limit, so each track's residuals are checked too: a jump of the
@@ -258,7 +371,7 @@ def audit_tracks(tracks: Sequence[Track], tolerance: str | TolerancePolicy = MEA
 
     policy = tolerance_policy(tolerance)
     usable = [t for t in tracks if t.num_observed >= 1]
-    smoothed = smooth_tracks(usable, progress=progress)
+    smoothed = smooth_tracks(usable, noise=noise, progress=progress)
     N = len(smoothed)
     judged = np.zeros(N, dtype=bool)
     feasible = np.ones(N, dtype=bool)
@@ -267,23 +380,31 @@ def audit_tracks(tracks: Sequence[Track], tolerance: str | TolerancePolicy = MEA
     flags = [list(st.flags) for st in smoothed]
     violated: list[list[str]] = [[] for _ in range(N)]
     best: list[tuple] = [(-1.0, False, None)] * N  # (ratio, from an infeasible run, worst dict)
-    groups: dict[tuple, list[tuple[int, int, int]]] = {}
+    groups: dict[tuple, list[tuple[int, np.ndarray, np.ndarray]]] = {}
     for n, st in enumerate(smoothed):
-        runs = uniform_runs(st.timestamps_s)
+        runs = sampling_runs(st.timestamps_s)
         if not runs:
             flags[n].append("too_short")
             continue
         if len(runs) > 1:
             flags[n].append(f"split_runs:{len(runs)}")
+        if not all(r[3] for r in runs):
+            flags[n].append("resampled")
         judged[n] = True
-        for start, stop, dt in runs:
-            groups.setdefault((st.object_class, float(f"{dt:.3g}"), stop - start), []).append((n, start, stop))
+        for a, b, dt, uniform in runs:
+            if uniform:
+                t, p = st.timestamps_s[a:b], st.position_m[a:b]
+            else:
+                t, p = resample_smoothed(
+                    st.timestamps_s[a:b], st.position_m[a:b], st.velocity_mps[a:b], st.acceleration_mps2[a:b], dt
+                )
+            if t.size >= 4:
+                groups.setdefault((st.object_class, float(f"{dt:.3g}"), t.size), []).append((n, t, p))
     for (cls, dt, _), members in groups.items():
-        P = np.stack([smoothed[n].position_m[a:b] for n, a, b in members])
+        P = np.stack([p for _, _, p in members])
         rep = audit(P, dt, cls, tolerance=policy)
         check_finite_report(rep, "tracks")
-        for j, (n, a, b) in enumerate(members):
-            t = smoothed[n].timestamps_s[a:b]
+        for j, (n, t, _) in enumerate(members):
             ok = bool(rep.feasible[j])
             feasible[n] &= ok
             strict[n] &= bool(rep.strictly_feasible[j])
@@ -293,23 +414,59 @@ def audit_tracks(tracks: Sequence[Track], tolerance: str | TolerancePolicy = MEA
                 violated[n] += [q for q in QUANTITIES if rep.violated(q)[j] and q not in violated[n]]
             q = QUANTITIES[int(rep.worst_quantity[j])]
             k = int(rep.worst_step[j])
-            time_s = (t[k] + t[k + 1]) / 2 if q == "speed" else (t[k + 1] if q in ACCELERATION_INDEXED else (t[k + 1] + t[k + 2]) / 2)
+            time_s = (
+                (t[k] + t[k + 1]) / 2
+                if q == "speed"
+                else (t[k + 1] if q in ACCELERATION_INDEXED else (t[k + 1] + t[k + 2]) / 2)
+            )
             ratio = abs(float(rep.worst_value[j])) / float(rep.worst_limit[j])
             if (not ok, ratio) > (best[n][1], best[n][0]):
-                best[n] = (ratio, not ok, {"quantity": q, "time_s": float(time_s), "value": float(rep.worst_value[j]),
-                                           "limit": float(rep.worst_limit[j])})
+                best[n] = (
+                    ratio,
+                    not ok,
+                    {
+                        "quantity": q,
+                        "time_s": float(time_s),
+                        "value": float(rep.worst_value[j]),
+                        "limit": float(rep.worst_limit[j]),
+                    },
+                )
     jump = np.zeros(N)
     for n, (tr, st) in enumerate(zip(usable, smoothed)):
         jump[n], k = residual_jump(tr.positions_m, st.position_m, st.observed)
         if judged[n] and jump[n] > JUMP_LIMIT_M:
             feasible[n] = strict[n] = False
             violated[n].insert(0, "position_jump")
-            best[n] = (np.inf, True, {"quantity": "position_jump", "time_s": float(st.timestamps_s[k]),
-                                      "value": float(jump[n]), "limit": JUMP_LIMIT_M})
+            best[n] = (
+                np.inf,
+                True,
+                {
+                    "quantity": "position_jump",
+                    "time_s": float(st.timestamps_s[k]),
+                    "value": float(jump[n]),
+                    "limit": JUMP_LIMIT_M,
+                },
+            )
     worst = [b[2] or {} for b in best]
-    summary = {"tracks": N, "judged": int(judged.sum()), "infeasible": int((~feasible).sum()),
-               "strictly_infeasible": int((~strict).sum()), "tolerance": tolerance_name(policy),
-               "violations_by_quantity": {q: sum(q in v for v in violated) for q in ("position_jump",) + QUANTITIES},
-               "skipped_without_observations": len(tracks) - len(usable)}
-    return TrackReview([st.track_id for st in smoothed], [st.object_class for st in smoothed], judged, feasible, strict,
-                       worst, violated, change, flags, jump, summary)
+    summary = {
+        "tracks": N,
+        "judged": int(judged.sum()),
+        "infeasible": int((~feasible).sum()),
+        "strictly_infeasible": int((~strict).sum()),
+        "tolerance": tolerance_name(policy),
+        "violations_by_quantity": {q: sum(q in v for v in violated) for q in ("position_jump",) + QUANTITIES},
+        "skipped_without_observations": len(tracks) - len(usable),
+    }
+    return TrackReview(
+        [st.track_id for st in smoothed],
+        [st.object_class for st in smoothed],
+        judged,
+        feasible,
+        strict,
+        worst,
+        violated,
+        change,
+        flags,
+        jump,
+        summary,
+    )

@@ -44,18 +44,19 @@ def is_feasible(
         hflat = np.broadcast_to(h, batch + h.shape[-2:]).reshape(-1, h.shape[-2], 2)
     out = np.empty(flat.shape[0], dtype=bool)
     for start in range(0, flat.shape[0], chunk):
-        part = flat[start:start + chunk]
-        hpart = None if hflat is None else hflat[start:start + chunk]
+        part = flat[start : start + chunk]
+        hpart = None if hflat is None else hflat[start : start + chunk]
         origin = (part if hpart is None else hpart)[:, :1, :].astype(np.float64)
         part = (part - origin).astype(dtype)
         if hpart is not None:
             part = np.concatenate([(hpart - origin).astype(dtype), part], axis=1)
-        out[start:start + chunk] = strict_check(part, float(dt_s), lim, T, feasible_set)
+        out[start : start + chunk] = strict_check(part, float(dt_s), lim, T, feasible_set)
     return out.reshape(batch)
 
 
-def strict_check(p: np.ndarray, dt_s: float, lim: AgentLimits, n_keep: int,
-                 feasible_set: FeasibleSet = FEASIBLE_SET) -> np.ndarray:
+def strict_check(
+    p: np.ndarray, dt_s: float, lim: AgentLimits, n_keep: int, feasible_set: FeasibleSet = FEASIBLE_SET
+) -> np.ndarray:
     """(N, T_all, 2) -> (N,) bool: every constraint holds at the last ``n_keep`` entries of its
     order (gated ones where the central speed reaches the gate). Any float dtype."""
     d = K.differences(p[..., 0], p[..., 1], dt_s, n_keep, K.backend_of(p))

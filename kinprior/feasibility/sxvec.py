@@ -24,18 +24,38 @@ _UNARY: dict[int, Callable[[Any], Any]] = {}
 def _tables() -> None:
     import casadi as ca
 
-    _BINARY.update({
-        ca.OP_ADD: np.add, ca.OP_SUB: np.subtract, ca.OP_MUL: np.multiply, ca.OP_DIV: np.divide,
-        ca.OP_POW: np.power, ca.OP_CONSTPOW: np.power, ca.OP_ATAN2: np.arctan2, ca.OP_FMIN: np.minimum,
-        ca.OP_FMAX: np.maximum, ca.OP_HYPOT: np.hypot,
-    })
-    _UNARY.update({
-        ca.OP_NEG: np.negative, ca.OP_SQRT: np.sqrt, ca.OP_SQ: np.square,
-        ca.OP_TWICE: lambda a, out=None: np.add(a, a, out=out),
-        ca.OP_INV: np.reciprocal, ca.OP_FABS: np.abs, ca.OP_EXP: np.exp, ca.OP_LOG: np.log,
-        ca.OP_SIN: np.sin, ca.OP_COS: np.cos, ca.OP_TAN: np.tan, ca.OP_ATAN: np.arctan,
-        ca.OP_TANH: np.tanh, ca.OP_ASSIGN: lambda a, out=None: np.copyto(out, a) or out if out is not None else a,
-    })
+    _BINARY.update(
+        {
+            ca.OP_ADD: np.add,
+            ca.OP_SUB: np.subtract,
+            ca.OP_MUL: np.multiply,
+            ca.OP_DIV: np.divide,
+            ca.OP_POW: np.power,
+            ca.OP_CONSTPOW: np.power,
+            ca.OP_ATAN2: np.arctan2,
+            ca.OP_FMIN: np.minimum,
+            ca.OP_FMAX: np.maximum,
+            ca.OP_HYPOT: np.hypot,
+        }
+    )
+    _UNARY.update(
+        {
+            ca.OP_NEG: np.negative,
+            ca.OP_SQRT: np.sqrt,
+            ca.OP_SQ: np.square,
+            ca.OP_TWICE: lambda a, out=None: np.add(a, a, out=out),
+            ca.OP_INV: np.reciprocal,
+            ca.OP_FABS: np.abs,
+            ca.OP_EXP: np.exp,
+            ca.OP_LOG: np.log,
+            ca.OP_SIN: np.sin,
+            ca.OP_COS: np.cos,
+            ca.OP_TAN: np.tan,
+            ca.OP_ATAN: np.arctan,
+            ca.OP_TANH: np.tanh,
+            ca.OP_ASSIGN: lambda a, out=None: np.copyto(out, a) or out if out is not None else a,
+        }
+    )
 
 
 class VectorisedSX:
@@ -103,7 +123,7 @@ class VectorisedSX:
         if reuse:
             if self._outs is None or self._outs[0].size < self.n_out[0] * P:
                 self._outs = [np.zeros(n * P) for n in self.n_out]
-            outs = [o[:n * P].reshape(n, P) for o, n in zip(self._outs, self.n_out)]  # contiguous
+            outs = [o[: n * P].reshape(n, P) for o, n in zip(self._outs, self.n_out)]  # contiguous
         else:
             outs = [np.zeros((n, P)) for n in self.n_out]
         with np.errstate(all="ignore"):  # inf / NaN come back as they are; the caller decides

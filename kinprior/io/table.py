@@ -19,9 +19,14 @@ from pathlib import Path
 import numpy as np
 
 from kinprior.errors import KinpriorInputError
+from kinprior.io.predictions import MAX_COORDINATE_M
 from kinprior.io.arrow import group_rows, numeric_column, read_table, require_columns, string_column
 from kinprior.limits import canonical_class
 from kinprior.tracks import Track
+
+#: Largest accepted |timestamp| (about 3,000 years; Unix time is 1.8e9 s): beyond it the column is
+#: not seconds, and squared steps would overflow in the smoother.
+MAX_TIMESTAMP_S = 1e11
 
 __all__ = ["read_tracks_table", "TABLE_COLUMNS"]
 
@@ -66,6 +71,17 @@ def read_tracks_table(path: str | Path, default_class: str = "vehicle", sort: bo
     if half.any():
         row = int(np.flatnonzero(half)[0]) + 1
         raise KinpriorInputError(f"{path}: row {row}: x_m and y_m must both be given or both be empty", "x_m")
+    far_t = np.abs(t) > MAX_TIMESTAMP_S
+    if far_t.any():
+        row = int(np.flatnonzero(far_t)[0]) + 1
+        raise KinpriorInputError(f"{path}: row {row}: timestamp {t[row - 1]:.3g} s is beyond {MAX_TIMESTAMP_S:.0e} s; "
+                                 "expected seconds (timestamp_s) or nanoseconds (timestamp_ns)", "timestamp")
+    for name, values in (("x_m", x), ("y_m", y)):
+        far = np.abs(np.nan_to_num(values)) > MAX_COORDINATE_M
+        if far.any():
+            row = int(np.flatnonzero(far)[0]) + 1
+            raise KinpriorInputError(f"{path}: column {name}, row {row}: {values[row - 1]:.3g} is beyond {MAX_COORDINATE_M:.0e} m; "
+                                     "expected a position in metres", name)
     optional = {name: numeric_column(table, name, path, allow_null=True)
                 for name in ("yaw_rad", "length_m", "width_m") if name in table.column_names}
     default_class = canonical_class(default_class)

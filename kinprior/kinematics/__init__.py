@@ -10,12 +10,12 @@ from kinprior.kinematics.backend import Backend, backend_of, prepend_history
 from kinprior.kinematics.definitions import (
     CURVATURE_EPS_MPS,
     DIRECTION_EPS_MPS,
+    Differences,
     TrajectoryKinematics,
     central_average,
     curvature,
     curvature_components,
     curvature_terms,
-    Differences,
     difference,
     differences,
     heading,

@@ -82,6 +82,7 @@ class Backend:
 
     # --- elementwise functions ------------------------------------------------------------------
     def sqrt(self, x: Any) -> Any:
+        """Elementwise square root (torch: floored at ``TORCH_SQRT_FLOOR`` for finite gradients at 0)."""
         if self.name == "casadi":
             import casadi
 
@@ -94,6 +95,7 @@ class Backend:
         return np.sqrt(x)
 
     def atan2(self, y: Any, x: Any) -> Any:
+        """Elementwise ``atan2(y, x)`` in rad."""
         if self.name == "casadi":
             import casadi
 

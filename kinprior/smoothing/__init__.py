@@ -1,7 +1,10 @@
 """State estimation from tracked positions, and what is built on the estimates.
 
-* :mod:`kinprior.smoothing.kalman`: the constant-acceleration Kalman + RTS smoother (filterpy, and
-  a batched implementation of the same equations), noise defaults and :func:`fit_noise`.
+* :mod:`kinprior.smoothing.kalman`: the constant-acceleration Kalman + RTS smoother with a
+  stationary model chosen by likelihood (filterpy, and a batched implementation of the same
+  equations), the curvature gate, noise defaults, :func:`fit_noise` and :func:`fit_noise_by_class`.
+* :mod:`kinprior.smoothing.ukf`: a CTRV smoother on filterpy's UKF (an alternative, measured in
+  validation/smoothing_real.py; not the default).
 * :mod:`kinprior.smoothing.descriptor`: the SIPTraj physics descriptor of smoothed states.
 * :mod:`kinprior.smoothing.summary`: ``kinprior describe``'s per-track summary (table, CSV, JSON).
 """
@@ -12,6 +15,8 @@ from kinprior.smoothing.kalman import (
     SmootherNoise,
     StateIndex,
     fit_noise,
+    fit_noise_by_class,
+    gate_curvature,
     hold_heading,
     smooth_batch,
     smooth_track_filterpy,
@@ -24,6 +29,8 @@ __all__ = [
     "SmootherNoise",
     "StateIndex",
     "fit_noise",
+    "fit_noise_by_class",
+    "gate_curvature",
     "hold_heading",
     "smooth_batch",
     "smooth_track_filterpy",

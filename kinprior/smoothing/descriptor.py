@@ -13,6 +13,12 @@ numbers mean the same on every dataset, and clips to ``[-DESCRIPTOR_CLIP, DESCRI
 
 The state is the smoother's at the last observed row, which equals the causal filter's there,
 so no future leaks into the descriptor.
+
+Curvature where it means nothing: below the class's gate speed (``min_speed_for_curvature_mps``,
+0.6 m/s for vehicles, the audit's gate) a heading barely exists and ``kappa`` is noise divided by
+``v^2``. :func:`describe_smoothed` takes the smoother's curvature, already shrunk towards 0 by its
+uncertainty there (:func:`kinprior.smoothing.kalman.gate_curvature`); :func:`physics_descriptor`
+called without a curvature sets ``kappa = 0`` below the gate, as the audit does.
 """
 
 from __future__ import annotations
@@ -56,11 +62,13 @@ class DescriptorScales:
         speed_mps: divides v.
         acceleration_mps2: divides a_x and a_y.
         curvature_1pm: divides kappa.
+        min_speed_for_curvature_mps: below this speed kappa is gated (see the module doc).
     """
 
     speed_mps: float
     acceleration_mps2: float
     curvature_1pm: float
+    min_speed_for_curvature_mps: float = 0.6
 
     def __post_init__(self) -> None:
         for name in ("speed_mps", "acceleration_mps2", "curvature_1pm"):
@@ -74,7 +82,7 @@ def descriptor_scales(agent_class: str) -> DescriptorScales:
     :data:`CURVATURE_SCALE_FALLBACK_1PM` where curvature is unbounded)."""
     lim = default_limits(agent_class)
     kappa = lim.max_curvature_1pm if math.isfinite(lim.max_curvature_1pm) else CURVATURE_SCALE_FALLBACK_1PM
-    return DescriptorScales(lim.max_speed_mps, lim.max_total_acceleration_mps2, kappa)
+    return DescriptorScales(lim.max_speed_mps, lim.max_total_acceleration_mps2, kappa, lim.min_speed_for_curvature_mps)
 
 
 @dataclass(frozen=True)
@@ -96,6 +104,7 @@ def physics_descriptor(
     heading_rad: np.ndarray,
     scales: Sequence[DescriptorScales] | DescriptorScales,
     frame_heading_rad: np.ndarray | float = 0.0,
+    curvature_1pm: np.ndarray | None = None,
 ) -> PhysicsDescriptor:
     """Descriptor from states.
 
@@ -106,6 +115,9 @@ def physics_descriptor(
         scales: one per agent, or one for all.
         frame_heading_rad: (N,) or scalar, heading of the frame the vectors are expressed in
             (0: world; an agent's heading: that agent's frame).
+        curvature_1pm: optional (N,) curvature to use (e.g. the smoother's, gated by its
+            uncertainty); None: ``kinematics.curvature(v, a)``, set to 0 where the speed is below
+            the scales' ``min_speed_for_curvature_mps``.
 
     Returns:
         A :class:`PhysicsDescriptor`.
@@ -122,17 +134,25 @@ def physics_descriptor(
     if isinstance(scales, DescriptorScales):
         scales = [scales] * N
     theta = np.broadcast_to(np.asarray(frame_heading_rad, dtype=np.float64), (N,))
+    speed = K.speed(v)
+    if curvature_1pm is None:
+        gate = np.array([sc.min_speed_for_curvature_mps for sc in scales], dtype=np.float64).reshape(N)
+        kappa = np.where(speed >= gate, K.curvature(v, a), 0.0)
+    else:
+        kappa = np.asarray(curvature_1pm, dtype=np.float64)
+        if kappa.shape != (N,):
+            raise KinpriorInputError(f"expected curvature_1pm (N,) = ({N},), got {kappa.shape}", "curvature_1pm")
     c, s = np.cos(theta), np.sin(theta)
     # world -> frame: rotate by -theta
     a_frame = np.stack([c * a[:, 0] + s * a[:, 1], -s * a[:, 0] + c * a[:, 1]], -1)
     raw = np.stack(
         [
-            K.speed(v),
+            speed,
             a_frame[:, 0],
             a_frame[:, 1],
             np.cos(psi - theta),
             np.sin(psi - theta),
-            K.curvature(v, a),
+            kappa,
         ],
         axis=-1,
     )
@@ -160,8 +180,9 @@ def describe_smoothed(smoothed: Sequence, frame: str = "world", frame_heading_ra
     v = np.stack([st.velocity_mps[k] for st, k in zip(smoothed, last)])
     a = np.stack([st.acceleration_mps2[k] for st, k in zip(smoothed, last)])
     psi = np.array([st.heading_rad[k] for st, k in zip(smoothed, last)])
+    kappa = np.array([st.curvature_1pm[k] for st, k in zip(smoothed, last)])
     if frame_heading_rad is not None:
         theta: np.ndarray | float = float(frame_heading_rad)
     else:
         theta = psi if frame == "agent" else 0.0
-    return physics_descriptor(v, a, psi, [descriptor_scales(st.object_class) for st in smoothed], theta)
+    return physics_descriptor(v, a, psi, [descriptor_scales(st.object_class) for st in smoothed], theta, kappa)

@@ -22,6 +22,12 @@ Two implementations of the same equations:
 
 A per-track origin (the first observed position) is subtracted before filtering so city-frame
 coordinates (~1e5 m) keep their precision.
+
+Stationary model (both paths, ``detect_stationary=True`` by default): per axis a constant
+position (``F = 1``, ``Q = 0``); a track takes it (``v = a = 0``, flag ``stationary``) when its
+innovation log-likelihood beats the CA model's and the CA speed stays below the class's gate
+(:func:`choose_stationary`). Below that gate speed curvature and yaw rate are shrunk towards 0 by
+their uncertainty (:func:`gate_curvature`). See docs/smoothing.md.
 """
 
 from __future__ import annotations
@@ -42,8 +48,11 @@ __all__ = [
     "SmoothedTrack",
     "StateIndex",
     "fit_noise",
+    "fit_noise_by_class",
+    "gate_curvature",
     "hold_heading",
     "smooth_batch",
+    "stationary_batch",
     "smooth_track_filterpy",
     "smooth_tracks",
 ]
@@ -82,12 +91,17 @@ class SmootherNoise:
                 raise KinpriorInputError(f"{name} must be a finite number > 0, got {value!r}", name)
 
 
-#: Per-class defaults. Position noise 0.1 m is typical of lidar box trackers (AV2/KITTI labels
-#: jitter by a few cm to ~0.2 m); the jerk intensities follow kinprior.md section 2 (1-2.5 m/s^3
-#: gave the best speed / acceleration RMSE on 10 Hz vehicle tracks). Use :func:`fit_noise` to fit
-#: them to your own tracker.
+#: Per-class defaults. Vehicle: chosen on real Argoverse 1 tracker output (2,400 training
+#: scenarios, ``python -m validation.smoothing_real --tune``): the last state's constant-velocity
+#: rollout error is lowest for a jerk / position ratio of about 6-7 1/s^2 (the Kalman gains depend
+#: only on that ratio); 0.3 m is the *effective* position noise of a box-centre tracker, whose
+#: jitter is not white (the white-noise maximum-likelihood fit gives 0.21-0.22 m and 1.5-2.0 m/s^3
+#: depending on the subset, ratios 7-10, an equal or worse rollout; see docs/smoothing.md). The
+#: vehicle acceleration prior is 2 m/s^2 (tuned with it). The other classes: 0.1 m-class lidar noise and the jerk
+#: intensities of kinprior.md section 2. Use :func:`fit_noise` (``kinprior describe
+#: --fit-noise``) to fit them to your own tracker.
 DEFAULT_NOISE: dict[str, SmootherNoise] = {
-    "vehicle": SmootherNoise(0.1, 2.0, 15.0, 4.0),
+    "vehicle": SmootherNoise(0.3, 2.0, 15.0, 2.0),
     "large_vehicle": SmootherNoise(0.15, 1.5, 12.0, 3.0),
     "cyclist": SmootherNoise(0.1, 2.5, 6.0, 3.0),
     "pedestrian": SmootherNoise(0.08, 3.0, 2.0, 2.0),
@@ -170,7 +184,8 @@ class SmoothedTrack:
             of the smoothed acceleration (the CA model has no jerk state).
         speed_mps, heading_rad, curvature_1pm, yaw_rate_radps: (T,), through
             :mod:`kinprior.kinematics` on the smoothed velocity and acceleration; heading is held
-            (or taken from the box yaw) below the class's ``min_speed_for_curvature_mps``.
+            (or taken from the box yaw) below the class's ``min_speed_for_curvature_mps``, and
+            curvature and yaw rate are shrunk towards 0 there (:func:`gate_curvature`).
         longitudinal_acceleration_mps2, lateral_acceleration_mps2: (T,).
         covariance_axis: (T, 3, 3) covariance of [p, v, a] of each axis (the axes are
             independent with equal noise, so both share it); :attr:`covariance` gives (T, 6, 6).
@@ -241,8 +256,48 @@ def hold_heading(
     return held, any_defined
 
 
+def gate_speeds(tracks: Sequence[Track]) -> np.ndarray:
+    """(N,) each track's class ``min_speed_for_curvature_mps`` (the curvature / stationary gate)."""
+    by_class = {c: default_limits(c).min_speed_for_curvature_mps for c in {tr.object_class for tr in tracks}}
+    return np.array([by_class[tr.object_class] for tr in tracks], dtype=np.float64)
+
+
+def gate_curvature(
+    curvature_1pm: np.ndarray,
+    speed_mps: np.ndarray,
+    velocity_std_mps: np.ndarray,
+    acceleration_std_mps2: np.ndarray,
+    min_speed_mps: np.ndarray | float,
+    eps_mps: float = K.CURVATURE_EPS_MPS,
+) -> np.ndarray:
+    """Shrink curvature towards 0 by its own uncertainty below the speed gate.
+
+    All arrays (..., T) (``min_speed_mps`` scalar or broadcastable). Below the gate
+    (``speed < min_speed_mps``, the class's ``min_speed_for_curvature_mps``, the audit's gate)
+    curvature is multiplied by the shrinkage factor of a normal estimate with std ``sigma_kappa``::
+
+        w = kappa^2 / (kappa^2 + sigma_kappa^2)
+        sigma_kappa^2 = sigma_a^2 v^2 / D^3 + 4 kappa^2 sigma_v^2 v^2 / D^2,   D = v^2 + eps^2
+
+    (first-order delta method on ``kappa = v a_perp / D^(3/2)``, per-axis stds ``sigma_v``,
+    ``sigma_a`` of the smoother, their covariance ignored). At or above the gate ``w = 1``. A
+    parked car (v = 0.3 m/s, sigma_a = 0.5 m/s^2: sigma_kappa ~ 5 1/m) keeps ~1 % of its
+    noise curvature; a car turning at 10 m/s keeps all of it. Yaw rate is ``w kappa v``.
+
+    Returns:
+        (..., T) gated curvature in 1/m.
+    """
+    v2 = speed_mps**2
+    D = v2 + eps_mps**2
+    var = acceleration_std_mps2**2 * v2 / D**3 + 4.0 * curvature_1pm**2 * velocity_std_mps**2 * v2 / D**2
+    k2 = curvature_1pm**2
+    w = np.where(k2 > 0, k2 / np.maximum(k2 + var, 1e-300), 0.0)
+    return np.where(speed_mps < min_speed_mps, w * curvature_1pm, curvature_1pm)
+
+
 def _assemble_batch(
-    tracks: Sequence[Track], origins: np.ndarray, states: np.ndarray, cov_axis: np.ndarray
+    tracks: Sequence[Track], origins: np.ndarray, states: np.ndarray, cov_axis: np.ndarray,
+    stationary: np.ndarray | None = None,
 ) -> list[SmoothedTrack]:
     """Derived quantities for N padded tracks at once, then one SmoothedTrack per track.
 
@@ -251,12 +306,13 @@ def _assemble_batch(
         origins: (N, 2) subtracted origins.
         states: (N, T, 3, 2) smoothed [p, v, a] per axis.
         cov_axis: (N, T, 3, 3) per-axis covariance (both axes share it).
+        stationary: optional (N,) bool, tracks the stationary model was chosen for (flagged).
     """
     N, T = states.shape[:2]
     t = np.zeros((N, T))
     yaw = np.zeros((N, T))
     has_yaw = np.zeros(N, dtype=bool)
-    v_min = np.zeros(N)
+    v_min = gate_speeds(tracks)
     observed = [tr.observed for tr in tracks]
     for i, tr in enumerate(tracks):
         n = tr.timestamps_s.size
@@ -264,7 +320,6 @@ def _assemble_batch(
         t[i, n:] = tr.timestamps_s[-1] + np.arange(1, T - n + 1)  # padding: any increasing times
         if tr.yaw_rad is not None:
             yaw[i, :n], has_yaw[i] = tr.yaw_rad, True
-        v_min[i] = default_limits(tr.object_class).min_speed_for_curvature_mps
     pos = states[:, :, 0, :] + origins[:, None, :]
     vel, acc = states[:, :, 1, :], states[:, :, 2, :]
     # jerk at each row: mean of the forward differences (a_{k+1} - a_k) / dt_k on either side
@@ -280,9 +335,9 @@ def _assemble_batch(
     speed = K.speed(vel)
     heading, defined = hold_heading(K.heading(vel), speed, v_min[:, None], np.where(has_yaw[:, None], yaw, np.nan))
     lon, lat = K.longitudinal_lateral(vel, acc)
-    curv = K.curvature(vel, acc)
-    omega = K.yaw_rate(vel, acc)
     pstd, vstd, astd = (np.repeat(np.sqrt(cov_axis[..., j, j])[..., None], 2, axis=-1) for j in range(3))
+    curv = gate_curvature(K.curvature(vel, acc), speed, vstd[..., 0], astd[..., 0], v_min[:, None])
+    omega = curv * speed  # omega = kappa |v|, as kinematics.yaw_rate
     # delta method: var(|v|) = u^T P_vv u = P_v (u_x^2 + u_y^2) = P_v, axes independent and equal
     out = []
     for i, tr in enumerate(tracks):
@@ -295,6 +350,8 @@ def _assemble_batch(
             flags.append("no_acceleration")
         if not defined[i]:
             flags.append("heading_undefined")
+        if stationary is not None and stationary[i]:
+            flags.append("stationary")
         out.append(SmoothedTrack(
             track_id=tr.track_id,
             object_class=tr.object_class,
@@ -325,8 +382,25 @@ def _check_track(track: Track) -> None:
         raise KinpriorInputError(f"track {track.track_id!r} has no observed position", "positions_m")
 
 
-def smooth_track_filterpy(track: Track, noise: SmootherNoise | None = None) -> SmoothedTrack:
+def _filterpy_log_likelihood(zs: list, means_p: np.ndarray, covs_p: np.ndarray, H: np.ndarray, R: np.ndarray) -> float:
+    """Innovation log-likelihood of a filterpy ``batch_filter`` run over the observed rows after
+    the first: ``sum_k log N(z_k; H x^-_k, S_k)``, ``S_k = H P^-_k H^T + R``, i.e.
+    ``-1/2 sum_k [log det(2 pi S_k) + y_k^T S_k^-1 y_k]`` (numpy; ``filterpy.stats.logpdf`` gives
+    the same through scipy at ~1 ms a call, which would dominate the reference's run time)."""
+    total = 0.0
+    for k in [k for k, z in enumerate(zs) if z is not None][1:]:
+        y = zs[k] - H @ means_p[k]
+        S = H @ covs_p[k] @ H.T + R
+        total += -0.5 * (np.linalg.slogdet(2.0 * np.pi * S)[1] + y @ np.linalg.solve(S, y))
+    return float(total)
+
+
+def smooth_track_filterpy(track: Track, noise: SmootherNoise | None = None, detect_stationary: bool = True) -> SmoothedTrack:
     """Reference smoother for one track on ``filterpy.kalman.KalmanFilter`` (see module doc).
+
+    With ``detect_stationary`` a second filterpy filter runs the stationary model (state
+    ``[x, y]``, ``F = I``, ``Q = 0``) and :func:`choose_stationary` picks between the two by their
+    innovation likelihoods (``filterpy.stats.logpdf``).
 
     Per-step F and Q are passed to ``batch_filter`` (whose default ``update_first=False`` predicts
     before each update, so ``Fs[0] = I``, ``Qs[0] = 0`` makes x0/P0 the prior *at* the first row)
@@ -361,10 +435,25 @@ def smooth_track_filterpy(track: Track, noise: SmootherNoise | None = None) -> S
         Fs.append(F)
         Qs.append(Q_continuous_white_noise(dim=3, dt=float(dt), spectral_density=q, block_size=2))
     zs = [None if not observed[k] else z[k] - origin for k in range(t.size)]
-    means, covs, _, _ = kf.batch_filter(zs, Fs=Fs, Qs=Qs)
+    means, covs, means_p, covs_p = kf.batch_filter(zs, Fs=Fs, Qs=Qs)
     xs, Ps, _, _ = kf.rts_smoother(means, covs, Fs=Fs, Qs=Qs)
     states = np.stack([xs[:, 0:3], xs[:, 3:6]], axis=-1)[None]  # (1, T, 3, 2)
-    return _assemble_batch([track], origin[None], states, Ps[None, :, 0:3, 0:3])[0]
+    cov_axis = Ps[None, :, 0:3, 0:3]
+    stationary = np.zeros(1, dtype=bool)
+    if detect_stationary:
+        ks = KalmanFilter(dim_x=2, dim_z=2)
+        ks.F, ks.H, ks.Q = np.eye(2), np.eye(2), np.zeros((2, 2))
+        ks.R = np.eye(2) * noise.sigma_position_m**2
+        ks.x, ks.P = np.zeros(2), np.eye(2) * P0[S.X, S.X]
+        s_means, s_covs, s_means_p, s_covs_p = ks.batch_filter(zs, Fs=[np.eye(2)] * t.size, Qs=[np.zeros((2, 2))] * t.size)
+        s_xs, s_Ps, _, _ = ks.rts_smoother(s_means, s_covs, Fs=[np.eye(2)] * t.size, Qs=[np.zeros((2, 2))] * t.size)
+        ll_ca = _filterpy_log_likelihood(zs, means_p, covs_p, kf.H, kf.R)
+        ll_st = _filterpy_log_likelihood(zs, s_means_p, s_covs_p, ks.H, ks.R)
+        max_speed = float(np.hypot(xs[:, S.VX], xs[:, S.VY]).max())
+        gate = default_limits(track.object_class).min_speed_for_curvature_mps
+        stationary = choose_stationary(np.array([ll_ca]), np.array([ll_st]), np.array([max_speed]), gate)
+        states, cov_axis = apply_stationary(states, cov_axis, stationary, s_xs[-1][None], s_Ps[-1][None, 0, 0])
+    return _assemble_batch([track], origin[None], states, cov_axis, stationary)[0]
 
 
 @dataclass
@@ -483,6 +572,117 @@ def smooth_batch(
     )
 
 
+@dataclass
+class StationaryResult:
+    """Raw output of :func:`stationary_batch` (N tracks).
+
+    Attributes:
+        position_m: (N, 2) the smoothed position (the same at every row, origin subtracted).
+        position_var_m2: (N,) its variance per axis.
+        log_likelihood: (N,) innovation log-likelihood over the observed rows after the first.
+    """
+
+    position_m: np.ndarray
+    position_var_m2: np.ndarray
+    log_likelihood: np.ndarray
+
+
+def first_observed_mask(observed: np.ndarray) -> np.ndarray:
+    """(N, T) bool -> (N, T) bool: True at each track's first observed row (whose innovation
+    measures the prior, not the model, and is left out of the likelihoods)."""
+    first = np.zeros_like(observed)
+    rows = np.flatnonzero(observed.any(axis=1))
+    first[rows, np.argmax(observed[rows], axis=1)] = True
+    return first
+
+
+def innovation_log_likelihood(innovation_m: np.ndarray, innovation_var_m2: np.ndarray, use: np.ndarray) -> np.ndarray:
+    """Gaussian log-likelihood of innovations, both axes: ``-1/2 sum_k sum_axes [log(2 pi S_k) +
+    y_k^2 / S_k]`` over the rows where ``use``. Shapes (N, T, 2), (N, T), (N, T) -> (N,)."""
+    S = np.where(use, innovation_var_m2, 1.0)
+    y2 = (innovation_m**2).sum(-1)
+    return np.where(use, -0.5 * (2.0 * np.log(2.0 * np.pi * S) + y2 / S), 0.0).sum(axis=1)
+
+
+def stationary_batch(
+    z_m: np.ndarray,
+    observed: np.ndarray,
+    sigma_position_m: np.ndarray | float,
+    prior_position_var_m2: np.ndarray | float,
+) -> StationaryResult:
+    """The stationary model, vectorised over N tracks: per axis a constant position ``p``
+    (``F = 1``, ``Q = 0``, ``z_k = p + n_k``), velocity and acceleration exactly 0.
+
+    Kalman recursion per observed row (scalar, per axis; both axes share ``P``)::
+
+        S = P + r^2,  K = P / S,  x += K (z - x),  P = (1 - K)^2 P + K^2 r^2   (Joseph form)
+
+    With ``F = 1`` and ``Q = 0`` the RTS gain is 1, so the smoothed position at every row is the
+    last filtered one (the precision-weighted mean of the prior and the measurements).
+
+    Args:
+        z_m: (N, T, 2) positions, origin subtracted (ignored where not observed).
+        observed: (N, T) bool.
+        sigma_position_m, prior_position_var_m2: scalars or (N,).
+
+    Returns:
+        A :class:`StationaryResult`.
+    """
+    N, T = observed.shape
+    r2 = np.broadcast_to(np.asarray(sigma_position_m, dtype=np.float64) ** 2, (N,))
+    P = np.broadcast_to(np.asarray(prior_position_var_m2, dtype=np.float64), (N,)).copy()
+    x = np.zeros((N, 2))
+    use = observed & ~first_observed_mask(observed)
+    ll = np.zeros(N)
+    for k in range(T):
+        m = observed[:, k]
+        S = P + r2
+        y = np.where(m[:, None], z_m[:, k] - x, 0.0)
+        ll += np.where(use[:, k], -0.5 * (2.0 * np.log(2.0 * np.pi * S) + (y**2).sum(-1) / S), 0.0)
+        gain = np.where(m, P / S, 0.0)
+        x = x + gain[:, None] * y
+        P = (1.0 - gain) ** 2 * P + gain**2 * r2
+    return StationaryResult(position_m=x, position_var_m2=P, log_likelihood=ll)
+
+
+def choose_stationary(
+    log_likelihood_ca: np.ndarray,
+    log_likelihood_stationary: np.ndarray,
+    max_speed_ca_mps: np.ndarray,
+    gate_speed_mps: np.ndarray | float,
+) -> np.ndarray:
+    """(N,) each -> (N,) bool: which tracks the stationary model explains better.
+
+    A track is stationary when the stationary model's innovation likelihood is higher than the
+    constant-acceleration model's (a Bayes factor > 1 at even prior odds; the CA model pays for
+    its diffuse velocity prior) *and* the CA smoothed speed stays below the class's gate speed
+    (``min_speed_for_curvature_mps``) at every row, so a car that starts to move in its last
+    frames keeps the moving model.
+    """
+    return (log_likelihood_stationary > log_likelihood_ca) & (max_speed_ca_mps < gate_speed_mps)
+
+
+def apply_stationary(
+    states: np.ndarray, cov_axis: np.ndarray, stationary: np.ndarray, position_m: np.ndarray, position_var_m2: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Replace the chosen tracks' states by the stationary ones.
+
+    Args:
+        states: (N, T, 3, 2) [p, v, a] per axis; cov_axis: (N, T, 3, 3).
+        stationary: (N,) bool; position_m: (N, 2); position_var_m2: (N,).
+
+    Returns:
+        New (states, cov_axis): p = the constant position, v = a = 0, covariance diag(P, 0, 0).
+    """
+    states, cov_axis = states.copy(), cov_axis.copy()
+    idx = np.flatnonzero(stationary)
+    states[idx] = 0.0
+    states[idx, :, 0, :] = position_m[idx, None, :]
+    cov_axis[idx] = 0.0
+    cov_axis[idx, :, 0, 0] = position_var_m2[idx, None]
+    return states, cov_axis
+
+
 def pack_tracks(tracks: Sequence[Track], noises: Sequence[SmootherNoise]) -> dict[str, np.ndarray]:
     """Pad tracks into the arrays :func:`smooth_batch` takes (vectorised over all rows)."""
     N = len(tracks)
@@ -526,6 +726,7 @@ def smooth_tracks(
     noise: SmootherNoise | dict[str, SmootherNoise] | None = None,
     method: str = "batched",
     progress: bool = False,
+    detect_stationary: bool = True,
 ) -> list[SmoothedTrack]:
     """Smooth many tracks.
 
@@ -535,6 +736,8 @@ def smooth_tracks(
             :data:`DEFAULT_NOISE`.
         method: ``"batched"`` (numpy, vectorised) or ``"filterpy"`` (the reference loop).
         progress: show a progress bar on stderr (filterpy path, or batched chunks).
+        detect_stationary: also run the stationary model and use it where
+            :func:`choose_stationary` says so (flag ``stationary``; v = a = 0).
 
     Returns:
         One :class:`SmoothedTrack` per input, in order.
@@ -553,7 +756,8 @@ def smooth_tracks(
     from kinprior.progress import progress_bar
 
     if method == "filterpy":
-        return [smooth_track_filterpy(tr, nz) for tr, nz in progress_bar(list(zip(tracks, noises)), "smoothing", progress)]
+        return [smooth_track_filterpy(tr, nz, detect_stationary)
+                for tr, nz in progress_bar(list(zip(tracks, noises)), "smoothing", progress)]
     out: list[SmoothedTrack] = []
     chunk = 2048
     for start in progress_bar(range(0, len(tracks), chunk), "smoothing", progress and len(tracks) > chunk):
@@ -561,7 +765,17 @@ def smooth_tracks(
         packed = pack_tracks(part, part_noise)
         origins = packed.pop("origins")
         res = smooth_batch(**packed)
-        out.extend(_assemble_batch(part, origins, res.states, res.covariance))
+        states, cov_axis, stationary = res.states, res.covariance, None
+        if detect_stationary:
+            obs = packed["observed"]
+            st = stationary_batch(packed["z_m"], obs, packed["sigma_position_m"], packed["prior_position_var_m2"])
+            use = obs & ~first_observed_mask(obs)
+            ll_ca = innovation_log_likelihood(res.innovation, res.innovation_var, use)
+            # padding rows repeat the last state (dt = 0, no update), so the max is over the track
+            max_speed = np.hypot(states[:, :, 1, 0], states[:, :, 1, 1]).max(axis=1)
+            stationary = choose_stationary(ll_ca, st.log_likelihood, max_speed, gate_speeds(part))
+            states, cov_axis = apply_stationary(states, cov_axis, stationary, st.position_m, st.position_var_m2)
+        out.extend(_assemble_batch(part, origins, states, cov_axis, stationary))
     return out
 
 
@@ -607,3 +821,22 @@ def fit_noise(
     result = minimize(nll, x0, method="Nelder-Mead", options={"xatol": 1e-4, "fatol": 1e-6, "maxiter": 400})
     sp, sj = np.exp(result.x)
     return SmootherNoise(float(sp), float(sj), initial.initial_speed_std_mps, initial.initial_acceleration_std_mps2)
+
+
+def fit_noise_by_class(tracks: Sequence[Track], min_tracks: int = 3) -> dict[str, tuple[SmootherNoise, int]]:
+    """:func:`fit_noise` per class, each started from (and keeping the priors of) the class's
+    :data:`DEFAULT_NOISE`.
+
+    Args:
+        tracks: tracks of any classes.
+        min_tracks: classes with fewer tracks of >= 3 observed positions keep their default.
+
+    Returns:
+        ``{class: (fitted noise, number of tracks used)}`` for the classes that were fitted.
+    """
+    out: dict[str, tuple[SmootherNoise, int]] = {}
+    for cls in AGENT_CLASSES:
+        usable = [tr for tr in tracks if tr.object_class == cls and tr.num_observed >= 3]
+        if len(usable) >= min_tracks:
+            out[cls] = (fit_noise(usable, DEFAULT_NOISE[cls]), len(usable))
+    return out

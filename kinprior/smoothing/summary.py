@@ -15,7 +15,7 @@ from typing import Sequence
 import numpy as np
 
 from kinprior.smoothing.descriptor import DESCRIPTOR_FIELDS, describe_smoothed
-from kinprior.smoothing.kalman import SmoothedTrack, smooth_tracks
+from kinprior.smoothing.kalman import SmoothedTrack, SmootherNoise, smooth_tracks
 from kinprior.tracks import Track
 
 __all__ = ["TrackDescription", "describe_tracks", "to_json", "to_csv", "to_table"]
@@ -33,14 +33,16 @@ class TrackDescription:
     flags: list[str]
 
 
-def describe_tracks(tracks: Sequence[Track], frame: str = "world", progress: bool = False) -> list[TrackDescription]:
+def describe_tracks(tracks: Sequence[Track], frame: str = "world", progress: bool = False,
+                    noise: SmootherNoise | dict[str, SmootherNoise] | None = None) -> list[TrackDescription]:
     """Smooth every track with an observed position and compute its descriptor.
 
     Tracks without any observed position are kept, flagged ``no_observed_position``, with no
-    states: data is never dropped silently.
+    states: data is never dropped silently. ``noise``: as :func:`smooth_tracks` (None: the
+    per-class defaults).
     """
     usable = [tr for tr in tracks if tr.num_observed > 0]
-    smoothed = smooth_tracks(usable, progress=progress)
+    smoothed = smooth_tracks(usable, noise=noise, progress=progress)
     desc = describe_smoothed(smoothed, frame=frame)
     by_id = {id(tr): (st, desc.normalised[i], desc.raw[i]) for i, (tr, st) in enumerate(zip(usable, smoothed))}
     out = []

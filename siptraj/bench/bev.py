@@ -45,8 +45,10 @@ def boxes_mask(cells: np.ndarray, centres: np.ndarray, yaws: np.ndarray, sizes: 
 def render_bev(truth, cfg, ego_pose: np.ndarray, past: list[int], rng: np.random.Generator) -> np.ndarray:
     """(6, H, W) float32 in the frame of ``ego_pose`` (world_from_ego)."""
     if cfg.bev_channels != len(BEV_CHANNELS):
-        raise ValueError(f"bev_channels: the synthetic benchmark renders {len(BEV_CHANNELS)} channels "
-                         f"{BEV_CHANNELS}, the config asks for {cfg.bev_channels}")
+        raise ValueError(
+            f"bev_channels: the synthetic benchmark renders {len(BEV_CHANNELS)} channels "
+            f"{BEV_CHANNELS}, the config asks for {cfg.bev_channels}"
+        )
     H, W = cfg.bev_height, cfg.bev_width
     cells = cell_centres(cfg).reshape(-1, 2)
     world = cells @ ego_pose[:2, :2].T + ego_pose[:2, 2]

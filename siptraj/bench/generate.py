@@ -24,8 +24,16 @@ def _scene_job(args):
     return generate_scene(np.random.SeedSequence([seed, split_id, k]), cfg, targets)
 
 
-def generate_split(root: str | Path, split: str, n_samples: int, config: SIPTrajConfig, seed: int = 0,
-                   workers: int = 2, targets_per_scene: int = 4, progress: bool = True) -> Path:
+def generate_split(
+    root: str | Path,
+    split: str,
+    n_samples: int,
+    config: SIPTrajConfig,
+    seed: int = 0,
+    workers: int = 2,
+    targets_per_scene: int = 4,
+    progress: bool = True,
+) -> Path:
     """Generate ``n_samples`` samples of ``split`` into ``root/split`` and return that folder."""
     if split not in SPLITS:
         raise DatasetError(f"split: expected one of {sorted(SPLITS)}, got {split!r}")

@@ -21,22 +21,26 @@ ARM_LENGTH_M = 120.0
 
 @dataclass
 class Route:
-    points_m: np.ndarray      # (M, 2) centre line, spaced 0.5 m
+    """One way through a layout: its centre line and the arms it enters and leaves by."""
+
+    points_m: np.ndarray  # (M, 2) centre line, spaced 0.5 m
     entry_arm: int
     exit_arm: int
     lane: int
-    turn: str                 # "straight", "left", "right"
+    turn: str  # "straight", "left", "right"
 
 
 @dataclass
 class Layout:
+    """A synthetic road layout: the kind, its arms, lanes and routes."""
+
     kind: str
     arm_angles_rad: np.ndarray
     n_lanes: int
     lane_width_m: float
     junction_radius_m: float
     routes: list[Route]
-    inbound: list[bool]       # per arm: carries traffic toward the junction
+    inbound: list[bool]  # per arm: carries traffic toward the junction
     outbound: list[bool]
 
 
@@ -56,6 +60,7 @@ def _turn(phi_in: float, phi_out: float) -> str:
 
 
 def make_layout(rng: np.random.Generator, kind: str | None = None) -> Layout:
+    """A random layout of ``kind`` (a random one of :data:`ROAD_KINDS` when None)."""
     kind = kind or str(rng.choice(ROAD_KINDS))
     n_lanes = int(rng.integers(1, 4))
     w = float(rng.uniform(3.2, 3.8))

@@ -14,15 +14,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from kinprior.dynamics.lqr import LQRPathTracker
 from kinprior.feasibility.audit import audit
 from kinprior.limits import comfort_limits, default_limits
 from kinprior.smoothing import smooth_tracks
-from kinprior.dynamics.lqr import LQRPathTracker
 from kinprior.tracks import Track
+from siptraj.batch import bev_from_frame
 from siptraj.bench.bev import SIZES, render_bev
 from siptraj.bench.roads import Layout, make_layout, path_curvature
 from siptraj.config import SIPTrajConfig
-from siptraj.batch import bev_from_frame
 from siptraj.sample import SceneAgents, se2, target_centric_sample
 
 SIM_DT_S = 0.1
@@ -39,11 +39,13 @@ class GenerationError(RuntimeError):
 
 @dataclass
 class SceneTruth:
+    """The simulated ground truth of one scene: its layout and every agent's states over time."""
+
     layout: Layout
     classes: list[str]
-    centre_m: np.ndarray          # (A, S, 2) box centres at sim rate (S = warm-up + history + future)
-    yaw_rad: np.ndarray           # (A, S)
-    turn: list[str]               # route turn per agent ("-" for pedestrians)
+    centre_m: np.ndarray  # (A, S, 2) box centres at sim rate (S = warm-up + history + future)
+    yaw_rad: np.ndarray  # (A, S)
+    turn: list[str]  # route turn per agent ("-" for pedestrians)
     ego: int = 0
     extra: dict = field(default_factory=dict)
 
@@ -63,6 +65,8 @@ def _speed_profile(route_pts: np.ndarray, v_des: float, a_lat: float = 2.5, dece
 
 
 def simulate(rng: np.random.Generator, n_steps: int, kind: str | None = None) -> SceneTruth:
+    """Simulate ``n_steps`` of a random scene: vehicles on routes tracked by the LQR tracker,
+    cyclists and pedestrians."""
     layout = make_layout(rng, kind)
     n_veh = int(rng.integers(4, 13))
     spawn: list[tuple[int, float, float]] = []  # (route, s0 index, v_des)
@@ -76,7 +80,7 @@ def simulate(rng: np.random.Generator, n_steps: int, kind: str | None = None) ->
             s0 = int(rng.integers(120, 200))  # the ego approaches the junction
         key = (route.entry_arm, route.lane)
         clash = False
-        for (r2, s2, _) in spawn:
+        for r2, s2, _ in spawn:
             o = layout.routes[r2]
             if (o.entry_arm, o.lane) == key and abs(s2 - s0) < 30:  # 15 m spacing on a shared lane
                 clash = True
@@ -86,7 +90,7 @@ def simulate(rng: np.random.Generator, n_steps: int, kind: str | None = None) ->
     # car following: a follower on the same inbound lane does not cruise faster than its leader
     for a, (ra, sa, va) in enumerate(spawn):
         la = layout.routes[ra]
-        for (rb, sb, vb) in spawn:
+        for rb, sb, vb in spawn:
             lb = layout.routes[rb]
             if (la.entry_arm, la.lane) == (lb.entry_arm, lb.lane) and sb > sa:
                 va = min(va, vb)
@@ -94,7 +98,7 @@ def simulate(rng: np.random.Generator, n_steps: int, kind: str | None = None) ->
 
     classes, centres, yaws, turns = [], [], [], []
     groups: dict[str, list] = {"vehicle": [], "cyclist": []}
-    for (r, s0, v_des) in spawn:
+    for r, s0, v_des in spawn:
         groups["vehicle"].append((layout.routes[r].points_m[s0:], v_des, layout.routes[r].turn))
     for _ in range(int(rng.integers(0, 3))):
         route = layout.routes[int(rng.integers(len(layout.routes)))]
@@ -154,18 +158,28 @@ def observe(truth: SceneTruth, rng: np.random.Generator, cfg: SIPTrajConfig) -> 
         obs[~keep] = np.nan
         observed[a] = keep
         yaw = truth.yaw_rad[a, idx_h] + rng.normal(0.0, 0.02, T_h)
-        tracks.append(Track(str(a), idx_h * SIM_DT_S, obs, cls, yaw_rad=yaw, length_m=SIZES[cls][0], width_m=SIZES[cls][1]))
+        tracks.append(
+            Track(str(a), idx_h * SIM_DT_S, obs, cls, yaw_rad=yaw, length_m=SIZES[cls][0], width_m=SIZES[cls][1])
+        )
     sm = smooth_tracks(tracks)
     return SceneAgents(
-        position_m=np.stack([s.position_m for s in sm]), velocity_mps=np.stack([s.velocity_mps for s in sm]),
-        acceleration_mps2=np.stack([s.acceleration_mps2 for s in sm]), heading_rad=np.stack([s.heading_rad for s in sm]),
-        valid=observed, length_m=np.array([SIZES[c][0] for c in truth.classes]),
-        width_m=np.array([SIZES[c][1] for c in truth.classes]), agent_class=list(truth.classes), ego_index=truth.ego,
-        future_m=truth.centre_m[:, idx_f], future_valid=np.ones((A, T_f), bool))
+        position_m=np.stack([s.position_m for s in sm]),
+        velocity_mps=np.stack([s.velocity_mps for s in sm]),
+        acceleration_mps2=np.stack([s.acceleration_mps2 for s in sm]),
+        heading_rad=np.stack([s.heading_rad for s in sm]),
+        valid=observed,
+        length_m=np.array([SIZES[c][0] for c in truth.classes]),
+        width_m=np.array([SIZES[c][1] for c in truth.classes]),
+        agent_class=list(truth.classes),
+        ego_index=truth.ego,
+        future_m=truth.centre_m[:, idx_f],
+        future_valid=np.ones((A, T_f), bool),
+    )
 
 
-def generate_scene(seed_seq: np.random.SeedSequence, cfg: SIPTrajConfig, targets_per_scene: int,
-                   kind: str | None = None) -> tuple[list[dict], np.ndarray, list[dict]]:
+def generate_scene(
+    seed_seq: np.random.SeedSequence, cfg: SIPTrajConfig, targets_per_scene: int, kind: str | None = None
+) -> tuple[list[dict], np.ndarray, list[dict]]:
     """Samples of one scene: (samples without their BEV, the scene's BEV (C, H, W) float32, per-sample info)."""
     rng = np.random.default_rng(seed_seq)
     f = int(round(cfg.dt_s / SIM_DT_S))
@@ -180,8 +194,11 @@ def generate_scene(seed_seq: np.random.SeedSequence, cfg: SIPTrajConfig, targets
     hx, hy = cfg.bev_half_extent_m
     local = (np.linalg.inv(ego_pose) @ np.c_[truth.centre_m[:, now], np.ones(len(truth.classes))].T)[:2].T
     inside = (np.abs(local[:, 0]) < 0.8 * hx) & (np.abs(local[:, 1]) < 0.8 * hy)
-    cand = [a for a in range(len(truth.classes)) if inside[a] and agents.valid[a, -1]
-            and agents.valid[a].sum() >= 3 and truth.classes[a] != "pedestrian"]
+    cand = [
+        a
+        for a in range(len(truth.classes))
+        if inside[a] and agents.valid[a, -1] and agents.valid[a].sum() >= 3 and truth.classes[a] != "pedestrian"
+    ]
     rng.shuffle(cand)
     samples, info = [], []
     for a in sorted(cand[:targets_per_scene]):
@@ -190,8 +207,10 @@ def generate_scene(seed_seq: np.random.SeedSequence, cfg: SIPTrajConfig, targets
         hist = truth.centre_m[a, now - f * np.arange(2, -1, -1)]
         rep = audit(truth.centre_m[a, now + f * np.arange(1, cfg.future_steps + 1)], cfg.dt_s, cls, history_m=hist)
         if not bool(rep.strictly_feasible):
-            raise GenerationError(f"scene {seed_seq.entropy}/{seed_seq.spawn_key}: ground truth of agent {a} ({cls}) "
-                                  f"fails the audit: {rep.summary() if hasattr(rep, 'summary') else rep}")
+            raise GenerationError(
+                f"scene {seed_seq.entropy}/{seed_seq.spawn_key}: ground truth of agent {a} ({cls}) "
+                f"fails the audit: {rep.summary() if hasattr(rep, 'summary') else rep}"
+            )
         s.pop("bev")
         samples.append(s)
         info.append({"agent_class": cls, "scenario": f"{truth.layout.kind}/{truth.turn[a]}", "is_ego": a == truth.ego})

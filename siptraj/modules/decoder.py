@@ -1,9 +1,13 @@
-"""PGID stage 3: the iterative physics-guided decoder layer and its GMM head."""
+"""PGID stage 3: the iterative physics-guided decoder layer and its GMM head; the
+``bounded_rollout`` output head's integrator."""
 
 from __future__ import annotations
 
 import torch
 from torch import nn
+
+from kinprior.dynamics.rollout import bounded_rollout, rollout_bounds
+from kinprior.limits import AGENT_CLASSES
 
 from siptraj.config import SIPTrajConfig
 from siptraj.layers import MLP, AttentionBlock, DeformableBEVAttention, FeedForward, SinusoidalPositionEncoder
@@ -13,12 +17,57 @@ from siptraj.layers.basis import spline_projection
 LOG_SCALE_RANGE = (-4.0, 5.0)
 
 
+class ControlIntegrator:
+    """The ``bounded_rollout`` head's map from mode controls to positions, for one batch.
+
+    Each target starts from its smoothed current state: the last three smoothed history points
+    ``agent_hist[:, 0, -3:, :2]`` (the prefix the audit's "after the smoothed history" rate
+    uses), whose audit differences are the velocity and acceleration the rollout continues;
+    where one of them is unobserved, the three points implied by the current position, smoothed
+    velocity and acceleration (``p - v dt - (v - a dt) dt, p - v dt, p``). Controls are
+    integrated by :func:`kinprior.bounded_rollout` under the target class's limits, so every
+    mode passes the strict audit, alone and after that prefix.
+
+    Shapes: controls (B, K, T_f, 2) -> positions (B, K, T_f, 2), target frame.
+    """
+
+    def __init__(self, batch, config: SIPTrajConfig) -> None:
+        dt = config.dt_s
+        hist = batch.agent_hist[:, 0, -3:, 0:2]
+        ok = batch.agent_mask[:, 0, -3:].all(-1)
+        p, v = batch.agent_pos[:, 0], batch.agent_vel[:, 0]
+        a = batch.agent_hist[:, 0, -1, 4:6]
+        implied = torch.stack([p - v * dt - (v - a * dt) * dt, p - v * dt, p], 1)
+        self.history = torch.where(ok[:, None, None], hist, implied)
+        self.heading = batch.agent_heading[:, 0]
+        self.dt_s = dt
+        self.classes = batch.target_class
+
+    def __call__(self, controls: torch.Tensor) -> torch.Tensor:
+        state = {"history_m": self.history[:, None].to(controls.dtype), "heading_rad": self.heading[:, None].to(controls.dtype)}
+        return bounded_rollout(controls, state, self.dt_s, self.classes)
+
+
+def control_scales(config: SIPTrajConfig) -> torch.Tensor:
+    """(n_classes, 2) the rollout's longitudinal and lateral acceleration bounds per kinprior
+    class (m/s^2): the scale that turns a desired acceleration into a control."""
+    rows = []
+    for c in AGENT_CLASSES:
+        b = rollout_bounds(c, config.dt_s)
+        rows.append([min(b.longitudinal_mps2, b.jerk_step_mps2), min(b.lateral_mps2, b.jerk_step_mps2)])
+    return torch.tensor(rows, dtype=torch.float32)
+
+
 class GMMHead(nn.Module):
     """Content -> per-step bivariate Gaussians as a residual on the detached trajectory, and logits.
 
     Shapes: content (B, K, D), Y_p (B, K, T_f, 2) -> gmm (B, K, T_f, 5) ``[mu_x, mu_y, log_sx,
     log_sy, rho]`` with ``mu = stopgrad(Y_p) + delta``, logits (B, K). With ``trajectory_basis`` > 0
     the per-step outputs are projected onto that many cubic B-splines (smooth residuals).
+
+    ``bounded_rollout`` head: the first two outputs are a residual on the detached controls of
+    ``Y_p`` instead, ``U = stopgrad(U_p) + delta_u``, and ``mu = integrate(U)``; returns the
+    controls too (``controls_p`` and ``integrate`` given).
     """
 
     def __init__(self, config: SIPTrajConfig) -> None:
@@ -29,12 +78,17 @@ class GMMHead(nn.Module):
         # no bias on the logit: softmax is shift invariant, a shared bias would get no gradient
         self.cls = nn.Sequential(nn.Linear(D, D), nn.LayerNorm(D), nn.ReLU(), nn.Linear(D, 1, bias=False))
 
-    def forward(self, content: torch.Tensor, Y_p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(self, content: torch.Tensor, Y_p: torch.Tensor, controls_p: torch.Tensor | None = None,
+                integrate: ControlIntegrator | None = None):
         B, K, _ = content.shape
         out = torch.einsum("ts,bksc->bktc", self.smooth, self.reg(content).view(B, K, self.T, 5))
-        mu = Y_p.detach() + out[..., :2]
         log_s = out[..., 2:4].clamp(*LOG_SCALE_RANGE)
         rho = 0.95 * torch.tanh(out[..., 4:5])
+        if integrate is not None:
+            controls = controls_p.detach() + out[..., :2]
+            mu = integrate(controls)
+            return torch.cat([mu, log_s, rho], -1), self.cls(content)[..., 0], controls
+        mu = Y_p.detach() + out[..., :2]
         return torch.cat([mu, log_s, rho], -1), self.cls(content)[..., 0]
 
 
@@ -45,7 +99,8 @@ class DecoderLayer(nn.Module):
 
     Shapes: content (B, K, D), intention_pos (B, K, D), Y_p (B, K, T_f, 2), tokens
     (B, K, T_f, pcar_dim), C (B, N, D), agent_valid (B, N), agent_pos (B, N, 2), bev_value or
-    None -> content (B, K, D), gmm (B, K, T_f, 5), logits (B, K).
+    None -> content (B, K, D), gmm (B, K, T_f, 5), logits (B, K) (and the controls (B, K, T_f, 2)
+    with the ``bounded_rollout`` head: ``controls_p`` and ``integrate`` given).
     """
 
     def __init__(self, config: SIPTrajConfig, value_channels: int) -> None:
@@ -66,7 +121,8 @@ class DecoderLayer(nn.Module):
 
     def forward(self, content: torch.Tensor, intention_pos: torch.Tensor, Y_p: torch.Tensor, tokens: torch.Tensor,
                 C: torch.Tensor, agent_valid: torch.Tensor, agent_pos: torch.Tensor, bev_value: torch.Tensor | None,
-                bev_from_target: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+                bev_from_target: torch.Tensor, controls_p: torch.Tensor | None = None,
+                integrate: ControlIntegrator | None = None):
         end = Y_p[:, :, -1].detach()
         pos = self.pos(torch.cat([intention_pos, self.end_pe(end)], -1))
         x = self.self_attn(content, content, pos_q=pos, pos_k=pos)
@@ -75,5 +131,8 @@ class DecoderLayer(nn.Module):
         if bev_value is not None:
             x = self.norm(x + self.deform(x + pos, end, bev_value, bev_from_target))
         x = self.ffn(x)
+        if integrate is not None:
+            gmm, logits, controls = self.head(x, Y_p, controls_p, integrate)
+            return x, gmm, logits, controls
         gmm, logits = self.head(x, Y_p)
         return x, gmm, logits

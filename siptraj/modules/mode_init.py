@@ -42,6 +42,12 @@ class ModeInitialisation(nn.Module):
     Shapes: phys (B, 6), C (B, N, D), agent_valid (B, N), agent_pos (B, N, 2), bev_value or None,
     bev_from_target (B, 3, 3) -> dict with ``intention`` (B, K, 2), ``anchor_weights``
     (B, K, P), ``trajectory`` (B, K, T_f, 2), ``content`` (B, K, D).
+
+    ``bounded_rollout`` head (``integrate`` and the target's velocity (B, 2) given): initial
+    controls ``U^0`` from the constant acceleration that reaches I in the horizon from the current
+    velocity, ``a* = 2 (I - v T_f dt) / (T_f dt)^2`` (target frame: x longitudinal, y lateral),
+    divided by the class's control scales (detached, like the kinematic init), and
+    ``Y^0 = integrate(U^0)``; the dict then also holds ``controls`` (B, K, T_f, 2).
     """
 
     def __init__(self, config: SIPTrajConfig, value_channels: int) -> None:
@@ -63,6 +69,10 @@ class ModeInitialisation(nn.Module):
             self.norm = nn.LayerNorm(D)
         self.ffn = FeedForward(D)
         self._trackers: dict = {}
+        if config.output_head == "bounded_rollout":
+            from siptraj.modules.decoder import control_scales
+
+            self.register_buffer("control_scale", control_scales(config), persistent=False)
 
     def set_anchors(self, anchors_m: torch.Tensor) -> None:
         """Replace the goal anchors, (P, 2) for all classes or (n_classes, P, 2) per kinprior class
@@ -76,7 +86,8 @@ class ModeInitialisation(nn.Module):
 
     def forward(self, phys: torch.Tensor, C: torch.Tensor, agent_valid: torch.Tensor, agent_pos: torch.Tensor,
                 target_speed_mps: torch.Tensor, target_class_index: torch.Tensor, bev_value: torch.Tensor | None,
-                bev_from_target: torch.Tensor) -> dict[str, torch.Tensor]:
+                bev_from_target: torch.Tensor, target_velocity_mps: torch.Tensor | None = None,
+                integrate=None) -> dict[str, torch.Tensor]:
         B = phys.shape[0]
         K, D = self.slots.shape
         m = phys if self.use_phys else torch.zeros_like(phys)
@@ -89,7 +100,15 @@ class ModeInitialisation(nn.Module):
         W = torch.softmax(torch.einsum("bkd,bpd->bkp", Qm, A) / math.sqrt(D), dim=-1)
         intention = W @ G  # (B, K, 2)
         T = self.config.future_steps
-        if self.config.trajectory_init == "kinematic":
+        controls = None
+        if integrate is not None:
+            horizon = T * self.config.dt_s
+            a_star = 2.0 * (intention.detach() - target_velocity_mps[:, None] * horizon) / horizon**2
+            controls = (a_star / self.control_scale[target_class_index][:, None]).clamp(-2.0, 2.0)
+            with torch.no_grad():  # detached controls: no gradient to carry
+                traj = integrate(controls[:, :, None, :].expand(B, K, T, 2).contiguous())
+            controls = controls[:, :, None, :].expand(B, K, T, 2)
+        elif self.config.trajectory_init == "kinematic":
             names = [AGENT_CLASSES[i] for i in target_class_index.tolist()]
             traj = self.kinematic_init(intention.detach(), target_speed_mps.detach(), names)
         else:
@@ -99,8 +118,11 @@ class ModeInitialisation(nn.Module):
         q = self.scene(Qm, C, valid=agent_valid, pos_q=pos, pos_k=self.agent_pe(agent_pos))
         if bev_value is not None:
             q = self.norm(q + self.deform(q + pos, intention, bev_value, bev_from_target))
-        return {"intention": intention, "anchor_weights": W, "trajectory": traj, "content": self.ffn(q),
-                "intention_pos": pos}
+        out = {"intention": intention, "anchor_weights": W, "trajectory": traj, "content": self.ffn(q),
+               "intention_pos": pos}
+        if controls is not None:
+            out["controls"] = controls
+        return out
 
     # -------------------------------------------------------------- kinematic prior
     def kinematic_init(self, intention: torch.Tensor, speed_mps: torch.Tensor, target_class: list[str]) -> torch.Tensor:

@@ -17,6 +17,9 @@ class PCAR(nn.Module):
     > 0 the residual is projected onto that many cubic B-splines.
 
     Shapes: Y (B, K, T_f, 2), phys (B, 6) -> Y_p (B, K, T_f, 2), tokens (B, K, T_f, pcar_dim).
+
+    ``bounded_rollout`` head (``controls`` (B, K, T_f, 2) of Y and ``integrate`` given): the
+    residual refines the controls, ``U_p = U + dU``, ``Y_p = integrate(U_p)``; returns U_p too.
     """
 
     n_freqs = 8
@@ -36,7 +39,7 @@ class PCAR(nn.Module):
         nn.init.normal_(self.residual.net[-1].weight, std=1e-3)
         nn.init.zeros_(self.residual.net[-1].bias)
 
-    def forward(self, Y: torch.Tensor, phys: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(self, Y: torch.Tensor, phys: torch.Tensor, controls: torch.Tensor | None = None, integrate=None):
         B, K, T, _ = Y.shape
         tok = self.token(sinusoidal_encoding(Y, self.n_freqs, 200.0)) + self.time
         Dp = tok.shape[-1]
@@ -46,4 +49,8 @@ class PCAR(nn.Module):
             pq = torch.zeros_like(tok)
         x = self.couple(torch.cat([tok, pq], -1)).reshape(B * K, T, Dp)
         x = self.temporal(x, x).view(B, K, T, Dp)
-        return Y + torch.einsum("ts,bksc->bktc", self.smooth, self.residual(x)), x
+        delta = torch.einsum("ts,bksc->bktc", self.smooth, self.residual(x))
+        if integrate is not None:
+            controls_p = controls + delta
+            return integrate(controls_p), x, controls_p
+        return Y + delta, x

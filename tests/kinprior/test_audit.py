@@ -21,14 +21,25 @@ def test_gentle_motion_is_feasible():
     assert is_feasible(batch, DT).all()
 
 
-@pytest.mark.parametrize("fault,quantity", [
-    ("teleport", "total_acceleration"),
-    ("hard_brake", "longitudinal_acceleration"),
-    ("tight_turn", "lateral_acceleration"),
-    ("too_fast", "speed"),
-    ("kink", "lateral_acceleration"),
+LON, LAT, TOT = "longitudinal_acceleration", "lateral_acceleration", "total_acceleration"
+
+
+@pytest.mark.parametrize("fault,violated", [
+    # 3 m sideways from point 30 at 15 m/s: v_29 = (15, 30) m/s (33.5 < 50: speed holds);
+    # a_28 = +300, a_29 = -300 m/s^2 laterally, at 63 deg to c_28 = (15, 15) -> lon, lat, total,
+    # curvature and yaw rate at 28 and 29; jerk +3000, -6000, +3000 at 27, 28, 29
+    ("teleport", {"longitudinal_acceleration": [28, 29], "lateral_acceleration": [28, 29], "total_acceleration": [28, 29],
+                  "jerk": [27, 28, 29], "curvature": [28, 29], "yaw_rate": [28, 29]}),
+    # 20 m/s, then -15 m/s^2 for 1 s (entries 20..29), then 5 m/s: jerk at the onset (19) and the end (29)
+    ("hard_brake", {"longitudinal_acceleration": list(range(20, 30)), "total_acceleration": list(range(20, 30)), "jerk": [19, 29]}),
+    # 15 m/s on a 10 m circle: 22.5 m/s^2 lateral everywhere, curvature 0.1 < 0.3, yaw rate 1.5 < 1.86
+    ("tight_turn", {"lateral_acceleration": list(range(58)), "total_acceleration": list(range(58))}),
+    ("too_fast", {"speed": list(range(59))}),
+    # a 90 deg left turn at point 30: a_29 = (-150, 150) is perpendicular to c_29 = (7.5, 7.5),
+    # so the longitudinal part is 0; jerk at 28 and 29
+    ("kink", {"lateral_acceleration": [29], "total_acceleration": [29], "jerk": [28, 29], "curvature": [29], "yaw_rate": [29]}),
 ])
-def test_faults_are_found_by_the_right_quantity(fault, quantity):
+def test_faults_break_exactly_the_limits_they_should(fault, violated):
     p = straight(15.0)
     if fault == "teleport":
         p[30:] += [0.0, 3.0]
@@ -44,8 +55,10 @@ def test_faults_are_found_by_the_right_quantity(fault, quantity):
         p[30:] = p[30] + (p[30:] - p[30]) @ np.array([[0.0, 1.0], [-1.0, 0.0]])
     rep = audit(p, DT, "vehicle")
     assert not rep.feasible
-    assert rep.violated(quantity)
+    got = {q: np.flatnonzero(rep.excess[q]).tolist() for q in QUANTITIES if rep.violated(q)}
+    assert got == violated
     assert not is_feasible(p, DT)
+    assert QUANTITIES[int(rep.worst_quantity)] in violated
 
 
 def test_worst_violation_and_summary():
@@ -101,3 +114,110 @@ def test_bad_input(kwargs, match):
     args = {"trajectories_m": straight(), "dt_s": DT, "limits": "vehicle"} | kwargs
     with pytest.raises(KinpriorInputError, match=match):
         audit(**args)
+
+
+# --- every limit, approached from both sides ----------------------------------------------
+
+import dataclasses  # noqa: E402
+
+from kinprior.feasibility.audit import audit_quantities  # noqa: E402
+
+VEHICLE = default_limits("vehicle")
+#: yaw rate is implied by curvature and lateral acceleration for the default vehicle
+#: (sqrt(0.3 * 11.5) = 1.857); a lower bound makes it the binding one
+LOW_YAW = dataclasses.replace(VEHICLE, max_yaw_rate_radps=1.0)
+
+
+def from_accelerations(acc, v0=(10.0, 0.0)):
+    """(T-2, 2) accelerations -> (T, 2) positions whose second differences are exactly them."""
+    acc = np.asarray(acc, dtype=np.float64)
+    v = np.concatenate([[v0], np.asarray(v0) + np.cumsum(acc * DT, axis=0)])
+    return np.concatenate([[[0.0, 0.0]], np.cumsum(v * DT, axis=0)])
+
+
+def arc(speed, radius, n=40):
+    return circle(radius, speed, DT, n)
+
+
+# name: (limits, make(parameter) -> positions, measured(quantities) -> the value, the limit, the quantity
+NEAR_LIMIT_CASES = {
+    "speed": (VEHICLE, lambda s: straight(s), lambda q: q["speed"].max(), VEHICLE.max_speed_mps, "speed"),
+    "acceleration": (VEHICLE, lambda a: from_accelerations(np.tile([a, 0.0], (28, 1))),
+                     lambda q: q["longitudinal_acceleration"].max(), VEHICLE.max_longitudinal_acceleration_mps2,
+                     "longitudinal_acceleration"),
+    "deceleration": (VEHICLE, lambda a: from_accelerations(np.tile([-a, 0.0], (28, 1)), v0=(40.0, 0.0)),
+                     lambda q: -q["longitudinal_acceleration"].min(), VEHICLE.max_longitudinal_deceleration_mps2,
+                     "longitudinal_acceleration"),
+    "lateral": (VEHICLE, lambda r: arc(15.0, r), lambda q: -np.abs(q["lateral_acceleration"]).max(),
+                -VEHICLE.max_lateral_acceleration_mps2, "lateral_acceleration"),
+    # |a| constant at 45 deg to the start velocity: lon and lat stay below 11.5 over 1 s
+    "total": (VEHICLE, lambda a: from_accelerations(np.tile([a / np.sqrt(2), a / np.sqrt(2)], (8, 1))),
+              lambda q: q["total_acceleration"].max(), VEHICLE.max_total_acceleration_mps2, "total_acceleration"),
+    # one step of acceleration from 0 to j dt
+    "jerk": (VEHICLE, lambda j: from_accelerations(np.r_[np.zeros((10, 2)), np.tile([j * DT, 0.0], (10, 1))]),
+             lambda q: q["jerk"].max(), VEHICLE.max_jerk_mps3, "jerk"),
+    "curvature": (VEHICLE, lambda r: arc(1.0, r), lambda q: -np.abs(q["curvature"]).max(), -VEHICLE.max_curvature_1pm, "curvature"),
+    "yaw_rate": (LOW_YAW, lambda r: arc(5.0, r), lambda q: -np.abs(q["yaw_rate"]).max(), -LOW_YAW.max_yaw_rate_radps, "yaw_rate"),
+}
+
+
+def tune(make, measured, target, lo, hi):
+    """Bisect the parameter in [lo, hi] until measured(make(p)) == target (measured monotone)."""
+    f = lambda p: measured(audit_quantities(make(p), DT)) - target  # noqa: E731
+    flo = f(lo)
+    assert np.sign(flo) != np.sign(f(hi))
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        fm = f(mid)
+        if np.sign(fm) == np.sign(flo):
+            lo, flo = mid, fm
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
+
+
+BRACKETS = {"speed": (40.0, 60.0), "acceleration": (8.0, 14.0), "deceleration": (8.0, 14.0), "lateral": (12.0, 30.0),
+            "total": (8.0, 14.0), "jerk": (30.0, 70.0), "curvature": (2.0, 5.0), "yaw_rate": (3.0, 8.0)}
+
+
+@pytest.mark.parametrize("case", sorted(NEAR_LIMIT_CASES))
+@pytest.mark.parametrize("rel", [1e-6, 1e-2])
+def test_audit_and_is_feasible_agree_on_both_sides_of_every_limit(case, rel):
+    lim, make, measured, limit, quantity = NEAR_LIMIT_CASES[case]
+    lo, hi = BRACKETS[case]
+    for side in (+1, -1):
+        # the value the trajectory reaches: limit (1 +- rel); negated measures are radii (larger = smaller value)
+        p = make(tune(make, measured, limit * (1 + side * rel), lo, hi))
+        rep = audit(p, DT, lim)
+        reached = measured(audit_quantities(p, DT))
+        assert reached == pytest.approx(limit * (1 + side * rel), rel=1e-9)
+        above = side > 0  # |value| = |limit| (1 + side rel)
+        if above:  # over the limit: this quantity is violated, by both checks
+            assert rep.violated(quantity) and not rep.strictly_feasible
+            assert not is_feasible(p, DT, lim, dtype=np.float64)
+            if rel >= 1e-2:  # float32 resolves 1 % (not 1e-6) of a limit
+                assert not is_feasible(p, DT, lim)
+            # ... and only the quantities this construction is meant to reach
+            others = {q for q in QUANTITIES if rep.violated(q)} - {quantity}
+            assert others <= {"acceleration": {"total_acceleration"}, "deceleration": {"total_acceleration"},
+                              "lateral": {"total_acceleration"}}.get(case, set()), others
+        else:  # within: every check passes
+            assert rep.strictly_feasible and rep.feasible
+            assert is_feasible(p, DT, lim, dtype=np.float64)
+            if rel >= 1e-2:
+                assert is_feasible(p, DT, lim)
+
+
+@pytest.mark.parametrize("side", [+1, -1])
+def test_curvature_gate_on_both_sides_of_the_minimum_speed(side):
+    """A tight circle (curvature 2, far over 0.3) is judged only when the central speed reaches
+    min_speed_for_curvature_mps."""
+    v_min = VEHICLE.min_speed_for_curvature_mps
+    make = lambda v: arc(v, 0.5, 30)  # noqa: E731
+    v = tune(make, lambda q: q["central_speed"].min(), v_min * (1 + side * 1e-6), 0.3, 1.0)
+    p = make(v)
+    q = audit_quantities(p, DT)
+    assert (q["central_speed"].max() - q["central_speed"].min()) < 1e-9  # uniform speed on the circle
+    rep = audit(p, DT)
+    assert rep.violated("curvature") == (side > 0)
+    assert is_feasible(p, DT, dtype=np.float64) == (side < 0) == rep.strictly_feasible

@@ -1,4 +1,5 @@
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -112,3 +113,281 @@ def test_av2_submission_reader(tmp_path):
     pq.write_table(pa.table({"scenario_id": ["s"]}), tmp_path / "bad.parquet")
     with pytest.raises(KinpriorInputError, match="missing column"):
         read_av2_submission(tmp_path / "bad.parquet")
+
+
+# --- bad prediction files: exit 2 and one line from both commands ---------------------------
+
+def _av2(path, x, y, **overrides):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    n = len(x)
+    cols = {"scenario_id": ["s"] * n, "track_id": ["t"] * n, "probability": [0.5] * n,
+            "predicted_trajectory_x": pa.array(x, pa.list_(pa.float64())),
+            "predicted_trajectory_y": pa.array(y, pa.list_(pa.float64()))} | overrides
+    pq.write_table(pa.table(cols), path)
+
+
+def _truncate(path):
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+
+
+LINE = [float(k) for k in range(60)]
+ZERO = [0.0] * 60
+TABLE = "track_id,mode,step,x_m,y_m,probability\n"
+ROWS = "".join(f"a,0,{k},{k},0,1\n" for k in range(8))
+NU = {"instance": "i", "sample": "s", "prediction": [[[k, 0] for k in range(12)]]}
+BAD_FILES = {
+    # name: (file name, writer(path), fragment of the message)
+    "av2_null_trajectory": ("s.parquet", lambda p: _av2(p, [LINE, None], [ZERO, ZERO]), "row 2: null trajectory"),
+    "av2_null_coordinate": ("s.parquet", lambda p: _av2(p, [[0.0, None] + LINE[2:]], [ZERO]), "step 1: x is missing"),
+    "av2_ragged": ("s.parquet", lambda p: _av2(p, [LINE, LINE[:59]], [ZERO, ZERO]), "row 2: 59 steps"),
+    "av2_x_y_lengths": ("s.parquet", lambda p: _av2(p, [LINE], [ZERO[:30]]), "row 1: 60 steps, other trajectories have 30"),
+    "av2_empty": ("s.parquet", lambda p: _av2(p, [], []), "no rows"),
+    "av2_nan": ("s.parquet", lambda p: _av2(p, [[float("nan")] + LINE[1:]], [ZERO]), "step 0: x is missing"),
+    "av2_inf": ("s.parquet", lambda p: _av2(p, [LINE], [[float("inf")] + ZERO[1:]]), "step 0: y is infinite"),
+    "av2_huge": ("s.parquet", lambda p: _av2(p, [[1e300] + LINE[1:]], [ZERO]), "beyond"),
+    "av2_null_track_id": ("s.parquet", lambda p: _av2(p, [LINE], [ZERO], track_id=[None]), "column track_id, row 1"),
+    "av2_truncated": ("s.parquet", lambda p: (_av2(p, [LINE], [ZERO]), _truncate(p)), "cannot be read as parquet"),
+    "nu_null_prediction": ("p.json", lambda p: p.write_text(json.dumps([NU | {"prediction": None}])), "prediction is missing or null"),
+    "nu_null_coordinate": ("p.json", lambda p: p.write_text(json.dumps([NU | {"prediction": [[[0, 0], [1, None]] + [[k, 0] for k in range(2, 12)]]}])), "step 1: y is missing"),
+    "nu_ragged_modes": ("p.json", lambda p: p.write_text(json.dumps([NU | {"prediction": [[[0, 0]] * 12, [[0, 0]] * 11]}])), "(K, T, 2) array"),
+    "nu_ragged_entries": ("p.json", lambda p: p.write_text(json.dumps([NU, NU | {"prediction": [[[0, 0]] * 6]}])), "different lengths [6, 12]"),
+    "nu_empty_list": ("p.json", lambda p: p.write_text("[]"), "non-empty list"),
+    "nu_empty_file": ("p.json", lambda p: p.write_text(""), "not valid JSON"),
+    "nu_no_modes": ("p.json", lambda p: p.write_text(json.dumps([NU | {"prediction": []}])), "K >= 1"),
+    "nu_nan": ("p.json", lambda p: p.write_text(json.dumps([NU]).replace("[0, 0]", "[NaN, 0]", 1)), "step 0: x is missing"),
+    "nu_truncated": ("p.json", lambda p: p.write_text(json.dumps([NU])[:40]), "not valid JSON"),
+    "nu_not_utf8": ("p.json", lambda p: p.write_bytes(b"\xff\xfe\x00[{"), "not UTF-8"),
+    "nu_bad_probabilities": ("p.json", lambda p: p.write_text(json.dumps([NU | {"probabilities": [0.5, 0.5]}])), "probabilities must have shape (1,)"),
+    "nu_entry_not_object": ("p.json", lambda p: p.write_text("[3]"), "expected an object"),
+    "table_null_x": ("p.csv", lambda p: p.write_text(TABLE + "a,0,0,,0,1\n" + ROWS.split("\n", 1)[1]), "column x_m, row 1"),
+    "table_nan_y": ("p.csv", lambda p: p.write_text(TABLE + "a,0,0,0,nan,1\n" + ROWS.split("\n", 1)[1]), "column y_m, row 1"),
+    "table_ragged_row": ("p.csv", lambda p: p.write_text(TABLE + ROWS + "a,0,8,8\n"), "cannot be read as a table"),
+    "table_truncated": ("p.csv", lambda p: p.write_text((TABLE + ROWS)[:-9]), "cannot be read as a table"),
+    "table_lacks_steps": ("p.csv", lambda p: p.write_text(TABLE + ROWS + "b,0,0,0,0,1\n"), "track 'b' mode 0 lacks steps"),
+    "table_huge_step": ("p.csv", lambda p: p.write_text(TABLE + ROWS + "a,0,99999999999,0,0,1\n"), "lacks steps"),
+    "table_fractional_step": ("p.csv", lambda p: p.write_text(TABLE + ROWS.replace("a,0,3,", "a,0,3.5,")), "row 4: 3.5 is not an integer"),
+    "table_null_track": ("p.csv", lambda p: p.write_text(TABLE + ROWS.replace("a,0,2,", ",0,2,")), "column track_id, row 3"),
+    "table_header_only": ("p.csv", lambda p: p.write_text(TABLE), "no rows"),
+    "table_empty": ("p.csv", lambda p: p.write_text(""), "file is empty"),
+    "table_truncated_parquet": ("p.parquet", lambda p: p.write_bytes(b"PAR1\x00\x01"), "cannot be read as parquet"),
+}
+
+
+@pytest.mark.parametrize("command", ["audit", "project"])
+@pytest.mark.parametrize("case", sorted(BAD_FILES))
+def test_bad_prediction_files_exit_2_with_one_line(tmp_path, capsys, case, command):
+    name, writer, fragment = BAD_FILES[case]
+    path = tmp_path / name
+    writer(path)
+    extra = ["--out", str(tmp_path / "o.csv"), "--no-progress"] if command == "project" else []
+    code = main([command, str(path), "--dt", "0.1"] + extra)
+    err = capsys.readouterr().err
+    assert code == 2
+    assert len(err.strip().splitlines()) == 1 and err.startswith("kinprior: error: ")
+    assert fragment in err, err
+    assert not (tmp_path / "o.csv").exists()
+
+
+@pytest.mark.parametrize("dt", ["inf", "nan", "-0.1"])
+def test_project_rejects_bad_dt(tmp_path, capsys, dt):
+    code = main(["project", str(write_predictions(tmp_path)), "--dt", dt, "--out", str(tmp_path / "o.csv")])
+    err = capsys.readouterr().err
+    assert code == 2 and "finite and > 0" in err and len(err.strip().splitlines()) == 1
+
+
+def test_fixture_prediction_files_flag_the_teleport(capsys):
+    """The three formats from tests/fixtures/predictions: mode 1 has a 3 m lateral teleport."""
+    folder = Path(__file__).resolve().parents[1] / "fixtures" / "predictions"
+    for name, dt in (("av2_submission.parquet", 0.1), ("nuscenes.json", 0.5), ("table.csv", 0.1)):
+        assert main(["audit", str(folder / name), "--dt", "0.1", "--format", "json"]) == 0
+        out = json.loads(capsys.readouterr().out)
+        assert [r["feasible"] for r in out["trajectories"]] == [True, False], name
+        assert out["summary"]["dt_s"] == dt
+
+
+# --- --tolerance -------------------------------------------------------------------------
+
+def write_jittery(tmp_path):
+    """A slow (1.5 m/s) straight line with +-1 cm of alternating lateral jitter: strictly its
+    curvature exceeds the vehicle limit, but moving no point by more than 2 cm fixes it."""
+    t = np.arange(40) * DT
+    y = 0.01 * (-1.0) ** np.arange(40)
+    rows = ["track_id,mode,step,x_m,y_m"] + [f"j,0,{k},{1.5 * t[k]:.6f},{y[k]:.6f}" for k in range(40)]
+    f = tmp_path / "jitter.csv"
+    f.write_text("\n".join(rows) + "\n")
+    return f
+
+
+def test_tolerance_strict_is_the_default_and_measured_forgives_jitter(tmp_path, capsys):
+    f = write_jittery(tmp_path)
+    results = {}
+    for extra in ([], ["--tolerance", "strict"], ["--tolerance", "measured"]):
+        assert main(["audit", str(f), "--dt", "0.1", "--format", "json"] + extra) == 0
+        results[tuple(extra)] = json.loads(capsys.readouterr().out)
+    assert results[()]["trajectories"][0]["feasible"] is False
+    assert results[()]["summary"]["tolerance"] == "strict"
+    assert results[("--tolerance", "strict")]["trajectories"][0]["feasible"] is False
+    measured = results[("--tolerance", "measured")]
+    assert measured["trajectories"][0]["feasible"] is True and measured["summary"]["tolerance"] == "measured"
+    assert measured["summary"]["strictly_infeasible"] == 1 and measured["summary"]["infeasible"] == 0
+    # a real fault stays infeasible with the tolerance
+    assert main(["audit", str(write_predictions(tmp_path)), "--dt", "0.1", "--format", "json", "--tolerance", "measured"]) == 0
+    bad = [(r["track_id"], r["mode"]) for r in json.loads(capsys.readouterr().out)["trajectories"] if not r["feasible"]]
+    assert bad == [("b", 1)]
+
+
+# --- --tracks ----------------------------------------------------------------------------
+
+def write_tracks_with_id_switch(tmp_path):
+    """Two cars 4 m apart side by side at 10 m/s; at t = 2.0 s the tracker swaps their IDs (the
+    track "swap" jumps 4 m sideways), "steady" keeps its car; "short" has 3 points."""
+    rows = ["track_id,timestamp_s,x_m,y_m,object_class"]
+    for k in range(40):
+        t = k * DT
+        rows.append(f"steady,{t:.1f},{10 * t:.4f},0.0,car")
+        rows.append(f"swap,{t:.1f},{10 * t:.4f},{0.0 if t < 2.0 - 1e-9 else 4.0},car")
+    rows += [f"short,{k * DT:.1f},{k},0,car" for k in range(3)]
+    f = tmp_path / "tracker.csv"
+    f.write_text("\n".join(rows) + "\n")
+    return f
+
+
+@pytest.mark.parametrize("fmt", ["json", "csv", "table"])
+def test_audit_tracks_finds_an_id_switch(tmp_path, capsys, fmt):
+    code = main(["audit", "--tracks", str(write_tracks_with_id_switch(tmp_path)), "--format", fmt])
+    out = capsys.readouterr().out
+    assert code == 0
+    if fmt == "json":
+        data = json.loads(out)
+        r = {t["track_id"]: t for t in data["tracks"]}
+        assert r["steady"]["feasible"] is True and r["steady"]["strictly_feasible"] is True
+        assert r["swap"]["feasible"] is False
+        w = r["swap"]["worst"]
+        # smoothed, the 4 m jump stays within every kinematic limit; the residuals step at 2.0 s
+        assert r["swap"]["strictly_feasible"] is False and r["swap"]["violated"] == ["position_jump"]
+        assert w["quantity"] == "position_jump" and w["time_s"] == pytest.approx(2.0) and w["value"] > w["limit"]
+        assert r["short"]["judged"] is False and r["short"]["feasible"] is None and "too_short" in r["short"]["flags"]
+        assert data["summary"]["tolerance"] == "measured" and data["summary"]["infeasible"] == 1
+    elif fmt == "csv":
+        lines = out.strip().splitlines()
+        assert lines[0].startswith("track_id,object_class,feasible,strictly_feasible,worst_quantity,worst_time_s")
+        cells = {line.split(",")[0]: line.split(",") for line in lines[1:]}
+        assert cells["swap"][2] == "0" and cells["steady"][2] == "1" and cells["short"][2] == ""
+        assert abs(float(cells["swap"][5]) - 2.0) <= 0.3
+    else:
+        assert "1 infeasible with tolerance measured" in out and "too_short" in out
+
+
+def test_audit_tracks_splits_at_gaps_and_rejects_mixed_arguments(tmp_path, capsys):
+    rows = ["track_id,timestamp_s,x_m,y_m,object_class"]
+    rows += [f"g,{t:.1f},{10 * t:.3f},0,car" for t in list(np.arange(10) * DT) + list(3.0 + np.arange(10) * DT)]
+    f = tmp_path / "gap.csv"
+    f.write_text("\n".join(rows) + "\n")
+    assert main(["audit", "--tracks", str(f), "--format", "json"]) == 0
+    (r,) = json.loads(capsys.readouterr().out)["tracks"]
+    assert r["feasible"] is True and "split_runs:2" in r["flags"]
+    for extra in (["--dt", "0.1"], ["--plot", str(tmp_path / "x.png")], [str(f)]):
+        assert main(["audit", "--tracks", str(f)] + extra) == 2
+        assert "--tracks audits tracks alone" in capsys.readouterr().err
+    assert main(["audit"]) == 2
+    assert "needs PREDICTIONS" in capsys.readouterr().err
+
+
+def test_audit_tracks_on_fixture_formats(capsys):
+    root = Path(__file__).resolve().parents[1] / "fixtures"
+    assert main(["audit", "--tracks", str(root / "av2_scenario" / "scenario_fixture.parquet"), "--format", "json"]) == 0
+    r = {t["track_id"]: t for t in json.loads(capsys.readouterr().out)["tracks"]}
+    assert r["car"]["feasible"] is True and r["ped"]["judged"] is False
+
+
+# --- project: exit 1, status columns, --history ------------------------------------------
+
+def test_project_status_columns_history_and_exit_1(tmp_path, capsys):
+    import pyarrow.parquet as pq
+
+    preds = write_predictions(tmp_path)  # a, b; mode 1 of b teleports; mode 1 curves gently
+    rows = ["track_id,timestamp_s,x_m,y_m,object_class"]
+    rows += [f"a,{k * DT:.1f},{-12 * (10 - k) * DT:.3f},0,car" for k in range(10)]  # continues into step 0
+    rows += [f"b,{k * DT:.1f},{-100 * (10 - k) * DT:.3f},0,car" for k in range(10)]  # 100 m/s: no continuation at 12 m/s
+    hist = tmp_path / "h.csv"
+    hist.write_text("\n".join(rows) + "\n")
+    out = tmp_path / "proj.parquet"
+    code = main(["project", str(preds), "--dt", "0.1", "--history", str(hist), "--out", str(out), "--no-progress"])
+    err = capsys.readouterr().err
+    assert code == 1 and "2 failed" in err
+    table = pq.read_table(out).to_pydict()
+    assert table["step"][:3] == [0, 1, 2] and len(table["step"]) == 4 * 30
+    first = {(table["track_id"][i], table["mode"][i]): {c: table[c][i] for c in ("success", "status", "iterations", "max_change_m", "object_class")}
+             for i in range(0, len(table["step"]), 30)}
+    assert first[("a", 0)] == {"success": True, "status": "feasible_input", "iterations": 0, "max_change_m": 0.0, "object_class": "vehicle"}
+    assert first[("a", 1)]["success"] and first[("a", 1)]["max_change_m"] == 0.0
+    for m in (0, 1):
+        assert first[("b", m)]["success"] is False and first[("b", m)]["status"] in ("infeasible", "failed")
+    # without the impossible history everything projects (exit 0) and the result, behind track a's history, is feasible
+    rows = [r for r in rows if not r.startswith("b,")]
+    hist.write_text("\n".join(rows) + "\n")
+    assert main(["project", str(preds), "--dt", "0.1", "--history", str(hist), "--out", str(out), "--no-progress"]) == 0
+    capsys.readouterr()
+    assert main(["audit", str(out), "--dt", "0.1", "--history", str(hist), "--format", "json"]) == 0
+    assert all(r["feasible"] for r in json.loads(capsys.readouterr().out)["trajectories"])
+    projected = pq.read_table(out).to_pydict()
+    # the teleporting mode b/1 was changed, the rest not
+    changed = {(projected["track_id"][i], projected["mode"][i]) for i in range(0, 120, 30) if projected["max_change_m"][i] > 0}
+    assert changed == {("b", 1)}
+
+
+# --- the --tracks building blocks --------------------------------------------------------
+
+def test_resample_is_exact_for_polynomials_up_to_degree_5(rng):
+    from kinprior.feasibility.review import resample_smoothed
+
+    t = np.cumsum(np.r_[0.0, 0.1 + rng.uniform(-0.006, 0.006, 49)])  # Argoverse 1's clock
+    c = rng.normal(size=(6, 2)) / np.array([1, 1, 2, 6, 24, 120])[:, None]
+    pos = lambda s: sum(c[i] * s[:, None] ** i for i in range(6))  # noqa: E731
+    vel = lambda s: sum(i * c[i] * s[:, None] ** (i - 1) for i in range(1, 6))  # noqa: E731
+    acc = lambda s: sum(i * (i - 1) * c[i] * s[:, None] ** (i - 2) for i in range(2, 6))  # noqa: E731
+    grid, p = resample_smoothed(t, pos(t), vel(t), acc(t), 0.1)
+    assert grid[0] == t[0] and grid[-1] <= t[-1] < grid[-1] + 0.1
+    np.testing.assert_allclose(np.diff(grid), 0.1, atol=1e-12)
+    np.testing.assert_allclose(p, pos(grid), atol=1e-9)
+
+
+def test_sampling_runs_cut_gaps_and_mark_jitter(rng):
+    from kinprior.feasibility.review import sampling_runs
+
+    uniform = np.arange(20) * 0.1
+    assert sampling_runs(uniform) == [(0, 20, pytest.approx(0.1), True)]
+    gap = np.r_[np.arange(10) * 0.1, 3.0 + np.arange(10) * 0.1]
+    assert [(a, b, u) for a, b, _, u in sampling_runs(gap)] == [(0, 10, True), (10, 20, True)]
+    jitter = np.cumsum(np.r_[0.0, 0.1 + rng.uniform(-0.006, 0.006, 30)])
+    ((a, b, dt, u),) = sampling_runs(jitter)
+    assert (a, b, u) == (0, 31, False) and abs(dt - 0.1) < 0.006
+    assert sampling_runs(uniform[:3]) == []
+
+
+def test_residual_jump_finds_the_step():
+    from kinprior.feasibility.review import JUMP_WINDOW, residual_jump
+
+    obs = np.zeros((30, 2))
+    obs[12:, 1] = 4.0
+    smoothed = np.zeros((30, 2))
+    value, k = residual_jump(obs, smoothed, np.ones(30, bool))
+    assert value == pytest.approx(4.0) and k == 12
+    missed = np.ones(30, bool)
+    missed[10:14] = False  # no full window on either side of the step: it cannot be judged there
+    value, k = residual_jump(obs, smoothed, missed)
+    assert value < 4.0 and not (8 <= k <= 15 and value > 3.0)
+    assert residual_jump(obs[: 2 * JUMP_WINDOW - 1], smoothed[: 2 * JUMP_WINDOW - 1], np.ones(2 * JUMP_WINDOW - 1, bool)) == (0.0, -1)
+
+
+def test_audit_tracks_resamples_a_jittering_clock(tmp_path, capsys, rng):
+    t = np.cumsum(np.r_[0.0, 0.1 + rng.uniform(-0.006, 0.006, 49)])
+    rows = ["track_id,timestamp_s,x_m,y_m,object_class"] + [f"j,{s:.6f},{12 * s:.6f},{0.5 * s * s:.6f},car" for s in t]
+    f = tmp_path / "jitter.csv"
+    f.write_text("\n".join(rows) + "\n")
+    assert main(["audit", "--tracks", str(f), "--format", "json"]) == 0
+    (r,) = json.loads(capsys.readouterr().out)["tracks"]
+    assert r["judged"] and r["feasible"] is True and "resampled" in r["flags"]

@@ -59,7 +59,8 @@ def test_adding_a_constraint_is_followed_everywhere():
     # |v_y| <= 6 m/s, borrowing the lateral-acceleration field for its bound (11.5 for a vehicle
     # would not bind; the cyclist's 8 m/s^2 field -> 8 m/s)
     extra = FEASIBLE_SET.with_constraint(
-        Constraint("velocity_y", "abs", 1, "max_lateral_acceleration_mps2", scalar=velocity_y, loss_group="velocity"))
+        Constraint("velocity_y", "abs", 1, "max_lateral_acceleration_mps2", scalar=velocity_y, loss_group="velocity")
+    )
     n = 30
     y = np.stack([np.arange(n) * 0.7, np.arange(n) * 0.9], -1)  # 7 m/s along x, 9 m/s along y
     assert audit(y, DT, "cyclist").strictly_feasible
@@ -123,8 +124,12 @@ def test_loss_hinges_are_positive_exactly_where_the_audit_reports_an_excess(cls)
     clear = np.abs(ratio - 1.0) > 1e-9
     t = torch.tensor(y, requires_grad=True)
     pl = physics_losses(t, None, DT, lim, reduction="none")
-    per_traj = (pl.velocity_feasibility.sum(-1) + pl.acceleration_feasibility.sum(-1)
-                + pl.jerk_feasibility.sum(-1) + pl.curvature_feasibility.sum(-1))
+    per_traj = (
+        pl.velocity_feasibility.sum(-1)
+        + pl.acceleration_feasibility.sum(-1)
+        + pl.jerk_feasibility.sum(-1)
+        + pl.curvature_feasibility.sum(-1)
+    )
     hinge_on = (per_traj > 0).detach().numpy()
     assert (~rep.strictly_feasible).sum() > 200 and rep.strictly_feasible.sum() > 200  # both sides sampled
     np.testing.assert_array_equal(hinge_on[clear], ~rep.strictly_feasible[clear])

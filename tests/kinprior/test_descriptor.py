@@ -5,14 +5,18 @@ import pytest
 
 from kinprior.smoothing.descriptor import DESCRIPTOR_CLIP, describe_smoothed, descriptor_scales, physics_descriptor
 from kinprior.errors import KinpriorInputError
-from kinprior.smoothing import smooth_tracks
+from kinprior.smoothing import SmootherNoise, smooth_tracks
 from kinprior.tracks import Track
 from tests.helpers import circle
 
 
+#: lidar-grade noise (the vehicle default before it was tuned on Argoverse 1's box-centre tracker)
+LIDAR = SmootherNoise(0.1, 2.0, 15.0, 4.0)
+
+
 def test_circle_descriptor_values_world_and_agent_frame():
     p = circle(25.0, 12.0, 0.1, 60)
-    (st,) = smooth_tracks([Track("c", np.arange(60) * 0.1, p, "vehicle")])
+    (st,) = smooth_tracks([Track("c", np.arange(60) * 0.1, p, "vehicle")], noise=LIDAR)
     world = describe_smoothed([st], frame="world")
     agent = describe_smoothed([st], frame="agent")
     v, ax, ay, hx, hy, kappa = agent.raw[0]
@@ -32,6 +36,35 @@ def test_circle_descriptor_values_world_and_agent_frame():
     assert world.raw[0, 5] == pytest.approx(kappa, rel=1e-12)
     heading_end = 12.0 / 25.0 * 5.9
     assert math.atan2(world.raw[0, 4], world.raw[0, 3]) == pytest.approx(heading_end, abs=0.01)
+
+
+def test_default_vehicle_noise_lags_more_on_a_clean_circle_within_bounds():
+    """The vehicle default (0.3 m / 2 m/s^3, tuned on Argoverse 1) has a lower bandwidth
+    (w_n = (q / r)^(1/6) = 1.9 rad/s): on the noise-free 25 m / 12 m/s circle the causal lag
+    j / w_n^2 roughly doubles against lidar-grade noise; still within 6 % on speed at the end."""
+    p = circle(25.0, 12.0, 0.1, 60)
+    (st,) = smooth_tracks([Track("c", np.arange(60) * 0.1, p, "vehicle")])
+    (lidar,) = smooth_tracks([Track("c", np.arange(60) * 0.1, p, "vehicle")], noise=LIDAR)
+    assert st.speed_mps[-1] == pytest.approx(12.0, rel=0.06)
+    assert abs(st.speed_mps[-1] - 12.0) > abs(lidar.speed_mps[-1] - 12.0)
+    assert st.speed_mps[30] == pytest.approx(12.0, rel=1e-3)  # mid-track the RTS pass removes the lag
+
+
+def test_descriptor_curvature_is_gated_at_standstill():
+    """A parked car's jitter: curvature is noise over v^2; below the gate it shrinks to ~0."""
+    rng = np.random.default_rng(3)
+    t = np.arange(20) * 0.1
+    p = np.c_[0.03 * t, np.zeros(20)] + rng.normal(0, 0.1, (20, 2))
+    (st,) = smooth_tracks([Track("parked", t, p, "vehicle")])
+    d = describe_smoothed([st])
+    assert st.speed_mps[-1] < descriptor_scales("vehicle").min_speed_for_curvature_mps
+    assert abs(d.normalised[0, 5]) < 0.05
+    assert d.raw[0, 5] == st.curvature_1pm[-1]
+    # without a curvature, physics_descriptor gates like the audit: kappa = 0 below the gate
+    slow = physics_descriptor(np.array([[0.3, 0.0]]), np.array([[0.0, 1.0]]), np.zeros(1), descriptor_scales("vehicle"))
+    assert slow.raw[0, 5] == 0.0
+    fast = physics_descriptor(np.array([[10.0, 0.0]]), np.array([[0.0, 1.0]]), np.zeros(1), descriptor_scales("vehicle"))
+    assert fast.raw[0, 5] == pytest.approx(0.01, rel=1e-2)  # eps regulariser
 
 
 def test_normalisation_uses_class_limits_and_clips():

@@ -1,3 +1,5 @@
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -6,6 +8,7 @@ from kinprior.io import read_av2_scenario, read_av2_sensor_log, read_kitti_track
 from kinprior.io.kitti import oxts_poses
 
 HEADER = "track_id,timestamp_s,x_m,y_m,object_class\n"
+FIXTURES = Path(__file__).resolve().parents[1] / "fixtures"  # written by tests/fixtures/make_fixtures.py
 
 
 def write(tmp_path, text, name="tracks.csv"):
@@ -113,9 +116,54 @@ def test_av2_sensor_log_city_frame(shared_data, log):
 def test_kitti_world_frame(shared_data):
     root = shared_data / "kitti_tracking"
     poses = oxts_poses(root / "oxts" / "0000.txt")
-    np.testing.assert_allclose(poses[0], np.eye(4), atol=1e-9)
+    # frames are 0.1 s apart: the imu moves less than 5 m per frame, and is not parked throughout
+    steps = np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=-1)
+    assert steps.max() < 5.0 and steps.sum() > 10.0
     tracks = read_kitti_tracking(root / "label_02" / "0000.txt")
     assert tracks and all(t.object_class in {"vehicle", "large_vehicle", "pedestrian", "cyclist", "other"} for t in tracks)
+
+
+# --- small synthetic fixtures (tests/fixtures, no ../shared needed) ---------------------------
+
+def test_kitti_frame_chain_hand_computed():
+    """Box at rect (1, 1.5, 5), h = 1: centre rect (1, 1, 5) -> velo (5, -1, -1) -> imu
+    (4.5, -1, -1) (Tr_imu_velo a +0.5 m x shift). Frame 0: world = imu. Frame 1: imu 10 m east,
+    yawed 90 deg: world = Rz(90) (4.5, -1) + (10, 0) = (11, 4.5). Heading: rect x axis -> velo
+    -y -> yaw -90 deg, then 0 after the 90 deg turn."""
+    root = FIXTURES / "kitti"
+    poses = oxts_poses(root / "oxts" / "0000.txt")
+    np.testing.assert_allclose(poses[1][:3, 3], [10.0, 0.0, 0.0], atol=1e-6)
+    np.testing.assert_allclose(poses[1][:2, :2], [[0.0, -1.0], [1.0, 0.0]], atol=1e-12)
+    (tr,) = read_kitti_tracking(root / "label_02" / "0000.txt")  # the DontCare row is dropped
+    assert tr.track_id == "7" and tr.object_class == "vehicle" and tr.length_m == 4.2 and tr.width_m == 1.8
+    np.testing.assert_allclose(tr.timestamps_s, [0.0, 0.1])
+    np.testing.assert_allclose(tr.positions_m, [[4.5, -1.0], [11.0, 4.5]], atol=1e-6)
+    np.testing.assert_allclose(tr.yaw_rad, [-np.pi / 2, 0.0], atol=1e-9)
+    assert read_tracks(root / "label_02" / "0000.txt")[0].positions_m.shape == (2, 2)  # detected as kitti
+
+
+def test_av2_sensor_log_hand_computed():
+    """Ego at (100, 200) yaw 0, then (101, 200) yaw 90 deg; box at ego (2, 0): city (102, 200)
+    then (101, 202), yaw 0 then 90 deg."""
+    log = FIXTURES / "av2_sensor" / "log"
+    tracks = {t.track_id: t for t in read_tracks(log)}
+    box, ego = tracks["box-1"], tracks["ego"]
+    np.testing.assert_allclose(box.positions_m, [[102.0, 200.0], [101.0, 202.0]], atol=1e-9)
+    np.testing.assert_allclose(box.yaw_rad, [0.0, np.pi / 2], atol=1e-9)
+    np.testing.assert_allclose(box.timestamps_s - box.timestamps_s[0], [0.0, 0.1], atol=1e-6)
+    assert box.object_class == "vehicle" and box.length_m == 4.0
+    np.testing.assert_allclose(ego.positions_m, [[100.0, 200.0], [101.0, 200.0]])
+    assert read_av2_sensor_log(log, include_ego=False)[0].track_id == "box-1"
+
+
+def test_av2_scenario_fixture():
+    path = FIXTURES / "av2_scenario" / "scenario_fixture.parquet"
+    car, ped = read_tracks(path)
+    assert (car.track_id, car.object_class, ped.object_class) == ("car", "vehicle", "pedestrian")
+    np.testing.assert_allclose(car.timestamps_s, 1e9 + np.arange(5) * 0.1)
+    np.testing.assert_allclose(car.positions_m[:, 0], np.arange(5) * 1.0)
+    np.testing.assert_allclose(car.extras["reported_velocity_mps"][:, 0], 10.0)
+    np.testing.assert_allclose(ped.positions_m, [[-3.0, 1.0]] * 3)
 
 
 def test_detect_formats(shared_data):

@@ -50,16 +50,34 @@ def test_feasibility_equals_the_audit_excess():
     np.testing.assert_allclose(jf.numpy(), rep.excess["jerk"], rtol=1e-12, atol=1e-12)
 
 
-def test_loss_audit_and_kinematics_share_values():
-    """The curvature the loss penalises is the one the audit reports (same definitions)."""
-    from kinprior import kinematics as K
+def circle_curvature(radius_m, speed_mps, eps_mps):
+    """Closed form of the discrete curvature on a uniformly sampled circle: step angle
+    phi = v dt / R, chord speed |v_k| = 2 R sin(phi / 2) / dt, |c_k| = |v_k| cos(phi / 2),
+    |a_k| = 2 |v_k| sin(phi / 2) / dt with a_k perpendicular to c_k, so
+    kappa = |c| |a| / (|c|^2 + eps^2)^(3/2)."""
+    phi = speed_mps * DT / radius_m
+    chord = 2 * radius_m * np.sin(phi / 2) / DT
+    c, a = chord * np.cos(phi / 2), 2 * chord * np.sin(phi / 2) / DT
+    return c * a / (c**2 + eps_mps**2) ** 1.5
 
-    p = circle(5.0, 6.0, DT, 20)  # curvature 0.2, within the vehicle's 0.3
-    lim_tight = "pedestrian"
-    k_np = K.trajectory_kinematics(p, DT)
-    k_t = K.trajectory_kinematics(t64(p), DT)
-    np.testing.assert_allclose(k_t.curvature_1pm.numpy(), k_np.curvature_1pm, rtol=1e-12)
-    np.testing.assert_allclose(audit(p, DT, lim_tight).values["jerk"], K.speed(k_np.jerk_mps3), rtol=1e-12)
+
+def test_curvature_terms_against_the_closed_form():
+    """Consistency: Huber of the difference of two circles' curvatures (loss eps, 0.5 m/s);
+    feasibility: the excess of a 2.5 m circle over the vehicle's 0.3 1/m (audit eps, 1e-3 m/s),
+    which is the only limit it breaks (lateral 3.6 m/s^2, yaw rate 1.2 rad/s)."""
+    from kinprior.feasibility.audit import AUDIT_CURVATURE_EPS_MPS
+    from kinprior.kinematics import CURVATURE_EPS_MPS
+
+    pred, gt = circle(2.5, 3.0, DT, 20), circle(4.0, 3.0, DT, 20)
+    cons, feas = curvature_loss(t64(pred), t64(gt), DT, "vehicle", reduction="none")
+    d = circle_curvature(2.5, 3.0, CURVATURE_EPS_MPS) - circle_curvature(4.0, 3.0, CURVATURE_EPS_MPS)
+    assert abs(d) < 1.0  # Huber(delta = 1) is d^2 / 2 here
+    np.testing.assert_allclose(cons.numpy(), np.full(18, 0.5 * d**2), rtol=1e-9)
+    excess = circle_curvature(2.5, 3.0, AUDIT_CURVATURE_EPS_MPS) - 0.3
+    assert excess > 0.09
+    np.testing.assert_allclose(feas.numpy(), np.full(18, excess), rtol=1e-9)
+    rep = audit(pred, DT, "vehicle")
+    assert [q for q in rep.excess if rep.violated(q)] == ["curvature"]
 
 
 def test_masks_drop_entries_that_touch_invalid_points():

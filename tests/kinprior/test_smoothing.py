@@ -75,8 +75,9 @@ def test_missed_observations_are_skipped_not_interpolated():
     p = np.stack([10.0 * t, np.zeros_like(t)], -1)
     gappy = p.copy()
     gappy[10:15] = np.nan
-    (full,) = smooth_tracks([Track("a", t, p)])
-    (gap,) = smooth_tracks([Track("a", t, gappy)])
+    noise = SmootherNoise(0.1, 2.0)
+    (full,) = smooth_tracks([Track("a", t, p)], noise=noise)
+    (gap,) = smooth_tracks([Track("a", t, gappy)], noise=noise)
     assert np.all(np.isfinite(gap.position_m))
     assert not gap.observed[10:15].any()
     # uncertainty grows inside the gap: the filter has no measurement there

@@ -48,11 +48,46 @@ def test_project_metrics_hand_computed():
     # top 5 by probability: 7 then the first four (stable order) 0, 1, 2, 3 -> min ADE 0
     assert m["mADE5"][0] == pytest.approx(0.0)
     assert m["MR"][0] == 0.0
-    mask = np.array([[True, True, True, False]])
+    mask = np.array([[True, True, True, False]])  # (mode 0 is exact: this only checks the mask)
     pred[0, 0, 3] = [100, 100]  # the invalid last step of mode 0 must not count
     assert prediction_metrics(pred, prob, gt, mask)["mFDE10"][0] == pytest.approx(0.0)
     far = pred + np.array([0.0, 2.5])
     assert prediction_metrics(far, prob, gt)["MR"][0] == 1.0
+
+
+def test_top_k_selection_is_by_probability():
+    """Modes off by distinct offsets, distinct probabilities: top 5 by probability are modes
+    7, 6, 0, 5, 3 (offsets 4, 2.5, 3, 6.5, 7 -> mADE5 2.5). Any other choice of five gives
+    another value: the first five 3, the last five 0, the five least probable 0."""
+    gt = np.zeros((1, 4, 2))
+    gt[0, :, 0] = [1, 2, 3, 4]
+    offsets = np.array([3.0, 9.0, 8.0, 7.0, 6.0, 6.5, 2.5, 4.0, 0.0, 1.0])
+    pred = np.repeat(gt[:, None], 10, 1).copy()
+    pred[0, :, :, 1] += offsets[:, None]
+    prob = np.array([[0.1, 0.02, 0.03, 0.04, 0.01, 0.09, 0.12, 0.3, 0.015, 0.005]])
+    m = prediction_metrics(pred, prob / prob.sum(), gt)
+    assert m["mADE5"][0] == pytest.approx(2.5) and m["mFDE1"][0] == pytest.approx(4.0)
+    assert m["mADE10"][0] == pytest.approx(0.0)
+    n = nuscenes_metrics(pred, prob / prob.sum(), gt, ks=(1, 5))
+    assert n["MinADE_5"][0] == pytest.approx(2.5) and n["MinFDE_1"][0] == pytest.approx(4.0)
+
+
+def test_av2_metrics_take_the_top_six_and_renormalise():
+    """8 modes; the exact one (mode 7) is the least probable, so the top 6 (modes 0..5 by
+    probability) exclude it; the best of those by FDE is mode 2 (1 m off), whose probability
+    renormalised over the six is 0.15 / 0.9."""
+    gt = np.zeros((1, 5, 2))
+    gt[0, :, 0] = np.arange(5.0)
+    offsets = np.array([5.0, 4.0, 1.0, 3.0, 6.0, 2.0, 0.5, 0.0])
+    pred = np.repeat(gt[:, None], 8, 1).copy()
+    pred[0, :, :, 1] += offsets[:, None]
+    prob = np.array([[0.2, 0.2, 0.15, 0.15, 0.1, 0.1, 0.06, 0.04]])
+    a = av2_metrics(pred, prob, gt)
+    assert a["minFDE"][0] == pytest.approx(1.0) and a["minADE"][0] == pytest.approx(1.0)
+    assert a["brier_minFDE"][0] == pytest.approx(1.0 + (1.0 - 0.15 / 0.9) ** 2)
+    assert a["MR"][0] == 0.0
+    # with all 8 the exact mode wins; without the renormalisation the Brier term would be 0.85^2
+    assert av2_metrics(pred, prob, gt, k=8)["minFDE"][0] == pytest.approx(0.0)
 
 
 def test_official_variants_hand_computed():

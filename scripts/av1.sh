@@ -1,0 +1,37 @@
+#!/usr/bin/env bash
+# The third command of the README: SIPTraj on real motion (Argoverse 1 forecasting). Sets up .venv,
+# imports ../shared/data/argoverse1 (train 0.9 / val 0.1 by scenario, seed 0), trains the av1
+# preset within a time budget, evaluates SIPTraj and the baselines on the validation split and
+# writes ${1:-runs/av1}/model/ and ${1:-runs/av1}/report.md (tables, per city, plots of real scenes).
+#
+# Environment: AV1_SRC (CSV folder or parquet bundle), AV1_TRAIN_MINUTES (training budget, default
+# 25: the whole command then takes about 30-35 minutes on 2 idle cores), AV1_NO_BEV=1 also trains
+# the use_bev=false variant with the same budget (doubles the time) and tabulates it.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bash scripts/setup.sh
+OUT=${1:-runs/av1}
+SRC=${AV1_SRC:-../shared/data/argoverse1/forecasting_3000.parquet}
+MINUTES=${AV1_TRAIN_MINUTES:-25}
+PY=.venv/bin/python
+DATA="$OUT/data"
+START=$(date +%s)
+mkdir -p "$OUT"
+if [ ! -f "$DATA/val/manifest.json" ]; then
+  $PY -m siptraj import av1 "$SRC" --out "$DATA" --splits train=0.9,val=0.1 --seed 0
+fi
+TRAIN_ARGS=(--data "$DATA" --preset av1 --epochs 40 --batch-size 32 --lr 1e-3 --max-minutes "$MINUTES" --timed-schedule)
+$PY -m siptraj train "${TRAIN_ARGS[@]}" --out "$OUT"
+$PY -m siptraj eval --model "$OUT/model" --data "$DATA" --split val --format json --out "$OUT/metrics_val.json" > /dev/null
+EXTRA=()
+if [ "${AV1_NO_BEV:-0}" = "1" ]; then
+  printf 'preset = "av1"\nuse_bev = false\n' > "$OUT/no_bev.toml"
+  $PY -m siptraj train --data "$DATA" --config "$OUT/no_bev.toml" --epochs 40 --batch-size 32 --lr 1e-3 \
+    --max-minutes "$MINUTES" --timed-schedule --out "$OUT/no_bev"
+  $PY -m siptraj eval --model "$OUT/no_bev/model" --data "$DATA" --split val --format json \
+    --out "$OUT/no_bev/metrics_val.json" > /dev/null
+  EXTRA=(--extra "use_bev off=$OUT/no_bev/metrics_val.json")
+fi
+$PY -m siptraj av1-report --model "$OUT/model" --data "$DATA" --split val --metrics "$OUT/metrics_val.json" \
+  --log "$OUT/log.csv" --out "$OUT" "${EXTRA[@]}" --command "bash scripts/av1.sh $OUT"
+echo "av1: $(( ($(date +%s) - START) / 60 )) min; report: $OUT/report.md"

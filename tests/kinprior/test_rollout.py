@@ -1,0 +1,164 @@
+"""kinprior.bounded_rollout: feasible by construction, finite gradients, clear input errors."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+import kinprior
+from kinprior.dynamics.rollout import bounded_rollout, rollout_bounds, rollout_prefix
+from kinprior.errors import KinpriorInputError
+from kinprior.feasibility.audit import audit, is_feasible
+from validation.bounded_rollout import CLASSES, check_cases
+
+
+@pytest.mark.parametrize("agent_class", CLASSES)
+@pytest.mark.parametrize("dt_s,steps", [(0.1, 50), (0.2, 30)])
+def test_random_controls_pass_the_strict_audit(agent_class, dt_s, steps):
+    # the validation family (scales 0.1..1000, speeds 0..30, infeasible initial accelerations), a subset
+    r = check_cases(80, 7, agent_class, dt_s, steps)
+    assert r == {"n": 80, "infeasible": 0, "infeasible_after_prefix": 0, "nonfinite_grad": 0}
+
+
+def test_float32_rollouts_pass_too():
+    for agent_class in CLASSES:
+        r = check_cases(60, 3, agent_class, 0.2, 30, dtype=torch.float32)
+        assert r["infeasible"] == r["infeasible_after_prefix"] == r["nonfinite_grad"] == 0, (agent_class, r)
+
+
+def test_lazy_export_and_no_torch_on_import():
+    assert kinprior.bounded_rollout is bounded_rollout
+    code = "import sys, kinprior; assert 'torch' not in sys.modules; print('ok')"
+    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True).stdout.strip() == "ok"
+
+
+def test_zero_controls_hold_the_velocity():
+    state = {"position_m": torch.tensor([1.0, 2.0], dtype=torch.float64), "speed_mps": torch.tensor(10.0, dtype=torch.float64),
+             "heading_rad": torch.tensor(0.3, dtype=torch.float64)}
+    p = bounded_rollout(torch.zeros(20, 2, dtype=torch.float64), state, 0.1, "vehicle")
+    t = torch.arange(1, 21, dtype=torch.float64)[:, None] * 0.1
+    expected = torch.tensor([1.0, 2.0], dtype=torch.float64) + t * 10.0 * torch.tensor(
+        [math.cos(0.3), math.sin(0.3)], dtype=torch.float64)
+    torch.testing.assert_close(p, expected, atol=1e-9, rtol=0)
+
+
+def test_full_brake_stops_without_reversing_and_full_throttle_reaches_the_speed_limit():
+    state = {"position_m": torch.zeros(2, 2, dtype=torch.float64), "speed_mps": torch.tensor([12.0, 45.0], dtype=torch.float64),
+             "heading_rad": torch.zeros(2, dtype=torch.float64)}
+    c = torch.zeros(2, 80, 2, dtype=torch.float64)
+    c[0, :, 0], c[1, :, 0] = -1e3, 1e3
+    p = bounded_rollout(c, state, 0.1, "vehicle").numpy()
+    v = np.diff(p, axis=1) / 0.1
+    b = rollout_bounds("vehicle", 0.1)
+    assert (v[0, :, 0] >= -1e-9).all() and abs(v[0, -1, 0]) < 1e-9       # stopped, never backwards
+    assert np.abs(p[:, :, 1]).max() < 1e-12                                # straight line
+    assert v[1, -1, 0] == pytest.approx(b.speed_mps, abs=1e-6)             # at 0.98 of max speed
+    assert is_feasible(p, 0.1, "vehicle", dtype=np.float64).all()
+
+
+def test_turning_hard_respects_curvature_and_yaw_rate():
+    state = {"position_m": torch.zeros(3, 2, dtype=torch.float64), "speed_mps": torch.tensor([0.7, 5.0, 25.0], dtype=torch.float64),
+             "heading_rad": torch.zeros(3, dtype=torch.float64)}
+    c = torch.zeros(3, 60, 2, dtype=torch.float64)
+    c[..., 1] = 50.0
+    p = bounded_rollout(c, state, 0.1, "vehicle").numpy()
+    rep = audit(p, 0.1, "vehicle")
+    assert rep.strictly_feasible.all()
+    lim = kinprior.default_limits("vehicle")
+    kappa = np.abs(rep.values["curvature"][1])
+    assert kappa.max() > 0.5 * lim.max_curvature_1pm  # it does turn, near the limit
+    assert (p[:, -1, 1] > 0).all()                     # to the left
+
+
+def test_history_state_continues_the_prefix_and_is_feasible_after_it():
+    # a smoothed-looking history inside the limits: the rollout's prefix is that history
+    h = torch.tensor([[0.0, 0.0], [1.0, 0.02], [2.02, 0.06]], dtype=torch.float64)
+    state = {"history_m": h}
+    torch.testing.assert_close(rollout_prefix(state, 0.1, "vehicle"), h)
+    g = torch.Generator().manual_seed(0)
+    c = torch.randn(64, 30, 2, generator=g, dtype=torch.float64) * 3
+    p = bounded_rollout(c, state, 0.1, "vehicle").numpy()
+    assert is_feasible(p, 0.1, "vehicle", history_m=h.numpy(), dtype=np.float64).all()
+
+
+def test_infeasible_initial_state_recovers_within_the_predicted_points():
+    state = {"position_m": torch.zeros(2), "speed_mps": torch.tensor(40.0), "heading_rad": torch.tensor(0.0),
+             "acceleration_mps2": torch.tensor([30.0, -20.0])}
+    p = bounded_rollout(torch.randn(4, 30, 2) * 5, state, 0.1, "cyclist").double().numpy()
+    assert is_feasible(p, 0.1, "cyclist", dtype=np.float64).all()
+    pre = rollout_prefix(state, 0.1, "cyclist", batch_shape=(4,)).numpy()
+    assert is_feasible(p, 0.1, "cyclist", history_m=pre, dtype=np.float64).all()
+    assert np.linalg.norm(pre[0, 2] - pre[0, 1]) / 0.1 <= 0.98 * 16.7 + 1e-6  # the prefix is clipped
+
+
+def test_gradients_finite_at_standstill_and_saturation():
+    for scale in (0.0, 1.0, 1e3):
+        c = (torch.ones(5, 20, 2, dtype=torch.float64) * scale).requires_grad_(True)
+        speed = torch.zeros(5, dtype=torch.float64, requires_grad=True)
+        state = {"position_m": torch.zeros(5, 2, dtype=torch.float64), "speed_mps": speed,
+                 "heading_rad": torch.zeros(5, dtype=torch.float64)}
+        p = bounded_rollout(c, state, 0.2, "vehicle")
+        p.sum().backward()
+        assert torch.isfinite(c.grad).all() and torch.isfinite(speed.grad).all()
+    assert c.grad.abs().sum() >= 0  # computed
+
+
+def test_controls_are_a_gradient_path():
+    c = torch.zeros(1, 10, 2, dtype=torch.float64, requires_grad=True)
+    state = {"position_m": torch.zeros(2, dtype=torch.float64), "speed_mps": torch.tensor(8.0, dtype=torch.float64),
+             "heading_rad": torch.tensor(0.0, dtype=torch.float64)}
+    p = bounded_rollout(c, state, 0.1, "vehicle")
+    p[..., -1, 1].backward()  # lateral end point: steering left moves it
+    assert (c.grad[0, :, 1] > 0).all()
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_dtype_follows_the_controls(dtype):
+    state = {"position_m": np.zeros(2), "speed_mps": 3.0, "heading_rad": 0.0}
+    assert bounded_rollout(torch.zeros(3, 2, dtype=dtype), state, 0.1).dtype == dtype
+
+
+def test_per_row_limits_match_one_class_at_a_time():
+    g = torch.Generator().manual_seed(4)
+    c = torch.randn(3, 5, 20, 2, generator=g, dtype=torch.float64) * 4
+    state = {"position_m": torch.zeros(3, 1, 2, dtype=torch.float64),
+             "speed_mps": torch.tensor([[12.0], [6.0], [2.0]], dtype=torch.float64),
+             "heading_rad": torch.zeros(3, 1, dtype=torch.float64)}
+    classes = ["vehicle", "cyclist", "pedestrian"]
+    mixed = bounded_rollout(c, state, 0.2, classes)
+    for i, cls in enumerate(classes):
+        one = bounded_rollout(c[i], {k: v[i] for k, v in state.items()}, 0.2, cls)
+        torch.testing.assert_close(mixed[i], one, atol=1e-12, rtol=0)
+    with pytest.raises(KinpriorInputError) as exc:
+        bounded_rollout(c, state, 0.2, classes[:2])
+    assert exc.value.field == "limits"
+
+
+def test_bad_input_names_the_field():
+    ok = {"position_m": torch.zeros(2), "speed_mps": torch.tensor(1.0), "heading_rad": torch.tensor(0.0)}
+    cases = [
+        (torch.zeros(3, 3), ok, 0.1, "controls"),
+        (torch.tensor([[float("nan"), 0.0]]), ok, 0.1, "controls"),
+        (np.zeros((3, 2)), ok, 0.1, "controls"),
+        (torch.zeros(3, 2, dtype=torch.long), ok, 0.1, "controls"),
+        (torch.zeros(3, 2), ok, 0.0, "dt_s"),
+        (torch.zeros(3, 2), ok, float("inf"), "dt_s"),
+        (torch.zeros(3, 2), {**ok, "speed_mps": torch.tensor(-1.0)}, 0.1, "speed_mps"),
+        (torch.zeros(3, 2), {**ok, "position_m": torch.zeros(3)}, 0.1, "position_m"),
+        (torch.zeros(4, 3, 2), {**ok, "position_m": torch.zeros(5, 2)}, 0.1, "position_m"),
+        (torch.zeros(3, 2), {"position_m": torch.zeros(2)}, 0.1, "speed_mps"),
+        (torch.zeros(3, 2), {**ok, "heading_rad": torch.tensor(float("inf"))}, 0.1, "heading_rad"),
+        (torch.zeros(3, 2), {"history_m": torch.zeros(2, 2)}, 0.1, "history_m"),
+        (torch.zeros(3, 2), [1, 2], 0.1, "state"),
+    ]
+    for controls, state, dt, name in cases:
+        with pytest.raises(KinpriorInputError) as exc:
+            bounded_rollout(controls, state, dt)
+        assert exc.value.field == name, (name, str(exc.value))
+    with pytest.raises(KinpriorInputError):
+        bounded_rollout(torch.zeros(3, 2), ok, 0.1, "spaceship")

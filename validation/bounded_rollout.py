@@ -1,0 +1,103 @@
+"""The bounded rollout against kinprior's strict audit on random control sequences.
+
+    .venv/bin/python -m validation.bounded_rollout                # 24,000 cases (about a minute)
+    .venv/bin/python -m validation.bounded_rollout --n 1200       # a quick subset
+
+Case family (:func:`random_cases`): classes vehicle, cyclist, pedestrian; control scales
+log-uniform in [0.1, 1000] (Gaussian controls times the scale); initial speeds uniform in
+[0, 30] m/s with every eighth exactly 0 (above the pedestrian's and the cyclist's max speed for
+many); initial accelerations Gaussian with 6 m/s^2 per axis (often beyond the class's limits);
+steps of 0.1 s (50 steps) and 0.2 s (30 steps). Every trajectory is judged by
+:func:`kinprior.is_feasible` in float64 without history and after the rollout's implied prefix
+(:func:`kinprior.dynamics.rollout.rollout_prefix`); the gradient of a random linear function of
+the positions with respect to the controls and the state must be finite. float32 rollouts are
+judged the same way (in float64 on the float32 positions).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+
+CLASSES = ("vehicle", "cyclist", "pedestrian")
+
+
+def random_cases(n: int, seed: int, agent_class: str, dt_s: float, steps: int, dtype=torch.float64):
+    """``n`` cases of one class and step: controls (n, steps, 2) and a state dict (batch n)."""
+    g = torch.Generator().manual_seed(seed)
+    scale = 10.0 ** (torch.rand(n, 1, 1, generator=g, dtype=torch.float64) * 4.0 - 1.0)
+    controls = torch.randn(n, steps, 2, generator=g, dtype=torch.float64) * scale
+    speed = torch.rand(n, generator=g, dtype=torch.float64) * 30.0
+    speed[::8] = 0.0
+    state = {
+        "position_m": torch.randn(n, 2, generator=g, dtype=torch.float64) * 20.0,
+        "speed_mps": speed,
+        "heading_rad": (torch.rand(n, generator=g, dtype=torch.float64) * 2 - 1) * np.pi,
+        "acceleration_mps2": torch.randn(n, 2, generator=g, dtype=torch.float64) * 6.0,
+    }
+    return controls.to(dtype), {k: v.to(dtype) for k, v in state.items()}
+
+
+def check_cases(n: int, seed: int, agent_class: str, dt_s: float, steps: int, dtype=torch.float64) -> dict:
+    """Roll out ``n`` cases; counts of infeasible trajectories (alone / after the implied prefix)
+    and of non-finite gradients."""
+    from kinprior.dynamics.rollout import bounded_rollout, rollout_prefix
+    from kinprior.feasibility.audit import is_feasible
+
+    controls, state = random_cases(n, seed, agent_class, dt_s, steps, dtype)
+    controls.requires_grad_(True)
+    for v in state.values():
+        v.requires_grad_(True)
+    p = bounded_rollout(controls, state, dt_s, agent_class)
+    w = torch.randn(p.shape, generator=torch.Generator().manual_seed(seed + 1), dtype=torch.float64).to(dtype)
+    (p * w).sum().backward()
+    # (a pedestrian's initial acceleration enters nothing: no jerk limit, so its gradient is None)
+    grads = [controls.grad] + [v.grad for v in state.values() if v.grad is not None]
+    finite = torch.stack([torch.isfinite(gr).reshape(n, -1).all(-1) for gr in grads]).all(0)
+    pos = p.detach().double().numpy()
+    prefix = rollout_prefix({k: v.detach() for k, v in state.items()}, dt_s, agent_class,
+                            batch_shape=(n,)).numpy()
+    alone = is_feasible(pos, dt_s, agent_class, dtype=np.float64)
+    after = is_feasible(pos, dt_s, agent_class, history_m=prefix, dtype=np.float64)
+    return {"n": n, "infeasible": int((~alone).sum()), "infeasible_after_prefix": int((~after).sum()),
+            "nonfinite_grad": int((~finite).sum())}
+
+
+def run(n_total: int, seed: int = 0, dtype=torch.float64) -> dict[tuple, dict]:
+    """The family split evenly over classes x steps; per group the counts of :func:`check_cases`."""
+    groups = [(c, dt, steps) for c in CLASSES for dt, steps in ((0.1, 50), (0.2, 30))]
+    per = max(n_total // len(groups), 1)
+    out = {}
+    for i, (c, dt, steps) in enumerate(groups):
+        done = {"n": 0, "infeasible": 0, "infeasible_after_prefix": 0, "nonfinite_grad": 0}
+        for j, start in enumerate(range(0, per, 2000)):
+            r = check_cases(min(2000, per - start), seed + 1000 * i + j, c, dt, steps, dtype)
+            done = {k: done[k] + r[k] for k in done}
+        out[(c, dt, steps)] = done
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--n", type=int, default=24000)
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    for dtype in (torch.float64, torch.float32):
+        t0 = time.time()
+        res = run(args.n if dtype == torch.float64 else args.n // 4, args.seed, dtype)
+        print(f"\n{str(dtype).split('.')[-1]} rollouts, judged by is_feasible in float64 ({time.time() - t0:.0f} s)")
+        print("| class | dt (s) | steps | cases | infeasible alone | after implied prefix | non-finite gradients |")
+        print("|---|---|---|---|---|---|---|")
+        tot = {"n": 0, "infeasible": 0, "infeasible_after_prefix": 0, "nonfinite_grad": 0}
+        for (c, dt, steps), r in res.items():
+            print(f"| {c} | {dt} | {steps} | {r['n']} | {r['infeasible']} | {r['infeasible_after_prefix']} | "
+                  f"{r['nonfinite_grad']} |")
+            tot = {k: tot[k] + r[k] for k in tot}
+        print(f"| all | | | {tot['n']} | {tot['infeasible']} | {tot['infeasible_after_prefix']} | {tot['nonfinite_grad']} |")
+
+
+if __name__ == "__main__":
+    main()
