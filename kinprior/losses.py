@@ -71,6 +71,21 @@ def _check(
         raise ValueError(f"mask must have shape {tuple(pred.shape[:-1])}, got {tuple(mask.shape)}")
     if not torch.isfinite(pred).all():
         raise ValueError("pred contains NaN or inf")
+    if history is not None and not torch.isfinite(history).all():
+        raise ValueError("history contains NaN or inf")
+
+
+def _check_target(target: torch.Tensor | None, pred: torch.Tensor, mask: torch.Tensor | None) -> None:
+    """``target`` (..., T, 2) like ``pred``, finite at every valid step (masked-out steps may be NaN)."""
+    if target is None:
+        return
+    if not torch.is_tensor(target) or target.shape != pred.shape:
+        raise ValueError(f"target must be a tensor of shape {tuple(pred.shape)}, got {getattr(target, 'shape', type(target))}")
+    ok = torch.isfinite(target).all(-1)
+    if mask is not None:
+        ok = ok | ~mask.bool()
+    if not ok.all():
+        raise ValueError("target contains NaN or inf at a valid step (mask those steps out)")
 
 
 def _derived_mask(
@@ -191,6 +206,7 @@ def acceleration_loss(
         history: (..., H, 2) observed points before the prediction (broadcast over the batch).
     """
     _check(pred, dt_s, history, mask, 2)
+    _check_target(target, pred, mask)
     lim = resolve_limits(limits)
     kp = _kin(pred, dt_s, history)
     valid = _derived_mask(mask, pred, history, 2)
@@ -215,6 +231,7 @@ def jerk_loss(
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """(consistency, feasibility) of the jerk, arguments as :func:`acceleration_loss`."""
     _check(pred, dt_s, history, mask, 3)
+    _check_target(target, pred, mask)
     lim = resolve_limits(limits)
     kp = _kin(pred, dt_s, history)
     valid = _derived_mask(mask, pred, history, 3)
@@ -238,6 +255,7 @@ def curvature_loss(
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """(consistency, feasibility) of the curvature, gated by speed (see the module docstring)."""
     _check(pred, dt_s, history, mask, 2)
+    _check_target(target, pred, mask)
     lim = resolve_limits(limits)
     kp = _kin(pred, dt_s, history)
     valid = _derived_mask(mask, pred, history, 2)

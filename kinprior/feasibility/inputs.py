@@ -11,7 +11,11 @@ import numpy as np
 from kinprior.errors import KinpriorInputError
 from kinprior.limits import AgentLimits, canonical_class, default_limits
 
-__all__ = ["check_trajectory_inputs", "resolve_limits"]
+__all__ = ["MAX_COORDINATE_M", "check_trajectory_inputs", "resolve_limits"]
+
+#: Largest coordinate accepted (the readers' bound too): beyond it, third differences over 0.1 s
+#: steps would overflow float64 long before any physics is judged.
+MAX_COORDINATE_M = 1e9
 
 
 def resolve_limits(limits: AgentLimits | str) -> AgentLimits:
@@ -35,6 +39,9 @@ def check_trajectory_inputs(trajectories_m: Any, dt_s: float, history_m: Any) ->
         raise KinpriorInputError(f"dt_s must be a finite number > 0 s, got {dt_s!r}", "dt_s")
     if not np.all(np.isfinite(p)):
         raise KinpriorInputError("trajectories contain NaN or inf; mask or drop those steps first", "trajectories")
+    if p.size and np.abs(p).max() > MAX_COORDINATE_M:
+        raise KinpriorInputError(f"trajectories have coordinates beyond {MAX_COORDINATE_M:g} m "
+                                 "(their differences would overflow); expected positions in metres", "trajectories")
     h = None
     if history_m is not None:
         h = np.asarray(history_m, dtype=np.float64)
@@ -42,6 +49,8 @@ def check_trajectory_inputs(trajectories_m: Any, dt_s: float, history_m: Any) ->
             raise KinpriorInputError(f"history must have shape (..., H, 2), got {h.shape}", "history")
         if not np.all(np.isfinite(h)):
             raise KinpriorInputError("history contains NaN or inf", "history")
+        if h.size and np.abs(h).max() > MAX_COORDINATE_M:
+            raise KinpriorInputError(f"history has coordinates beyond {MAX_COORDINATE_M:g} m", "history")
         try:
             np.broadcast_shapes(h.shape[:-2], p.shape[:-2])
         except ValueError:

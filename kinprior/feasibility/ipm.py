@@ -377,7 +377,9 @@ class IPMOptions:
 
     Attributes:
         tol: scaled tolerance of the primal, dual and complementarity errors.
-        max_iter: iteration limit.
+        max_iter: iteration limit (300: on the unseen families of ``validation/families.py`` it left
+            4 of 198 infeasible inputs to IPOPT where 100 left 12, for 0.1-0.7 s more per family;
+            the iterations past 100 run on the few trajectories still unconverged).
         rho: initial l1 penalty of the elastic variables (in scratch runs 1000 took fewer
             iterations than 100 at the same share solved; larger penalties gained little).
         kappa_s: initial slack above ``max(c, 0)`` (constraints are scaled to O(1)).
@@ -389,7 +391,7 @@ class IPMOptions:
     """
 
     tol: float = 1e-8
-    max_iter: int = 100
+    max_iter: int = 300
     rho: float = 1000.0
     kappa_s: float = 1.0
     theta_cap: float = 1.0

@@ -158,3 +158,10 @@ def test_hinge_gradients_are_finite_and_bounded_at_standstill(dtype):
     total.backward()
     assert torch.isfinite(total) and torch.isfinite(still.grad).all()
     assert still.grad.abs().max() < 1e6
+
+
+def test_entry_points_reject_coordinates_that_would_overflow():
+    y = np.stack([np.arange(10) * 1.0, np.zeros(10)], -1) + 1e300
+    for fn in (audit, is_feasible, project):
+        with pytest.raises(KinpriorInputError, match="beyond"):
+            fn(y, DT, "vehicle")

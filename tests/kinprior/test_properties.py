@@ -27,8 +27,6 @@ def test_property_quick_subset(entry, tmp_path):
     assert ran >= QUICK[entry] // 2  # the property ran (not every case filtered away)
 
 
-@pytest.mark.xfail(strict=True, reason="kinprior.losses does not check target / history for NaN: the loss is NaN "
-                                       "(reported; remove this mark when physics_losses raises)")
 @pytest.mark.parametrize("where", ["target", "history"])
 def test_losses_reject_nan_target_and_history(where):
     torch = pytest.importorskip("torch")
