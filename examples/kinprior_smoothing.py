@@ -42,16 +42,22 @@ def synthetic_tracks(dt_s: float = 0.1, duration_s: float = 8.0) -> list[Synthet
     # circle, R = 25 m at 12 m/s: kappa 0.04 1/m, a_lat 5.76 m/s^2
     R, v = 25.0, 12.0
     w = v / R
-    out.append(SyntheticTrack("circle_r25_v12", t,
-                              np.stack([R * np.sin(w * t), R - R * np.cos(w * t)], -1),
-                              np.stack([v * np.cos(w * t), v * np.sin(w * t)], -1),
-                              np.stack([-v * w * np.sin(w * t), v * w * np.cos(w * t)], -1)))
+    out.append(
+        SyntheticTrack(
+            "circle_r25_v12",
+            t,
+            np.stack([R * np.sin(w * t), R - R * np.cos(w * t)], -1),
+            np.stack([v * np.cos(w * t), v * np.sin(w * t)], -1),
+            np.stack([-v * w * np.sin(w * t), v * w * np.cos(w * t)], -1),
+        )
+    )
     # straight line, constant acceleration 1.5 m/s^2 from 5 m/s, heading 30 deg
     a, v0, th = 1.5, 5.0, math.radians(30)
     u = np.array([math.cos(th), math.sin(th)])
     s, sd = v0 * t + 0.5 * a * t**2, v0 + a * t
-    out.append(SyntheticTrack("straight_accel", t, s[:, None] * u + 1000.0, sd[:, None] * u,
-                              np.full((t.size, 2), a) * u))
+    out.append(
+        SyntheticTrack("straight_accel", t, s[:, None] * u + 1000.0, sd[:, None] * u, np.full((t.size, 2), a) * u)
+    )
     # lane change: x at 15 m/s, y = 3.5 m smoothstep over 4 s
     T = 4.0
     tau = np.clip((t - 2.0) / T, 0, 1)
@@ -59,13 +65,26 @@ def synthetic_tracks(dt_s: float = 0.1, duration_s: float = 8.0) -> list[Synthet
     y = 3.5 * (3 * tau**2 - 2 * tau**3)
     yd = np.where(inside, 3.5 * (6 * tau - 6 * tau**2) / T, 0.0)
     ydd = np.where(inside, 3.5 * (6 - 12 * tau) / T**2, 0.0)
-    out.append(SyntheticTrack("lane_change", t, np.stack([15.0 * t, y], -1),
-                              np.stack([np.full_like(t, 15.0), yd], -1), np.stack([np.zeros_like(t), ydd], -1)))
+    out.append(
+        SyntheticTrack(
+            "lane_change",
+            t,
+            np.stack([15.0 * t, y], -1),
+            np.stack([np.full_like(t, 15.0), yd], -1),
+            np.stack([np.zeros_like(t), ydd], -1),
+        )
+    )
     # stop and go: speed 8 + 4 sin(0.8 t) along x
     sp = 8 + 4 * np.sin(0.8 * t)
-    out.append(SyntheticTrack("stop_and_go", t, np.stack([8 * t + 5 * (1 - np.cos(0.8 * t)), np.zeros_like(t)], -1),
-                              np.stack([sp, np.zeros_like(t)], -1),
-                              np.stack([3.2 * np.cos(0.8 * t), np.zeros_like(t)], -1)))
+    out.append(
+        SyntheticTrack(
+            "stop_and_go",
+            t,
+            np.stack([8 * t + 5 * (1 - np.cos(0.8 * t)), np.zeros_like(t)], -1),
+            np.stack([sp, np.zeros_like(t)], -1),
+            np.stack([3.2 * np.cos(0.8 * t), np.zeros_like(t)], -1),
+        )
+    )
     return out
 
 
@@ -97,7 +116,9 @@ def main(argv: list[str] | None = None) -> int:
 
     from kinprior.cli import main as cli_main
 
-    code = cli_main(["describe", str(args.out / "tracks.csv"), "--format", "json", "--out", str(args.out / "describe.json")])
+    code = cli_main(
+        ["describe", str(args.out / "tracks.csv"), "--format", "json", "--out", str(args.out / "describe.json")]
+    )
     if code != 0:
         return code
     described = {d["track_id"]: d for d in json.loads((args.out / "describe.json").read_text())["tracks"]}
@@ -116,15 +137,17 @@ def main(argv: list[str] | None = None) -> int:
         inner = slice(5, -5)  # away from the track ends, where both estimators have less data
         true_speed = np.linalg.norm(tr.velocity_mps, axis=-1)
         true_kappa = K.curvature(tr.velocity_mps, tr.acceleration_mps2)
-        rows.append({
-            "track": tr.name,
-            "speed_rmse_raw_mps": _rmse((raw.speed_mps - np.linalg.norm(v_true_mid, axis=-1))[inner]),
-            "speed_rmse_smoothed_mps": _rmse((sm_speed - true_speed)[inner]),
-            "accel_rmse_raw_mps2": _rmse((raw.acceleration_mps2 - tr.acceleration_mps2[1:-1])[inner]),
-            "accel_rmse_smoothed_mps2": _rmse((sm_acc - tr.acceleration_mps2)[inner]),
-            "curvature_rmse_raw_1pm": _rmse((raw.curvature_1pm - true_kappa[1:-1])[inner]),
-            "curvature_rmse_smoothed_1pm": _rmse((sm_kappa - true_kappa)[inner]),
-        })
+        rows.append(
+            {
+                "track": tr.name,
+                "speed_rmse_raw_mps": _rmse((raw.speed_mps - np.linalg.norm(v_true_mid, axis=-1))[inner]),
+                "speed_rmse_smoothed_mps": _rmse((sm_speed - true_speed)[inner]),
+                "accel_rmse_raw_mps2": _rmse((raw.acceleration_mps2 - tr.acceleration_mps2[1:-1])[inner]),
+                "accel_rmse_smoothed_mps2": _rmse((sm_acc - tr.acceleration_mps2)[inner]),
+                "curvature_rmse_raw_1pm": _rmse((raw.curvature_1pm - true_kappa[1:-1])[inner]),
+                "curvature_rmse_smoothed_1pm": _rmse((sm_kappa - true_kappa)[inner]),
+            }
+        )
 
     import matplotlib
 
@@ -156,17 +179,24 @@ def main(argv: list[str] | None = None) -> int:
     fig.savefig(args.out / "smoothing.png", dpi=90)
     plt.close(fig)
 
-    lines = ["# kinprior example: smoothing noisy tracks", "",
-             f"Four closed-form motions at 10 Hz, position noise {args.noise_m} m, 5 % missed observations, "
-             f"seed {args.seed}. Made by `python examples/kinprior_smoothing.py --out {args.out}`.", "",
-             "RMSE against the exact kinematics, away from the track ends (raw = finite differences of the "
-             "noisy positions through `kinprior.kinematics`; smoothed = `kinprior describe`):", "",
-             "| track | speed raw | speed smoothed | accel raw | accel smoothed | curvature raw | curvature smoothed |",
-             "| --- | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    lines = [
+        "# kinprior example: smoothing noisy tracks",
+        "",
+        f"Four closed-form motions at 10 Hz, position noise {args.noise_m} m, 5 % missed observations, "
+        f"seed {args.seed}. Made by `python examples/kinprior_smoothing.py --out {args.out}`.",
+        "",
+        "RMSE against the exact kinematics, away from the track ends (raw = finite differences of the "
+        "noisy positions through `kinprior.kinematics`; smoothed = `kinprior describe`):",
+        "",
+        "| track | speed raw | speed smoothed | accel raw | accel smoothed | curvature raw | curvature smoothed |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
     for r in rows:
-        lines.append(f"| {r['track']} | {r['speed_rmse_raw_mps']:.3f} m/s | {r['speed_rmse_smoothed_mps']:.3f} m/s | "
-                     f"{r['accel_rmse_raw_mps2']:.2f} m/s² | {r['accel_rmse_smoothed_mps2']:.2f} m/s² | "
-                     f"{r['curvature_rmse_raw_1pm']:.4f} 1/m | {r['curvature_rmse_smoothed_1pm']:.4f} 1/m |")
+        lines.append(
+            f"| {r['track']} | {r['speed_rmse_raw_mps']:.3f} m/s | {r['speed_rmse_smoothed_mps']:.3f} m/s | "
+            f"{r['accel_rmse_raw_mps2']:.2f} m/s² | {r['accel_rmse_smoothed_mps2']:.2f} m/s² | "
+            f"{r['curvature_rmse_raw_1pm']:.4f} 1/m | {r['curvature_rmse_smoothed_1pm']:.4f} 1/m |"
+        )
     lines += ["", "![smoothing](smoothing.png)", ""]
     (args.out / "report.md").write_text("\n".join(lines))
     (args.out / "metrics.json").write_text(json.dumps(rows, indent=1))

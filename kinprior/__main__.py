@@ -1,3 +1,5 @@
+"""``python -m kinprior``: run the kinprior command-line interface."""
+
 import sys
 
 from kinprior.cli import main

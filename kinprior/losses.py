@@ -80,7 +80,9 @@ def _check_target(target: torch.Tensor | None, pred: torch.Tensor, mask: torch.T
     if target is None:
         return
     if not torch.is_tensor(target) or target.shape != pred.shape:
-        raise ValueError(f"target must be a tensor of shape {tuple(pred.shape)}, got {getattr(target, 'shape', type(target))}")
+        raise ValueError(
+            f"target must be a tensor of shape {tuple(pred.shape)}, got {getattr(target, 'shape', type(target))}"
+        )
     ok = torch.isfinite(target).all(-1)
     if mask is not None:
         ok = ok | ~mask.bool()

@@ -8,8 +8,15 @@ import numpy as np
 
 from kinprior.feasibility.audit import QUANTITIES
 
-UNITS = {"speed": "m/s", "longitudinal_acceleration": "m/s²", "lateral_acceleration": "m/s²",
-         "total_acceleration": "m/s²", "jerk": "m/s³", "curvature": "1/m", "yaw_rate": "rad/s"}
+UNITS = {
+    "speed": "m/s",
+    "longitudinal_acceleration": "m/s²",
+    "lateral_acceleration": "m/s²",
+    "total_acceleration": "m/s²",
+    "jerk": "m/s³",
+    "curvature": "1/m",
+    "yaw_rate": "rad/s",
+}
 
 
 def plot_audit(path: str | Path, trajectories_m: np.ndarray, reports: list, dt_s: float, max_lines: int = 200) -> None:
@@ -42,14 +49,14 @@ def plot_audit(path: str | Path, trajectories_m: np.ndarray, reports: list, dt_s
             for q in QUANTITIES:
                 ex = rep.excess[q][j]
                 n = ex.shape[-1]
-                bad[p.shape[0] - n:] |= ex > 0
+                bad[p.shape[0] - n :] |= ex > 0
             if bad.any():
                 ax_map.plot(p[bad, 0], p[bad, 1], "x", color="k", ms=4)
             for ax, q in zip(axes, QUANTITIES):
                 v = np.abs(rep.values[q][j])
                 t = np.arange(v.size) * dt_s
                 ax.plot(t, v, color="tab:green" if ok else "tab:red", lw=0.6, alpha=0.6)
-    for (idx, rep) in reports[:1]:
+    for _, rep in reports[:1]:
         for ax, q in zip(axes, QUANTITIES):
             lim = rep.limit[q][0]
             top = np.nanmax(lim[np.isfinite(lim)]) if np.isfinite(lim).any() else None

@@ -9,11 +9,23 @@ Entry points::
     out.trajectories  # (B, K, T_f, 2)     out.probabilities  # (B, K)
 """
 
+from siptraj import losses, metrics  # noqa: E402  (submodules users reach as siptraj.losses, siptraj.metrics)
 from siptraj.batch import Batch, BatchError, collate, example_batch
 from siptraj.config import AGENT_FEATURES, ConfigError, SIPTrajConfig
-from siptraj.model import SIPTraj, SIPTrajOutput
-from siptraj import losses, metrics  # noqa: E402  (submodules users reach as siptraj.losses, siptraj.metrics)
 from siptraj.losses import siptraj_loss
+from siptraj.model import SIPTraj, SIPTrajOutput
 
-__all__ = ["AGENT_FEATURES", "Batch", "BatchError", "ConfigError", "SIPTraj", "SIPTrajConfig", "SIPTrajOutput",
-           "collate", "example_batch", "losses", "metrics", "siptraj_loss"]
+__all__ = [
+    "AGENT_FEATURES",
+    "Batch",
+    "BatchError",
+    "ConfigError",
+    "SIPTraj",
+    "SIPTrajConfig",
+    "SIPTrajOutput",
+    "collate",
+    "example_batch",
+    "losses",
+    "metrics",
+    "siptraj_loss",
+]

@@ -46,6 +46,8 @@ class BatchError(ValueError):
 
 @dataclass
 class Batch:
+    """The model input for B targets; fields and shapes as in the module docstring (fut ... phys_raw optional)."""
+
     agent_hist: torch.Tensor
     agent_mask: torch.Tensor
     agent_pos: torch.Tensor
@@ -62,6 +64,7 @@ class Batch:
 
     @property
     def batch_size(self) -> int:
+        """B, the number of targets."""
         return self.agent_hist.shape[0]
 
     @property
@@ -81,8 +84,13 @@ class Batch:
         return [AGENT_CLASSES[i] for i in onehot.argmax(-1).tolist()]
 
     def to(self, device: torch.device | str) -> "Batch":
-        return Batch(**{f.name: (None if getattr(self, f.name) is None else getattr(self, f.name).to(device))
-                        for f in fields(self)})
+        """A copy with every tensor field moved to ``device`` (missing optional fields stay None)."""
+        return Batch(
+            **{
+                f.name: (None if getattr(self, f.name) is None else getattr(self, f.name).to(device))
+                for f in fields(self)
+            }
+        )
 
     def validate(self, config: SIPTrajConfig) -> None:
         """Raise :class:`BatchError` naming the first field that breaks the contract of ``config``."""
@@ -90,14 +98,24 @@ class Batch:
         N = self.agent_hist.shape[1] if self.agent_hist.dim() == 4 else -1
         T_h, T_f = config.history_steps, config.future_steps
         expect = {
-            "agent_hist": (B, N, T_h, N_AGENT_FEATURES), "agent_mask": (B, N, T_h), "agent_pos": (B, N, 2),
-            "agent_vel": (B, N, 2), "agent_heading": (B, N), "phys": (B, 6),
-            "bev": (B, config.bev_channels, None, None), "bev_from_target": (B, 3, 3),
-            "fut": (B, T_f, 2), "fut_mask": (B, T_f), "agent_fut": (B, N, T_f, 2), "agent_fut_mask": (B, N, T_f),
+            "agent_hist": (B, N, T_h, N_AGENT_FEATURES),
+            "agent_mask": (B, N, T_h),
+            "agent_pos": (B, N, 2),
+            "agent_vel": (B, N, 2),
+            "agent_heading": (B, N),
+            "phys": (B, 6),
+            "bev": (B, config.bev_channels, None, None),
+            "bev_from_target": (B, 3, 3),
+            "fut": (B, T_f, 2),
+            "fut_mask": (B, T_f),
+            "agent_fut": (B, N, T_f, 2),
+            "agent_fut_mask": (B, N, T_f),
             "phys_raw": (B, 6),
         }
         if B < 1:
-            raise BatchError(f"agent_hist: expected (B, N, {T_h}, {N_AGENT_FEATURES}), got {tuple(self.agent_hist.shape)}")
+            raise BatchError(
+                f"agent_hist: expected (B, N, {T_h}, {N_AGENT_FEATURES}), got {tuple(self.agent_hist.shape)}"
+            )
         for name, shape in expect.items():
             value = getattr(self, name)
             if value is None:
@@ -160,21 +178,38 @@ def _random_scene(cfg: SIPTrajConfig, rng: np.random.Generator) -> tuple[SceneAg
     vel = np.stack([v * np.cos(yaw), v * np.sin(yaw)], -1)
     pos = rng.uniform(-30, 30, (n, 1, 2)) + np.concatenate([np.zeros((n, 1, 2)), np.cumsum(vel[:, :-1] * dt, 1)], 1)
     a_lon = np.where(v0[:, None] + acc[:, None] * t > 0.2, acc[:, None], 0.0)  # dv/dt of the clipped ramp
-    accel = np.stack([a_lon * np.cos(yaw) - v * yaw_rate[:, None] * np.sin(yaw),
-                      a_lon * np.sin(yaw) + v * yaw_rate[:, None] * np.cos(yaw)], -1)
+    accel = np.stack(
+        [
+            a_lon * np.cos(yaw) - v * yaw_rate[:, None] * np.sin(yaw),
+            a_lon * np.sin(yaw) + v * yaw_rate[:, None] * np.cos(yaw),
+        ],
+        -1,
+    )
     valid = np.ones((n, T), bool)
     first = rng.integers(0, T_h - 1, n)
     first[0] = 0
     valid &= np.arange(T)[None, :] >= first[:, None]
     size = {"vehicle": (4.5, 1.9), "cyclist": (1.8, 0.6), "pedestrian": (0.6, 0.6)}
     scene = SceneAgents(
-        position_m=pos[:, :T_h], velocity_mps=vel[:, :T_h], acceleration_mps2=accel[:, :T_h],
-        heading_rad=yaw[:, :T_h], valid=valid[:, :T_h],
-        length_m=np.array([size[c][0] for c in classes]), width_m=np.array([size[c][1] for c in classes]),
-        agent_class=classes, ego_index=1, future_m=pos[:, T_h:], future_valid=valid[:, T_h:])
+        position_m=pos[:, :T_h],
+        velocity_mps=vel[:, :T_h],
+        acceleration_mps2=accel[:, :T_h],
+        heading_rad=yaw[:, :T_h],
+        valid=valid[:, :T_h],
+        length_m=np.array([size[c][0] for c in classes]),
+        width_m=np.array([size[c][1] for c in classes]),
+        agent_class=classes,
+        ego_index=1,
+        future_m=pos[:, T_h:],
+        future_valid=valid[:, T_h:],
+    )
     coarse = rng.standard_normal((cfg.bev_channels, max(cfg.bev_height // 8, 1), max(cfg.bev_width // 8, 1)))
-    bev = torch.nn.functional.interpolate(torch.from_numpy(coarse)[None].float(), size=(cfg.bev_height, cfg.bev_width),
-                                          mode="bilinear", align_corners=False)[0].numpy()
+    bev = torch.nn.functional.interpolate(
+        torch.from_numpy(coarse)[None].float(),
+        size=(cfg.bev_height, cfg.bev_width),
+        mode="bilinear",
+        align_corners=False,
+    )[0].numpy()
     ego_pose = se2(pos[1, T_h - 1, 0], pos[1, T_h - 1, 1], yaw[1, T_h - 1])
     return scene, bev, bev_from_frame(cfg, ego_pose)
 

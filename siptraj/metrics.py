@@ -18,7 +18,14 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["av2_metrics", "displacement_errors", "feasibility_metrics", "nuscenes_metrics", "prediction_metrics", "summarise"]
+__all__ = [
+    "av2_metrics",
+    "displacement_errors",
+    "feasibility_metrics",
+    "nuscenes_metrics",
+    "prediction_metrics",
+    "summarise",
+]
 
 
 def _check(pred: np.ndarray, prob: np.ndarray, gt: np.ndarray, mask: np.ndarray | None):
@@ -35,7 +42,9 @@ def _check(pred: np.ndarray, prob: np.ndarray, gt: np.ndarray, mask: np.ndarray 
         raise ValueError(f"mask: expected {(B, T)}, got {mask.shape}")
     if not mask.any(-1).all():
         raise ValueError("mask: every sample needs at least one valid ground-truth step")
-    if not (np.isfinite(pred).all() and np.isfinite(prob).all() and np.isfinite(np.where(mask[..., None], gt, 0)).all()):
+    if not (
+        np.isfinite(pred).all() and np.isfinite(prob).all() and np.isfinite(np.where(mask[..., None], gt, 0)).all()
+    ):
         raise ValueError("predictions, probabilities or ground truth contain NaN or inf")
     return pred, prob, gt, mask
 
@@ -85,8 +94,9 @@ def av2_metrics(pred, prob, gt, mask=None, k: int = 6, miss_threshold_m: float =
     }
 
 
-def nuscenes_metrics(pred, prob, gt, mask=None, ks: tuple[int, ...] = (1, 5, 10),
-                     miss_threshold_m: float = 2.0) -> dict[str, np.ndarray]:
+def nuscenes_metrics(
+    pred, prob, gt, mask=None, ks: tuple[int, ...] = (1, 5, 10), miss_threshold_m: float = 2.0
+) -> dict[str, np.ndarray]:
     """Per-sample ``MinADE_k``, ``MinFDE_k``, ``MissRateTopK_2_k`` (modes sorted by probability)."""
     pred, prob, gt, mask = _check(pred, prob, gt, mask)
     order = np.argsort(-prob, axis=1, kind="stable")

@@ -7,9 +7,19 @@ from pathlib import Path
 import numpy as np
 
 
-def plot_scene(path: str | Path, bev: np.ndarray, bev_from_target: np.ndarray, hist: np.ndarray, hist_mask: np.ndarray,
-               gt: np.ndarray, pred: np.ndarray, prob: np.ndarray, infeasible: np.ndarray | None = None,
-               res_m: float = 1.0, title: str = "") -> None:
+def plot_scene(
+    path: str | Path,
+    bev: np.ndarray,
+    bev_from_target: np.ndarray,
+    hist: np.ndarray,
+    hist_mask: np.ndarray,
+    gt: np.ndarray,
+    pred: np.ndarray,
+    prob: np.ndarray,
+    infeasible: np.ndarray | None = None,
+    res_m: float = 1.0,
+    title: str = "",
+) -> None:
     """One sample in the target frame: the BEV (road + curb + paint returns, occupancy) resampled
     under the target frame, agents' histories, the ground truth, the modes (line width by
     probability; red crosses on modes the audit calls infeasible)."""
@@ -25,7 +35,9 @@ def plot_scene(path: str | Path, bev: np.ndarray, bev_from_target: np.ndarray, h
     X, Y = np.meshgrid(xs, xs, indexing="xy")
     pts = np.stack([X, Y, np.ones_like(X)], -1) @ np.asarray(bev_from_target).T
     grid = torch.tensor(pts[None, :, :, :2], dtype=torch.float32)
-    img = torch.nn.functional.grid_sample(torch.tensor(np.asarray(bev, np.float32))[None], grid, align_corners=False)[0].numpy()
+    img = torch.nn.functional.grid_sample(torch.tensor(np.asarray(bev, np.float32))[None], grid, align_corners=False)[
+        0
+    ].numpy()
     static = np.clip(img[0] + img[1] + img[2], 0, 1)
     occ = np.clip(img[3] + 0.5 * img[4] + 0.25 * img[5], 0, 1)
     rgb = np.stack([occ, static, static], -1) * 0.8
@@ -54,6 +66,7 @@ def plot_scene(path: str | Path, bev: np.ndarray, bev_from_target: np.ndarray, h
 
 
 def plot_training(path: str | Path, log_csv: str | Path) -> None:
+    """Plot the training losses and validation metrics per epoch from the ``log_csv`` training log to ``path``."""
     import csv
 
     import matplotlib

@@ -25,8 +25,13 @@ from siptraj.sample import SceneAgents, se2, target_centric_sample
 
 __all__ = ["lidar_bev", "read_av2_sweep", "scene_at", "samples_at"]
 
-DEFAULT_SIZE = {"vehicle": (4.6, 1.9), "large_vehicle": (10.0, 2.6), "cyclist": (1.8, 0.6),
-                "pedestrian": (0.6, 0.6), "other": (1.0, 1.0)}
+DEFAULT_SIZE = {
+    "vehicle": (4.6, 1.9),
+    "large_vehicle": (10.0, 2.6),
+    "cyclist": (1.8, 0.6),
+    "pedestrian": (0.6, 0.6),
+    "other": (1.0, 1.0),
+}
 
 
 def _row_at(t: np.ndarray, ok: np.ndarray, when: float, tol: float) -> int:
@@ -45,7 +50,9 @@ def _pose_at(track: Track, when: float) -> tuple[float, float, float] | None:
     return float(track.positions_m[i, 0]), float(track.positions_m[i, 1]), yaw
 
 
-def scene_at(tracks: list[Track], t_now_s: float, cfg: SIPTrajConfig, ego_id: str | None = None) -> tuple[SceneAgents, list[str]]:
+def scene_at(
+    tracks: list[Track], t_now_s: float, cfg: SIPTrajConfig, ego_id: str | None = None
+) -> tuple[SceneAgents, list[str]]:
     """Tracks observed at ``t_now_s`` -> a :class:`SceneAgents` on the config's time grid, and their ids."""
     dt, T_h, T_f = cfg.dt_s, cfg.history_steps, cfg.future_steps
     tol = 0.3 * min(dt, 0.1)
@@ -57,8 +64,17 @@ def scene_at(tracks: list[Track], t_now_s: float, cfg: SIPTrajConfig, ego_id: st
         obs = np.isfinite(tr.positions_m).all(-1)
         if not (keep & obs).any() or _row_at(tr.timestamps_s, obs & keep, t_now_s, tol) < 0:
             continue
-        past.append(Track(tr.track_id, tr.timestamps_s[keep], tr.positions_m[keep], tr.object_class,
-                          None if tr.yaw_rad is None else tr.yaw_rad[keep], tr.length_m, tr.width_m))
+        past.append(
+            Track(
+                tr.track_id,
+                tr.timestamps_s[keep],
+                tr.positions_m[keep],
+                tr.object_class,
+                None if tr.yaw_rad is None else tr.yaw_rad[keep],
+                tr.length_m,
+                tr.width_m,
+            )
+        )
     if not past:
         raise ValueError(f"t_now_s: no track is observed at {t_now_s:.3f} s")
     sm = smooth_tracks(past)
@@ -80,7 +96,9 @@ def scene_at(tracks: list[Track], t_now_s: float, cfg: SIPTrajConfig, ego_id: st
             if r >= 0:
                 fut[a, k], fvalid[a, k] = full.positions_m[r], True
     classes = [s.object_class for s in sm]
-    size = np.array([[p.length_m or DEFAULT_SIZE[c][0], p.width_m or DEFAULT_SIZE[c][1]] for p, c in zip(past, classes)])
+    size = np.array(
+        [[p.length_m or DEFAULT_SIZE[c][0], p.width_m or DEFAULT_SIZE[c][1]] for p, c in zip(past, classes)]
+    )
     ids = [s.track_id for s in sm]
     ego = ids.index(ego_id) if ego_id in ids else -1
     return SceneAgents(pos, vel, acc, head, valid, size[:, 0], size[:, 1], classes, ego, fut, fvalid), ids
@@ -96,8 +114,9 @@ def read_av2_sweep(path: str | Path) -> np.ndarray:
     return np.stack([numeric_column(t, c, path, allow_null=False) for c in ("x", "y", "z", "intensity")], -1)
 
 
-def lidar_bev(cfg: SIPTrajConfig, points_ego: np.ndarray | None, tracks: list[Track], t_now_s: float,
-              world_from_bev: np.ndarray) -> np.ndarray:
+def lidar_bev(
+    cfg: SIPTrajConfig, points_ego: np.ndarray | None, tracks: list[Track], t_now_s: float, world_from_bev: np.ndarray
+) -> np.ndarray:
     """(6, H, W) BEV in the frame ``world_from_bev`` (usually the ego at the sweep time).
 
     From the sweep (ego frame, z up from the ground plane): ``road_returns`` = share of cells'
@@ -139,9 +158,17 @@ def lidar_bev(cfg: SIPTrajConfig, points_ego: np.ndarray | None, tracks: list[Tr
     return out
 
 
-def samples_at(tracks: list[Track], t_now_s: float, cfg: SIPTrajConfig, bev: np.ndarray, world_from_bev: np.ndarray,
-               ego_id: str | None = None, classes: tuple[str, ...] = ("vehicle", "large_vehicle", "cyclist"),
-               min_history: int = 3, max_range_m: float | None = None) -> tuple[list[dict], list[str]]:
+def samples_at(
+    tracks: list[Track],
+    t_now_s: float,
+    cfg: SIPTrajConfig,
+    bev: np.ndarray,
+    world_from_bev: np.ndarray,
+    ego_id: str | None = None,
+    classes: tuple[str, ...] = ("vehicle", "large_vehicle", "cyclist"),
+    min_history: int = 3,
+    max_range_m: float | None = None,
+) -> tuple[list[dict], list[str]]:
     """Samples for every track of ``classes`` observed now with ``min_history`` history steps."""
     scene, ids = scene_at(tracks, t_now_s, cfg, ego_id)
     bev_from_world = bev_from_frame(cfg, world_from_bev)

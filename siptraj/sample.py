@@ -16,8 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from kinprior.smoothing.descriptor import descriptor_scales, physics_descriptor
 from kinprior.limits import AGENT_CLASSES, canonical_class
+from kinprior.smoothing.descriptor import descriptor_scales, physics_descriptor
 from siptraj.config import N_AGENT_FEATURES
 
 __all__ = ["SceneAgents", "target_centric_sample", "se2", "rotate"]
@@ -63,8 +63,9 @@ class SceneAgents:
     future_valid: np.ndarray | None = None
 
 
-def target_centric_sample(scene: SceneAgents, target: int, dt_s: float, max_agents: int,
-                          bev: np.ndarray, bev_from_world: np.ndarray) -> dict[str, np.ndarray]:
+def target_centric_sample(
+    scene: SceneAgents, target: int, dt_s: float, max_agents: int, bev: np.ndarray, bev_from_world: np.ndarray
+) -> dict[str, np.ndarray]:
     """One sample for ``target``: the target in slot 0, the nearest other valid agents after it.
 
     Args:
@@ -104,23 +105,43 @@ def target_centric_sample(scene: SceneAgents, target: int, dt_s: float, max_agen
         cls = canonical_class(scene.agent_class[i])
         onehot = np.zeros(len(AGENT_CLASSES))
         onehot[AGENT_CLASSES.index(cls)] = 1.0
-        feats = np.concatenate([
-            rel, vr, ar, np.sin(hr)[:, None], np.cos(hr)[:, None],
-            np.full((T_h, 1), scene.length_m[i]), np.full((T_h, 1), scene.width_m[i]),
-            np.broadcast_to(onehot, (T_h, len(AGENT_CLASSES))),
-            np.full((T_h, 1), float(i == target)), np.full((T_h, 1), float(i == scene.ego_index)),
-            time_s[:, None]], axis=-1)
+        feats = np.concatenate(
+            [
+                rel,
+                vr,
+                ar,
+                np.sin(hr)[:, None],
+                np.cos(hr)[:, None],
+                np.full((T_h, 1), scene.length_m[i]),
+                np.full((T_h, 1), scene.width_m[i]),
+                np.broadcast_to(onehot, (T_h, len(AGENT_CLASSES))),
+                np.full((T_h, 1), float(i == target)),
+                np.full((T_h, 1), float(i == scene.ego_index)),
+                time_s[:, None],
+            ],
+            axis=-1,
+        )
         hist[slot] = np.where(v[:, None], feats, 0.0)
         mask[slot] = v
         pos[slot], vel[slot], head[slot] = rel[-1], vr[-1], np.arctan2(np.sin(hr[-1]), np.cos(hr[-1]))
 
     tc = canonical_class(scene.agent_class[target])
-    d = physics_descriptor(scene.velocity_mps[target, -1:], scene.acceleration_mps2[target, -1:],
-                           scene.heading_rad[target, -1:], descriptor_scales(tc), frame_heading_rad=yaw0)
+    d = physics_descriptor(
+        scene.velocity_mps[target, -1:],
+        scene.acceleration_mps2[target, -1:],
+        scene.heading_rad[target, -1:],
+        descriptor_scales(tc),
+        frame_heading_rad=yaw0,
+    )
     world_from_target = se2(p0[0], p0[1], yaw0)
     out = {
-        "agent_hist": hist, "agent_mask": mask, "agent_pos": pos, "agent_vel": vel, "agent_heading": head,
-        "phys": d.normalised[0].astype(np.float32), "phys_raw": d.raw[0].astype(np.float32),
+        "agent_hist": hist,
+        "agent_mask": mask,
+        "agent_pos": pos,
+        "agent_vel": vel,
+        "agent_heading": head,
+        "phys": d.normalised[0].astype(np.float32),
+        "phys_raw": d.raw[0].astype(np.float32),
         "bev": np.asarray(bev, np.float32),
         "bev_from_target": (np.asarray(bev_from_world) @ world_from_target).astype(np.float32),
     }

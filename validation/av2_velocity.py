@@ -33,10 +33,17 @@ def main(argv: list[str] | None = None) -> int:
     tracks = read_av2_scenario(path)
     smoothed = smooth_tracks(tracks)
     print(f"scenario {Path(path).name}: {len(tracks)} tracks")
-    print(f"{'class':<12} {'tracks':>6} {'rows':>6} | {'smoothed - Argo |dv| (m/s)':^30} | {'central diff - Argo |dv|':^26}")
+    print(
+        f"{'class':<12} {'tracks':>6} {'rows':>6} | {'smoothed - Argo |dv| (m/s)':^30} | "
+        f"{'central diff - Argo |dv|':^26}"
+    )
     print(f"{'':<12} {'':>6} {'':>6} | {'median':>8} {'p90':>8} {'rmse':>8}   | {'median':>8} {'p90':>8} {'rmse':>6}")
     for cls in ("vehicle", "large_vehicle", "cyclist", "pedestrian", "other"):
-        pairs = [(s, t) for s, t in zip(smoothed, tracks) if t.object_class == cls and t.num_observed >= args.min_observations]
+        pairs = [
+            (s, t)
+            for s, t in zip(smoothed, tracks)
+            if t.object_class == cls and t.num_observed >= args.min_observations
+        ]
         if not pairs:
             continue
         ds, dd = [], []
@@ -45,8 +52,11 @@ def main(argv: list[str] | None = None) -> int:
             ds.append(np.linalg.norm(s.velocity_mps - rep, axis=1))
             dd.append(np.linalg.norm(np.gradient(t.positions_m, t.timestamps_s, axis=0) - rep, axis=1))
         ds, dd = np.concatenate(ds), np.concatenate(dd)
-        print(f"{cls:<12} {len(pairs):>6} {ds.size:>6} | {np.median(ds):8.3f} {np.percentile(ds, 90):8.3f} "
-              f"{np.sqrt(np.mean(ds**2)):8.3f}   | {np.median(dd):8.3f} {np.percentile(dd, 90):8.3f} {np.sqrt(np.mean(dd**2)):6.3f}")
+        print(
+            f"{cls:<12} {len(pairs):>6} {ds.size:>6} | {np.median(ds):8.3f} {np.percentile(ds, 90):8.3f} "
+            f"{np.sqrt(np.mean(ds**2)):8.3f}   | {np.median(dd):8.3f} {np.percentile(dd, 90):8.3f} "
+            f"{np.sqrt(np.mean(dd**2)):6.3f}"
+        )
     return 0
 
 

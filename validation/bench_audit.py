@@ -47,9 +47,11 @@ def main(argv: list[str] | None = None) -> int:
     assert (verdict == is_feasible(p, 0.1, dtype=np.float64)).all()
     print(f"{args.n} trajectories x 60 steps, {100 * verdict.mean():.1f} % feasible, best of 3")
     base = rate(lambda: is_feasible(p, 0.1, dtype=np.float64, chunk=args.n), args.n)
-    rows = [("strict check, float32, chunked", rate(lambda: is_feasible(p, 0.1), args.n)),
-            ("strict check, float64, chunked", rate(lambda: is_feasible(p, 0.1, dtype=np.float64), args.n)),
-            ("plain float64 numpy (one pass)", base)]
+    rows = [
+        ("strict check, float32, chunked", rate(lambda: is_feasible(p, 0.1), args.n)),
+        ("strict check, float64, chunked", rate(lambda: is_feasible(p, 0.1, dtype=np.float64), args.n)),
+        ("plain float64 numpy (one pass)", base),
+    ]
     m = min(args.n, 20_000)
     rows.append(("full report audit() (20k)", rate(lambda: audit(p[:m], 0.1), m, 1)))
     for name, r in rows:

@@ -1,6 +1,6 @@
 """Generation speed of the synthetic benchmark: N samples with W workers, timed in this run.
 
-    python -m validation.bench_generate --n 20000 --workers 2
+python -m validation.bench_generate --n 20000 --workers 2
 """
 
 from __future__ import annotations
@@ -28,8 +28,10 @@ def main(argv=None) -> None:
         dt = time.perf_counter() - t
     finally:
         shutil.rmtree(root)
-    print(f"{args.n} samples ({cfg.name} preset) with {args.workers} workers: {dt:.1f} s "
-          f"({args.n / dt:.0f} samples/s), including worker start-up and writing the cache")
+    print(
+        f"{args.n} samples ({cfg.name} preset) with {args.workers} workers: {dt:.1f} s "
+        f"({args.n / dt:.0f} samples/s), including worker start-up and writing the cache"
+    )
 
 
 if __name__ == "__main__":

@@ -40,8 +40,8 @@ import numpy as np
 
 from kinprior import kinematics as K
 from kinprior.feasibility.audit import AUDIT_CURVATURE_EPS_MPS, is_feasible
-from kinprior.limits import default_limits
 from kinprior.feasibility.projection import BOUND_MARGIN, project
+from kinprior.limits import default_limits
 
 DT, T = 0.1, 60
 
@@ -73,15 +73,27 @@ def opti_anew(y: np.ndarray, lim) -> tuple[np.ndarray, bool]:
     opti.subject_to(sq(k.velocity_mps) <= (m * lim.max_speed_mps) ** 2)
     opti.subject_to(sq(k.acceleration_mps2) <= (m * lim.max_total_acceleration_mps2) ** 2)
     opti.subject_to(sq(k.jerk_mps3) <= (m * lim.max_jerk_mps3) ** 2)
-    opti.subject_to(opti.bounded(-m * lim.max_longitudinal_deceleration_mps2, k.longitudinal_acceleration_mps2,
-                                 m * lim.max_longitudinal_acceleration_mps2))
-    opti.subject_to(opti.bounded(-m * lim.max_lateral_acceleration_mps2, k.lateral_acceleration_mps2,
-                                 m * lim.max_lateral_acceleration_mps2))
+    opti.subject_to(
+        opti.bounded(
+            -m * lim.max_longitudinal_deceleration_mps2,
+            k.longitudinal_acceleration_mps2,
+            m * lim.max_longitudinal_acceleration_mps2,
+        )
+    )
+    opti.subject_to(
+        opti.bounded(
+            -m * lim.max_lateral_acceleration_mps2, k.lateral_acceleration_mps2, m * lim.max_lateral_acceleration_mps2
+        )
+    )
     c = K.speed(K.trajectory_kinematics(y, DT).central_velocity_mps)
     gate = np.flatnonzero(c >= lim.min_speed_for_curvature_mps)
     if gate.size:
-        opti.subject_to(opti.bounded(-m * lim.max_curvature_1pm, k.curvature_1pm[gate.tolist()], m * lim.max_curvature_1pm))
-        opti.subject_to(opti.bounded(-m * lim.max_yaw_rate_radps, k.yaw_rate_radps[gate.tolist()], m * lim.max_yaw_rate_radps))
+        opti.subject_to(
+            opti.bounded(-m * lim.max_curvature_1pm, k.curvature_1pm[gate.tolist()], m * lim.max_curvature_1pm)
+        )
+        opti.subject_to(
+            opti.bounded(-m * lim.max_yaw_rate_radps, k.yaw_rate_radps[gate.tolist()], m * lim.max_yaw_rate_radps)
+        )
     opti.set_initial(P, y)
     opti.solver("ipopt", {"print_time": False}, {"print_level": 0, "sb": "yes", "max_iter": 500})
     try:
@@ -100,8 +112,10 @@ def families(n: int, lim) -> int:
     for y in fams.values():  # build and cache each (T, limits) solver, as a user's first call does
         project(y[:2], DT, lim)
     print(f"{n} trajectories per family, vehicle limits, project(..., workers=2)")
-    print(f"{'family':<18} {'T':>4} {'infeasible in':>13} {'feasible after':>14} {'hand-offs':>9} {'median ms':>9} "
-          f"{'mean ms':>8} {'p90 ms':>8} {'max ms':>8} {'wall ms/traj':>12}")
+    print(
+        f"{'family':<18} {'T':>4} {'infeasible in':>13} {'feasible after':>14} {'hand-offs':>9} {'median ms':>9} "
+        f"{'mean ms':>8} {'p90 ms':>8} {'max ms':>8} {'wall ms/traj':>12}"
+    )
     walls, counts = 0.0, 0
     for name, y in fams.items():
         bad_in = ~is_feasible(y, DT, lim, dtype=np.float64)
@@ -111,9 +125,11 @@ def families(n: int, lim) -> int:
         walls, counts = walls + wall, counts + len(y)
         ok = is_feasible(r.trajectories_m, DT, lim, dtype=np.float64)
         t = r.solve_time_s[bad_in] if bad_in.any() else np.zeros(1)
-        print(f"{name:<18} {y.shape[1]:>4} {100 * bad_in.mean():>12.1f}% {100 * ok.mean():>13.1f}% "
-              f"{r.solver.count('ipopt'):>9d} {1e3 * np.median(t):>9.1f} {1e3 * t.mean():>8.1f} "
-              f"{1e3 * np.percentile(t, 90):>8.1f} {1e3 * t.max():>8.1f} {1e3 * wall / len(y):>12.1f}")
+        print(
+            f"{name:<18} {y.shape[1]:>4} {100 * bad_in.mean():>12.1f}% {100 * ok.mean():>13.1f}% "
+            f"{r.solver.count('ipopt'):>9d} {1e3 * np.median(t):>9.1f} {1e3 * t.mean():>8.1f} "
+            f"{1e3 * np.percentile(t, 90):>8.1f} {1e3 * t.max():>8.1f} {1e3 * wall / len(y):>12.1f}"
+        )
     print(f"all families: {1e3 * walls / counts:.1f} ms wall per trajectory")
     return 0
 
@@ -121,9 +137,16 @@ def families(n: int, lim) -> int:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n", type=int, default=100)
-    parser.add_argument("--repeat", type=int, default=3, help="runs of each interior-point row; the run of median wall time is reported")
-    parser.add_argument("--families", type=int, default=0, metavar="N",
-                        help="instead: N trajectories of each family of validation.families, projected with 2 workers")
+    parser.add_argument(
+        "--repeat", type=int, default=3, help="runs of each interior-point row; the run of median wall time is reported"
+    )
+    parser.add_argument(
+        "--families",
+        type=int,
+        default=0,
+        metavar="N",
+        help="instead: N trajectories of each family of validation.families, projected with 2 workers",
+    )
     args = parser.parse_args(argv)
     lim = default_limits("vehicle")
     if args.families:
@@ -135,8 +158,11 @@ def main(argv: list[str] | None = None) -> int:
     project(Y[:2], DT, lim)  # build and cache the solvers once, as a user's first call does
     project(Y[:1], DT, lim, solver="ipopt")
     runs = []
-    for name, kw, n_rep in (("kinprior ipm", {}, args.repeat), ("kinprior ipm, 2 workers", {"workers": 2}, args.repeat),
-                            ("kinprior ipopt", {"solver": "ipopt"}, 1)):
+    for name, kw, n_rep in (
+        ("kinprior ipm", {}, args.repeat),
+        ("kinprior ipm, 2 workers", {"workers": 2}, args.repeat),
+        ("kinprior ipopt", {"solver": "ipopt"}, 1),
+    ):
         tries = []
         for _ in range(n_rep):  # the same results each time; only the times differ
             t0 = time.perf_counter()
@@ -145,8 +171,10 @@ def main(argv: list[str] | None = None) -> int:
         tries.sort(key=lambda t: t[0])
         wall, r = tries[len(tries) // 2]  # the run of median wall time
         runs.append((name, r.trajectories_m, r.success, r.solve_time_s, r))
-        print(f"{name}: wall time {wall:.2f} s for {len(Y)} trajectories = {1e3 * wall / len(Y):.1f} ms each on average"
-              + (f" (median of {n_rep} runs: {', '.join(f'{t:.2f}' for t, _ in tries)} s)" if n_rep > 1 else ""))
+        print(
+            f"{name}: wall time {wall:.2f} s for {len(Y)} trajectories = {1e3 * wall / len(Y):.1f} ms each on average"
+            + (f" (median of {n_rep} runs: {', '.join(f'{t:.2f}' for t, _ in tries)} s)" if n_rep > 1 else "")
+        )
     base, base_ok, base_t = [], [], []
     for y in Y:
         t0 = time.perf_counter()
@@ -161,21 +189,32 @@ def main(argv: list[str] | None = None) -> int:
     def dist(P):
         return np.sqrt(((P - Y) ** 2).sum(axis=(1, 2)))
 
-    print(f"{'solver':<26} {'median ms':>10} {'mean ms':>8} {'p90 ms':>8} {'success':>8} {'passes audit':>13} "
-          f"{'dist / baseline: median':>24} {'max':>8} {'<= 1.01':>8} {'< 0.99':>7}")
+    print(
+        f"{'solver':<26} {'median ms':>10} {'mean ms':>8} {'p90 ms':>8} {'success':>8} {'passes audit':>13} "
+        f"{'dist / baseline: median':>24} {'max':>8} {'<= 1.01':>8} {'< 0.99':>7}"
+    )
     for name, P, ok, times, _ in runs:
         audit_ok = is_feasible(P, DT, lim, dtype=np.float64)
         sel = base_ok & ok
         ratio = dist(P)[sel] / dist(base)[sel]
-        print(f"{name:<26} {1e3 * np.median(times):>10.1f} {1e3 * np.mean(times):>8.1f} {1e3 * np.percentile(times, 90):>8.1f} {100 * ok.mean():>7.1f}% "
-              f"{100 * audit_ok.mean():>12.1f}% {np.median(ratio):>24.4f} {ratio.max():>8.4f} {100 * (ratio <= 1.01).mean():>7.1f}% "
-              f"{100 * (ratio < 0.99).mean():>6.1f}%")
+        print(
+            f"{name:<26} {1e3 * np.median(times):>10.1f} {1e3 * np.mean(times):>8.1f} "
+            f"{1e3 * np.percentile(times, 90):>8.1f} {100 * ok.mean():>7.1f}% "
+            f"{100 * audit_ok.mean():>12.1f}% {np.median(ratio):>24.4f} {ratio.max():>8.4f} "
+            f"{100 * (ratio <= 1.01).mean():>7.1f}% "
+            f"{100 * (ratio < 0.99).mean():>6.1f}%"
+        )
     speedup = [np.median(runs[3][3]) / np.median(runs[k][3]) for k in (0, 1)]
-    print(f"median time, Opti + IPOPT anew over kinprior ipm: {speedup[0]:.1f}x on one process, {speedup[1]:.1f}x with 2 workers")
+    print(
+        f"median time, Opti + IPOPT anew over kinprior ipm: {speedup[0]:.1f}x on one process, "
+        f"{speedup[1]:.1f}x with 2 workers"
+    )
     r_ipm = runs[0][4]
     by_ipm = np.array([s == "ipm" for s in r_ipm.solver])
-    print(f"kinprior ipm: {100 * by_ipm.mean():.1f}% solved by the interior point, the rest handed to IPOPT; "
-          f"iterations median {int(np.median(r_ipm.iterations[by_ipm]))}")
+    print(
+        f"kinprior ipm: {100 * by_ipm.mean():.1f}% solved by the interior point, the rest handed to IPOPT; "
+        f"iterations median {int(np.median(r_ipm.iterations[by_ipm]))}"
+    )
     print(f"kinprior ipopt: IPOPT iterations median {int(np.median(runs[2][4].iterations))}")
     # the hand-off: IPOPT on what the interior point leaves, from its last iterate or from the input
     from kinprior.feasibility import ipm
@@ -188,17 +227,31 @@ def main(argv: list[str] | None = None) -> int:
     halves = np.array_split(np.arange(len(Y)), 2)
     t0 = time.perf_counter()
     with ProcessPoolExecutor(max_workers=2) as pool:
-        list(pool.map(ipm.solve, [Y[j] for j in halves], [None, None], [DT, DT], [lim, lim], [np.ones(T)] * 2,
-                      [gate[j] for j in halves], [BOUND_MARGIN] * 2))
+        list(
+            pool.map(
+                ipm.solve,
+                [Y[j] for j in halves],
+                [None, None],
+                [DT, DT],
+                [lim, lim],
+                [np.ones(T)] * 2,
+                [gate[j] for j in halves],
+                [BOUND_MARGIN] * 2,
+            )
+        )
     t_two = time.perf_counter() - t0
-    print(f"interior point alone (no hand-off): {1e3 * t_one / len(Y):.1f} ms per trajectory on one process, "
-          f"{1e3 * t_two / len(Y):.1f} ms wall per trajectory on two")
+    print(
+        f"interior point alone (no hand-off): {1e3 * t_one / len(Y):.1f} ms per trajectory on one process, "
+        f"{1e3 * t_two / len(Y):.1f} ms wall per trajectory on two"
+    )
     left = np.flatnonzero(~(res.converged & is_feasible(res.x_m, DT, lim, dtype=np.float64)))
     for name, start in (("its last iterate", lambda i: res.x_m[i]), ("the input", lambda i: None)):
         t0 = time.perf_counter()
         solved = sum(project_with_ipopt(Y[i], None, DT, lim, np.ones(T), start(i))[1] for i in left)
-        print(f"hand-off of the {left.size} inputs the interior point left, IPOPT from {name}: "
-              f"{time.perf_counter() - t0:.1f} s, {solved} solved")
+        print(
+            f"hand-off of the {left.size} inputs the interior point left, IPOPT from {name}: "
+            f"{time.perf_counter() - t0:.1f} s, {solved} solved"
+        )
     return 0
 
 

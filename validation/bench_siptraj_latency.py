@@ -38,10 +38,14 @@ def main(argv: list[str] | None = None) -> None:
             model(batch)
             times.append(1e3 * (time.perf_counter() - t0))
     times.sort()
-    print(f"preset {cfg.name}: {model.parameter_count():,} parameters; batch 1, {batch.agent_hist.shape[1]} agents, "
-          f"BEV {tuple(batch.bev.shape[1:])}; {args.threads} threads")
-    print(f"latency ms: median {statistics.median(times):.1f}  p90 {times[int(0.9 * (len(times) - 1))]:.1f}  "
-          f"min {times[0]:.1f}  ({args.repeats} runs)")
+    print(
+        f"preset {cfg.name}: {model.parameter_count():,} parameters; batch 1, {batch.agent_hist.shape[1]} agents, "
+        f"BEV {tuple(batch.bev.shape[1:])}; {args.threads} threads"
+    )
+    print(
+        f"latency ms: median {statistics.median(times):.1f}  p90 {times[int(0.9 * (len(times) - 1))]:.1f}  "
+        f"min {times[0]:.1f}  ({args.repeats} runs)"
+    )
 
 
 if __name__ == "__main__":

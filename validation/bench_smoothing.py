@@ -24,7 +24,11 @@ def make_tracks(n_tracks: int, n_steps: int, seed: int = 0) -> list[Track]:
         t = np.cumsum(rng.uniform(0.08, 0.12, n_steps))
         heading, speed = rng.uniform(-np.pi, np.pi), rng.uniform(0, 20)
         s = speed * t + 0.5 * rng.normal() * t**2
-        p = s[:, None] * [np.cos(heading), np.sin(heading)] + rng.uniform(-1e5, 1e5, 2) + rng.normal(0, 0.1, (n_steps, 2))
+        p = (
+            s[:, None] * [np.cos(heading), np.sin(heading)]
+            + rng.uniform(-1e5, 1e5, 2)
+            + rng.normal(0, 0.1, (n_steps, 2))
+        )
         missed = rng.random(n_steps) < 0.05
         missed[0] = False
         p[missed] = np.nan
@@ -59,9 +63,12 @@ def main(argv: list[str] | None = None) -> int:
                     ref = result
                 else:
                     fast = result
-        worst_state = max(max(np.abs(getattr(a, f) - getattr(b, f)).max()
-                              for f in ("position_m", "velocity_mps", "acceleration_mps2"))
-                          for a, b in zip(ref, fast))
+        worst_state = max(
+            max(
+                np.abs(getattr(a, f) - getattr(b, f)).max() for f in ("position_m", "velocity_mps", "acceleration_mps2")
+            )
+            for a, b in zip(ref, fast)
+        )
         same_flags = all(a.flags == b.flags for a, b in zip(ref, fast))
         n_stat = sum("stationary" in st.flags for st in fast)
         tf, tb = min(times["filterpy"]), min(times["batched"])

@@ -47,9 +47,15 @@ def main(argv: list[str] | None = None) -> int:
             delta = rng.uniform(-0.25, 0.25) * min(1.0, 8.0 / max(x[3], 1.0))
             accel = rng.uniform(-3.0, 2.0)
             x[2] = delta
-            controls[s * seg:(s + 1) * seg] = [accel, delta]
+            controls[s * seg : (s + 1) * seg] = [accel, delta]
             for _k in range(seg):
-                sol = solve_ivp(lambda t, z: vehicle_dynamics_ks(z, [0.0, accel], p), (0, dt), x, rtol=1e-10, atol=1e-10)
+                sol = solve_ivp(
+                    lambda t, z, accel=accel: vehicle_dynamics_ks(z, [0.0, accel], p),
+                    (0, dt),
+                    x,
+                    rtol=1e-10,
+                    atol=1e-10,
+                )
                 x = sol.y[:, -1]
                 ref.append(x.copy())
         ref = np.array(ref)

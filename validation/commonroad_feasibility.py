@@ -33,9 +33,9 @@ import math
 
 import numpy as np
 
+from kinprior.dynamics.models import rollout_bicycle
 from kinprior.feasibility.audit import audit
 from kinprior.limits import AgentLimits
-from kinprior.dynamics.models import rollout_bicycle
 
 DT, T = 0.1, 30
 B_M = 1.50876  # centre of gravity to rear axle (Ford Escort)
@@ -45,10 +45,19 @@ DELTA_MAX, DDELTA_MAX, A_MAX, V_SWITCH, V_MAX = 0.91, 0.4, 11.5, 4.755, 45.8
 
 def limits() -> AgentLimits:
     inf = math.inf
-    return AgentLimits(max_speed_mps=V_MAX, max_longitudinal_acceleration_mps2=A_MAX,
-                       max_longitudinal_deceleration_mps2=A_MAX, max_lateral_acceleration_mps2=A_MAX,
-                       max_total_acceleration_mps2=A_MAX, max_jerk_mps3=inf, max_curvature_1pm=math.tan(DELTA_MAX) / WB,
-                       max_yaw_rate_radps=inf, min_speed_for_curvature_mps=0.6, wheelbase_m=WB, rear_axle_offset_m=0.0)
+    return AgentLimits(
+        max_speed_mps=V_MAX,
+        max_longitudinal_acceleration_mps2=A_MAX,
+        max_longitudinal_deceleration_mps2=A_MAX,
+        max_lateral_acceleration_mps2=A_MAX,
+        max_total_acceleration_mps2=A_MAX,
+        max_jerk_mps3=inf,
+        max_curvature_1pm=math.tan(DELTA_MAX) / WB,
+        max_yaw_rate_radps=inf,
+        min_speed_for_curvature_mps=0.6,
+        wheelbase_m=WB,
+        rear_axle_offset_m=0.0,
+    )
 
 
 def make_case(kind: str, rng: np.random.Generator):
@@ -93,8 +102,16 @@ def commonroad_verdict(states: np.ndarray, steer: np.ndarray) -> bool:
     vd = VehicleDynamics.KS(VehicleType.FORD_ESCORT)
     # CommonRoad's states hold the centre of gravity; its KS reference point is the rear axle, B_M behind
     cg = states[:, :2] + B_M * np.stack([np.cos(states[:, 2]), np.sin(states[:, 2])], -1)
-    st = [KSState(time_step=i, position=cg[i].copy(), steering_angle=float(steer[i]),
-                  velocity=float(states[i, 3]), orientation=float(states[i, 2])) for i in range(len(states))]
+    st = [
+        KSState(
+            time_step=i,
+            position=cg[i].copy(),
+            steering_angle=float(steer[i]),
+            velocity=float(states[i, 3]),
+            orientation=float(states[i, 2]),
+        )
+        for i in range(len(states))
+    ]
     feasible, _ = trajectory_feasibility(Trajectory(0, st), vd, DT)
     return bool(feasible)
 

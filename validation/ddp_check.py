@@ -34,16 +34,60 @@ def main(argv=None) -> None:
     py = sys.executable
     data = out / "data"
     if not (data / "test" / "manifest.json").exists():
-        _run([py, "-m", "siptraj", "generate", "--out", str(data), "--train", str(args.train), "--val", "200",
-              "--test", "500", "--seed", "7"])
+        _run(
+            [
+                py,
+                "-m",
+                "siptraj",
+                "generate",
+                "--out",
+                str(data),
+                "--train",
+                str(args.train),
+                "--val",
+                "200",
+                "--test",
+                "500",
+                "--seed",
+                "7",
+            ]
+        )
     common = ["--data", str(data), "--epochs", str(args.epochs), "--seed", "3"]
     t1 = _run([py, "-m", "siptraj", "train", *common, "--out", str(out / "one")])
-    t2 = _run([py, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--standalone", "-m", "siptraj", "train",
-               *common, "--out", str(out / "two")])
+    t2 = _run(
+        [
+            py,
+            "-m",
+            "torch.distributed.run",
+            "--nproc_per_node",
+            "2",
+            "--standalone",
+            "-m",
+            "siptraj",
+            "train",
+            *common,
+            "--out",
+            str(out / "two"),
+        ]
+    )
     res = {}
     for name in ("one", "two"):
-        subprocess.run([py, "-m", "siptraj", "eval", "--model", str(out / name / "model"), "--data", str(data),
-                        "--out", str(out / f"{name}.json")], check=True, stdout=subprocess.DEVNULL)
+        subprocess.run(
+            [
+                py,
+                "-m",
+                "siptraj",
+                "eval",
+                "--model",
+                str(out / name / "model"),
+                "--data",
+                str(data),
+                "--out",
+                str(out / f"{name}.json"),
+            ],
+            check=True,
+            stdout=subprocess.DEVNULL,
+        )
         res[name] = json.loads((out / f"{name}.json").read_text())["all"]
     print(f"train time: 1 process {t1:.0f} s, 2 processes {t2:.0f} s")
     print("metric      1 process   2 processes")

@@ -77,8 +77,10 @@ def windows(tracks, noise):
     out = []
     for tr, st in zip(tracks, smoothed):
         scenario = int(str(tr.track_id).split("/")[0]) if "/" in str(tr.track_id) else -1
-        for a, b, dt, uniform in sampling_runs(st.timestamps_s):
-            t, p = resample_smoothed(st.timestamps_s[a:b], st.position_m[a:b], st.velocity_mps[a:b], st.acceleration_mps2[a:b], DT)
+        for a, b, _, _ in sampling_runs(st.timestamps_s):
+            t, p = resample_smoothed(
+                st.timestamps_s[a:b], st.position_m[a:b], st.velocity_mps[a:b], st.acceleration_mps2[a:b], DT
+            )
             if t.size >= 20:
                 k = np.searchsorted(st.timestamps_s, t[t.size // 2])
                 out.append((scenario, p, float(st.speed_mps[min(k, st.speed_mps.size - 1)])))
@@ -89,6 +91,8 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--noise", choices=("default", "av1"), default="default")
     parser.add_argument("--position-tolerance-m", type=float, default=MEASURED.position_tolerance_m)
+    parser.add_argument("--curvature-gate-mps", type=float, default=MEASURED.min_speed_for_curvature_mps,
+                        help="the policy's curvature / yaw-rate gate speed (0: the class's)")
     parser.add_argument("--scenarios", type=int, default=3000, help="read only the first N scenarios")
     parser.add_argument("--qa", action="store_true", help="measure audit_tracks (the --tracks path) on raw tracks")
     args = parser.parse_args()
@@ -108,9 +112,13 @@ def main() -> int:
     if args.qa:
         return qa(tracks, noise, t0)
     wins = windows(tracks, noise)
-    policy = TolerancePolicy("position", args.position_tolerance_m)
-    print(f"{len(scenarios)} scenarios, {len(tracks)} vehicle tracks (AGENT, AV), {len(wins)} windows, noise {args.noise}, "
-          f"position tolerance {policy.position_tolerance_m} m ({time.perf_counter() - t0:.0f} s)", flush=True)
+    policy = TolerancePolicy("position", args.position_tolerance_m, args.curvature_gate_mps)
+    print(
+        f"{len(scenarios)} scenarios, {len(tracks)} vehicle tracks (AGENT, AV), {len(wins)} windows, "
+        f"noise {args.noise}, "
+        f"position tolerance {policy.position_tolerance_m} m, curvature gate {policy.min_speed_for_curvature_mps} m/s ({time.perf_counter() - t0:.0f} s)",
+        flush=True,
+    )
     for half, name in ((0, "calibration (even scenarios)"), (1, "held-out (odd scenarios)")):
         items = [(p, v) for s, p, v in wins if s % 2 == half]
         by_len: dict[int, list] = {}
@@ -119,7 +127,7 @@ def main() -> int:
         fp_strict = fp_tol = 0
         worst = {q: 0 for q in QUANTITIES}
         found = {f: [0, 0] for f in FAULTS}
-        for T, group in by_len.items():
+        for group in by_len.values():
             P = np.stack([p for p, _ in group])
             V = np.array([v for _, v in group])
             rep = audit(P, DT, "vehicle", tolerance=policy)
@@ -141,13 +149,20 @@ def main() -> int:
                 found[f][0] += int((~r.feasible).sum())
                 found[f][1] += int(keep.sum())
         n = len(items)
-        print(f"{name}: {n} windows; false positives strict {fp_strict} = {100 * fp_strict / n:.2f} %, "
-              f"measured {fp_tol} = {100 * fp_tol / n:.2f} % (quantities of those: "
-              + ", ".join(f"{q} {c}" for q, c in worst.items() if c) + ")")
+        print(
+            f"{name}: {n} windows; false positives strict {fp_strict} = {100 * fp_strict / n:.2f} %, "
+            f"measured {fp_tol} = {100 * fp_tol / n:.2f} % (quantities of those: "
+            + ", ".join(f"{q} {c}" for q, c in worst.items() if c)
+            + ")"
+        )
         all_found = sum(v[0] for v in found.values())
         all_total = sum(v[1] for v in found.values())
-        print("  faults found: " + ", ".join(f"{f} {a}/{b} = {100 * a / max(b, 1):.2f} %" for f, (a, b) in found.items())
-              + f"; all {all_found}/{all_total} = {100 * all_found / max(all_total, 1):.2f} %", flush=True)
+        print(
+            "  faults found: "
+            + ", ".join(f"{f} {a}/{b} = {100 * a / max(b, 1):.2f} %" for f, (a, b) in found.items())
+            + f"; all {all_found}/{all_total} = {100 * all_found / max(all_total, 1):.2f} %",
+            flush=True,
+        )
     print(f"({time.perf_counter() - t0:.0f} s)")
     return 0
 
@@ -174,10 +189,13 @@ def qa(tracks, noise, t0: float) -> int:
             judged = r.judged
             bad = ~r.feasible & judged
             jump = np.array(["position_jump" in v for v in r.violated]) & judged
-            print(f"{name:<14} {hname:<11}: {int(judged.sum())} tracks judged, infeasible {int(bad.sum())} = "
-                  f"{100 * bad.sum() / max(judged.sum(), 1):.2f} % (position_jump {int(jump.sum())}, kinematic limits "
-                  f"{int((bad & ~jump).sum())}); jump statistic median {np.median(r.jump_m[judged]):.3f} m, "
-                  f"max {r.jump_m[judged].max():.3f} m", flush=True)
+            print(
+                f"{name:<14} {hname:<11}: {int(judged.sum())} tracks judged, infeasible {int(bad.sum())} = "
+                f"{100 * bad.sum() / max(judged.sum(), 1):.2f} % (position_jump {int(jump.sum())}, kinematic limits "
+                f"{int((bad & ~jump).sum())}); jump statistic median {np.median(r.jump_m[judged]):.3f} m, "
+                f"max {r.jump_m[judged].max():.3f} m",
+                flush=True,
+            )
     print(f"({time.perf_counter() - t0:.0f} s)")
     return 0
 

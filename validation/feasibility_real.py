@@ -28,11 +28,13 @@ from kinprior.smoothing import smooth_tracks
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
 WINDOW, STRIDE, DT = 60, 30, 0.1
-EXPECTED = {"teleport": ("total_acceleration", "lateral_acceleration", "speed"),
-            "hard_brake": ("longitudinal_acceleration", "total_acceleration"),
-            "kink": ("lateral_acceleration", "total_acceleration", "curvature", "yaw_rate"),
-            "lateral": ("lateral_acceleration", "total_acceleration"),
-            "reversal": ("longitudinal_acceleration", "total_acceleration")}
+EXPECTED = {
+    "teleport": ("total_acceleration", "lateral_acceleration", "speed"),
+    "hard_brake": ("longitudinal_acceleration", "total_acceleration"),
+    "kink": ("lateral_acceleration", "total_acceleration", "curvature", "yaw_rate"),
+    "lateral": ("lateral_acceleration", "total_acceleration"),
+    "reversal": ("longitudinal_acceleration", "total_acceleration"),
+}
 
 
 def vehicle_tracks():
@@ -51,9 +53,11 @@ def windows(smoothed):
         ok = np.abs(np.diff(t) - DT) < 0.01 * DT
         start = 0
         while start + WINDOW <= t.size:
-            if ok[start:start + WINDOW - 1].all():
+            if ok[start : start + WINDOW - 1].all():
                 # the speed at the middle, where the faults are injected
-                out.append((st.object_class, st.position_m[start:start + WINDOW].copy(), st.speed_mps[start + WINDOW // 2]))
+                out.append(
+                    (st.object_class, st.position_m[start : start + WINDOW].copy(), st.speed_mps[start + WINDOW // 2])
+                )
             start += STRIDE
     return out
 
@@ -100,14 +104,17 @@ def main() -> int:
         tol = audit(P, DT, cls, tolerance=MEASURED)
         fp_strict += int((~strict.strictly_feasible).sum())
         fp_tol += int((~tol.feasible).sum())
-        worst = [q for q, bad in zip(strict.worst_quantity, ~strict.strictly_feasible) if bad]
-        print(f"  {cls:<14} {len(items):>5} windows: strict infeasible {int((~strict.strictly_feasible).sum())}, "
-              f"with 2 cm tolerance {int((~tol.feasible).sum())}")
+        print(
+            f"  {cls:<14} {len(items):>5} windows: strict infeasible {int((~strict.strictly_feasible).sum())}, "
+            f"with 2 cm tolerance {int((~tol.feasible).sum())}"
+        )
         if (~tol.feasible).any():
             print(tol.summary_table())
     n = len(wins)
-    print(f"false positives: strict {fp_strict}/{n} = {100 * fp_strict / n:.2f} %, "
-          f"position tolerance {fp_tol}/{n} = {100 * fp_tol / n:.2f} %")
+    print(
+        f"false positives: strict {fp_strict}/{n} = {100 * fp_strict / n:.2f} %, "
+        f"position tolerance {fp_tol}/{n} = {100 * fp_tol / n:.2f} %"
+    )
     for fault, quantities in EXPECTED.items():
         found = right = total = 0
         for cls, items in by_class.items():
@@ -120,8 +127,10 @@ def main() -> int:
             found += int((~rep.feasible).sum())
             right += int((~rep.feasible & viol).sum())
             total += len(chosen)
-        print(f"fault {fault:<10}: detected {found}/{total} = {100 * found / max(total, 1):.2f} %, "
-              f"by the right quantity {100 * right / max(total, 1):.2f} %")
+        print(
+            f"fault {fault:<10}: detected {found}/{total} = {100 * found / max(total, 1):.2f} %, "
+            f"by the right quantity {100 * right / max(total, 1):.2f} %"
+        )
     print(f"({time.perf_counter() - t0:.1f} s)")
     return 0
 

@@ -52,12 +52,27 @@ from kinprior.errors import KinpriorInputError
 
 MAX_COORD_M = 1e7
 CLASSES = ("vehicle", "pedestrian", "cyclist", "large_vehicle", "other")
-MUTATIONS = ("none",) * 8 + ("null", "nan", "inf", "huge", "text", "drop_row", "repeat_row", "ragged",
-             "fractional_step", "negative_step", "huge_step", "empty", "header_only", "truncate")
+MUTATIONS = ("none",) * 8 + (
+    "null",
+    "nan",
+    "inf",
+    "huge",
+    "text",
+    "drop_row",
+    "repeat_row",
+    "ragged",
+    "fractional_step",
+    "negative_step",
+    "huge_step",
+    "empty",
+    "header_only",
+    "truncate",
+)
 PREDICTION_FORMATS = ("av2", "nuscenes", "table_csv", "table_parquet")
 
 
 # --- generated trajectories ----------------------------------------------------------------
+
 
 @st.composite
 def smooth_trajectories(draw, max_modes=3, min_t=4, max_t=20):
@@ -79,7 +94,7 @@ def smooth_trajectories(draw, max_modes=3, min_t=4, max_t=20):
     p = origin + np.concatenate([np.zeros((1, 2)), np.cumsum(vel[:-1] * dt, axis=0)])
     out = np.stack([p + rng.normal(0, noise, p.shape) + rng.normal(0, 0.5 * m, 2) * (m > 0) for m in range(M)])
     if teleport:
-        out[rng.integers(0, M), rng.integers(1, T):] += rng.normal(0, 3.0, 2)
+        out[rng.integers(0, M), rng.integers(1, T) :] += rng.normal(0, 3.0, 2)
     return out, dt
 
 
@@ -98,7 +113,9 @@ def bad_value(mutation: str):
     return {"null": None, "nan": float("nan"), "inf": float("inf"), "huge": 1e300, "text": "abc"}[mutation]
 
 
-def write_prediction_file(folder: Path, traj: np.ndarray, dt: float, fmt: str, mutation: str, where, cut: float) -> Path:
+def write_prediction_file(
+    folder: Path, traj: np.ndarray, dt: float, fmt: str, mutation: str, where, cut: float
+) -> Path:
     """Write ``traj`` in ``fmt`` with one ``mutation`` applied; returns the path."""
     import pyarrow as pa
     import pyarrow.parquet as pq
@@ -122,9 +139,24 @@ def write_prediction_file(folder: Path, traj: np.ndarray, dt: float, fmt: str, m
             xs, ys = [], []
         n = len(xs)
         elem = pa.string() if mutation == "text" else pa.float64()
-        table = pa.table({"scenario_id": ["s"] * n, "track_id": ["t"] * n, "probability": [1.0] * n,
-                          "predicted_trajectory_x": pa.array([None if v is None else [None if e is None else (str(e) if mutation == "text" else e) for e in v] for v in xs], pa.list_(elem)),
-                          "predicted_trajectory_y": pa.array([[None if e is None else (str(e) if mutation == "text" else e) for e in v] for v in ys], pa.list_(elem))})
+        table = pa.table(
+            {
+                "scenario_id": ["s"] * n,
+                "track_id": ["t"] * n,
+                "probability": [1.0] * n,
+                "predicted_trajectory_x": pa.array(
+                    [
+                        None if v is None else [None if e is None else (str(e) if mutation == "text" else e) for e in v]
+                        for v in xs
+                    ],
+                    pa.list_(elem),
+                ),
+                "predicted_trajectory_y": pa.array(
+                    [[None if e is None else (str(e) if mutation == "text" else e) for e in v] for v in ys],
+                    pa.list_(elem),
+                ),
+            }
+        )
         pq.write_table(table, path)
     elif fmt == "nuscenes":
         path = folder / "pred.json"
@@ -159,8 +191,10 @@ def write_prediction_file(folder: Path, traj: np.ndarray, dt: float, fmt: str, m
         if mutation in ("empty", "header_only"):
             rows = []
         if fmt == "table_csv":
+
             def cell(v):
                 return "" if v is None else (repr(v) if isinstance(v, float) else str(v))
+
             lines = [] if mutation == "empty" else ["track_id,mode,step,x_m,y_m,probability"]
             lines += [",".join(cell(v) for v in r) for r in rows]
             path.write_text("\n".join(lines) + ("\n" if lines else ""))
@@ -168,12 +202,20 @@ def write_prediction_file(folder: Path, traj: np.ndarray, dt: float, fmt: str, m
             rows = [r + [None] * (6 - len(r)) for r in rows]
             cols = list(zip(*rows)) if rows else [[]] * 6
             text_col = mutation == "text"
-            table = pa.table({"track_id": pa.array(list(cols[0]), pa.string()),
-                              "mode": pa.array(list(cols[1]), pa.int64()),
-                              "step": pa.array(list(cols[2]), pa.float64() if mutation == "fractional_step" else pa.int64()),
-                              "x_m": pa.array([str(v) if text_col else v for v in cols[3]], pa.string() if text_col else pa.float64()),
-                              "y_m": pa.array([str(v) if text_col else v for v in cols[4]], pa.string() if text_col else pa.float64()),
-                              "probability": pa.array(list(cols[5]), pa.float64())})
+            table = pa.table(
+                {
+                    "track_id": pa.array(list(cols[0]), pa.string()),
+                    "mode": pa.array(list(cols[1]), pa.int64()),
+                    "step": pa.array(list(cols[2]), pa.float64() if mutation == "fractional_step" else pa.int64()),
+                    "x_m": pa.array(
+                        [str(v) if text_col else v for v in cols[3]], pa.string() if text_col else pa.float64()
+                    ),
+                    "y_m": pa.array(
+                        [str(v) if text_col else v for v in cols[4]], pa.string() if text_col else pa.float64()
+                    ),
+                    "probability": pa.array(list(cols[5]), pa.float64()),
+                }
+            )
             pq.write_table(table, path)
     if mutation == "truncate" and path.stat().st_size > 1:
         data = path.read_bytes()
@@ -196,11 +238,29 @@ def tracks_files(draw):
         x = v * np.cos(h) * t + rng.normal(0, rng.choice([0.0, 0.05, 0.5]), T)
         y = v * np.sin(h) * t + rng.normal(0, 0.05, T)
         if T > 4 and rng.random() < 0.5:
-            y[T // 2:] += 4.0  # an ID switch
+            y[T // 2 :] += 4.0  # an ID switch
         cls = str(rng.choice(CLASSES))
         rows += [[f"tr{i}", f"{t[k]:.6f}", repr(float(x[k])), repr(float(y[k])), cls] for k in range(T)]
-    mutation = draw(st.sampled_from(("none", "none", "none", "null", "nan", "inf", "huge", "text", "repeat_row", "empty",
-                                     "header_only", "truncate", "decreasing", "missed")))
+    mutation = draw(
+        st.sampled_from(
+            (
+                "none",
+                "none",
+                "none",
+                "null",
+                "nan",
+                "inf",
+                "huge",
+                "text",
+                "repeat_row",
+                "empty",
+                "header_only",
+                "truncate",
+                "decreasing",
+                "missed",
+            )
+        )
+    )
     i0 = int(rng.integers(0, len(rows)))
     c0 = int(rng.integers(1, 4))
     if mutation in ("null", "nan", "inf", "huge", "text"):
@@ -219,6 +279,7 @@ def tracks_files(draw):
 
 
 # --- the properties --------------------------------------------------------------------------
+
 
 class Tally:
     """Counts of cases and outcomes per entry point."""
@@ -249,8 +310,10 @@ def out_of_time(entry: str) -> bool:
 
 def strict_json(text: str):
     """json.loads that refuses NaN / Infinity."""
+
     def refuse(name):
         raise AssertionError(f"non-finite {name} in JSON output")
+
     return json.loads(text, parse_constant=refuse)
 
 
@@ -349,7 +412,9 @@ def history_file(folder: Path, traj: np.ndarray, dt: float) -> Path:
     p = np.nan_to_num(np.asarray(traj, dtype=np.float64)[0], nan=0.0, posinf=0.0, neginf=0.0)
     v = (p[1] - p[0]) / dt if p.shape[0] > 1 else np.zeros(2)
     rows = ["track_id,timestamp_s,x_m,y_m,object_class"]
-    rows += [f"t,{k * dt:.6f},{p[0, 0] - v[0] * dt * (5 - k)!r},{p[0, 1] - v[1] * dt * (5 - k)!r},car" for k in range(5)]
+    rows += [
+        f"t,{k * dt:.6f},{p[0, 0] - v[0] * dt * (5 - k)!r},{p[0, 1] - v[1] * dt * (5 - k)!r},car" for k in range(5)
+    ]
     path = folder / "history.csv"
     path.write_text("\n".join(rows) + "\n")
     return path
@@ -384,8 +449,9 @@ def check_project_cli(folder: Path, case, with_history: bool) -> None:
             for cls in set(classes):
                 sel = ok & (classes == cls)
                 if sel.any():
-                    assert audit(P[sel], float(dt) if ffmt.startswith("table") else (0.5 if ffmt == "nuscenes" else 0.1),
-                                 cls).strictly_feasible.all()
+                    assert audit(
+                        P[sel], float(dt) if ffmt.startswith("table") else (0.5 if ffmt == "nuscenes" else 0.1), cls
+                    ).strictly_feasible.all()
 
 
 @st.composite
@@ -435,7 +501,7 @@ def arrays_for_kinematics(draw):
     rng = np.random.default_rng(seed)
     p = np.clip(rng.normal(0, scale, (draw(st.integers(1, 3)), T, 2)).cumsum(axis=-2), -MAX_COORD_M, MAX_COORD_M)
     if draw(st.booleans()):
-        p[:, draw(st.integers(0, T - 1)):] = p[:, :1]  # standstill
+        p[:, draw(st.integers(0, T - 1)) :] = p[:, :1]  # standstill
     h = None if H == 0 else p[:, :1] - rng.normal(0, scale, (1, H, 2)).cumsum(axis=-2)[:, ::-1]
     return p, draw(st.floats(1e-3, 10.0)), h
 
@@ -480,7 +546,7 @@ def tensors_for_losses(draw, poisons=POISONS):
     rng = np.random.default_rng(seed)
     pred = rng.normal(0, scale, (B, T, 2)).cumsum(axis=-2)
     if draw(st.booleans()):
-        pred[:, draw(st.integers(0, T - 1)):] = pred[:, :1]
+        pred[:, draw(st.integers(0, T - 1)) :] = pred[:, :1]
     target = None if draw(st.booleans()) else pred + rng.normal(0, 0.5, pred.shape)
     mask = None if draw(st.booleans()) else rng.random((B, T)) > 0.3
     H = draw(st.sampled_from([0, 1, 3]))
@@ -525,14 +591,20 @@ def check_losses(case) -> None:
         hist.flat[0] = np.nan
     x = torch.tensor(pred, requires_grad=True)
     try:
-        L = physics_losses(x, None if target is None else torch.tensor(target), dt, cls,
-                           mask=None if mask is None else torch.tensor(mask),
-                           history=None if hist is None else torch.tensor(hist))
+        L = physics_losses(
+            x,
+            None if target is None else torch.tensor(target),
+            dt,
+            cls,
+            mask=None if mask is None else torch.tensor(mask),
+            history=None if hist is None else torch.tensor(hist),
+        )
     except ValueError:
         TALLY.add("losses", "rejected")
         return
-    assert poison is None or (poison == "target" and target is None) or (poison == "history" and hist is None), \
+    assert poison is None or (poison == "target" and target is None) or (poison == "history" and hist is None), (
         f"NaN in {poison} was accepted"
+    )
     total = L.total(1.0, 0.1, 1.0)
     assert torch.isfinite(total) and total >= 0
     total.backward()
@@ -542,9 +614,11 @@ def check_losses(case) -> None:
 
 # --- driving -------------------------------------------------------------------------------
 
+
 def build(entry: str, folder: Path):
     """The hypothesis test function of one entry point (a no-op once past its deadline)."""
     if entry == "readers":
+
         @given(st.one_of(cases_for_files().map(lambda c: ("pred", c)), tracks_files().map(lambda c: ("tracks", c))))
         def t(item):
             if out_of_time(entry):
@@ -552,15 +626,25 @@ def build(entry: str, folder: Path):
             kind, case = item
             (check_reader if kind == "pred" else check_tracks_reader)(folder, case)
     elif entry == "describe":
+
         @given(tracks_files(), st.sampled_from(["table", "json", "csv"]))
         def t(text, fmt):
             if out_of_time(entry):
                 return
             check_describe(folder, text, fmt)
     elif entry == "audit":
-        @given(st.one_of(st.tuples(cases_for_files(), st.sampled_from(["strict", "measured"]),
-                                   st.sampled_from(["table", "json", "csv"]), st.booleans()).map(lambda c: ("pred", c)),
-                         tracks_files().map(lambda c: ("tracks", c))))
+
+        @given(
+            st.one_of(
+                st.tuples(
+                    cases_for_files(),
+                    st.sampled_from(["strict", "measured"]),
+                    st.sampled_from(["table", "json", "csv"]),
+                    st.booleans(),
+                ).map(lambda c: ("pred", c)),
+                tracks_files().map(lambda c: ("tracks", c)),
+            )
+        )
         def t(item):
             if out_of_time(entry):
                 return
@@ -570,30 +654,35 @@ def build(entry: str, folder: Path):
             else:
                 check_audit_tracks_cli(folder, case)
     elif entry == "project":
+
         @given(cases_for_files(), st.booleans())
         def t(case, with_history):
             if out_of_time(entry):
                 return
             check_project_cli(folder, case, with_history)
     elif entry == "audit_api":
+
         @given(arrays_for_audit())
         def t(case):
             if out_of_time(entry):
                 return
             check_audit_api(case)
     elif entry == "kinematics":
+
         @given(arrays_for_kinematics())
         def t(case):
             if out_of_time(entry):
                 return
             check_kinematics(case)
     elif entry == "losses_nan_inputs":
+
         @given(tensors_for_losses(poisons=("target", "history")))
         def t(case):
             if out_of_time(entry):
                 return
             check_losses_nan_inputs(case)
     elif entry == "losses":
+
         @given(tensors_for_losses())
         def t(case):
             if out_of_time(entry):
@@ -615,8 +704,13 @@ def run(entry: str, examples: int, seed: int = 0, time_limit_s: float = math.inf
     DEADLINE[entry] = time.perf_counter() + time_limit_s
     with tempfile.TemporaryDirectory() as tmp:
         t = build(entry, Path(tmp))
-        t = settings(max_examples=examples, deadline=None, database=None, derandomize=False,
-                     suppress_health_check=list(HealthCheck))(t)
+        t = settings(
+            max_examples=examples,
+            deadline=None,
+            database=None,
+            derandomize=False,
+            suppress_health_check=list(HealthCheck),
+        )(t)
         t = hseed(seed)(t)
         start = time.perf_counter()
         stopped = False
@@ -626,8 +720,13 @@ def run(entry: str, examples: int, seed: int = 0, time_limit_s: float = math.inf
             stopped = True
         elapsed = time.perf_counter() - start
     counts = TALLY.counts.get(entry, {})
-    return {"entry": entry, "cases": sum(counts.values()), "outcomes": dict(sorted(counts.items())), "time_s": elapsed,
-            "stopped_by_time_limit": stopped}
+    return {
+        "entry": entry,
+        "cases": sum(counts.values()),
+        "outcomes": dict(sorted(counts.items())),
+        "time_s": elapsed,
+        "stopped_by_time_limit": stopped,
+    }
 
 
 def main() -> int:
@@ -644,8 +743,11 @@ def main() -> int:
     for entry in args.entries:
         r = run(entry, args.examples, args.seed, args.time_limit_s)
         outcomes = ", ".join(f"{k} {v}" for k, v in r["outcomes"].items())
-        print(f"{entry:<17} {r['cases']:>6} cases, 0 failures, {r['time_s']:7.1f} s ({outcomes})"
-              + ("; stopped by the time limit" if r["stopped_by_time_limit"] else ""), flush=True)
+        print(
+            f"{entry:<17} {r['cases']:>6} cases, 0 failures, {r['time_s']:7.1f} s ({outcomes})"
+            + ("; stopped by the time limit" if r["stopped_by_time_limit"] else ""),
+            flush=True,
+        )
     print(f"total {time.perf_counter() - total:.1f} s")
     return 0
 

@@ -15,8 +15,16 @@ import numpy as np
 from kinprior.cli import main as cli_main
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
-KEYS = ("position_m", "velocity_mps", "acceleration_mps2", "speed_mps", "heading_rad", "curvature_1pm",
-        "descriptor", "descriptor_raw")
+KEYS = (
+    "position_m",
+    "velocity_mps",
+    "acceleration_mps2",
+    "speed_mps",
+    "heading_rad",
+    "curvature_1pm",
+    "descriptor",
+    "descriptor_raw",
+)
 
 
 def inputs() -> list[Path]:
@@ -48,7 +56,10 @@ def main() -> int:
             flagged = sum(bool(t["flags"]) for t in tracks)
             failures += with_nan
             name = path.name if path.suffix != ".txt" else f"kitti/{path.name}"
-            print(f"{name[:48]:<48} {code:>4} {len(tracks):>6} {len(usable):>7} {with_nan:>8} {flagged:>7} {elapsed:>7.2f}")
+            print(
+                f"{name[:48]:<48} {code:>4} {len(tracks):>6} {len(usable):>7} {with_nan:>8} {flagged:>7} "
+                f"{elapsed:>7.2f}"
+            )
     print("all inputs described without error or NaN" if failures == 0 else f"{failures} failures")
     return 1 if failures else 0
 

@@ -55,17 +55,28 @@ def _run(model, samples, classes, label, out_dir: Path | None = None):
     for i, c in enumerate(classes):
         infeasible[i] = ~audit(pred[i], cfg.dt_s, c).strictly_feasible
         after[i] = ~audit(pred[i], cfg.dt_s, c, history_m=hist[i]).strictly_feasible
-    print(f"{label}: {len(samples)} targets, mADE10 {m.get('mADE10', float('nan')):.2f} m "
-          f"(on {int(keep.sum())} with a future), infeasible modes {100 * infeasible.mean():.1f} % "
-          f"({100 * after.mean():.1f} % after the observed history)")
+    print(
+        f"{label}: {len(samples)} targets, mADE10 {m.get('mADE10', float('nan')):.2f} m "
+        f"(on {int(keep.sum())} with a future), infeasible modes {100 * infeasible.mean():.1f} % "
+        f"({100 * after.mean():.1f} % after the observed history)"
+    )
     if out_dir is not None:
         from siptraj.plots import plot_scene
 
         out_dir.mkdir(parents=True, exist_ok=True)
         for i in range(min(3, len(samples))):
-            plot_scene(out_dir / f"{label}_{i}.png", batch.bev[i].numpy(), batch.bev_from_target[i].numpy(),
-                       batch.agent_hist[i, :, :, :2].numpy(), batch.agent_mask[i].numpy(), fut[i][fmask[i]] if fmask[i].any()
-                       else np.zeros((1, 2)), pred[i], prob[i], infeasible[i], title=f"{label} target {i}")
+            plot_scene(
+                out_dir / f"{label}_{i}.png",
+                batch.bev[i].numpy(),
+                batch.bev_from_target[i].numpy(),
+                batch.agent_hist[i, :, :, :2].numpy(),
+                batch.agent_mask[i].numpy(),
+                fut[i][fmask[i]] if fmask[i].any() else np.zeros((1, 2)),
+                pred[i],
+                prob[i],
+                infeasible[i],
+                title=f"{label} target {i}",
+            )
     return m, infeasible
 
 
@@ -91,14 +102,18 @@ def main(argv=None) -> None:
             pts = read_av2_sweep(sweeps[0])
             world_from_ego = ego_pose_se2(tracks, "ego", t_now)
             bev = lidar_bev(cfg, pts, tracks, t_now, world_from_ego)
-            print(f"{log.name[:8]}: sweep {sweeps[0].name}: {len(pts)} points -> BEV {bev.shape}, "
-                  f"ground cells {100 * (bev[0] > 0).mean():.1f} %, paint cells {100 * (bev[2] > 0).mean():.1f} %, "
-                  f"occupied cells {100 * (bev[3] > 0).mean():.1f} %")
+            print(
+                f"{log.name[:8]}: sweep {sweeps[0].name}: {len(pts)} points -> BEV {bev.shape}, "
+                f"ground cells {100 * (bev[0] > 0).mean():.1f} %, paint cells {100 * (bev[2] > 0).mean():.1f} %, "
+                f"occupied cells {100 * (bev[3] > 0).mean():.1f} %"
+            )
             samples, ids = samples_at(tracks, t_now, cfg, bev, world_from_ego, ego_id="ego")
             if not samples:
                 t0 = min(t.timestamps_s[0] for t in tracks)
-                print(f"{log.name[:8]}: no vehicle with {cfg.history_steps} history steps at the sweep "
-                      f"({t_now - t0:.1f} s into the log)")
+                print(
+                    f"{log.name[:8]}: no vehicle with {cfg.history_steps} history steps at the sweep "
+                    f"({t_now - t0:.1f} s into the log)"
+                )
                 continue
             classes = [next(t.object_class for t in tracks if t.track_id == i) for i in ids]
             _run(model, samples, classes, f"av2_{log.name[:8]}_lidar", out)
@@ -136,7 +151,10 @@ def main(argv=None) -> None:
         n_total += len(samples)
         all_inf.append(inf.reshape(-1))
     if all_inf:
-        print(f"kitti: {n_total} targets over all sequences, infeasible modes {100 * np.concatenate(all_inf).mean():.1f} %")
+        print(
+            f"kitti: {n_total} targets over all sequences, "
+            f"infeasible modes {100 * np.concatenate(all_inf).mean():.1f} %"
+        )
 
 
 if __name__ == "__main__":

@@ -16,7 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
-spec = importlib.util.spec_from_file_location("siptraj_metrics", Path(__file__).resolve().parents[1] / "siptraj" / "metrics.py")
+spec = importlib.util.spec_from_file_location(
+    "siptraj_metrics", Path(__file__).resolve().parents[1] / "siptraj" / "metrics.py"
+)
 M = importlib.util.module_from_spec(spec)
 spec.loader.exec_module(M)
 
@@ -57,9 +59,9 @@ def main() -> None:
         ref_ade, ref_fde, ref_miss = [], [], []
         for b in range(B):
             sg = nm.stack_ground_truth(gt[b], K)
-            ref_ade.append(nm.min_ade_k(pred[b], sg, prob[b:b + 1])[0, k - 1])
-            ref_fde.append(nm.min_fde_k(pred[b], sg, prob[b:b + 1])[0, k - 1])
-            ref_miss.append(nm.miss_rate_top_k(pred[b], sg, prob[b:b + 1], 2.0)[0, k - 1])
+            ref_ade.append(nm.min_ade_k(pred[b], sg, prob[b : b + 1])[0, k - 1])
+            ref_fde.append(nm.min_fde_k(pred[b], sg, prob[b : b + 1])[0, k - 1])
+            ref_miss.append(nm.miss_rate_top_k(pred[b], sg, prob[b : b + 1], 2.0)[0, k - 1])
         for name, ref in ((f"MinADE_{k}", ref_ade), (f"MinFDE_{k}", ref_fde), (f"MissRateTopK_2_{k}", ref_miss)):
             print(f"nuscenes {name}: max |ours - devkit| = {np.max(np.abs(ours[name] - np.array(ref, float))):.3e}")
 

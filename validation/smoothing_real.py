@@ -83,7 +83,9 @@ def beyond_limits_smoothed(st) -> float:
     jerk = np.linalg.norm(st.jerk_mps3, axis=1)
     gated = st.speed_mps >= lim.min_speed_for_curvature_mps
     bad = (st.speed_mps > lim.max_speed_mps) | (acc > lim.max_total_acceleration_mps2) | (jerk > lim.max_jerk_mps3)
-    bad |= gated & ((np.abs(st.curvature_1pm) > lim.max_curvature_1pm) | (np.abs(st.yaw_rate_radps) > lim.max_yaw_rate_radps))
+    bad |= gated & (
+        (np.abs(st.curvature_1pm) > lim.max_curvature_1pm) | (np.abs(st.yaw_rate_radps) > lim.max_yaw_rate_radps)
+    )
     return float(bad[st.observed].mean())
 
 
@@ -92,7 +94,9 @@ def beyond_limits_raw(t_s: np.ndarray, p_m: np.ndarray, cls: str) -> float:
     lim = default_limits(cls)
     v = np.diff(p_m, axis=0) / np.diff(t_s)[:, None]
     a = np.diff(v, axis=0) / (0.5 * (t_s[2:] - t_s[:-2]))[:, None]
-    bad = np.r_[np.linalg.norm(v, axis=1) > lim.max_speed_mps, np.linalg.norm(a, axis=1) > lim.max_total_acceleration_mps2]
+    bad = np.r_[
+        np.linalg.norm(v, axis=1) > lim.max_speed_mps, np.linalg.norm(a, axis=1) > lim.max_total_acceleration_mps2
+    ]
     return float(bad.mean())
 
 
@@ -115,17 +119,26 @@ def naive_estimator(kind: str) -> Callable[[list[Track]], LastStates]:
         sec = time.perf_counter() - t0
         beyond = np.array([beyond_limits_raw(tr.timestamps_s, tr.positions_m, tr.object_class) for tr in tracks])
         return LastStates(np.array(pos), np.array(vel), np.zeros(len(tracks)), beyond, sec, vall)
+
     return run
 
 
-def kinprior_estimator(noise: SmootherNoise | None, detect_stationary: bool = True) -> Callable[[list[Track]], LastStates]:
+def kinprior_estimator(
+    noise: SmootherNoise | None, detect_stationary: bool = True
+) -> Callable[[list[Track]], LastStates]:
     def run(tracks: list[Track]) -> LastStates:
         t0 = time.perf_counter()
         sm = smooth_tracks(tracks, noise=noise, detect_stationary=detect_stationary)
         sec = time.perf_counter() - t0
-        return LastStates(np.array([s.position_m[-1] for s in sm]), np.array([s.velocity_mps[-1] for s in sm]),
-                          np.array([s.yaw_rate_radps[-1] for s in sm]), np.array([beyond_limits_smoothed(s) for s in sm]),
-                          sec, [s.velocity_mps for s in sm])
+        return LastStates(
+            np.array([s.position_m[-1] for s in sm]),
+            np.array([s.velocity_mps[-1] for s in sm]),
+            np.array([s.yaw_rate_radps[-1] for s in sm]),
+            np.array([beyond_limits_smoothed(s) for s in sm]),
+            sec,
+            [s.velocity_mps for s in sm],
+        )
+
     return run
 
 
@@ -136,9 +149,14 @@ def ctrv_estimator(tracks: list[Track]) -> LastStates:
     t0 = time.perf_counter()
     sm = [smooth_track_ctrv(tr) for tr in tracks]
     sec = time.perf_counter() - t0
-    return LastStates(np.array([s.state[-1, :2] for s in sm]), np.array([s.velocity_mps[-1] for s in sm]),
-                      np.array([s.yaw_rate_radps[-1] for s in sm]), np.full(len(tracks), np.nan), sec,
-                      [s.velocity_mps for s in sm])
+    return LastStates(
+        np.array([s.state[-1, :2] for s in sm]),
+        np.array([s.velocity_mps[-1] for s in sm]),
+        np.array([s.yaw_rate_radps[-1] for s in sm]),
+        np.full(len(tracks), np.nan),
+        sec,
+        [s.velocity_mps for s in sm],
+    )
 
 
 def describe_cli(tracks: list[Track]) -> LastStates:
@@ -160,9 +178,14 @@ def describe_cli(tracks: list[Track]) -> LastStates:
             raise RuntimeError(f"kinprior describe exited {code}")
         by_id = {e["track_id"]: e for e in json.loads(out.read_text())["tracks"]}
     entries = [by_id[str(i)] for i in range(len(tracks))]
-    return LastStates(np.array([e["position_m"][-1] for e in entries]), np.array([e["velocity_mps"][-1] for e in entries]),
-                      np.array([e["yaw_rate_radps"][-1] for e in entries]), np.full(len(tracks), np.nan), sec,
-                      [np.array(e["velocity_mps"]) for e in entries])
+    return LastStates(
+        np.array([e["position_m"][-1] for e in entries]),
+        np.array([e["velocity_mps"][-1] for e in entries]),
+        np.array([e["yaw_rate_radps"][-1] for e in entries]),
+        np.full(len(tracks), np.nan),
+        sec,
+        [np.array(e["velocity_mps"]) for e in entries],
+    )
 
 
 def rollout(ls: LastStates, tau_s: np.ndarray, turn: bool) -> np.ndarray:
@@ -190,7 +213,9 @@ class Windows:
     future_m: np.ndarray  # (N, FUTURE, 2)
 
 
-def windows_of(tracks: list[Track], classes: tuple[str, ...] = ("vehicle", "large_vehicle"), stride: int = 10) -> Windows:
+def windows_of(
+    tracks: list[Track], classes: tuple[str, ...] = ("vehicle", "large_vehicle"), stride: int = 10
+) -> Windows:
     hist, ft, fp = [], [], []
     for tr in tracks:
         if tr.object_class not in classes:
@@ -213,8 +238,9 @@ def av1_windows(split: str, max_scenarios: int | None) -> tuple[Windows, list[Tr
     import pyarrow.parquet as pq
 
     path = SHARED / "argoverse1" / "forecasting_3000.parquet"
-    tab = pq.read_table(path, columns=["TIMESTAMP", "OBJECT_TYPE", "X", "Y", "SCENARIO"],
-                        filters=[("OBJECT_TYPE", "==", "AGENT")])
+    tab = pq.read_table(
+        path, columns=["TIMESTAMP", "OBJECT_TYPE", "X", "Y", "SCENARIO"], filters=[("OBJECT_TYPE", "==", "AGENT")]
+    )
     ts, x, y, sc = (tab[c].to_numpy() for c in ("TIMESTAMP", "X", "Y", "SCENARIO"))
     order = np.lexsort((ts, sc))
     ts, x, y, sc = ts[order], x[order], y[order], sc[order]
@@ -228,7 +254,10 @@ def av1_windows(split: str, max_scenarios: int | None) -> tuple[Windows, list[Tr
     train = np.flatnonzero(~held_out)
     if max_scenarios:
         test, train = test[:max_scenarios], train[: 4 * max_scenarios]
-    mk = lambda i: Track(f"av1-{ids[i]}", T[i, :HISTORY], P[i, :HISTORY], "vehicle")
+
+    def mk(i):
+        return Track(f"av1-{ids[i]}", T[i, :HISTORY], P[i, :HISTORY], "vehicle")
+
     win = Windows([mk(i) for i in test], T[test, HISTORY:], P[test, HISTORY:])
     return win, [mk(i) for i in train]
 
@@ -236,8 +265,10 @@ def av1_windows(split: str, max_scenarios: int | None) -> tuple[Windows, list[Tr
 def evaluate(win: Windows, estimators: dict[str, Callable]) -> dict[str, dict]:
     res = {}
     last_t = np.array([tr.timestamps_s[-1] for tr in win.history])
-    tau = {"time": win.future_t_s - last_t[:, None],
-           "frames": np.broadcast_to(NOMINAL_DT_S * np.arange(1, FUTURE + 1), win.future_t_s.shape)}
+    tau = {
+        "time": win.future_t_s - last_t[:, None],
+        "frames": np.broadcast_to(NOMINAL_DT_S * np.arange(1, FUTURE + 1), win.future_t_s.shape),
+    }
     for name, est in estimators.items():
         ls = est(win.history)
         row = {"ms/track": 1e3 * ls.seconds / max(len(win.history), 1), "beyond": float(np.mean(ls.beyond))}
@@ -256,24 +287,32 @@ def evaluate(win: Windows, estimators: dict[str, Callable]) -> dict[str, dict]:
 
 def print_table(title: str, res: dict[str, dict]) -> None:
     print(f"\n{title}")
-    head = (f"| estimator | CV ADE / FDE (time) | ratio (time) | CTRV ADE / FDE (time) | CV ADE / FDE (frames) | "
-            f"ratio (frames) | beyond limits | ms/track |")
+    head = (
+        "| estimator | CV ADE / FDE (time) | ratio (time) | CTRV ADE / FDE (time) | CV ADE / FDE (frames) | "
+        "ratio (frames) | beyond limits | ms/track |"
+    )
     print(head)
     print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
     for n, r in res.items():
         beyond = "-" if np.isnan(r["beyond"]) else f"{100 * r['beyond']:.1f} %"
-        print(f"| {n} | {r['CV ADE time']:.3f} / {r['CV FDE time']:.3f} | {r['ratio time']:.3f} | "
-              f"{r['CTRV ADE time']:.3f} / {r['CTRV FDE time']:.3f} | {r['CV ADE frames']:.3f} / {r['CV FDE frames']:.3f} | "
-              f"{r['ratio frames']:.3f} | {beyond} | {r['ms/track']:.3f} |")
+        print(
+            f"| {n} | {r['CV ADE time']:.3f} / {r['CV FDE time']:.3f} | {r['ratio time']:.3f} | "
+            f"{r['CTRV ADE time']:.3f} / {r['CTRV FDE time']:.3f} | "
+            f"{r['CV ADE frames']:.3f} / {r['CV FDE frames']:.3f} | "
+            f"{r['ratio frames']:.3f} | {beyond} | {r['ms/track']:.3f} |"
+        )
 
 
 def estimators_for(fitted: SmootherNoise | None, with_cli: bool) -> dict[str, Callable]:
     out: dict[str, Callable] = {f"naive {k}": naive_estimator(k) for k in ("last step", "whole", "last 0.5 s")}
     out.update({f"naive {k} (frames)": naive_estimator(f"{k} (frames)") for k in ("whole", "last 0.5 s")})
-    out["kinprior former default (0.1 m, 2 m/s^3)"] = kinprior_estimator({"vehicle": FORMER_VEHICLE}, detect_stationary=False)
+    out["kinprior former default (0.1 m, 2 m/s^3)"] = kinprior_estimator(
+        {"vehicle": FORMER_VEHICLE}, detect_stationary=False
+    )
     if fitted is not None:
-        out[f"kinprior fit_noise ({fitted.sigma_position_m:.2f} m, {fitted.sigma_jerk_mps3:.2f} m/s^3)"] = \
+        out[f"kinprior fit_noise ({fitted.sigma_position_m:.2f} m, {fitted.sigma_jerk_mps3:.2f} m/s^3)"] = (
             kinprior_estimator({"vehicle": fitted}, detect_stationary=False)
+        )
     out["kinprior default, CA only"] = kinprior_estimator(None, detect_stationary=False)
     out["kinprior default (CA + stationary)"] = kinprior_estimator(None)
     if with_cli:
@@ -290,12 +329,16 @@ def argo_velocity(path: Path, fitted: SmootherNoise) -> None:
     print("| estimator | median abs error (m/s) | mean abs error (m/s) | p90 (m/s) |")
     print("| --- | ---: | ---: | ---: |")
     rep = [t.extras["reported_velocity_mps"] for t in tracks]
-    for name, est in (("central differences", naive_estimator("whole")),
-                      ("kinprior former default", kinprior_estimator({"vehicle": FORMER_VEHICLE}, False)),
-                      (f"kinprior fit_noise ({fitted.sigma_position_m:.2f} m, {fitted.sigma_jerk_mps3:.2f} m/s^3)",
-                       kinprior_estimator({"vehicle": fitted}, False)),
-                      ("kinprior default, CA only", kinprior_estimator(None, False)),
-                      ("kinprior default (CA + stationary)", kinprior_estimator(None))):
+    for name, est in (
+        ("central differences", naive_estimator("whole")),
+        ("kinprior former default", kinprior_estimator({"vehicle": FORMER_VEHICLE}, False)),
+        (
+            f"kinprior fit_noise ({fitted.sigma_position_m:.2f} m, {fitted.sigma_jerk_mps3:.2f} m/s^3)",
+            kinprior_estimator({"vehicle": fitted}, False),
+        ),
+        ("kinprior default, CA only", kinprior_estimator(None, False)),
+        ("kinprior default (CA + stationary)", kinprior_estimator(None)),
+    ):
         ls = est(tracks)
         d = np.concatenate([np.linalg.norm(v - r, axis=1) for v, r in zip(ls.velocity_all, rep)])
         print(f"| {name} | {np.median(d):.3f} | {d.mean():.3f} | {np.percentile(d, 90):.3f} |")
@@ -307,17 +350,27 @@ def noisy_truth(sigma_m: float, seed: int = 0) -> None:
     t = np.arange(150) * 0.1
     motions = {}
     w = 12.0 / 25.0
-    motions["circle r25 v12"] = (np.c_[25 * np.sin(w * t), 25 * (1 - np.cos(w * t))], np.c_[12 * np.cos(w * t), 12 * np.sin(w * t)])
+    motions["circle r25 v12"] = (
+        np.c_[25 * np.sin(w * t), 25 * (1 - np.cos(w * t))],
+        np.c_[12 * np.cos(w * t), 12 * np.sin(w * t)],
+    )
     motions["straight accel"] = (np.c_[5 * t + 0.5 * 1.5 * t**2, 0 * t], np.c_[5 + 1.5 * t, 0 * t])
-    motions["lane change"] = (np.c_[15 * t, 1.75 * (1 - np.cos(2 * np.pi * t / 6))],
-                              np.c_[15 + 0 * t, 1.75 * 2 * np.pi / 6 * np.sin(2 * np.pi * t / 6)])
+    motions["lane change"] = (
+        np.c_[15 * t, 1.75 * (1 - np.cos(2 * np.pi * t / 6))],
+        np.c_[15 + 0 * t, 1.75 * 2 * np.pi / 6 * np.sin(2 * np.pi * t / 6)],
+    )
     sp = 6 + 4 * np.sin(2 * np.pi * t / 10)  # speed profile 2..10 m/s
     motions["stop and go"] = (np.c_[np.cumsum(sp) * 0.1 - sp[0] * 0.1, 0 * t], np.c_[sp, 0 * t])
     motions["parked"] = (np.zeros((t.size, 2)), np.zeros((t.size, 2)))
-    print(f"\nNoisy truth: 10 Hz, 15 s, white position noise {sigma_m} m, velocity MAE |dv| (m/s) over all rows / at the last row (20 draws)")
-    ests = {"kinprior former default": kinprior_estimator({"vehicle": FORMER_VEHICLE}, False),
-            "kinprior default, CA only": kinprior_estimator(None, False),
-            "kinprior default (CA + stationary)": kinprior_estimator(None)}
+    print(
+        f"\nNoisy truth: 10 Hz, 15 s, white position noise {sigma_m} m, "
+        "velocity MAE |dv| (m/s) over all rows / at the last row (20 draws)"
+    )
+    ests = {
+        "kinprior former default": kinprior_estimator({"vehicle": FORMER_VEHICLE}, False),
+        "kinprior default, CA only": kinprior_estimator(None, False),
+        "kinprior default (CA + stationary)": kinprior_estimator(None),
+    }
     print("| motion | " + " | ".join(ests) + " |")
     print("| --- |" + " ---: |" * len(ests))
     for mname, (p, v) in motions.items():
@@ -336,7 +389,9 @@ def tune(futures: Windows) -> None:
     grid_p, grid_ratio = (0.1, 0.2, 0.3, 0.5), (4.0, 5.0, 6.0, 6.67, 8.0, 10.0, 20.0)
     naive = evaluate(futures, {f"naive {k}": naive_estimator(k) for k in ("whole", "last 0.5 s")})
     best = min(r["CV ADE time"] for r in naive.values())
-    print("| sigma_position_m \\ sigma_jerk / sigma_position (1/s^2) | " + " | ".join(f"{r:g}" for r in grid_ratio) + " |")
+    print(
+        "| sigma_position_m \\ sigma_jerk / sigma_position (1/s^2) | " + " | ".join(f"{r:g}" for r in grid_ratio) + " |"
+    )
     print("| --- |" + " ---: |" * len(grid_ratio))
     for sp in grid_p:
         cells = []
@@ -347,8 +402,13 @@ def tune(futures: Windows) -> None:
         print(f"| {sp} | " + " | ".join(cells) + " |", flush=True)
 
 
-def experimental_ca(history: list[Track], sigma_position_m: float, sigma_along_mps3: float, sigma_cross_mps3: float,
-                    huber: float | None = None) -> LastStates:
+def experimental_ca(
+    history: list[Track],
+    sigma_position_m: float,
+    sigma_along_mps3: float,
+    sigma_cross_mps3: float,
+    huber: float | None = None,
+) -> LastStates:
     """Causal CA filter with heading-aligned jerk noise (and optionally a Huber-weighted update),
     6 states ``[x, vx, ax, y, vy, ay]``, for the diagnostics only (not in kinprior): the jerk
     covariance ``R(psi) diag(q_along, q_cross) R(psi)^T`` (x) the 1-D CA ``Q(dt)``, with ``psi``
@@ -385,8 +445,14 @@ def experimental_ca(history: list[Track], sigma_position_m: float, sigma_along_m
         F1[:, 0, 0] = F1[:, 1, 1] = F1[:, 2, 2] = 1.0
         F1[:, 0, 1] = F1[:, 1, 2] = d
         F1[:, 0, 2] = d * d / 2
-        Q1 = np.stack([np.stack([d**5 / 20, d**4 / 8, d**3 / 6], -1), np.stack([d**4 / 8, d**3 / 3, d**2 / 2], -1),
-                       np.stack([d**3 / 6, d**2 / 2, d], -1)], -2)
+        Q1 = np.stack(
+            [
+                np.stack([d**5 / 20, d**4 / 8, d**3 / 6], -1),
+                np.stack([d**4 / 8, d**3 / 3, d**2 / 2], -1),
+                np.stack([d**3 / 6, d**2 / 2, d], -1),
+            ],
+            -2,
+        )
         F = np.zeros((N, 6, 6))
         F[:, :3, :3] = F[:, 3:, 3:] = F1
         x = np.einsum("nij,nj->ni", F, x)
@@ -395,8 +461,13 @@ def experimental_ca(history: list[Track], sigma_position_m: float, sigma_along_m
         c = np.where(moving, x[:, 1] / np.maximum(speed, 1e-9), 1.0)
         s = np.where(moving, x[:, 4] / np.maximum(speed, 1e-9), 0.0)
         qa, qc = sigma_along_mps3**2, np.where(moving, sigma_cross_mps3**2, sigma_along_mps3**2)
-        Qxy = np.stack([np.stack([qa * c * c + qc * s * s, (qa - qc) * c * s], -1),
-                        np.stack([(qa - qc) * c * s, qa * s * s + qc * c * c], -1)], -2)
+        Qxy = np.stack(
+            [
+                np.stack([qa * c * c + qc * s * s, (qa - qc) * c * s], -1),
+                np.stack([(qa - qc) * c * s, qa * s * s + qc * c * c], -1),
+            ],
+            -2,
+        )
         Q = np.einsum("nab,nij->naibj", Qxy, Q1).reshape(N, 6, 6)
         P = F @ P @ F.transpose(0, 2, 1) + Q
         x, P = update(x, P, z[:, k])
@@ -404,8 +475,9 @@ def experimental_ca(history: list[Track], sigma_position_m: float, sigma_along_m
     return LastStates(x[:, [0, 3]] + p[:, 0], x[:, [1, 4]], np.zeros(N), np.full(N, np.nan), sec, [])
 
 
-def experimental_imm(history: list[Track], sigma_position_m: float, sigma_jerks_mps3: tuple[float, ...],
-                     p_stay: float = 0.95) -> LastStates:
+def experimental_imm(
+    history: list[Track], sigma_position_m: float, sigma_jerks_mps3: tuple[float, ...], p_stay: float = 0.95
+) -> LastStates:
     """Causal IMM (Blom / Bar-Shalom: mixing, mode-matched CA filters, mode update) over CA models
     that differ in jerk intensity, per axis 3x3 blocks (the axes share the mode), diagnostics only."""
     t0 = time.perf_counter()
@@ -442,8 +514,14 @@ def experimental_imm(history: list[Track], sigma_position_m: float, sigma_jerks_
         F[..., 0, 0] = F[..., 1, 1] = F[..., 2, 2] = 1.0
         F[..., 0, 1] = F[..., 1, 2] = d[:, None]
         F[..., 0, 2] = (d * d / 2)[:, None]
-        Q1 = np.stack([np.stack([d**5 / 20, d**4 / 8, d**3 / 6], -1), np.stack([d**4 / 8, d**3 / 3, d**2 / 2], -1),
-                       np.stack([d**3 / 6, d**2 / 2, d], -1)], -2)[:, None]
+        Q1 = np.stack(
+            [
+                np.stack([d**5 / 20, d**4 / 8, d**3 / 6], -1),
+                np.stack([d**4 / 8, d**3 / 3, d**2 / 2], -1),
+                np.stack([d**3 / 6, d**2 / 2, d], -1),
+            ],
+            -2,
+        )[:, None]
         x = np.einsum("nacd,mnad->mnac", F, x0)
         P = np.stack([F @ P0[m] @ np.swapaxes(F, -1, -2) + sigma_jerks_mps3[m] ** 2 * Q1 for m in range(M)])
         x, P, ll = update(x, P, z[:, k])
@@ -461,35 +539,61 @@ def descriptor_change(history: list[Track]) -> None:
     former default vs the current default."""
     from kinprior.smoothing.descriptor import DESCRIPTOR_CLIP, DESCRIPTOR_FIELDS, describe_smoothed
 
-    old = describe_smoothed(smooth_tracks(history, noise={"vehicle": FORMER_VEHICLE}, detect_stationary=False)).normalised
+    old = describe_smoothed(
+        smooth_tracks(history, noise={"vehicle": FORMER_VEHICLE}, detect_stationary=False)
+    ).normalised
     new = describe_smoothed(smooth_tracks(history)).normalised
-    print(f"\nDescriptor of the last state, {len(history)} histories: mean |new - former| per entry "
-          f"(normalised) and share at the clip (former -> new)")
+    print(
+        f"\nDescriptor of the last state, {len(history)} histories: mean |new - former| per entry "
+        f"(normalised) and share at the clip (former -> new)"
+    )
     for j, name in enumerate(DESCRIPTOR_FIELDS):
-        at_clip = lambda d: 100 * np.mean(np.abs(d[:, j]) >= DESCRIPTOR_CLIP)
-        print(f"  {name:<10} {np.abs(new[:, j] - old[:, j]).mean():.4f}   clip {at_clip(old):.1f} % -> {at_clip(new):.1f} %   "
-              f"mean |entry| {np.abs(old[:, j]).mean():.4f} -> {np.abs(new[:, j]).mean():.4f}")
+
+        def at_clip(d, j=j):
+            return 100 * np.mean(np.abs(d[:, j]) >= DESCRIPTOR_CLIP)
+
+        print(
+            f"  {name:<10} {np.abs(new[:, j] - old[:, j]).mean():.4f}   "
+            f"clip {at_clip(old):.1f} % -> {at_clip(new):.1f} %   "
+            f"mean |entry| {np.abs(old[:, j]).mean():.4f} -> {np.abs(new[:, j]).mean():.4f}"
+        )
 
 
 def diagnostics(split: str, max_scenarios: int | None) -> None:
     """Why the former default was hardly better than a naive estimate on AV1 (docs/smoothing.md)."""
     win, _ = av1_windows(split, max_scenarios)
     hist = win.history
-    full = [Track(tr.track_id, np.r_[tr.timestamps_s, ft], np.r_[tr.positions_m, fp], "vehicle")
-            for tr, ft, fp in zip(hist, win.future_t_s, win.future_m)]
-    est: dict[str, Callable] = {"naive last 0.5 s": naive_estimator("last 0.5 s"),
-                                "kinprior former default (0.1 m, 2 m/s^3)": kinprior_estimator({"vehicle": FORMER_VEHICLE}, False),
-                                "kinprior default, CA only": kinprior_estimator(None, False)}
+    full = [
+        Track(tr.track_id, np.r_[tr.timestamps_s, ft], np.r_[tr.positions_m, fp], "vehicle")
+        for tr, ft, fp in zip(hist, win.future_t_s, win.future_m)
+    ]
+    est: dict[str, Callable] = {
+        "naive last 0.5 s": naive_estimator("last 0.5 s"),
+        "kinprior former default (0.1 m, 2 m/s^3)": kinprior_estimator({"vehicle": FORMER_VEHICLE}, False),
+        "kinprior default, CA only": kinprior_estimator(None, False),
+    }
 
     def oracle(noise):
         def run(tracks):
             sm = smooth_tracks(full, noise={"vehicle": noise}, detect_stationary=False)
-            return LastStates(np.array([s.position_m[HISTORY - 1] for s in sm]), np.array([s.velocity_mps[HISTORY - 1] for s in sm]),
-                              np.zeros(len(sm)), np.full(len(sm), np.nan), 0.0, [])
+            return LastStates(
+                np.array([s.position_m[HISTORY - 1] for s in sm]),
+                np.array([s.velocity_mps[HISTORY - 1] for s in sm]),
+                np.zeros(len(sm)),
+                np.full(len(sm), np.nan),
+                0.0,
+                [],
+            )
+
         return run
-    est["end effect: RTS state at the last history row using the future too (not causal), default noise"] = oracle(DEFAULT_NOISE["vehicle"])
+
+    est["end effect: RTS state at the last history row using the future too (not causal), default noise"] = oracle(
+        DEFAULT_NOISE["vehicle"]
+    )
     for sa, sc in ((2.0, 2.0), (2.0, 1.0), (3.0, 0.5)):
-        est[f"heading-aligned jerk noise, along {sa} / cross {sc} m/s^3 (0.3 m)"] = lambda tr, sa=sa, sc=sc: experimental_ca(tr, 0.3, sa, sc)
+        est[f"heading-aligned jerk noise, along {sa} / cross {sc} m/s^3 (0.3 m)"] = lambda tr, sa=sa, sc=sc: (
+            experimental_ca(tr, 0.3, sa, sc)
+        )
     est["Huber update c = 2 (0.3 m, 2 m/s^3)"] = lambda tr: experimental_ca(tr, 0.3, 2.0, 2.0, huber=2.0)
     for sj in ((0.3, 3.0), (1.0, 6.0)):
         sp = 0.3 if sj[0] < 1 else 0.5
@@ -503,14 +607,21 @@ def diagnostics(split: str, max_scenarios: int | None) -> None:
     res = smooth_batch(**packed)
     nu = res.innovation[:, 5:] / np.sqrt(res.innovation_var[:, 5:, None])  # after the filter settles
     a = nu - nu.mean(axis=1, keepdims=True)
-    rho = [float((a[:, :-lag] * a[:, lag:]).sum() / np.sqrt((a[:, :-lag] ** 2).sum() * (a[:, lag:] ** 2).sum())) for lag in (1, 2, 3)]
-    print(f"\nnormalised innovations of the default CA filter over all 50 frames (rows 5-49): std {nu.std():.2f}, "
-          f"lag-1/2/3 autocorrelation {rho[0]:.2f} / {rho[1]:.2f} / {rho[2]:.2f} (white: 0), "
-          f"share beyond 3 sigma {100 * (np.abs(nu) > 3).mean():.2f} % (Gaussian: 0.27 %)")
+    rho = [
+        float((a[:, :-lag] * a[:, lag:]).sum() / np.sqrt((a[:, :-lag] ** 2).sum() * (a[:, lag:] ** 2).sum()))
+        for lag in (1, 2, 3)
+    ]
+    print(
+        f"\nnormalised innovations of the default CA filter over all 50 frames (rows 5-49): std {nu.std():.2f}, "
+        f"lag-1/2/3 autocorrelation {rho[0]:.2f} / {rho[1]:.2f} / {rho[2]:.2f} (white: 0), "
+        f"share beyond 3 sigma {100 * (np.abs(nu) > 3).mean():.2f} % (Gaussian: 0.27 %)"
+    )
     steps = np.diff(np.stack([tr.timestamps_s for tr in full]), axis=1)
-    print(f"time steps: median {np.median(steps):.3f} s, p99 {np.percentile(steps, 99):.3f} s, max {steps.max():.3f} s; "
-          f"scenarios with a step > 0.15 s: {100 * (steps > 0.15).any(axis=1).mean():.1f} %; "
-          f"mean history step > 0.105 s: {100 * (steps[:, :HISTORY - 1].mean(axis=1) > 0.105).mean():.1f} %")
+    print(
+        f"time steps: median {np.median(steps):.3f} s, p99 {np.percentile(steps, 99):.3f} s, max {steps.max():.3f} s; "
+        f"scenarios with a step > 0.15 s: {100 * (steps > 0.15).any(axis=1).mean():.1f} %; "
+        f"mean history step > 0.105 s: {100 * (steps[:, : HISTORY - 1].mean(axis=1) > 0.105).mean():.1f} %"
+    )
 
 
 def siptraj_bench(n_scenes: int, seed: int = 0) -> None:
@@ -518,9 +629,9 @@ def siptraj_bench(n_scenes: int, seed: int = 0) -> None:
     model (siptraj.bench.scene.observe: white noise 0.10 m for vehicles, 5 % missed rows, the cpu
     preset's 0.2 s steps) smoothed with each estimator; the last history state of every vehicle
     against the simulated truth, and the descriptor entries that change."""
+    from kinprior.smoothing.descriptor import describe_smoothed
     from siptraj.bench.scene import MISS_PROB, NOISE_M, SIM_DT_S, WARMUP_STEPS, simulate
     from siptraj.config import SIPTrajConfig
-    from kinprior.smoothing.descriptor import describe_smoothed
 
     cfg = SIPTrajConfig.preset("cpu")
     rng = np.random.default_rng(seed)
@@ -543,13 +654,21 @@ def siptraj_bench(n_scenes: int, seed: int = 0) -> None:
             fut.append(truth.centre_m[a, idx_f])
     v_true, fut = np.array(v_true), np.array(fut)
     tau = (idx_f - now) * SIM_DT_S
-    print(f"\nSIPTraj synthetic benchmark (cpu preset: {cfg.history_steps} steps of {cfg.dt_s} s, vehicle noise "
-          f"{NOISE_M['vehicle']} m), {len(tracks)} vehicles of {n_scenes} scenes, last history state vs truth")
-    print("| estimator | velocity error (m/s) mean / p90 | CV ADE (m) | descriptor mean abs change vs former default [v, ax, ay, hx, hy, kappa] (normalised) | stationary |")
+    print(
+        f"\nSIPTraj synthetic benchmark (cpu preset: {cfg.history_steps} steps of {cfg.dt_s} s, vehicle noise "
+        f"{NOISE_M['vehicle']} m), {len(tracks)} vehicles of {n_scenes} scenes, last history state vs truth"
+    )
+    print(
+        "| estimator | velocity error (m/s) mean / p90 | CV ADE (m) | "
+        "descriptor mean abs change vs former default [v, ax, ay, hx, hy, kappa] (normalised) | stationary |"
+    )
     print("| --- | ---: | ---: | --- | ---: |")
     ref = None
-    for name, noise, stat in (("kinprior former default", {"vehicle": FORMER_VEHICLE}, False),
-                              ("kinprior default, CA only", None, False), ("kinprior default (CA + stationary)", None, True)):
+    for name, noise, stat in (
+        ("kinprior former default", {"vehicle": FORMER_VEHICLE}, False),
+        ("kinprior default, CA only", None, False),
+        ("kinprior default (CA + stationary)", None, True),
+    ):
         sm = smooth_tracks(tracks, noise=noise, detect_stationary=stat)
         v = np.array([st.velocity_mps[-1] for st in sm])
         p = np.array([st.position_m[-1] for st in sm])
@@ -564,7 +683,9 @@ def siptraj_bench(n_scenes: int, seed: int = 0) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--split", choices=("val", "all"), default="val", help="AV1 scenarios to evaluate (default: held out)")
+    parser.add_argument(
+        "--split", choices=("val", "all"), default="val", help="AV1 scenarios to evaluate (default: held out)"
+    )
     parser.add_argument("--max-scenarios", type=int, default=None, help="subsample AV1 (quick runs)")
     parser.add_argument("--tune", action="store_true", help="also print the noise grid on the AV1 training split")
     parser.add_argument("--only", choices=("av1", "av2", "kitti", "synthetic", "diagnostics", "siptraj"), default=None)
@@ -583,17 +704,25 @@ def main(argv: list[str] | None = None) -> int:
     if args.only in (None, "av1"):
         win, train = av1_windows(args.split, args.max_scenarios)
         fitted = fit_noise(train)
-        print_table(f"Argoverse 1 AGENT, {len(win.history)} {'held-out' if args.split == 'val' else ''} scenarios "
-                    f"(fit_noise on {len(train)} training histories)", evaluate(win, estimators_for(fitted, True)))
+        print_table(
+            f"Argoverse 1 AGENT, {len(win.history)} {'held-out' if args.split == 'val' else ''} scenarios "
+            f"(fit_noise on {len(train)} training histories)",
+            evaluate(win, estimators_for(fitted, True)),
+        )
         descriptor_change(win.history)
         # frame rate: a history whose mean step is > 0.105 s was logged below 9.5 Hz (dropped sweeps)
         mean_dt = np.array([np.diff(tr.timestamps_s).mean() for tr in win.history])
-        for name, sel in (("regular rate (mean step <= 0.105 s)", mean_dt <= 0.105), ("below 9.5 Hz (mean step > 0.105 s)", mean_dt > 0.105)):
+        for name, sel in (
+            ("regular rate (mean step <= 0.105 s)", mean_dt <= 0.105),
+            ("below 9.5 Hz (mean step > 0.105 s)", mean_dt > 0.105),
+        ):
             idx = np.flatnonzero(sel)
             sub = Windows([win.history[i] for i in idx], win.future_t_s[idx], win.future_m[idx])
             span = (sub.future_t_s[:, -1] - np.array([tr.timestamps_s[-1] for tr in sub.history])).mean()
-            print_table(f"Argoverse 1 AGENT, {name}: {idx.size} scenarios, 30 future frames span {span:.2f} s on average",
-                        evaluate(sub, estimators_for(fitted, False)))
+            print_table(
+                f"Argoverse 1 AGENT, {name}: {idx.size} scenarios, 30 future frames span {span:.2f} s on average",
+                evaluate(sub, estimators_for(fitted, False)),
+            )
         if args.tune:
             everything, _ = av1_windows("all", None)
             train_ids = {tr.track_id for tr in train}
@@ -608,35 +737,55 @@ def main(argv: list[str] | None = None) -> int:
             fitted = fit_noise([t for t in tracks if t.object_class == "vehicle"])
             argo_velocity(scen, fitted)
             win = windows_of(tracks)
-            print_table(f"AV2 scenario, {len(win.history)} vehicle windows", evaluate(win, estimators_for(fitted, False)))
+            print_table(
+                f"AV2 scenario, {len(win.history)} vehicle windows", evaluate(win, estimators_for(fitted, False))
+            )
         for log in sorted(p for p in (SHARED / "av2" / "sensor").iterdir() if p.is_dir()):
             tracks = read_av2_sensor_log(log)
             win = windows_of(tracks)
             fitted = fit_noise([t for t in tracks if t.object_class == "vehicle"])
-            print_table(f"AV2 sensor log {log.name[:8]}, {len(win.history)} vehicle windows", evaluate(win, estimators_for(fitted, False)))
+            print_table(
+                f"AV2 sensor log {log.name[:8]}, {len(win.history)} vehicle windows",
+                evaluate(win, estimators_for(fitted, False)),
+            )
     if args.only in (None, "kitti"):
         from kinprior.io.kitti import read_kitti_tracking
 
         tracks = []
         for lab in sorted((SHARED / "kitti_tracking" / "label_02").glob("*.txt")):
-            tracks += [Track(f"{lab.stem}/{t.track_id}", t.timestamps_s, t.positions_m, t.object_class) for t in read_kitti_tracking(lab)]
+            tracks += [
+                Track(f"{lab.stem}/{t.track_id}", t.timestamps_s, t.positions_m, t.object_class)
+                for t in read_kitti_tracking(lab)
+            ]
         win = windows_of(tracks)
         fitted = fit_noise([t for t in tracks if t.object_class == "vehicle"])
-        print_table(f"KITTI 0000-0010, {len(win.history)} vehicle windows", evaluate(win, estimators_for(fitted, False)))
-        (k3,) = [t for t in read_kitti_tracking(SHARED / "kitti_tracking" / "label_02" / "0003.txt") if t.track_id == "3"]
-        print("\nKITTI 0003 track 3 (parked): last state speed; curvature and its descriptor entry without the gate "
-              "(kinematics.curvature of the smoothed v, a; normalised and clipped) and with it")
+        print_table(
+            f"KITTI 0000-0010, {len(win.history)} vehicle windows", evaluate(win, estimators_for(fitted, False))
+        )
+        (k3,) = [
+            t for t in read_kitti_tracking(SHARED / "kitti_tracking" / "label_02" / "0003.txt") if t.track_id == "3"
+        ]
+        print(
+            "\nKITTI 0003 track 3 (parked): last state speed; curvature and its descriptor entry without the gate "
+            "(kinematics.curvature of the smoothed v, a; normalised and clipped) and with it"
+        )
         from kinprior import kinematics as K
         from kinprior.smoothing.descriptor import DESCRIPTOR_CLIP, describe_smoothed, descriptor_scales
 
         scale = descriptor_scales("vehicle").curvature_1pm
-        for name, noise, stat in (("former default", {"vehicle": FORMER_VEHICLE}, False), ("default, CA only", None, False),
-                                  ("default (CA + stationary)", None, True)):
+        for name, noise, stat in (
+            ("former default", {"vehicle": FORMER_VEHICLE}, False),
+            ("default, CA only", None, False),
+            ("default (CA + stationary)", None, True),
+        ):
             (st,) = smooth_tracks([k3], noise=noise, detect_stationary=stat)
             d = describe_smoothed([st])
             raw = float(K.curvature(st.velocity_mps[-1:], st.acceleration_mps2[-1:])[0])
-            print(f"  {name:<28} {st.speed_mps[-1]:.3f} m/s | ungated {raw:+.4f} 1/m, entry {np.clip(raw / scale, -DESCRIPTOR_CLIP, DESCRIPTOR_CLIP):+.3f} "
-                  f"| gated {st.curvature_1pm[-1]:+.4f} 1/m, entry {d.normalised[0, 5]:+.3f} | {st.flags}")
+            print(
+                f"  {name:<28} {st.speed_mps[-1]:.3f} m/s | ungated {raw:+.4f} 1/m, "
+                f"entry {np.clip(raw / scale, -DESCRIPTOR_CLIP, DESCRIPTOR_CLIP):+.3f} "
+                f"| gated {st.curvature_1pm[-1]:+.4f} 1/m, entry {d.normalised[0, 5]:+.3f} | {st.flags}"
+            )
     if args.only in (None, "synthetic"):
         for sigma in (0.05, 0.1):
             noisy_truth(sigma)

@@ -22,9 +22,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from kinprior.dynamics.models import State, rollout_bicycle
 from kinprior.geometry import wrap_angle
 from kinprior.limits import AgentLimits
-from kinprior.dynamics.models import State, rollout_bicycle
 
 __all__ = ["LQRPathTracker", "SATURATION_MARGIN", "TrackingResult", "resample_path"]
 
@@ -47,9 +47,9 @@ def resample_path(path_m: np.ndarray, spacing_m: float) -> np.ndarray:
 @dataclass
 class TrackingResult:
     """Attributes:
-        states: (N, T + 1, 4) ``[x, y, yaw, v]`` at the rear axle.
-        controls: (N, T, 2) ``[a, delta]`` applied.
-        lateral_error_m: (N, T) signed distance to the path (left positive) before each step.
+    states: (N, T + 1, 4) ``[x, y, yaw, v]`` at the rear axle.
+    controls: (N, T, 2) ``[a, delta]`` applied.
+    lateral_error_m: (N, T) signed distance to the path (left positive) before each step.
     """
 
     states: np.ndarray
@@ -69,9 +69,17 @@ class LQRPathTracker:
         speed_gain_1ps: proportional speed gain (1/s).
     """
 
-    def __init__(self, limits: AgentLimits, dt_s: float = 0.1, speeds_mps: np.ndarray | None = None,
-                 q_lateral: float = 1.0, q_heading: float = 1.0, q_curvature: float = 1.0,
-                 r_curvature_rate: float = 30.0, speed_gain_1ps: float = 0.8) -> None:
+    def __init__(
+        self,
+        limits: AgentLimits,
+        dt_s: float = 0.1,
+        speeds_mps: np.ndarray | None = None,
+        q_lateral: float = 1.0,
+        q_heading: float = 1.0,
+        q_curvature: float = 1.0,
+        r_curvature_rate: float = 30.0,
+        speed_gain_1ps: float = 0.8,
+    ) -> None:
         import control
 
         if not dt_s > 0:
@@ -94,8 +102,15 @@ class LQRPathTracker:
         v = np.clip(speed_mps, self.speeds_mps[0], self.speeds_mps[-1])
         return np.stack([np.interp(v, self.speeds_mps, self.gains[:, j]) for j in range(3)], -1)
 
-    def track(self, paths_m: np.ndarray, speed_ref_mps: np.ndarray, state0: np.ndarray, n_steps: int,
-              spacing_m: float = 0.5, kappa0_1pm: np.ndarray | None = None) -> TrackingResult:
+    def track(
+        self,
+        paths_m: np.ndarray,
+        speed_ref_mps: np.ndarray,
+        state0: np.ndarray,
+        n_steps: int,
+        spacing_m: float = 0.5,
+        kappa0_1pm: np.ndarray | None = None,
+    ) -> TrackingResult:
         """Drive N bicycles along their paths.
 
         Args:
@@ -114,9 +129,21 @@ class LQRPathTracker:
 
         m = SATURATION_MARGIN
         lim = self.limits
-        lim = replace(lim, **{name: getattr(lim, name) * m for name in (
-            "max_curvature_1pm", "max_lateral_acceleration_mps2", "max_yaw_rate_radps", "max_jerk_mps3",
-            "max_longitudinal_deceleration_mps2", "max_longitudinal_acceleration_mps2", "max_total_acceleration_mps2")})
+        lim = replace(
+            lim,
+            **{
+                name: getattr(lim, name) * m
+                for name in (
+                    "max_curvature_1pm",
+                    "max_lateral_acceleration_mps2",
+                    "max_yaw_rate_radps",
+                    "max_jerk_mps3",
+                    "max_longitudinal_deceleration_mps2",
+                    "max_longitudinal_acceleration_mps2",
+                    "max_total_acceleration_mps2",
+                )
+            },
+        )
         dt = self.dt_s
         paths = np.asarray(paths_m, dtype=np.float64)
         N, M = paths.shape[:2]
@@ -155,8 +182,13 @@ class LQRPathTracker:
             rate = -(K[:, 0] * e_y + K[:, 1] * e_yaw + K[:, 2] * e_kappa)
             kappa = kappa_prev + rate * dt
             v_sq = np.maximum(v * v, 1e-6)
-            kmax = np.minimum.reduce([np.full(N, lim.max_curvature_1pm), lim.max_lateral_acceleration_mps2 / v_sq,
-                                      lim.max_yaw_rate_radps / np.maximum(v, 1e-3)])
+            kmax = np.minimum.reduce(
+                [
+                    np.full(N, lim.max_curvature_1pm),
+                    lim.max_lateral_acceleration_mps2 / v_sq,
+                    lim.max_yaw_rate_radps / np.maximum(v, 1e-3),
+                ]
+            )
             dk = lim.max_jerk_mps3 * dt / np.maximum(v_sq, 1.0)
             kappa = np.clip(np.clip(kappa, kappa_prev - dk, kappa_prev + dk), -kmax, kmax)
             a = self.speed_gain_1ps * (v_ref[rows, ahead] - v)
@@ -167,7 +199,7 @@ class LQRPathTracker:
             a = np.clip(a, -a_room, a_room)
             a = np.maximum(a, -v / dt)  # never reverse
             controls[:, k] = np.stack([a, np.arctan(kappa * L)], -1)
-            s = rollout_bicycle(s, controls[:, k:k + 1], dt, L)[:, -1]
+            s = rollout_bicycle(s, controls[:, k : k + 1], dt, L)[:, -1]
             states[:, k + 1] = s
             a_prev, kappa_prev = a, kappa
         return TrackingResult(states, controls, lat_err)

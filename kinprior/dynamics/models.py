@@ -70,15 +70,17 @@ def _rollout(state0: np.ndarray, controls: np.ndarray, dt_s: float, substeps: in
     state0 = np.asarray(state0, dtype=np.float64)
     controls = np.asarray(controls, dtype=np.float64)
     if state0.shape[-1] != 4 or controls.shape[-1] != 2 or controls.shape[:-2] != state0.shape[:-1]:
-        raise ValueError(f"expected state0 (..., 4) and controls (..., T, 2) with the same batch shape, "
-                         f"got {state0.shape} and {controls.shape}")
+        raise ValueError(
+            f"expected state0 (..., 4) and controls (..., T, 2) with the same batch shape, "
+            f"got {state0.shape} and {controls.shape}"
+        )
     T = controls.shape[-2]
     out = np.empty(state0.shape[:-1] + (T + 1, 4))
     out[..., 0, :] = s = state0
     for k in range(T):
         a, u = controls[..., k, 0:1], controls[..., k, 1:2]
 
-        def deriv(x):
+        def deriv(x, u=u, a=a):
             v, yaw = x[..., 3:4], x[..., 2:3]
             return np.concatenate([v * np.cos(yaw), v * np.sin(yaw), yaw_rate_of(v, u), a], axis=-1)
 
@@ -87,8 +89,9 @@ def _rollout(state0: np.ndarray, controls: np.ndarray, dt_s: float, substeps: in
     return out
 
 
-def rollout_bicycle(state0: np.ndarray, controls: np.ndarray, dt_s: float, wheelbase_m: float | np.ndarray,
-                    substeps: int = 4) -> np.ndarray:
+def rollout_bicycle(
+    state0: np.ndarray, controls: np.ndarray, dt_s: float, wheelbase_m: float | np.ndarray, substeps: int = 4
+) -> np.ndarray:
     """Kinematic bicycle at the rear axle.
 
     Args:
@@ -117,8 +120,9 @@ def rollout_ctrv(state0: np.ndarray, yaw_rate_radps: np.ndarray, n_steps: int, d
     return rollout_ctra(state0, np.zeros(np.shape(state0)[:-1]), yaw_rate_radps, n_steps, dt_s)
 
 
-def rollout_ctra(state0: np.ndarray, accel_mps2: np.ndarray, yaw_rate_radps: np.ndarray, n_steps: int,
-                 dt_s: float) -> np.ndarray:
+def rollout_ctra(
+    state0: np.ndarray, accel_mps2: np.ndarray, yaw_rate_radps: np.ndarray, n_steps: int, dt_s: float
+) -> np.ndarray:
     """Constant turn rate and acceleration: (..., 4), (...,), (...,) -> (..., n_steps + 1, 4)."""
     state0 = np.asarray(state0, dtype=np.float64)
     u = np.stack(np.broadcast_arrays(np.asarray(accel_mps2, float), np.asarray(yaw_rate_radps, float)), -1)
@@ -131,8 +135,9 @@ def rollout_cv(position_m: np.ndarray, velocity_mps: np.ndarray, n_steps: int, d
     return rollout_ca(position_m, velocity_mps, np.zeros_like(np.asarray(velocity_mps, float)), n_steps, dt_s)
 
 
-def rollout_ca(position_m: np.ndarray, velocity_mps: np.ndarray, acceleration_mps2: np.ndarray, n_steps: int,
-               dt_s: float) -> np.ndarray:
+def rollout_ca(
+    position_m: np.ndarray, velocity_mps: np.ndarray, acceleration_mps2: np.ndarray, n_steps: int, dt_s: float
+) -> np.ndarray:
     """Constant acceleration: ``p + v t + a t^2 / 2`` -> (..., n_steps + 1, 2)."""
     _check_dt(dt_s)
     t = (np.arange(n_steps + 1) * dt_s)[:, None]

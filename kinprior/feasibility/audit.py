@@ -30,7 +30,7 @@ fails the strict check but whose nearest feasible trajectory (the projection) is
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -68,22 +68,34 @@ class TolerancePolicy:
         position_tolerance_m: with ``"position"``, a strictly infeasible trajectory whose
             projection onto the feasible set moves no point farther than this is feasible within
             tolerance (CommonRoad's drivability checker uses 2 cm per step).
+        min_speed_for_curvature_mps: with ``"position"``, the gated constraints (curvature, yaw
+            rate) are judged only above this speed, or the class's own gate if that is higher (0:
+            the class's). A measured track's heading is noise at walking pace: with 10 cm of
+            position jitter at 10 Hz, a car at 1 m/s has a heading uncertain by about 1 rad.
     """
 
     name: str = "strict"
     position_tolerance_m: float = 0.0
+    min_speed_for_curvature_mps: float = 0.0
 
     def __post_init__(self) -> None:
         if self.name not in ("strict", "position"):
             raise KinpriorInputError(f"tolerance policy must be 'strict' or 'position', got {self.name!r}", "tolerance")
         if not (self.position_tolerance_m >= 0 and math.isfinite(self.position_tolerance_m)):
             raise KinpriorInputError(f"position_tolerance_m must be >= 0, got {self.position_tolerance_m}", "tolerance")
+        if not (self.min_speed_for_curvature_mps >= 0 and math.isfinite(self.min_speed_for_curvature_mps)):
+            raise KinpriorInputError(
+                f"min_speed_for_curvature_mps must be >= 0, got {self.min_speed_for_curvature_mps}", "tolerance"
+            )
 
 
 #: No tolerance: what predictions (exact, uniformly sampled) are judged with.
 STRICT = TolerancePolicy("strict", 0.0)
-#: For smoothed measured tracks: 2 cm in position.
-MEASURED = TolerancePolicy("position", 0.02)
+#: For smoothed measured tracks: 5 cm in position, curvature and yaw rate judged above 1 m/s.
+#: Chosen on the even half of the shared Argoverse 1 scenarios, checked on the odd half
+#: (``python -m validation.feasibility_heldout``, docs/feasibility.md); it was 2 cm and the
+#: class gate (0.6 m/s), which left 1.1 % of real vehicle windows infeasible.
+MEASURED = TolerancePolicy("position", 0.05, 1.0)
 
 
 def audit_quantities(
@@ -263,12 +275,22 @@ def audit(
             if scale is not None and ex[c.name].shape[-1]:
                 need = np.maximum(need, ex[c.name].max(axis=-1) * scale)
         hopeless = need > tolerance.position_tolerance_m
-        idx = np.flatnonzero((~strict & ~hopeless).reshape(-1))
+        lim_t = lim
+        if tolerance.min_speed_for_curvature_mps > lim.min_speed_for_curvature_mps:
+            lim_t = replace(lim, min_speed_for_curvature_mps=tolerance.min_speed_for_curvature_mps)
         change = np.full(flat.shape[0], np.nan)
         feasible_flat = feasible.reshape(-1)
+        if lim_t is not lim:  # strictly feasible once the policy's gate applies: feasible, no solve
+            cand = np.flatnonzero((~strict & ~hopeless).reshape(-1))
+            if cand.size:
+                h_c = None if hist_flat is None else hist_flat[cand]
+                gated_ok = is_feasible(flat[cand], dt_s, lim_t, h_c, dtype=np.float64, feasible_set=feasible_set)
+                feasible_flat[cand[gated_ok]] = True
+                change[cand[gated_ok]] = 0.0
+        idx = np.flatnonzero((~feasible_flat.reshape(batch) & ~hopeless).reshape(-1))
         if idx.size:
             result = project(
-                flat[idx], dt_s, lim, None if hist_flat is None else hist_flat[idx], feasible_set=feasible_set
+                flat[idx], dt_s, lim_t, None if hist_flat is None else hist_flat[idx], feasible_set=feasible_set
             )
             change[idx] = result.max_change_m
             feasible_flat[idx] = result.success & (result.max_change_m <= tolerance.position_tolerance_m)

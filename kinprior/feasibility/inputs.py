@@ -40,8 +40,11 @@ def check_trajectory_inputs(trajectories_m: Any, dt_s: float, history_m: Any) ->
     if not np.all(np.isfinite(p)):
         raise KinpriorInputError("trajectories contain NaN or inf; mask or drop those steps first", "trajectories")
     if p.size and np.abs(p).max() > MAX_COORDINATE_M:
-        raise KinpriorInputError(f"trajectories have coordinates beyond {MAX_COORDINATE_M:g} m "
-                                 "(their differences would overflow); expected positions in metres", "trajectories")
+        raise KinpriorInputError(
+            f"trajectories have coordinates beyond {MAX_COORDINATE_M:g} m "
+            "(their differences would overflow); expected positions in metres",
+            "trajectories",
+        )
     h = None
     if history_m is not None:
         h = np.asarray(history_m, dtype=np.float64)

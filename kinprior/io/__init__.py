@@ -10,4 +10,12 @@ from kinprior.io.detect import read_tracks
 from kinprior.io.kitti import read_kitti_tracking
 from kinprior.io.table import read_tracks_table
 
-__all__ = ["read_av1", "read_av1_scenarios", "read_av2_scenario", "read_av2_sensor_log", "read_kitti_tracking", "read_tracks", "read_tracks_table"]
+__all__ = [
+    "read_av1",
+    "read_av1_scenarios",
+    "read_av2_scenario",
+    "read_av2_sensor_log",
+    "read_kitti_tracking",
+    "read_tracks",
+    "read_tracks_table",
+]

@@ -106,6 +106,7 @@ def numeric_column(table, name: str, path: Path, allow_null: bool, dtype=np.floa
 
 
 def string_column(table, name: str) -> np.ndarray:
+    """(N,) object array of column ``name`` as strings, None as ""."""
     return np.array(["" if v is None else str(v) for v in table.column(name).to_pylist()], dtype=object)
 
 
@@ -115,6 +116,6 @@ def group_rows(keys: np.ndarray) -> list[tuple[str, np.ndarray]]:
     order = np.argsort(inverse, kind="stable")
     bounds = np.cumsum(np.bincount(inverse, minlength=uniq.size))
     starts = np.concatenate([[0], bounds[:-1]])
-    groups = [(str(uniq[g]), order[starts[g]:bounds[g]]) for g in range(uniq.size)]
+    groups = [(str(uniq[g]), order[starts[g] : bounds[g]]) for g in range(uniq.size)]
     groups.sort(key=lambda item: item[1][0])
     return groups

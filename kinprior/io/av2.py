@@ -24,8 +24,19 @@ from kinprior.tracks import Track
 
 __all__ = ["read_av2_scenario", "read_av2_sensor_log", "AV2_SCENARIO_COLUMNS"]
 
-AV2_SCENARIO_COLUMNS = ["track_id", "object_type", "timestep", "position_x", "position_y", "heading",
-                        "velocity_x", "velocity_y", "start_timestamp", "end_timestamp", "num_timestamps"]
+AV2_SCENARIO_COLUMNS = [
+    "track_id",
+    "object_type",
+    "timestep",
+    "position_x",
+    "position_y",
+    "heading",
+    "velocity_x",
+    "velocity_y",
+    "start_timestamp",
+    "end_timestamp",
+    "num_timestamps",
+]
 AV2_SCENARIO_DT_S = 0.1
 
 
@@ -45,8 +56,10 @@ def read_av2_scenario(path: str | Path) -> list[Track]:
     types = string_column(table, "object_type")
     step = numeric_column(table, "timestep", path, allow_null=False, dtype=np.int64)
     start_ns = numeric_column(table, "start_timestamp", path, allow_null=False)
-    cols = {c: numeric_column(table, c, path, allow_null=True)
-            for c in ("position_x", "position_y", "heading", "velocity_x", "velocity_y")}
+    cols = {
+        c: numeric_column(table, c, path, allow_null=True)
+        for c in ("position_x", "position_y", "heading", "velocity_x", "velocity_y")
+    }
     tracks = []
     for track_id, rows in group_rows(ids):
         rows = rows[np.argsort(step[rows], kind="stable")]
@@ -56,17 +69,19 @@ def read_av2_scenario(path: str | Path) -> list[Track]:
             raise KinpriorInputError(f"{path}: track {track_id!r} changes object_type", "object_type")
         pos = np.stack([cols["position_x"][rows], cols["position_y"][rows]], -1)
         yaw = cols["heading"][rows]
-        tracks.append(Track(
-            track_id=track_id,
-            timestamps_s=t,
-            positions_m=pos,
-            object_class=canonical_class(classes.pop()),
-            yaw_rad=None if np.isnan(yaw).any() else yaw,
-            extras={
-                "reported_velocity_mps": np.stack([cols["velocity_x"][rows], cols["velocity_y"][rows]], -1),
-                "timestep": step[rows],
-            },
-        ))
+        tracks.append(
+            Track(
+                track_id=track_id,
+                timestamps_s=t,
+                positions_m=pos,
+                object_class=canonical_class(classes.pop()),
+                yaw_rad=None if np.isnan(yaw).any() else yaw,
+                extras={
+                    "reported_velocity_mps": np.stack([cols["velocity_x"][rows], cols["velocity_y"][rows]], -1),
+                    "timestep": step[rows],
+                },
+            )
+        )
     return tracks
 
 
@@ -91,8 +106,11 @@ def read_av2_sensor_log(log_dir: str | Path, include_ego: bool = True) -> list[T
     ann_path = _log_file(log_dir, "annotations.feather")
     pose_path = _log_file(log_dir, "city_SE3_egovehicle.feather")
     ann = read_table(ann_path)
-    require_columns(ann, ann_path, ["timestamp_ns", "track_uuid", "category", "length_m", "width_m",
-                                    "qw", "qx", "qy", "qz", "tx_m", "ty_m"])
+    require_columns(
+        ann,
+        ann_path,
+        ["timestamp_ns", "track_uuid", "category", "length_m", "width_m", "qw", "qx", "qy", "qz", "tx_m", "ty_m"],
+    )
     poses = read_table(pose_path)
     require_columns(poses, pose_path, ["timestamp_ns", "qw", "qx", "qy", "qz", "tx_m", "ty_m", "tz_m"])
     pose_t = numeric_column(poses, "timestamp_ns", pose_path, allow_null=False, dtype=np.int64)
@@ -105,8 +123,14 @@ def read_av2_sensor_log(log_dir: str | Path, include_ego: bool = True) -> list[T
     if missing:
         raise KinpriorInputError(f"{pose_path}: no ego pose at annotation timestamp_ns {missing[0]}", "timestamp_ns")
     which = np.array([pose_index[int(v)] for v in ts])
-    p_ego = np.stack([numeric_column(ann, "tx_m", ann_path, False), numeric_column(ann, "ty_m", ann_path, False),
-                      numeric_column(ann, "tz_m", ann_path, False) if "tz_m" in ann.column_names else np.zeros(ann.num_rows)], -1)
+    p_ego = np.stack(
+        [
+            numeric_column(ann, "tx_m", ann_path, False),
+            numeric_column(ann, "ty_m", ann_path, False),
+            numeric_column(ann, "tz_m", ann_path, False) if "tz_m" in ann.column_names else np.zeros(ann.num_rows),
+        ],
+        -1,
+    )
     # p_city = R_city_ego p_ego + t_city_ego ; R_city_box = R_city_ego R_ego_box
     p_city = np.einsum("nij,nj->ni", R_city_ego[which], p_ego) + t_city_ego[which]
     R_ego_box = quat_to_rotation(*(numeric_column(ann, c, ann_path, False) for c in ("qw", "qx", "qy", "qz")))
@@ -118,19 +142,29 @@ def read_av2_sensor_log(log_dir: str | Path, include_ego: bool = True) -> list[T
     tracks = []
     for track_id, rows in group_rows(uuids):
         rows = rows[np.argsort(ts[rows], kind="stable")]
-        tracks.append(Track(
-            track_id=track_id,
-            timestamps_s=ts[rows] / 1e9,
-            positions_m=p_city[rows, :2],
-            object_class=canonical_class(cats[rows[0]]),
-            yaw_rad=yaw_city[rows],
-            length_m=float(np.median(length[rows])),
-            width_m=float(np.median(width[rows])),
-            extras={"category": np.array([cats[rows[0]]] * len(rows), dtype=object)},
-        ))
+        tracks.append(
+            Track(
+                track_id=track_id,
+                timestamps_s=ts[rows] / 1e9,
+                positions_m=p_city[rows, :2],
+                object_class=canonical_class(cats[rows[0]]),
+                yaw_rad=yaw_city[rows],
+                length_m=float(np.median(length[rows])),
+                width_m=float(np.median(width[rows])),
+                extras={"category": np.array([cats[rows[0]]] * len(rows), dtype=object)},
+            )
+        )
     if include_ego:
         stamps = np.unique(ts)
         idx = np.array([pose_index[int(v)] for v in stamps])
-        tracks.append(Track("ego", stamps / 1e9, t_city_ego[idx, :2], "vehicle",
-                            yaw_rad=yaw_of_rotation(R_city_ego[idx]), flags=["ego_rear_axle"]))
+        tracks.append(
+            Track(
+                "ego",
+                stamps / 1e9,
+                t_city_ego[idx, :2],
+                "vehicle",
+                yaw_rad=yaw_of_rotation(R_city_ego[idx]),
+                flags=["ego_rear_axle"],
+            )
+        )
     return tracks

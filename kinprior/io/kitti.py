@@ -38,7 +38,9 @@ def _read_rows(path: Path, min_cols: int) -> list[list[str]]:
     rows = [line.split() for line in path.read_text().splitlines() if line.strip()]
     for i, row in enumerate(rows):
         if len(row) < min_cols:
-            raise KinpriorInputError(f"{path}: line {i + 1} has {len(row)} fields, expected at least {min_cols}", str(path))
+            raise KinpriorInputError(
+                f"{path}: line {i + 1} has {len(row)} fields, expected at least {min_cols}", str(path)
+            )
     return rows
 
 
@@ -76,15 +78,31 @@ def oxts_poses(path: str | Path) -> np.ndarray:
     ty = scale * EARTH_RADIUS_M * np.log(np.tan(np.deg2rad(90.0 + lat) / 2.0))
     cr, sr, cp, sp, cy, sy = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch), np.cos(yaw), np.sin(yaw)
     F = lat.size
-    Rx = np.zeros((F, 3, 3)); Rx[:, 0, 0] = 1; Rx[:, 1, 1] = cr; Rx[:, 1, 2] = -sr; Rx[:, 2, 1] = sr; Rx[:, 2, 2] = cr
-    Ry = np.zeros((F, 3, 3)); Ry[:, 1, 1] = 1; Ry[:, 0, 0] = cp; Ry[:, 0, 2] = sp; Ry[:, 2, 0] = -sp; Ry[:, 2, 2] = cp
-    Rz = np.zeros((F, 3, 3)); Rz[:, 2, 2] = 1; Rz[:, 0, 0] = cy; Rz[:, 0, 1] = -sy; Rz[:, 1, 0] = sy; Rz[:, 1, 1] = cy
+    Rx = np.zeros((F, 3, 3))
+    Rx[:, 0, 0] = 1
+    Rx[:, 1, 1] = cr
+    Rx[:, 1, 2] = -sr
+    Rx[:, 2, 1] = sr
+    Rx[:, 2, 2] = cr
+    Ry = np.zeros((F, 3, 3))
+    Ry[:, 1, 1] = 1
+    Ry[:, 0, 0] = cp
+    Ry[:, 0, 2] = sp
+    Ry[:, 2, 0] = -sp
+    Ry[:, 2, 2] = cp
+    Rz = np.zeros((F, 3, 3))
+    Rz[:, 2, 2] = 1
+    Rz[:, 0, 0] = cy
+    Rz[:, 0, 1] = -sy
+    Rz[:, 1, 0] = sy
+    Rz[:, 1, 1] = cy
     T = se3(Rz @ Ry @ Rx, np.stack([tx, ty, alt], -1))
     return np.linalg.inv(T[0]) @ T
 
 
-def read_kitti_tracking(label_path: str | Path, oxts_path: str | Path | None = None,
-                        calib_path: str | Path | None = None) -> list[Track]:
+def read_kitti_tracking(
+    label_path: str | Path, oxts_path: str | Path | None = None, calib_path: str | Path | None = None
+) -> list[Track]:
     """KITTI tracking sequence -> tracks in the world frame of the first oxts pose.
 
     Args:
@@ -98,7 +116,9 @@ def read_kitti_tracking(label_path: str | Path, oxts_path: str | Path | None = N
     calib_path = Path(calib_path) if calib_path else root / "calib" / f"{seq}.txt"
     calib = _calib(calib_path)
     poses = oxts_poses(oxts_path)
-    T_imu_rect = np.linalg.inv(calib["Tr_imu_velo"]) @ np.linalg.inv(calib["Tr_velo_cam"]) @ np.linalg.inv(calib["R_rect"])
+    T_imu_rect = (
+        np.linalg.inv(calib["Tr_imu_velo"]) @ np.linalg.inv(calib["Tr_velo_cam"]) @ np.linalg.inv(calib["R_rect"])
+    )
     rows = [r for r in _read_rows(label_path, 17) if r[2] != "DontCare"]
     if not rows:
         raise KinpriorInputError(f"{label_path}: no labelled objects", str(label_path))
@@ -111,20 +131,22 @@ def read_kitti_tracking(label_path: str | Path, oxts_path: str | Path | None = N
         if frames.max() >= poses.shape[0]:
             raise KinpriorInputError(f"{oxts_path}: no pose for frame {frames.max()}", "frame")
         vals = np.stack([_floats(label_path, 0, r[10:17]) for r in rs])  # h w l x y z ry
-        h, w, l, x, y, z, ry = vals.T
+        h, w, length, x, y, z, ry = vals.T
         centre = np.stack([x, y - h / 2.0, z, np.ones_like(x)], -1)
         direction = np.stack([np.cos(ry), np.zeros_like(ry), -np.sin(ry), np.zeros_like(ry)], -1)
         T = poses[frames] @ T_imu_rect
         p_world = np.einsum("nij,nj->ni", T, centre)
         d_world = np.einsum("nij,nj->ni", T, direction)
         order = np.argsort(frames, kind="stable")
-        tracks.append(Track(
-            track_id=track_id,
-            timestamps_s=frames[order] * KITTI_DT_S,
-            positions_m=p_world[order, :2],
-            object_class=canonical_class(rs[0][2]),
-            yaw_rad=np.arctan2(d_world[order, 1], d_world[order, 0]),
-            length_m=float(np.median(l)),
-            width_m=float(np.median(w)),
-        ))
+        tracks.append(
+            Track(
+                track_id=track_id,
+                timestamps_s=frames[order] * KITTI_DT_S,
+                positions_m=p_world[order, :2],
+                object_class=canonical_class(rs[0][2]),
+                yaw_rad=np.arctan2(d_world[order, 1], d_world[order, 0]),
+                length_m=float(np.median(length)),
+                width_m=float(np.median(w)),
+            )
+        )
     return tracks

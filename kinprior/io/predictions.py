@@ -15,8 +15,18 @@ import numpy as np
 from kinprior.errors import KinpriorInputError
 from kinprior.io.arrow import numeric_column, read_table, require_columns, string_column
 
-__all__ = ["MAX_COORDINATE_M", "PredictionSet", "check_coordinates", "check_dt", "integer_values", "read_predictions", "read_av2_submission", "read_nuscenes_predictions", "read_prediction_table",
-           "write_prediction_table"]
+__all__ = [
+    "MAX_COORDINATE_M",
+    "PredictionSet",
+    "check_coordinates",
+    "check_dt",
+    "integer_values",
+    "read_predictions",
+    "read_av2_submission",
+    "read_nuscenes_predictions",
+    "read_prediction_table",
+    "write_prediction_table",
+]
 
 AV2_DT_S = 0.1
 NUSCENES_DT_S = 0.5
@@ -27,9 +37,15 @@ MAX_COORDINATE_M = 1e9
 
 def check_dt(dt_s, path: Path) -> float:
     """A finite sampling interval > 0 s, or :class:`KinpriorInputError` naming ``--dt``."""
-    if dt_s is None or isinstance(dt_s, bool) or not isinstance(dt_s, (int, float, np.floating, np.integer)) \
-            or not (0 < float(dt_s) < float("inf")):
-        raise KinpriorInputError(f"{path}: a prediction table needs --dt (seconds per step, finite and > 0), got {dt_s!r}", "dt")
+    if (
+        dt_s is None
+        or isinstance(dt_s, bool)
+        or not isinstance(dt_s, (int, float, np.floating, np.integer))
+        or not (0 < float(dt_s) < float("inf"))
+    ):
+        raise KinpriorInputError(
+            f"{path}: a prediction table needs --dt (seconds per step, finite and > 0), got {dt_s!r}", "dt"
+        )
     return float(dt_s)
 
 
@@ -40,20 +56,25 @@ def check_coordinates(traj: np.ndarray, path: Path, where) -> None:
     if bad.any():
         m, k, c = (int(i[0]) for i in np.nonzero(bad))
         v = traj[m, k, c]
-        what = "missing (null or NaN)" if np.isnan(v) else ("infinite" if np.isinf(v) else f"{v:.3g}, beyond {MAX_COORDINATE_M:.0e} m")
-        raise KinpriorInputError(f"{path}: {where(m)}, step {k}: {'xy'[c]} is {what}; expected a finite position in metres",
-                                 "xy"[c])
+        what = (
+            "missing (null or NaN)"
+            if np.isnan(v)
+            else ("infinite" if np.isinf(v) else f"{v:.3g}, beyond {MAX_COORDINATE_M:.0e} m")
+        )
+        raise KinpriorInputError(
+            f"{path}: {where(m)}, step {k}: {'xy'[c]} is {what}; expected a finite position in metres", "xy"[c]
+        )
 
 
 @dataclass
 class PredictionSet:
     """Attributes:
-        track_id: M strings.
-        mode: (M,) mode index within its track.
-        trajectories_m: (M, T, 2).
-        probability: (M,) (NaN where the file gives none).
-        dt_s: sampling interval.
-        scenario_id: M strings ("" where the format has none).
+    track_id: M strings.
+    mode: (M,) mode index within its track.
+    trajectories_m: (M, T, 2).
+    probability: (M,) (NaN where the file gives none).
+    dt_s: sampling interval.
+    scenario_id: M strings ("" where the format has none).
     """
 
     track_id: list[str]
@@ -84,7 +105,11 @@ def read_prediction_table(path: str | Path, dt_s: float | None) -> PredictionSet
     step = integer_values(numeric_column(table, "step", path, allow_null=False), "step", path)
     x = numeric_column(table, "x_m", path, allow_null=False)
     y = numeric_column(table, "y_m", path, allow_null=False)
-    prob = numeric_column(table, "probability", path, allow_null=True) if "probability" in table.column_names else np.full(len(x), np.nan)
+    prob = (
+        numeric_column(table, "probability", path, allow_null=True)
+        if "probability" in table.column_names
+        else np.full(len(x), np.nan)
+    )
     if step.min() < 0:
         raise KinpriorInputError(f"{path}: column step has negative values", "step")
     keys = {}
@@ -94,7 +119,10 @@ def read_prediction_table(path: str | Path, dt_s: float | None) -> PredictionSet
     if T * len(keys) > len(step):  # some (track, mode) lacks steps; also keeps a huge step from allocating
         sizes = {key: len(rows) for key, rows in keys.items()}
         key = min(sizes, key=sizes.get)
-        raise KinpriorInputError(f"{path}: track {key[0]!r} mode {key[1]} lacks steps (expected 0..{T - 1}, it has {sizes[key]} rows)", "step")
+        raise KinpriorInputError(
+            f"{path}: track {key[0]!r} mode {key[1]} lacks steps (expected 0..{T - 1}, it has {sizes[key]} rows)",
+            "step",
+        )
     traj = np.full((len(keys), T, 2), np.nan)
     probs = np.full(len(keys), np.nan)
     for m, (key, rows) in enumerate(keys.items()):
@@ -122,7 +150,9 @@ def integer_values(values: np.ndarray, name: str, path: Path) -> np.ndarray:
     frac = values != np.round(values)
     if frac.any():
         row = int(np.flatnonzero(frac)[0]) + 1
-        raise KinpriorInputError(f"{path}: column {name}, row {row}: {float(values[row - 1]):g} is not an integer", name)
+        raise KinpriorInputError(
+            f"{path}: column {name}, row {row}: {float(values[row - 1]):g} is not an integer", name
+        )
     if np.abs(values).max() > 2**53:
         raise KinpriorInputError(f"{path}: column {name}: values beyond 2^53", name)
     return values.astype(np.int64)
@@ -152,12 +182,15 @@ def read_av2_submission(path: str | Path) -> PredictionSet:
     for name in ("predicted_trajectory_x", "predicted_trajectory_y"):
         col = table.column(name)
         t = col.type
-        if not (pa.types.is_list(t) or pa.types.is_large_list(t) or pa.types.is_fixed_size_list(t)) \
-                or not (pa.types.is_floating(t.value_type) or pa.types.is_integer(t.value_type)):
+        if not (pa.types.is_list(t) or pa.types.is_large_list(t) or pa.types.is_fixed_size_list(t)) or not (
+            pa.types.is_floating(t.value_type) or pa.types.is_integer(t.value_type)
+        ):
             raise KinpriorInputError(f"{path}: column {name} must hold lists of numbers, got {t}", name)
         if col.null_count:
             row = int(np.flatnonzero(pc.is_null(col).to_numpy(zero_copy_only=False))[0]) + 1
-            raise KinpriorInputError(f"{path}: column {name}, row {row}: null trajectory; expected a list of numbers", name)
+            raise KinpriorInputError(
+                f"{path}: column {name}, row {row}: null trajectory; expected a list of numbers", name
+            )
         lengths = pc.list_value_length(col).to_numpy(zero_copy_only=False)
         axes.append((name, col, lengths))
     all_lengths = np.concatenate([a[2] for a in axes])
@@ -165,8 +198,11 @@ def read_av2_submission(path: str | Path) -> PredictionSet:
         common = int(np.bincount(all_lengths).argmax())
         name, row = next((nm, int(np.flatnonzero(ln != common)[0]) + 1) for nm, _, ln in axes if (ln != common).any())
         length = int(dict((nm, ln) for nm, _, ln in axes)[name][row - 1])
-        raise KinpriorInputError(f"{path}: column {name}, row {row}: {length} steps, other trajectories have {common}; "
-                                 "every trajectory (x and y) must have the same length", name)
+        raise KinpriorInputError(
+            f"{path}: column {name}, row {row}: {length} steps, other trajectories have {common}; "
+            "every trajectory (x and y) must have the same length",
+            name,
+        )
     T = int(all_lengths[0])
     flat = [pc.list_flatten(col).to_numpy(zero_copy_only=False).astype(np.float64) for _, col, _ in axes]
     traj = np.stack([f.reshape(-1, T) for f in flat], -1) if T else np.zeros((table.num_rows, 0, 2))
@@ -177,7 +213,9 @@ def read_av2_submission(path: str | Path) -> PredictionSet:
     for key in zip(sid, tid):
         modes.append(seen.get(key, 0))
         seen[key] = modes[-1] + 1
-    return PredictionSet(tid, np.array(modes), traj, numeric_column(table, "probability", path, allow_null=True), AV2_DT_S, sid)
+    return PredictionSet(
+        tid, np.array(modes), traj, numeric_column(table, "probability", path, allow_null=True), AV2_DT_S, sid
+    )
 
 
 def read_nuscenes_predictions(path: str | Path) -> PredictionSet:
@@ -202,23 +240,36 @@ def read_nuscenes_predictions(path: str | Path) -> PredictionSet:
     tids, sids, modes, trajs, probs = [], [], [], [], []
     for i, entry in enumerate(data):
         if not isinstance(entry, dict):
-            raise KinpriorInputError(f"{path}: entry {i}: expected an object with instance, sample, prediction (K, T, 2), "
-                                     f"got {type(entry).__name__}", "prediction")
+            raise KinpriorInputError(
+                f"{path}: entry {i}: expected an object with instance, sample, prediction (K, T, 2), "
+                f"got {type(entry).__name__}",
+                "prediction",
+            )
         for key in ("instance", "sample", "prediction"):
             if entry.get(key) is None:
-                raise KinpriorInputError(f"{path}: entry {i}: {key} is missing or null; expected instance, sample, "
-                                         "prediction (K, T, 2)", key)
+                raise KinpriorInputError(
+                    f"{path}: entry {i}: {key} is missing or null; expected instance, sample, prediction (K, T, 2)", key
+                )
         inst, sample = entry["instance"], entry["sample"]
-        if not isinstance(inst, (str, int)) or not isinstance(sample, (str, int)) or isinstance(inst, bool) or isinstance(sample, bool):
+        if (
+            not isinstance(inst, (str, int))
+            or not isinstance(sample, (str, int))
+            or isinstance(inst, bool)
+            or isinstance(sample, bool)
+        ):
             raise KinpriorInputError(f"{path}: entry {i}: instance and sample must be strings", "instance")
         try:
             pred = np.asarray(entry["prediction"], dtype=np.float64)
         except (TypeError, ValueError, OverflowError):
-            raise KinpriorInputError(f"{path}: entry {i}: prediction must be a (K, T, 2) array of numbers "
-                                     "(same T for every mode)", "prediction") from None
+            raise KinpriorInputError(
+                f"{path}: entry {i}: prediction must be a (K, T, 2) array of numbers (same T for every mode)",
+                "prediction",
+            ) from None
         if pred.ndim != 3 or pred.shape[-1] != 2 or pred.shape[0] == 0:
-            raise KinpriorInputError(f"{path}: entry {i}: prediction must be (K, T, 2) with K >= 1, got {pred.shape}", "prediction")
-        check_coordinates(pred, path, lambda k: f"entry {i} mode {k}")
+            raise KinpriorInputError(
+                f"{path}: entry {i}: prediction must be (K, T, 2) with K >= 1, got {pred.shape}", "prediction"
+            )
+        check_coordinates(pred, path, lambda k, i=i: f"entry {i} mode {k}")
         raw_prob = entry.get("probabilities")
         if raw_prob is None:
             prob = np.full(pred.shape[0], np.nan)
@@ -226,16 +277,22 @@ def read_nuscenes_predictions(path: str | Path) -> PredictionSet:
             try:
                 prob = np.asarray(raw_prob, dtype=np.float64)
             except (TypeError, ValueError, OverflowError):
-                raise KinpriorInputError(f"{path}: entry {i}: probabilities must be K numbers", "probabilities") from None
+                raise KinpriorInputError(
+                    f"{path}: entry {i}: probabilities must be K numbers", "probabilities"
+                ) from None
             if prob.shape != (pred.shape[0],):
-                raise KinpriorInputError(f"{path}: entry {i}: probabilities must have shape ({pred.shape[0]},), got {prob.shape}",
-                                         "probabilities")
+                raise KinpriorInputError(
+                    f"{path}: entry {i}: probabilities must have shape ({pred.shape[0]},), got {prob.shape}",
+                    "probabilities",
+                )
         for k in range(pred.shape[0]):
             tids.append(str(inst)), sids.append(str(sample)), modes.append(k), trajs.append(pred[k])
             probs.append(prob[k])
     lengths = sorted({t.shape[0] for t in trajs})
     if len(lengths) != 1:
-        raise KinpriorInputError(f"{path}: predictions have different lengths {lengths}; every entry needs the same T", "prediction")
+        raise KinpriorInputError(
+            f"{path}: predictions have different lengths {lengths}; every entry needs the same T", "prediction"
+        )
     return PredictionSet(tids, np.array(modes), np.stack(trajs), np.array(probs), NUSCENES_DT_S, sids)
 
 
@@ -259,7 +316,9 @@ def read_predictions(path: str | Path, dt_s: float | None = None) -> PredictionS
     return read_prediction_table(path, dt_s)
 
 
-def write_prediction_table(path: str | Path, preds: PredictionSet, trajectories_m: np.ndarray, extra: dict[str, np.ndarray]) -> None:
+def write_prediction_table(
+    path: str | Path, preds: PredictionSet, trajectories_m: np.ndarray, extra: dict[str, np.ndarray]
+) -> None:
     """Write the long table (``.csv`` or ``.parquet``) with per-trajectory ``extra`` columns."""
     import pyarrow as pa
 

@@ -19,8 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from kinprior.errors import KinpriorInputError
-from kinprior.io.predictions import MAX_COORDINATE_M
 from kinprior.io.arrow import group_rows, numeric_column, read_table, require_columns, string_column
+from kinprior.io.predictions import MAX_COORDINATE_M
 from kinprior.limits import canonical_class
 from kinprior.tracks import Track
 
@@ -30,7 +30,17 @@ MAX_TIMESTAMP_S = 1e11
 
 __all__ = ["read_tracks_table", "TABLE_COLUMNS"]
 
-TABLE_COLUMNS = ("track_id", "timestamp_s", "timestamp_ns", "x_m", "y_m", "yaw_rad", "object_class", "length_m", "width_m")
+TABLE_COLUMNS = (
+    "track_id",
+    "timestamp_s",
+    "timestamp_ns",
+    "x_m",
+    "y_m",
+    "yaw_rad",
+    "object_class",
+    "length_m",
+    "width_m",
+)
 
 
 def read_tracks_table(path: str | Path, default_class: str = "vehicle", sort: bool = False) -> list[Track]:
@@ -74,16 +84,25 @@ def read_tracks_table(path: str | Path, default_class: str = "vehicle", sort: bo
     far_t = np.abs(t) > MAX_TIMESTAMP_S
     if far_t.any():
         row = int(np.flatnonzero(far_t)[0]) + 1
-        raise KinpriorInputError(f"{path}: row {row}: timestamp {t[row - 1]:.3g} s is beyond {MAX_TIMESTAMP_S:.0e} s; "
-                                 "expected seconds (timestamp_s) or nanoseconds (timestamp_ns)", "timestamp")
+        raise KinpriorInputError(
+            f"{path}: row {row}: timestamp {t[row - 1]:.3g} s is beyond {MAX_TIMESTAMP_S:.0e} s; "
+            "expected seconds (timestamp_s) or nanoseconds (timestamp_ns)",
+            "timestamp",
+        )
     for name, values in (("x_m", x), ("y_m", y)):
         far = np.abs(np.nan_to_num(values)) > MAX_COORDINATE_M
         if far.any():
             row = int(np.flatnonzero(far)[0]) + 1
-            raise KinpriorInputError(f"{path}: column {name}, row {row}: {values[row - 1]:.3g} is beyond {MAX_COORDINATE_M:.0e} m; "
-                                     "expected a position in metres", name)
-    optional = {name: numeric_column(table, name, path, allow_null=True)
-                for name in ("yaw_rad", "length_m", "width_m") if name in table.column_names}
+            raise KinpriorInputError(
+                f"{path}: column {name}, row {row}: {values[row - 1]:.3g} is beyond {MAX_COORDINATE_M:.0e} m; "
+                "expected a position in metres",
+                name,
+            )
+    optional = {
+        name: numeric_column(table, name, path, allow_null=True)
+        for name in ("yaw_rad", "length_m", "width_m")
+        if name in table.column_names
+    }
     default_class = canonical_class(default_class)
     if "object_class" in table.column_names:
         raw_classes = string_column(table, "object_class")
@@ -93,7 +112,9 @@ def read_tracks_table(path: str | Path, default_class: str = "vehicle", sort: bo
                 try:
                     lookup[name] = canonical_class(name)
                 except KinpriorInputError as exc:
-                    raise KinpriorInputError(f"{path}: column object_class, row {row + 1}: {exc}", "object_class") from None
+                    raise KinpriorInputError(
+                        f"{path}: column object_class, row {row + 1}: {exc}", "object_class"
+                    ) from None
         classes = np.array([lookup[n] for n in raw_classes], dtype=object)
     else:
         classes = None
@@ -108,7 +129,8 @@ def read_tracks_table(path: str | Path, default_class: str = "vehicle", sort: bo
         if (dt == 0).any():
             k = int(np.flatnonzero(dt == 0)[0])
             raise KinpriorInputError(
-                f"{path}: track {track_id!r} has a duplicated timestamp {tt[k + 1]!r} s (rows {rows[k] + 1} and {rows[k + 1] + 1})",
+                f"{path}: track {track_id!r} has a duplicated timestamp {tt[k + 1]!r} s "
+                f"(rows {rows[k] + 1} and {rows[k + 1] + 1})",
                 "timestamp",
             )
         if (dt < 0).any():
@@ -122,7 +144,9 @@ def read_tracks_table(path: str | Path, default_class: str = "vehicle", sort: bo
         if classes is not None:
             distinct = sorted(set(classes[rows]))
             if len(distinct) > 1:
-                raise KinpriorInputError(f"{path}: track {track_id!r} changes object_class ({', '.join(distinct)})", "object_class")
+                raise KinpriorInputError(
+                    f"{path}: track {track_id!r} changes object_class ({', '.join(distinct)})", "object_class"
+                )
             cls = distinct[0]
         pos = np.stack([x[rows], y[rows]], axis=-1)
         flags = []
@@ -143,7 +167,11 @@ def read_tracks_table(path: str | Path, default_class: str = "vehicle", sort: bo
                 idx[:first] = first
                 yaw_rows = yaw_rows[idx]
                 flags.append("yaw_filled")
-        size = {k: float(np.nanmedian(optional[k][rows])) if k in optional and not np.isnan(optional[k][rows]).all() else None
-                for k in ("length_m", "width_m")}
+        size = {
+            k: float(np.nanmedian(optional[k][rows]))
+            if k in optional and not np.isnan(optional[k][rows]).all()
+            else None
+            for k in ("length_m", "width_m")
+        }
         tracks.append(Track(track_id, tt, pos, cls, yaw_rows, size["length_m"], size["width_m"], flags))
     return tracks

@@ -156,12 +156,16 @@ def physics_descriptor(
         ],
         axis=-1,
     )
-    div = np.array([[sc.speed_mps, sc.acceleration_mps2, sc.acceleration_mps2, 1.0, 1.0, sc.curvature_1pm] for sc in scales]).reshape(N, 6)
+    div = np.array(
+        [[sc.speed_mps, sc.acceleration_mps2, sc.acceleration_mps2, 1.0, 1.0, sc.curvature_1pm] for sc in scales]
+    ).reshape(N, 6)
     normalised = np.clip(raw / div, -DESCRIPTOR_CLIP, DESCRIPTOR_CLIP)
     return PhysicsDescriptor(raw=raw, normalised=normalised)
 
 
-def describe_smoothed(smoothed: Sequence, frame: str = "world", frame_heading_rad: float | None = None) -> PhysicsDescriptor:
+def describe_smoothed(
+    smoothed: Sequence, frame: str = "world", frame_heading_rad: float | None = None
+) -> PhysicsDescriptor:
     """Descriptor of every smoothed track at its last observed row.
 
     Args:

@@ -296,7 +296,10 @@ def gate_curvature(
 
 
 def _assemble_batch(
-    tracks: Sequence[Track], origins: np.ndarray, states: np.ndarray, cov_axis: np.ndarray,
+    tracks: Sequence[Track],
+    origins: np.ndarray,
+    states: np.ndarray,
+    cov_axis: np.ndarray,
     stationary: np.ndarray | None = None,
 ) -> list[SmoothedTrack]:
     """Derived quantities for N padded tracks at once, then one SmoothedTrack per track.
@@ -352,28 +355,30 @@ def _assemble_batch(
             flags.append("heading_undefined")
         if stationary is not None and stationary[i]:
             flags.append("stationary")
-        out.append(SmoothedTrack(
-            track_id=tr.track_id,
-            object_class=tr.object_class,
-            timestamps_s=tr.timestamps_s,
-            observed=observed[i],
-            position_m=pos[i, :n],
-            velocity_mps=vel[i, :n],
-            acceleration_mps2=acc[i, :n],
-            jerk_mps3=jerk[i, :n],
-            speed_mps=speed[i, :n],
-            heading_rad=heading[i, :n],
-            curvature_1pm=curv[i, :n],
-            yaw_rate_radps=omega[i, :n],
-            longitudinal_acceleration_mps2=lon[i, :n],
-            lateral_acceleration_mps2=lat[i, :n],
-            covariance_axis=cov_axis[i, :n],
-            position_std_m=pstd[i, :n],
-            velocity_std_mps=vstd[i, :n],
-            acceleration_std_mps2=astd[i, :n],
-            speed_std_mps=vstd[i, :n, 0],
-            flags=flags,
-        ))
+        out.append(
+            SmoothedTrack(
+                track_id=tr.track_id,
+                object_class=tr.object_class,
+                timestamps_s=tr.timestamps_s,
+                observed=observed[i],
+                position_m=pos[i, :n],
+                velocity_mps=vel[i, :n],
+                acceleration_mps2=acc[i, :n],
+                jerk_mps3=jerk[i, :n],
+                speed_mps=speed[i, :n],
+                heading_rad=heading[i, :n],
+                curvature_1pm=curv[i, :n],
+                yaw_rate_radps=omega[i, :n],
+                longitudinal_acceleration_mps2=lon[i, :n],
+                lateral_acceleration_mps2=lat[i, :n],
+                covariance_axis=cov_axis[i, :n],
+                position_std_m=pstd[i, :n],
+                velocity_std_mps=vstd[i, :n],
+                acceleration_std_mps2=astd[i, :n],
+                speed_std_mps=vstd[i, :n, 0],
+                flags=flags,
+            )
+        )
     return out
 
 
@@ -395,7 +400,9 @@ def _filterpy_log_likelihood(zs: list, means_p: np.ndarray, covs_p: np.ndarray, 
     return float(total)
 
 
-def smooth_track_filterpy(track: Track, noise: SmootherNoise | None = None, detect_stationary: bool = True) -> SmoothedTrack:
+def smooth_track_filterpy(
+    track: Track, noise: SmootherNoise | None = None, detect_stationary: bool = True
+) -> SmoothedTrack:
     """Reference smoother for one track on ``filterpy.kalman.KalmanFilter`` (see module doc).
 
     With ``detect_stationary`` a second filterpy filter runs the stationary model (state
@@ -445,7 +452,9 @@ def smooth_track_filterpy(track: Track, noise: SmootherNoise | None = None, dete
         ks.F, ks.H, ks.Q = np.eye(2), np.eye(2), np.zeros((2, 2))
         ks.R = np.eye(2) * noise.sigma_position_m**2
         ks.x, ks.P = np.zeros(2), np.eye(2) * P0[S.X, S.X]
-        s_means, s_covs, s_means_p, s_covs_p = ks.batch_filter(zs, Fs=[np.eye(2)] * t.size, Qs=[np.zeros((2, 2))] * t.size)
+        s_means, s_covs, s_means_p, s_covs_p = ks.batch_filter(
+            zs, Fs=[np.eye(2)] * t.size, Qs=[np.zeros((2, 2))] * t.size
+        )
         s_xs, s_Ps, _, _ = ks.rts_smoother(s_means, s_covs, Fs=[np.eye(2)] * t.size, Qs=[np.zeros((2, 2))] * t.size)
         ll_ca = _filterpy_log_likelihood(zs, means_p, covs_p, kf.H, kf.R)
         ll_st = _filterpy_log_likelihood(zs, s_means_p, s_covs_p, ks.H, ks.R)
@@ -663,7 +672,11 @@ def choose_stationary(
 
 
 def apply_stationary(
-    states: np.ndarray, cov_axis: np.ndarray, stationary: np.ndarray, position_m: np.ndarray, position_var_m2: np.ndarray
+    states: np.ndarray,
+    cov_axis: np.ndarray,
+    stationary: np.ndarray,
+    position_m: np.ndarray,
+    position_var_m2: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Replace the chosen tracks' states by the stationary ones.
 
@@ -756,8 +769,10 @@ def smooth_tracks(
     from kinprior.progress import progress_bar
 
     if method == "filterpy":
-        return [smooth_track_filterpy(tr, nz, detect_stationary)
-                for tr, nz in progress_bar(list(zip(tracks, noises)), "smoothing", progress)]
+        return [
+            smooth_track_filterpy(tr, nz, detect_stationary)
+            for tr, nz in progress_bar(list(zip(tracks, noises)), "smoothing", progress)
+        ]
     out: list[SmoothedTrack] = []
     chunk = 2048
     for start in progress_bar(range(0, len(tracks), chunk), "smoothing", progress and len(tracks) > chunk):
@@ -810,8 +825,12 @@ def fit_noise(
 
     def nll(log_sigmas: np.ndarray) -> float:
         sp, sj = np.exp(log_sigmas)
-        args = {**packed, "sigma_position_m": sp, "sigma_jerk_mps3": sj,
-                "prior_position_var_m2": np.full(len(usable), sp**2)}
+        args = {
+            **packed,
+            "sigma_position_m": sp,
+            "sigma_jerk_mps3": sj,
+            "prior_position_var_m2": np.full(len(usable), sp**2),
+        }
         res = smooth_batch(**args, smooth=False)
         S = res.innovation_var[use]
         y2 = (res.innovation[use] ** 2).sum(-1)

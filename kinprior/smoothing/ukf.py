@@ -53,8 +53,13 @@ class CTRVNoise:
     initial_yaw_rate_std_radps: float = 0.5
 
     def __post_init__(self) -> None:
-        for name in ("sigma_position_m", "sigma_acceleration_mps2", "sigma_yaw_acceleration_radps2",
-                     "initial_speed_std_mps", "initial_yaw_rate_std_radps"):
+        for name in (
+            "sigma_position_m",
+            "sigma_acceleration_mps2",
+            "sigma_yaw_acceleration_radps2",
+            "initial_speed_std_mps",
+            "initial_yaw_rate_std_radps",
+        ):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and np.isfinite(value) and value > 0):
                 raise KinpriorInputError(f"{name} must be a finite number > 0, got {value!r}", name)
@@ -80,10 +85,12 @@ class CTRVStates:
 
     @property
     def velocity_mps(self) -> np.ndarray:
+        """(T, 2) velocity ``v [cos psi, sin psi]`` (m/s)."""
         return self.state[:, 2:3] * np.stack([np.cos(self.state[:, 3]), np.sin(self.state[:, 3])], -1)
 
     @property
     def yaw_rate_radps(self) -> np.ndarray:
+        """(T,) yaw rate omega (rad/s)."""
         return self.state[:, 4]
 
 
@@ -109,7 +116,9 @@ def smooth_track_ctrv(track: Track, noise: CTRVNoise | None = None) -> CTRVState
     noise = noise or CTRVNoise()
     obs = np.flatnonzero(track.observed)
     if obs.size < 2:
-        raise KinpriorInputError(f"track {track.track_id!r}: the CTRV smoother needs >= 2 observed positions", "positions_m")
+        raise KinpriorInputError(
+            f"track {track.track_id!r}: the CTRV smoother needs >= 2 observed positions", "positions_m"
+        )
     t, z = track.timestamps_s, track.positions_m
     origin = z[obs[0]].copy()
     d = z[obs[1]] - z[obs[0]]
@@ -135,11 +144,26 @@ def smooth_track_ctrv(track: Track, noise: CTRVNoise | None = None) -> CTRVState
             return np.linalg.cholesky((V * np.maximum(lam, 1e-9)) @ V.T).T
 
     points = MerweScaledSigmaPoints(5, alpha=0.3, beta=2.0, kappa=0.0, sqrt_method=sqrt_fn, subtract=residual_x)
-    ukf = UnscentedKalmanFilter(dim_x=5, dim_z=2, dt=0.1, hx=lambda s: s[:2], fx=ctrv_transition, points=points,
-                                x_mean_fn=mean_x, residual_x=residual_x)
+    ukf = UnscentedKalmanFilter(
+        dim_x=5,
+        dim_z=2,
+        dt=0.1,
+        hx=lambda s: s[:2],
+        fx=ctrv_transition,
+        points=points,
+        x_mean_fn=mean_x,
+        residual_x=residual_x,
+    )
     ukf.x = np.array([0.0, 0.0, speed0, np.arctan2(d[1], d[0]), 0.0])
-    ukf.P = np.diag([noise.sigma_position_m**2, noise.sigma_position_m**2, noise.initial_speed_std_mps**2,
-                     (np.pi / 4) ** 2, noise.initial_yaw_rate_std_radps**2])
+    ukf.P = np.diag(
+        [
+            noise.sigma_position_m**2,
+            noise.sigma_position_m**2,
+            noise.initial_speed_std_mps**2,
+            (np.pi / 4) ** 2,
+            noise.initial_yaw_rate_std_radps**2,
+        ]
+    )
     ukf.R = np.eye(2) * noise.sigma_position_m**2
     # rows before the first observation are dropped (the prior sits at the first observed row)
     rows = np.arange(obs[0], t.size)

@@ -5,8 +5,21 @@ from siptraj.layers.deformable import DeformableBEVAttention, target_to_grid
 from siptraj.layers.film import FiLM
 from siptraj.layers.gate import GatedFusion, GatedResidual
 from siptraj.layers.mlp import MLP, FeedForward
-from siptraj.layers.position import sinusoidal_encoding, SinusoidalPositionEncoder
+from siptraj.layers.position import SinusoidalPositionEncoder, sinusoidal_encoding
 
-__all__ = ["AttentionBlock", "DeformableBEVAttention", "FeedForward", "FiLM", "GatedFusion", "GatedResidual", "MLP",
-           "MultiHeadAttention", "SinusoidalPositionEncoder", "gather_neighbours", "masked_softmax", "nearest", "sinusoidal_encoding",
-           "target_to_grid"]
+__all__ = [
+    "AttentionBlock",
+    "DeformableBEVAttention",
+    "FeedForward",
+    "FiLM",
+    "GatedFusion",
+    "GatedResidual",
+    "MLP",
+    "MultiHeadAttention",
+    "SinusoidalPositionEncoder",
+    "gather_neighbours",
+    "masked_softmax",
+    "nearest",
+    "sinusoidal_encoding",
+    "target_to_grid",
+]

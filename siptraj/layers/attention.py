@@ -52,8 +52,15 @@ class MultiHeadAttention(nn.Module):
         self.out_proj = nn.Linear(dim, dim)
         self.dropout = nn.Dropout(dropout)
 
-    def forward(self, query: torch.Tensor, key: torch.Tensor, value: torch.Tensor,
-                valid: torch.Tensor | None = None, bias: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(
+        self,
+        query: torch.Tensor,
+        key: torch.Tensor,
+        value: torch.Tensor,
+        valid: torch.Tensor | None = None,
+        bias: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """(B, L_q, D) queries over dense or gathered keys/values -> (B, L_q, D) (see the class doc)."""
         B, Lq, _ = query.shape
         h, dh = self.n_heads, self.head_dim
         q = self.q_proj(query).view(B, Lq, h, dh) / math.sqrt(dh)
@@ -85,8 +92,9 @@ class MultiHeadAttention(nn.Module):
             vm = vm | empty  # let them attend to everything, then zero their update
             neg = torch.zeros(vm.shape, dtype=q.dtype, device=q.device).masked_fill(~vm, float("-inf"))
             add = neg if add is None else add + neg
-        out = F.scaled_dot_product_attention(qh, kh, vh, attn_mask=add, dropout_p=self.dropout.p if self.training else 0.0,
-                                             scale=1.0)
+        out = F.scaled_dot_product_attention(
+            qh, kh, vh, attn_mask=add, dropout_p=self.dropout.p if self.training else 0.0, scale=1.0
+        )
         if empty is not None:
             out = out.masked_fill(empty.expand(B, 1, out.shape[2], 1), 0.0)
         out = out.transpose(1, 2)
@@ -100,8 +108,9 @@ def gather_neighbours(x: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
     return torch.gather(x, 1, flat).view(B, Lq, k, x.shape[-1])
 
 
-def nearest(query_pos: torch.Tensor, key_pos: torch.Tensor, k: int,
-            key_valid: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def nearest(
+    query_pos: torch.Tensor, key_pos: torch.Tensor, k: int, key_valid: torch.Tensor | None = None
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Indices of the ``k`` nearest valid keys of every query (dense top-k, no CUDA kNN op).
 
     Shapes: query_pos (B, L_q, 2), key_pos (B, L_k, 2), key_valid (B, L_k) ->
@@ -128,9 +137,16 @@ class AttentionBlock(nn.Module):
         self.attn = MultiHeadAttention(dim, n_heads, dropout)
         self.norm = nn.LayerNorm(dim)
 
-    def forward(self, x: torch.Tensor, kv: torch.Tensor, valid: torch.Tensor | None = None,
-                pos_q: torch.Tensor | None = None, pos_k: torch.Tensor | None = None,
-                bias: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(
+        self,
+        x: torch.Tensor,
+        kv: torch.Tensor,
+        valid: torch.Tensor | None = None,
+        pos_q: torch.Tensor | None = None,
+        pos_k: torch.Tensor | None = None,
+        bias: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """(B, L_q, D) queries, keys/values ``kv`` -> (B, L_q, D) after the residual and LayerNorm."""
         q = x if pos_q is None else x + pos_q
         k = kv if pos_k is None else kv + pos_k
         return self.norm(x + self.attn(q, k, kv, valid=valid, bias=bias))
@@ -159,8 +175,10 @@ class RelationCrossAttention(nn.Module):
         self.rel_key = nn.Parameter(torch.randn(n_heads, self.head_dim, hidden) / math.sqrt(hidden))
         self.rel_value = nn.Parameter(torch.randn(n_heads, self.head_dim, hidden) / math.sqrt(hidden))
 
-    def forward(self, query: torch.Tensor, memory: torch.Tensor, relation: torch.Tensor,
-                valid: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(
+        self, query: torch.Tensor, memory: torch.Tensor, relation: torch.Tensor, valid: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """(B, L_q, D) queries attend to (B, L_k, D) memory with (B, L_q, L_k, C_r) relations -> (B, L_q, D)."""
         B, Lq, _ = query.shape
         Lk = memory.shape[1]
         h, dh = self.n_heads, self.head_dim
@@ -172,6 +190,7 @@ class RelationCrossAttention(nn.Module):
         logits = torch.einsum("bqhd,bkhd->bqhk", q, k) + torch.einsum("bqhr,bqkr->bqhk", qr, u)
         mask = None if valid is None else valid[:, None, None, :].expand(B, Lq, h, Lk)
         a = masked_softmax(logits, mask, dim=-1)
-        out = torch.einsum("bqhk,bkhd->bqhd", a, v) + torch.einsum("hdr,bqhr->bqhd", self.rel_value,
-                                                                     torch.einsum("bqhk,bqkr->bqhr", a, u))
+        out = torch.einsum("bqhk,bkhd->bqhd", a, v) + torch.einsum(
+            "hdr,bqhr->bqhd", self.rel_value, torch.einsum("bqhk,bqkr->bqhr", a, u)
+        )
         return self.out_proj(out.reshape(B, Lq, h * dh))

@@ -39,8 +39,9 @@ class DeformableBEVAttention(nn.Module):
         returns: (B, L_q, D) (no residual).
     """
 
-    def __init__(self, dim: int, n_heads: int, n_points: int = 4, offset_scale_m: float = 4.0,
-                 value_channels: int | None = None) -> None:
+    def __init__(
+        self, dim: int, n_heads: int, n_points: int = 4, offset_scale_m: float = 4.0, value_channels: int | None = None
+    ) -> None:
         super().__init__()
         if dim % n_heads:
             raise ValueError(f"hidden size {dim} is not divisible by n_heads {n_heads}")
@@ -58,8 +59,10 @@ class DeformableBEVAttention(nn.Module):
             self.offsets.bias.copy_(0.5 * torch.stack([ang.cos(), ang.sin()], -1).flatten())
         nn.init.xavier_uniform_(self.value.view(n_heads * self.value_channels, self.head_dim))
 
-    def forward(self, query: torch.Tensor, reference_m: torch.Tensor, bev_value: torch.Tensor,
-                bev_from_target: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self, query: torch.Tensor, reference_m: torch.Tensor, bev_value: torch.Tensor, bev_from_target: torch.Tensor
+    ) -> torch.Tensor:
+        """(B, L_q, D) queries sample the (B, C_v, H, W) BEV map around their reference points -> (B, L_q, D)."""
         B, Lq, D = query.shape
         h, s = self.n_heads, self.n_points
         dp = self.offset_scale_m * torch.tanh(self.offsets(query)).view(B, Lq, h, s, 2)

@@ -19,5 +19,6 @@ class FiLM(nn.Module):
         nn.init.zeros_(self.to_gamma_beta.bias)
 
     def forward(self, x: torch.Tensor, condition: torch.Tensor) -> torch.Tensor:
+        """(..., D) features modulated by the (..., D_c) condition -> (..., D)."""
         gamma, beta = self.to_gamma_beta(condition).chunk(2, dim=-1)
         return x * (1.0 + gamma) + beta

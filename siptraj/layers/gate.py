@@ -18,6 +18,7 @@ class GatedResidual(nn.Module):
         self.norm = nn.LayerNorm(dim)
 
     def forward(self, f: torch.Tensor, s: torch.Tensor) -> torch.Tensor:
+        """(..., D) ``f`` with (..., D) ``s`` gated in -> (..., D)."""
         return self.norm(f + torch.sigmoid(self.gate(torch.cat([f, s], dim=-1))) * s)
 
 
@@ -36,5 +37,6 @@ class GatedFusion(nn.Module):
         self.norm = nn.LayerNorm(dim)
 
     def forward(self, x: torch.Tensor, c: torch.Tensor, e: torch.Tensor) -> torch.Tensor:
+        """(..., D) query ``x``, context ``c`` and reference embedding ``e`` -> (..., D) fused."""
         g = torch.sigmoid(self.gate(torch.cat([x, c, e], dim=-1)))
         return self.norm(x + e + g * self.value(c))

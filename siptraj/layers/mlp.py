@@ -23,6 +23,7 @@ class MLP(nn.Module):
         self.net = nn.Sequential(*layers)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """(..., in_dim) -> (..., out_dim)."""
         return self.net(x)
 
 
@@ -31,9 +32,11 @@ class FeedForward(nn.Module):
 
     def __init__(self, dim: int, hidden_mult: int = 2, dropout: float = 0.0) -> None:
         super().__init__()
-        self.net = nn.Sequential(nn.Linear(dim, hidden_mult * dim), nn.ReLU(), nn.Dropout(dropout),
-                                 nn.Linear(hidden_mult * dim, dim))
+        self.net = nn.Sequential(
+            nn.Linear(dim, hidden_mult * dim), nn.ReLU(), nn.Dropout(dropout), nn.Linear(hidden_mult * dim, dim)
+        )
         self.norm = nn.LayerNorm(dim)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """(..., D) -> (..., D): ``LN(x + FFN(x))``."""
         return self.norm(x + self.net(x))

@@ -32,4 +32,5 @@ class SinusoidalPositionEncoder(nn.Module):
         self.proj = nn.Sequential(nn.Linear(in_dim * 2 * n_freqs, dim), nn.ReLU(), nn.Linear(dim, dim))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """(..., C) coordinates -> (..., D) encodings."""
         return self.proj(sinusoidal_encoding(x, self.n_freqs, self.max_period))

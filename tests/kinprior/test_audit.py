@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from kinprior.feasibility.audit import QUANTITIES, audit, is_feasible
 from kinprior.errors import KinpriorInputError
+from kinprior.feasibility.audit import QUANTITIES, audit, is_feasible
 from kinprior.limits import default_limits
 from tests.helpers import circle
 
@@ -24,21 +24,49 @@ def test_gentle_motion_is_feasible():
 LON, LAT, TOT = "longitudinal_acceleration", "lateral_acceleration", "total_acceleration"
 
 
-@pytest.mark.parametrize("fault,violated", [
-    # 3 m sideways from point 30 at 15 m/s: v_29 = (15, 30) m/s (33.5 < 50: speed holds);
-    # a_28 = +300, a_29 = -300 m/s^2 laterally, at 63 deg to c_28 = (15, 15) -> lon, lat, total,
-    # curvature and yaw rate at 28 and 29; jerk +3000, -6000, +3000 at 27, 28, 29
-    ("teleport", {"longitudinal_acceleration": [28, 29], "lateral_acceleration": [28, 29], "total_acceleration": [28, 29],
-                  "jerk": [27, 28, 29], "curvature": [28, 29], "yaw_rate": [28, 29]}),
-    # 20 m/s, then -15 m/s^2 for 1 s (entries 20..29), then 5 m/s: jerk at the onset (19) and the end (29)
-    ("hard_brake", {"longitudinal_acceleration": list(range(20, 30)), "total_acceleration": list(range(20, 30)), "jerk": [19, 29]}),
-    # 15 m/s on a 10 m circle: 22.5 m/s^2 lateral everywhere, curvature 0.1 < 0.3, yaw rate 1.5 < 1.86
-    ("tight_turn", {"lateral_acceleration": list(range(58)), "total_acceleration": list(range(58))}),
-    ("too_fast", {"speed": list(range(59))}),
-    # a 90 deg left turn at point 30: a_29 = (-150, 150) is perpendicular to c_29 = (7.5, 7.5),
-    # so the longitudinal part is 0; jerk at 28 and 29
-    ("kink", {"lateral_acceleration": [29], "total_acceleration": [29], "jerk": [28, 29], "curvature": [29], "yaw_rate": [29]}),
-])
+@pytest.mark.parametrize(
+    "fault,violated",
+    [
+        # 3 m sideways from point 30 at 15 m/s: v_29 = (15, 30) m/s (33.5 < 50: speed holds);
+        # a_28 = +300, a_29 = -300 m/s^2 laterally, at 63 deg to c_28 = (15, 15) -> lon, lat, total,
+        # curvature and yaw rate at 28 and 29; jerk +3000, -6000, +3000 at 27, 28, 29
+        (
+            "teleport",
+            {
+                "longitudinal_acceleration": [28, 29],
+                "lateral_acceleration": [28, 29],
+                "total_acceleration": [28, 29],
+                "jerk": [27, 28, 29],
+                "curvature": [28, 29],
+                "yaw_rate": [28, 29],
+            },
+        ),
+        # 20 m/s, then -15 m/s^2 for 1 s (entries 20..29), then 5 m/s: jerk at the onset (19) and the end (29)
+        (
+            "hard_brake",
+            {
+                "longitudinal_acceleration": list(range(20, 30)),
+                "total_acceleration": list(range(20, 30)),
+                "jerk": [19, 29],
+            },
+        ),
+        # 15 m/s on a 10 m circle: 22.5 m/s^2 lateral everywhere, curvature 0.1 < 0.3, yaw rate 1.5 < 1.86
+        ("tight_turn", {"lateral_acceleration": list(range(58)), "total_acceleration": list(range(58))}),
+        ("too_fast", {"speed": list(range(59))}),
+        # a 90 deg left turn at point 30: a_29 = (-150, 150) is perpendicular to c_29 = (7.5, 7.5),
+        # so the longitudinal part is 0; jerk at 28 and 29
+        (
+            "kink",
+            {
+                "lateral_acceleration": [29],
+                "total_acceleration": [29],
+                "jerk": [28, 29],
+                "curvature": [29],
+                "yaw_rate": [29],
+            },
+        ),
+    ],
+)
 def test_faults_break_exactly_the_limits_they_should(fault, violated):
     p = straight(15.0)
     if fault == "teleport":
@@ -101,15 +129,18 @@ def test_batch_shapes_and_float32_agree():
     np.testing.assert_array_equal(is_feasible(p, DT), full.strictly_feasible)
 
 
-@pytest.mark.parametrize("kwargs,match", [
-    ({"trajectories_m": np.full((10, 2), np.nan)}, "NaN"),
-    ({"trajectories_m": np.zeros((10, 3))}, r"shape \(\.\.\., T, 2\)"),
-    ({"dt_s": 0.0}, "dt_s must be"),
-    ({"dt_s": -1}, "dt_s must be"),
-    ({"trajectories_m": np.zeros((3, 2))}, "at least 4 points"),
-    ({"limits": "submarine"}, "unknown object_class"),
-    ({"trajectories_m": np.array([["a", "b"]] * 5)}, "numeric"),
-])
+@pytest.mark.parametrize(
+    "kwargs,match",
+    [
+        ({"trajectories_m": np.full((10, 2), np.nan)}, "NaN"),
+        ({"trajectories_m": np.zeros((10, 3))}, r"shape \(\.\.\., T, 2\)"),
+        ({"dt_s": 0.0}, "dt_s must be"),
+        ({"dt_s": -1}, "dt_s must be"),
+        ({"trajectories_m": np.zeros((3, 2))}, "at least 4 points"),
+        ({"limits": "submarine"}, "unknown object_class"),
+        ({"trajectories_m": np.array([["a", "b"]] * 5)}, "numeric"),
+    ],
+)
 def test_bad_input(kwargs, match):
     args = {"trajectories_m": straight(), "dt_s": DT, "limits": "vehicle"} | kwargs
     with pytest.raises(KinpriorInputError, match=match):
@@ -142,22 +173,57 @@ def arc(speed, radius, n=40):
 # name: (limits, make(parameter) -> positions, measured(quantities) -> the value, the limit, the quantity
 NEAR_LIMIT_CASES = {
     "speed": (VEHICLE, lambda s: straight(s), lambda q: q["speed"].max(), VEHICLE.max_speed_mps, "speed"),
-    "acceleration": (VEHICLE, lambda a: from_accelerations(np.tile([a, 0.0], (28, 1))),
-                     lambda q: q["longitudinal_acceleration"].max(), VEHICLE.max_longitudinal_acceleration_mps2,
-                     "longitudinal_acceleration"),
-    "deceleration": (VEHICLE, lambda a: from_accelerations(np.tile([-a, 0.0], (28, 1)), v0=(40.0, 0.0)),
-                     lambda q: -q["longitudinal_acceleration"].min(), VEHICLE.max_longitudinal_deceleration_mps2,
-                     "longitudinal_acceleration"),
-    "lateral": (VEHICLE, lambda r: arc(15.0, r), lambda q: -np.abs(q["lateral_acceleration"]).max(),
-                -VEHICLE.max_lateral_acceleration_mps2, "lateral_acceleration"),
+    "acceleration": (
+        VEHICLE,
+        lambda a: from_accelerations(np.tile([a, 0.0], (28, 1))),
+        lambda q: q["longitudinal_acceleration"].max(),
+        VEHICLE.max_longitudinal_acceleration_mps2,
+        "longitudinal_acceleration",
+    ),
+    "deceleration": (
+        VEHICLE,
+        lambda a: from_accelerations(np.tile([-a, 0.0], (28, 1)), v0=(40.0, 0.0)),
+        lambda q: -q["longitudinal_acceleration"].min(),
+        VEHICLE.max_longitudinal_deceleration_mps2,
+        "longitudinal_acceleration",
+    ),
+    "lateral": (
+        VEHICLE,
+        lambda r: arc(15.0, r),
+        lambda q: -np.abs(q["lateral_acceleration"]).max(),
+        -VEHICLE.max_lateral_acceleration_mps2,
+        "lateral_acceleration",
+    ),
     # |a| constant at 45 deg to the start velocity: lon and lat stay below 11.5 over 1 s
-    "total": (VEHICLE, lambda a: from_accelerations(np.tile([a / np.sqrt(2), a / np.sqrt(2)], (8, 1))),
-              lambda q: q["total_acceleration"].max(), VEHICLE.max_total_acceleration_mps2, "total_acceleration"),
+    "total": (
+        VEHICLE,
+        lambda a: from_accelerations(np.tile([a / np.sqrt(2), a / np.sqrt(2)], (8, 1))),
+        lambda q: q["total_acceleration"].max(),
+        VEHICLE.max_total_acceleration_mps2,
+        "total_acceleration",
+    ),
     # one step of acceleration from 0 to j dt
-    "jerk": (VEHICLE, lambda j: from_accelerations(np.r_[np.zeros((10, 2)), np.tile([j * DT, 0.0], (10, 1))]),
-             lambda q: q["jerk"].max(), VEHICLE.max_jerk_mps3, "jerk"),
-    "curvature": (VEHICLE, lambda r: arc(1.0, r), lambda q: -np.abs(q["curvature"]).max(), -VEHICLE.max_curvature_1pm, "curvature"),
-    "yaw_rate": (LOW_YAW, lambda r: arc(5.0, r), lambda q: -np.abs(q["yaw_rate"]).max(), -LOW_YAW.max_yaw_rate_radps, "yaw_rate"),
+    "jerk": (
+        VEHICLE,
+        lambda j: from_accelerations(np.r_[np.zeros((10, 2)), np.tile([j * DT, 0.0], (10, 1))]),
+        lambda q: q["jerk"].max(),
+        VEHICLE.max_jerk_mps3,
+        "jerk",
+    ),
+    "curvature": (
+        VEHICLE,
+        lambda r: arc(1.0, r),
+        lambda q: -np.abs(q["curvature"]).max(),
+        -VEHICLE.max_curvature_1pm,
+        "curvature",
+    ),
+    "yaw_rate": (
+        LOW_YAW,
+        lambda r: arc(5.0, r),
+        lambda q: -np.abs(q["yaw_rate"]).max(),
+        -LOW_YAW.max_yaw_rate_radps,
+        "yaw_rate",
+    ),
 }
 
 
@@ -176,8 +242,16 @@ def tune(make, measured, target, lo, hi):
     return 0.5 * (lo + hi)
 
 
-BRACKETS = {"speed": (40.0, 60.0), "acceleration": (8.0, 14.0), "deceleration": (8.0, 14.0), "lateral": (12.0, 30.0),
-            "total": (8.0, 14.0), "jerk": (30.0, 70.0), "curvature": (2.0, 5.0), "yaw_rate": (3.0, 8.0)}
+BRACKETS = {
+    "speed": (40.0, 60.0),
+    "acceleration": (8.0, 14.0),
+    "deceleration": (8.0, 14.0),
+    "lateral": (12.0, 30.0),
+    "total": (8.0, 14.0),
+    "jerk": (30.0, 70.0),
+    "curvature": (2.0, 5.0),
+    "yaw_rate": (3.0, 8.0),
+}
 
 
 @pytest.mark.parametrize("case", sorted(NEAR_LIMIT_CASES))
@@ -199,8 +273,11 @@ def test_audit_and_is_feasible_agree_on_both_sides_of_every_limit(case, rel):
                 assert not is_feasible(p, DT, lim)
             # ... and only the quantities this construction is meant to reach
             others = {q for q in QUANTITIES if rep.violated(q)} - {quantity}
-            assert others <= {"acceleration": {"total_acceleration"}, "deceleration": {"total_acceleration"},
-                              "lateral": {"total_acceleration"}}.get(case, set()), others
+            assert others <= {
+                "acceleration": {"total_acceleration"},
+                "deceleration": {"total_acceleration"},
+                "lateral": {"total_acceleration"},
+            }.get(case, set()), others
         else:  # within: every check passes
             assert rep.strictly_feasible and rep.feasible
             assert is_feasible(p, DT, lim, dtype=np.float64)

@@ -8,8 +8,19 @@ import pytest
 from kinprior.cli import main
 
 HEADER = "track_id,timestamp_s,x_m,y_m,object_class\n"
-JSON_KEYS = {"track_id", "object_class", "timestamps_s", "position_m", "velocity_mps", "acceleration_mps2",
-             "speed_mps", "heading_rad", "curvature_1pm", "descriptor", "descriptor_raw"}
+JSON_KEYS = {
+    "track_id",
+    "object_class",
+    "timestamps_s",
+    "position_m",
+    "velocity_mps",
+    "acceleration_mps2",
+    "speed_mps",
+    "heading_rad",
+    "curvature_1pm",
+    "descriptor",
+    "descriptor_raw",
+}
 
 
 def run(args, capsys):
@@ -60,14 +71,17 @@ def test_out_file(tmp_path, capsys):
     assert code == 0 and out == "" and json.loads(target.read_text())["tracks"]
 
 
-@pytest.mark.parametrize("text,fragment", [
-    ("track_id,timestamp_s,x_m\na,0,1\n", "missing column(s) y_m"),
-    (HEADER + "a,0.0,0,0,car\na,0.0,1,0,car\n", "duplicated timestamp"),
-    (HEADER + "a,0.2,0,0,car\na,0.1,1,0,car\n", "timestamp decreases"),
-    (HEADER + "a,0.0,abc,0,car\n", "'abc' is not a number"),
-    (HEADER + "a,0.0,0,0,hovercraft\n", "unknown object_class 'hovercraft'"),
-    ("", "file is empty"),
-])
+@pytest.mark.parametrize(
+    "text,fragment",
+    [
+        ("track_id,timestamp_s,x_m\na,0,1\n", "missing column(s) y_m"),
+        (HEADER + "a,0.0,0,0,car\na,0.0,1,0,car\n", "duplicated timestamp"),
+        (HEADER + "a,0.2,0,0,car\na,0.1,1,0,car\n", "timestamp decreases"),
+        (HEADER + "a,0.0,abc,0,car\n", "'abc' is not a number"),
+        (HEADER + "a,0.0,0,0,hovercraft\n", "unknown object_class 'hovercraft'"),
+        ("", "file is empty"),
+    ],
+)
 def test_bad_input_exits_2_with_one_line(tmp_path, capsys, text, fragment):
     f = tmp_path / "bad.csv"
     f.write_text(text)
@@ -92,8 +106,12 @@ def test_track_with_only_nan_rows_is_reported_not_dropped(tmp_path, capsys):
 
 
 def test_console_script_runs_as_module(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "kinprior", "describe", str(good_table(tmp_path)), "--format", "csv"],
-                          capture_output=True, text=True, check=False)
+    proc = subprocess.run(
+        [sys.executable, "-m", "kinprior", "describe", str(good_table(tmp_path)), "--format", "csv"],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
     assert proc.returncode == 0, proc.stderr
     bad = tmp_path / "bad.csv"
     bad.write_text("nothing,here\n1,2\n")

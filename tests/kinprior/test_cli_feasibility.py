@@ -49,7 +49,9 @@ def test_audit_history_catches_a_start_jump(tmp_path, capsys):
     preds = write_predictions(tmp_path, jump=False)
     main(["audit", str(preds), "--dt", "0.1", "--format", "json", "--history", str(write_history(tmp_path))])
     assert all(r["feasible"] for r in json.loads(capsys.readouterr().out)["trajectories"])
-    main(["audit", str(preds), "--dt", "0.1", "--format", "json", "--history", str(write_history(tmp_path, offset=-4.0))])
+    main(
+        ["audit", str(preds), "--dt", "0.1", "--format", "json", "--history", str(write_history(tmp_path, offset=-4.0))]
+    )
     assert not any(r["feasible"] for r in json.loads(capsys.readouterr().out)["trajectories"])
 
 
@@ -70,10 +72,13 @@ def test_project_then_audit_is_feasible(tmp_path, capsys):
     assert all(r["feasible"] for r in json.loads(capsys.readouterr().out)["trajectories"])
 
 
-@pytest.mark.parametrize("args,fragment", [
-    (["--dt", "0"], "needs --dt"),
-    ([], "needs --dt"),
-])
+@pytest.mark.parametrize(
+    "args,fragment",
+    [
+        (["--dt", "0"], "needs --dt"),
+        ([], "needs --dt"),
+    ],
+)
 def test_audit_bad_dt(tmp_path, capsys, args, fragment):
     code = main(["audit", str(write_predictions(tmp_path))] + args)
     err = capsys.readouterr().err
@@ -95,7 +100,9 @@ def test_malformed_prediction_files(tmp_path, capsys):
 def test_nuscenes_json_reader(tmp_path):
     pred = np.cumsum(np.ones((3, 12, 2)), axis=1).tolist()
     f = tmp_path / "nu.json"
-    f.write_text(json.dumps([{"instance": "inst", "sample": "smp", "prediction": pred, "probabilities": [0.5, 0.3, 0.2]}]))
+    f.write_text(
+        json.dumps([{"instance": "inst", "sample": "smp", "prediction": pred, "probabilities": [0.5, 0.3, 0.2]}])
+    )
     ps = read_nuscenes_predictions(f)
     assert ps.dt_s == 0.5 and ps.trajectories_m.shape == (3, 12, 2) and list(ps.mode) == [0, 1, 2]
 
@@ -105,8 +112,15 @@ def test_av2_submission_reader(tmp_path):
     import pyarrow.parquet as pq
 
     xs = [list(np.arange(60) * 1.0)] * 2
-    table = pa.table({"scenario_id": ["s", "s"], "track_id": ["t", "t"], "probability": [0.6, 0.4],
-                      "predicted_trajectory_x": xs, "predicted_trajectory_y": [[0.0] * 60] * 2})
+    table = pa.table(
+        {
+            "scenario_id": ["s", "s"],
+            "track_id": ["t", "t"],
+            "probability": [0.6, 0.4],
+            "predicted_trajectory_x": xs,
+            "predicted_trajectory_y": [[0.0] * 60] * 2,
+        }
+    )
     pq.write_table(table, tmp_path / "sub.parquet")
     ps = read_predictions(tmp_path / "sub.parquet")
     assert ps.dt_s == 0.1 and ps.trajectories_m.shape == (2, 60, 2) and list(ps.mode) == [0, 1]
@@ -117,14 +131,19 @@ def test_av2_submission_reader(tmp_path):
 
 # --- bad prediction files: exit 2 and one line from both commands ---------------------------
 
+
 def _av2(path, x, y, **overrides):
     import pyarrow as pa
     import pyarrow.parquet as pq
 
     n = len(x)
-    cols = {"scenario_id": ["s"] * n, "track_id": ["t"] * n, "probability": [0.5] * n,
-            "predicted_trajectory_x": pa.array(x, pa.list_(pa.float64())),
-            "predicted_trajectory_y": pa.array(y, pa.list_(pa.float64()))} | overrides
+    cols = {
+        "scenario_id": ["s"] * n,
+        "track_id": ["t"] * n,
+        "probability": [0.5] * n,
+        "predicted_trajectory_x": pa.array(x, pa.list_(pa.float64())),
+        "predicted_trajectory_y": pa.array(y, pa.list_(pa.float64())),
+    } | overrides
     pq.write_table(pa.table(cols), path)
 
 
@@ -143,33 +162,83 @@ BAD_FILES = {
     "av2_null_trajectory": ("s.parquet", lambda p: _av2(p, [LINE, None], [ZERO, ZERO]), "row 2: null trajectory"),
     "av2_null_coordinate": ("s.parquet", lambda p: _av2(p, [[0.0, None] + LINE[2:]], [ZERO]), "step 1: x is missing"),
     "av2_ragged": ("s.parquet", lambda p: _av2(p, [LINE, LINE[:59]], [ZERO, ZERO]), "row 2: 59 steps"),
-    "av2_x_y_lengths": ("s.parquet", lambda p: _av2(p, [LINE], [ZERO[:30]]), "row 1: 60 steps, other trajectories have 30"),
+    "av2_x_y_lengths": (
+        "s.parquet",
+        lambda p: _av2(p, [LINE], [ZERO[:30]]),
+        "row 1: 60 steps, other trajectories have 30",
+    ),
     "av2_empty": ("s.parquet", lambda p: _av2(p, [], []), "no rows"),
     "av2_nan": ("s.parquet", lambda p: _av2(p, [[float("nan")] + LINE[1:]], [ZERO]), "step 0: x is missing"),
     "av2_inf": ("s.parquet", lambda p: _av2(p, [LINE], [[float("inf")] + ZERO[1:]]), "step 0: y is infinite"),
     "av2_huge": ("s.parquet", lambda p: _av2(p, [[1e300] + LINE[1:]], [ZERO]), "beyond"),
     "av2_null_track_id": ("s.parquet", lambda p: _av2(p, [LINE], [ZERO], track_id=[None]), "column track_id, row 1"),
     "av2_truncated": ("s.parquet", lambda p: (_av2(p, [LINE], [ZERO]), _truncate(p)), "cannot be read as parquet"),
-    "nu_null_prediction": ("p.json", lambda p: p.write_text(json.dumps([NU | {"prediction": None}])), "prediction is missing or null"),
-    "nu_null_coordinate": ("p.json", lambda p: p.write_text(json.dumps([NU | {"prediction": [[[0, 0], [1, None]] + [[k, 0] for k in range(2, 12)]]}])), "step 1: y is missing"),
-    "nu_ragged_modes": ("p.json", lambda p: p.write_text(json.dumps([NU | {"prediction": [[[0, 0]] * 12, [[0, 0]] * 11]}])), "(K, T, 2) array"),
-    "nu_ragged_entries": ("p.json", lambda p: p.write_text(json.dumps([NU, NU | {"prediction": [[[0, 0]] * 6]}])), "different lengths [6, 12]"),
+    "nu_null_prediction": (
+        "p.json",
+        lambda p: p.write_text(json.dumps([NU | {"prediction": None}])),
+        "prediction is missing or null",
+    ),
+    "nu_null_coordinate": (
+        "p.json",
+        lambda p: p.write_text(
+            json.dumps([NU | {"prediction": [[[0, 0], [1, None]] + [[k, 0] for k in range(2, 12)]]}])
+        ),
+        "step 1: y is missing",
+    ),
+    "nu_ragged_modes": (
+        "p.json",
+        lambda p: p.write_text(json.dumps([NU | {"prediction": [[[0, 0]] * 12, [[0, 0]] * 11]}])),
+        "(K, T, 2) array",
+    ),
+    "nu_ragged_entries": (
+        "p.json",
+        lambda p: p.write_text(json.dumps([NU, NU | {"prediction": [[[0, 0]] * 6]}])),
+        "different lengths [6, 12]",
+    ),
     "nu_empty_list": ("p.json", lambda p: p.write_text("[]"), "non-empty list"),
     "nu_empty_file": ("p.json", lambda p: p.write_text(""), "not valid JSON"),
     "nu_no_modes": ("p.json", lambda p: p.write_text(json.dumps([NU | {"prediction": []}])), "K >= 1"),
-    "nu_nan": ("p.json", lambda p: p.write_text(json.dumps([NU]).replace("[0, 0]", "[NaN, 0]", 1)), "step 0: x is missing"),
+    "nu_nan": (
+        "p.json",
+        lambda p: p.write_text(json.dumps([NU]).replace("[0, 0]", "[NaN, 0]", 1)),
+        "step 0: x is missing",
+    ),
     "nu_truncated": ("p.json", lambda p: p.write_text(json.dumps([NU])[:40]), "not valid JSON"),
     "nu_not_utf8": ("p.json", lambda p: p.write_bytes(b"\xff\xfe\x00[{"), "not UTF-8"),
-    "nu_bad_probabilities": ("p.json", lambda p: p.write_text(json.dumps([NU | {"probabilities": [0.5, 0.5]}])), "probabilities must have shape (1,)"),
+    "nu_bad_probabilities": (
+        "p.json",
+        lambda p: p.write_text(json.dumps([NU | {"probabilities": [0.5, 0.5]}])),
+        "probabilities must have shape (1,)",
+    ),
     "nu_entry_not_object": ("p.json", lambda p: p.write_text("[3]"), "expected an object"),
-    "table_null_x": ("p.csv", lambda p: p.write_text(TABLE + "a,0,0,,0,1\n" + ROWS.split("\n", 1)[1]), "column x_m, row 1"),
-    "table_nan_y": ("p.csv", lambda p: p.write_text(TABLE + "a,0,0,0,nan,1\n" + ROWS.split("\n", 1)[1]), "column y_m, row 1"),
+    "table_null_x": (
+        "p.csv",
+        lambda p: p.write_text(TABLE + "a,0,0,,0,1\n" + ROWS.split("\n", 1)[1]),
+        "column x_m, row 1",
+    ),
+    "table_nan_y": (
+        "p.csv",
+        lambda p: p.write_text(TABLE + "a,0,0,0,nan,1\n" + ROWS.split("\n", 1)[1]),
+        "column y_m, row 1",
+    ),
     "table_ragged_row": ("p.csv", lambda p: p.write_text(TABLE + ROWS + "a,0,8,8\n"), "cannot be read as a table"),
     "table_truncated": ("p.csv", lambda p: p.write_text((TABLE + ROWS)[:-9]), "cannot be read as a table"),
-    "table_lacks_steps": ("p.csv", lambda p: p.write_text(TABLE + ROWS + "b,0,0,0,0,1\n"), "track 'b' mode 0 lacks steps"),
+    "table_lacks_steps": (
+        "p.csv",
+        lambda p: p.write_text(TABLE + ROWS + "b,0,0,0,0,1\n"),
+        "track 'b' mode 0 lacks steps",
+    ),
     "table_huge_step": ("p.csv", lambda p: p.write_text(TABLE + ROWS + "a,0,99999999999,0,0,1\n"), "lacks steps"),
-    "table_fractional_step": ("p.csv", lambda p: p.write_text(TABLE + ROWS.replace("a,0,3,", "a,0,3.5,")), "row 4: 3.5 is not an integer"),
-    "table_null_track": ("p.csv", lambda p: p.write_text(TABLE + ROWS.replace("a,0,2,", ",0,2,")), "column track_id, row 3"),
+    "table_fractional_step": (
+        "p.csv",
+        lambda p: p.write_text(TABLE + ROWS.replace("a,0,3,", "a,0,3.5,")),
+        "row 4: 3.5 is not an integer",
+    ),
+    "table_null_track": (
+        "p.csv",
+        lambda p: p.write_text(TABLE + ROWS.replace("a,0,2,", ",0,2,")),
+        "column track_id, row 3",
+    ),
     "table_header_only": ("p.csv", lambda p: p.write_text(TABLE), "no rows"),
     "table_empty": ("p.csv", lambda p: p.write_text(""), "file is empty"),
     "table_truncated_parquet": ("p.parquet", lambda p: p.write_bytes(b"PAR1\x00\x01"), "cannot be read as parquet"),
@@ -210,6 +279,7 @@ def test_fixture_prediction_files_flag_the_teleport(capsys):
 
 # --- --tolerance -------------------------------------------------------------------------
 
+
 def write_jittery(tmp_path):
     """A slow (1.5 m/s) straight line with +-1 cm of alternating lateral jitter: strictly its
     curvature exceeds the vehicle limit, but moving no point by more than 2 cm fixes it."""
@@ -234,12 +304,16 @@ def test_tolerance_strict_is_the_default_and_measured_forgives_jitter(tmp_path, 
     assert measured["trajectories"][0]["feasible"] is True and measured["summary"]["tolerance"] == "measured"
     assert measured["summary"]["strictly_infeasible"] == 1 and measured["summary"]["infeasible"] == 0
     # a real fault stays infeasible with the tolerance
-    assert main(["audit", str(write_predictions(tmp_path)), "--dt", "0.1", "--format", "json", "--tolerance", "measured"]) == 0
+    assert (
+        main(["audit", str(write_predictions(tmp_path)), "--dt", "0.1", "--format", "json", "--tolerance", "measured"])
+        == 0
+    )
     bad = [(r["track_id"], r["mode"]) for r in json.loads(capsys.readouterr().out)["trajectories"] if not r["feasible"]]
     assert bad == [("b", 1)]
 
 
 # --- --tracks ----------------------------------------------------------------------------
+
 
 def write_tracks_with_id_switch(tmp_path):
     """Two cars 4 m apart side by side at 10 m/s; at t = 2.0 s the tracker swaps their IDs (the
@@ -305,13 +379,16 @@ def test_audit_tracks_on_fixture_formats(capsys):
 
 # --- project: exit 1, status columns, --history ------------------------------------------
 
+
 def test_project_status_columns_history_and_exit_1(tmp_path, capsys):
     import pyarrow.parquet as pq
 
     preds = write_predictions(tmp_path)  # a, b; mode 1 of b teleports; mode 1 curves gently
     rows = ["track_id,timestamp_s,x_m,y_m,object_class"]
     rows += [f"a,{k * DT:.1f},{-12 * (10 - k) * DT:.3f},0,car" for k in range(10)]  # continues into step 0
-    rows += [f"b,{k * DT:.1f},{-100 * (10 - k) * DT:.3f},0,car" for k in range(10)]  # 100 m/s: no continuation at 12 m/s
+    rows += [
+        f"b,{k * DT:.1f},{-100 * (10 - k) * DT:.3f},0,car" for k in range(10)
+    ]  # 100 m/s: no continuation at 12 m/s
     hist = tmp_path / "h.csv"
     hist.write_text("\n".join(rows) + "\n")
     out = tmp_path / "proj.parquet"
@@ -320,9 +397,19 @@ def test_project_status_columns_history_and_exit_1(tmp_path, capsys):
     assert code == 1 and "2 failed" in err
     table = pq.read_table(out).to_pydict()
     assert table["step"][:3] == [0, 1, 2] and len(table["step"]) == 4 * 30
-    first = {(table["track_id"][i], table["mode"][i]): {c: table[c][i] for c in ("success", "status", "iterations", "max_change_m", "object_class")}
-             for i in range(0, len(table["step"]), 30)}
-    assert first[("a", 0)] == {"success": True, "status": "feasible_input", "iterations": 0, "max_change_m": 0.0, "object_class": "vehicle"}
+    first = {
+        (table["track_id"][i], table["mode"][i]): {
+            c: table[c][i] for c in ("success", "status", "iterations", "max_change_m", "object_class")
+        }
+        for i in range(0, len(table["step"]), 30)
+    }
+    assert first[("a", 0)] == {
+        "success": True,
+        "status": "feasible_input",
+        "iterations": 0,
+        "max_change_m": 0.0,
+        "object_class": "vehicle",
+    }
     assert first[("a", 1)]["success"] and first[("a", 1)]["max_change_m"] == 0.0
     for m in (0, 1):
         assert first[("b", m)]["success"] is False and first[("b", m)]["status"] in ("infeasible", "failed")
@@ -335,11 +422,14 @@ def test_project_status_columns_history_and_exit_1(tmp_path, capsys):
     assert all(r["feasible"] for r in json.loads(capsys.readouterr().out)["trajectories"])
     projected = pq.read_table(out).to_pydict()
     # the teleporting mode b/1 was changed, the rest not
-    changed = {(projected["track_id"][i], projected["mode"][i]) for i in range(0, 120, 30) if projected["max_change_m"][i] > 0}
+    changed = {
+        (projected["track_id"][i], projected["mode"][i]) for i in range(0, 120, 30) if projected["max_change_m"][i] > 0
+    }
     assert changed == {("b", 1)}
 
 
 # --- the --tracks building blocks --------------------------------------------------------
+
 
 def test_resample_is_exact_for_polynomials_up_to_degree_5(rng):
     from kinprior.feasibility.review import resample_smoothed
@@ -380,7 +470,9 @@ def test_residual_jump_finds_the_step():
     missed[10:14] = False  # no full window on either side of the step: it cannot be judged there
     value, k = residual_jump(obs, smoothed, missed)
     assert value < 4.0 and not (8 <= k <= 15 and value > 3.0)
-    assert residual_jump(obs[: 2 * JUMP_WINDOW - 1], smoothed[: 2 * JUMP_WINDOW - 1], np.ones(2 * JUMP_WINDOW - 1, bool)) == (0.0, -1)
+    assert residual_jump(
+        obs[: 2 * JUMP_WINDOW - 1], smoothed[: 2 * JUMP_WINDOW - 1], np.ones(2 * JUMP_WINDOW - 1, bool)
+    ) == (0.0, -1)
 
 
 def test_audit_tracks_resamples_a_jittering_clock(tmp_path, capsys, rng):

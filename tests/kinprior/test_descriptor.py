@@ -3,12 +3,11 @@ import math
 import numpy as np
 import pytest
 
-from kinprior.smoothing.descriptor import DESCRIPTOR_CLIP, describe_smoothed, descriptor_scales, physics_descriptor
 from kinprior.errors import KinpriorInputError
 from kinprior.smoothing import SmootherNoise, smooth_tracks
+from kinprior.smoothing.descriptor import DESCRIPTOR_CLIP, describe_smoothed, descriptor_scales, physics_descriptor
 from kinprior.tracks import Track
 from tests.helpers import circle
-
 
 #: lidar-grade noise (the vehicle default before it was tuned on Argoverse 1's box-centre tracker)
 LIDAR = SmootherNoise(0.1, 2.0, 15.0, 4.0)
@@ -26,7 +25,7 @@ def test_circle_descriptor_values_world_and_agent_frame():
     # spurious ~1.2 m/s^2 along the heading. Mid-track the smoothed values are exact to 0.1 %.
     assert v == pytest.approx(12.0, rel=0.03)
     assert ax == pytest.approx(0.0, abs=1.5)
-    assert ay == pytest.approx(5.76, rel=0.05)        # centripetal, to the left
+    assert ay == pytest.approx(5.76, rel=0.05)  # centripetal, to the left
     assert (hx, hy) == pytest.approx((1.0, 0.0), abs=1e-9)
     assert kappa == pytest.approx(0.04, rel=0.1)
     assert st.speed_mps[30] == pytest.approx(12.0, rel=1e-3)
@@ -63,14 +62,17 @@ def test_descriptor_curvature_is_gated_at_standstill():
     # without a curvature, physics_descriptor gates like the audit: kappa = 0 below the gate
     slow = physics_descriptor(np.array([[0.3, 0.0]]), np.array([[0.0, 1.0]]), np.zeros(1), descriptor_scales("vehicle"))
     assert slow.raw[0, 5] == 0.0
-    fast = physics_descriptor(np.array([[10.0, 0.0]]), np.array([[0.0, 1.0]]), np.zeros(1), descriptor_scales("vehicle"))
+    fast = physics_descriptor(
+        np.array([[10.0, 0.0]]), np.array([[0.0, 1.0]]), np.zeros(1), descriptor_scales("vehicle")
+    )
     assert fast.raw[0, 5] == pytest.approx(0.01, rel=1e-2)  # eps regulariser
 
 
 def test_normalisation_uses_class_limits_and_clips():
     scales = descriptor_scales("vehicle")
-    d = physics_descriptor(np.array([[25.0, 0.0], [200.0, 0.0]]), np.array([[0.0, 1.15], [0.0, 0.0]]),
-                           np.zeros(2), scales)
+    d = physics_descriptor(
+        np.array([[25.0, 0.0], [200.0, 0.0]]), np.array([[0.0, 1.15], [0.0, 0.0]]), np.zeros(2), scales
+    )
     assert d.normalised[0, 0] == pytest.approx(25.0 / scales.speed_mps)
     assert d.normalised[0, 2] == pytest.approx(1.15 / scales.acceleration_mps2)
     assert d.normalised[1, 0] == DESCRIPTOR_CLIP

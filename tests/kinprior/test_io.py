@@ -31,8 +31,17 @@ def test_table_parquet_with_nanoseconds(tmp_path):
     import pyarrow.parquet as pq
 
     t_ns = 1_700_000_000_000_000_000 + np.arange(6) * 100_000_000
-    table = pa.table({"track_id": [7] * 6, "timestamp_ns": t_ns, "x_m": np.arange(6.0), "y_m": np.zeros(6),
-                      "yaw_rad": np.zeros(6), "length_m": np.full(6, 4.5), "width_m": np.full(6, 1.9)})
+    table = pa.table(
+        {
+            "track_id": [7] * 6,
+            "timestamp_ns": t_ns,
+            "x_m": np.arange(6.0),
+            "y_m": np.zeros(6),
+            "yaw_rad": np.zeros(6),
+            "length_m": np.full(6, 4.5),
+            "width_m": np.full(6, 1.9),
+        }
+    )
     pq.write_table(table, tmp_path / "t.parquet")
     (tr,) = read_tracks_table(tmp_path / "t.parquet")
     assert tr.track_id == "7" and tr.length_m == 4.5
@@ -52,19 +61,22 @@ def test_rows_in_any_track_order(tmp_path):
     assert a.timestamps_s.tolist() == [0.0, 0.1] and b.positions_m[1].tolist() == [6.0, 5.0]
 
 
-@pytest.mark.parametrize("text,match", [
-    ("track_id,timestamp_s,x_m\na,0,1\n", "missing column.*y_m"),
-    ("track_id,x_m,y_m\na,0,1\n", "missing column.*timestamp_s or timestamp_ns"),
-    (HEADER + "a,0.0,0,0,car\na,0.0,1,0,car\n", "duplicated timestamp"),
-    (HEADER + "a,0.2,0,0,car\na,0.1,1,0,car\n", "timestamp decreases"),
-    (HEADER + "a,0.0,zero,0,car\n", "column x_m, row 1: 'zero' is not a number"),
-    (HEADER + "a,0.0,0,0,spaceship\n", "unknown object_class 'spaceship'"),
-    (HEADER + "a,,0,0,car\n", "column timestamp_s, row 1"),
-    (HEADER + "a,0.0,1,,car\n", "x_m and y_m must both"),
-    (HEADER, "no rows"),
-    ("", "file is empty"),
-    (HEADER + "a,0.0,0,0,car\na,0.1,1,0,PEDESTRIAN\n", "changes object_class"),
-])
+@pytest.mark.parametrize(
+    "text,match",
+    [
+        ("track_id,timestamp_s,x_m\na,0,1\n", "missing column.*y_m"),
+        ("track_id,x_m,y_m\na,0,1\n", "missing column.*timestamp_s or timestamp_ns"),
+        (HEADER + "a,0.0,0,0,car\na,0.0,1,0,car\n", "duplicated timestamp"),
+        (HEADER + "a,0.2,0,0,car\na,0.1,1,0,car\n", "timestamp decreases"),
+        (HEADER + "a,0.0,zero,0,car\n", "column x_m, row 1: 'zero' is not a number"),
+        (HEADER + "a,0.0,0,0,spaceship\n", "unknown object_class 'spaceship'"),
+        (HEADER + "a,,0,0,car\n", "column timestamp_s, row 1"),
+        (HEADER + "a,0.0,1,,car\n", "x_m and y_m must both"),
+        (HEADER, "no rows"),
+        ("", "file is empty"),
+        (HEADER + "a,0.0,0,0,car\na,0.1,1,0,PEDESTRIAN\n", "changes object_class"),
+    ],
+)
 def test_table_errors(tmp_path, text, match):
     with pytest.raises(KinpriorInputError, match=match):
         read_tracks_table(write(tmp_path, text))
@@ -88,6 +100,7 @@ def test_corrupt_parquet(tmp_path):
 
 
 # --- real data in ../shared (skipped when absent) ------------------------------------------
+
 
 def test_av2_scenario(shared_data):
     (path,) = (shared_data / "av2" / "motion_forecasting").glob("*/scenario_*.parquet")
@@ -120,10 +133,13 @@ def test_kitti_world_frame(shared_data):
     steps = np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=-1)
     assert steps.max() < 5.0 and steps.sum() > 10.0
     tracks = read_kitti_tracking(root / "label_02" / "0000.txt")
-    assert tracks and all(t.object_class in {"vehicle", "large_vehicle", "pedestrian", "cyclist", "other"} for t in tracks)
+    assert tracks and all(
+        t.object_class in {"vehicle", "large_vehicle", "pedestrian", "cyclist", "other"} for t in tracks
+    )
 
 
 # --- small synthetic fixtures (tests/fixtures, no ../shared needed) ---------------------------
+
 
 def test_kitti_frame_chain_hand_computed():
     """Box at rect (1, 1.5, 5), h = 1: centre rect (1, 1, 5) -> velo (5, -1, -1) -> imu

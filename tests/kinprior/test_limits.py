@@ -1,23 +1,49 @@
 import math
+from dataclasses import fields
 
 import pytest
 
 from kinprior.errors import KinpriorInputError
-from kinprior.limits import (AGENT_CLASSES, LIMIT_SOURCES, AgentLimits, canonical_class, comfort_limits,
-                             default_limits, load_limits_toml)
-from dataclasses import fields
+from kinprior.limits import (
+    AGENT_CLASSES,
+    LIMIT_SOURCES,
+    AgentLimits,
+    canonical_class,
+    comfort_limits,
+    default_limits,
+    load_limits_toml,
+)
 
 
-@pytest.mark.parametrize("name,expected", [
-    ("REGULAR_VEHICLE", "vehicle"), ("BOX_TRUCK", "large_vehicle"), ("PEDESTRIAN", "pedestrian"),
-    ("BICYCLIST", "cyclist"), ("BOLLARD", "other"),                                   # AV2 sensor
-    ("vehicle", "vehicle"), ("bus", "large_vehicle"), ("motorcyclist", "cyclist"), ("static", "other"),  # AV2 MF
-    ("vehicle.car", "vehicle"), ("human.pedestrian.adult", "pedestrian"), ("vehicle.bus.rigid", "large_vehicle"),
-    ("movable_object.trafficcone", "other"), ("car", "vehicle"),                       # nuScenes
-    ("TYPE_VEHICLE", "vehicle"), ("TYPE_CYCLIST", "cyclist"), ("TYPE_PEDESTRIAN", "pedestrian"),  # Waymo
-    ("Car", "vehicle"), ("Van", "vehicle"), ("Truck", "large_vehicle"), ("Person_sitting", "pedestrian"),
-    ("Cyclist", "cyclist"), ("Tram", "large_vehicle"), ("Misc", "other"),              # KITTI
-])
+@pytest.mark.parametrize(
+    "name,expected",
+    [
+        ("REGULAR_VEHICLE", "vehicle"),
+        ("BOX_TRUCK", "large_vehicle"),
+        ("PEDESTRIAN", "pedestrian"),
+        ("BICYCLIST", "cyclist"),
+        ("BOLLARD", "other"),  # AV2 sensor
+        ("vehicle", "vehicle"),
+        ("bus", "large_vehicle"),
+        ("motorcyclist", "cyclist"),
+        ("static", "other"),  # AV2 MF
+        ("vehicle.car", "vehicle"),
+        ("human.pedestrian.adult", "pedestrian"),
+        ("vehicle.bus.rigid", "large_vehicle"),
+        ("movable_object.trafficcone", "other"),
+        ("car", "vehicle"),  # nuScenes
+        ("TYPE_VEHICLE", "vehicle"),
+        ("TYPE_CYCLIST", "cyclist"),
+        ("TYPE_PEDESTRIAN", "pedestrian"),  # Waymo
+        ("Car", "vehicle"),
+        ("Van", "vehicle"),
+        ("Truck", "large_vehicle"),
+        ("Person_sitting", "pedestrian"),
+        ("Cyclist", "cyclist"),
+        ("Tram", "large_vehicle"),
+        ("Misc", "other"),  # KITTI
+    ],
+)
 def test_dataset_class_names(name, expected):
     assert canonical_class(name) == expected
 
@@ -57,13 +83,16 @@ def test_toml_overrides(tmp_path):
     assert lim["pedestrian"].max_speed_mps == 8.0
 
 
-@pytest.mark.parametrize("text,match", [
-    ("[vehicle]\nmax_sped_mps = 40.0\n", "unknown field"),
-    ("[boat]\nmax_speed_mps = 4.0\n", "unknown agent class"),
-    ("[vehicle]\nmax_speed_mps = -4.0\n", "max_speed_mps must be >= 0"),
-    ("[vehicle]\nmax_speed_mps = 'fast'\n", "must be a number"),
-    ("[vehicle\n", "not valid TOML"),
-])
+@pytest.mark.parametrize(
+    "text,match",
+    [
+        ("[vehicle]\nmax_sped_mps = 40.0\n", "unknown field"),
+        ("[boat]\nmax_speed_mps = 4.0\n", "unknown agent class"),
+        ("[vehicle]\nmax_speed_mps = -4.0\n", "max_speed_mps must be >= 0"),
+        ("[vehicle]\nmax_speed_mps = 'fast'\n", "must be a number"),
+        ("[vehicle\n", "not valid TOML"),
+    ],
+)
 def test_toml_errors(tmp_path, text, match):
     f = tmp_path / "limits.toml"
     f.write_text(text)
@@ -78,6 +107,7 @@ def test_missing_toml_file(tmp_path):
 
 def test_docs_table_is_in_sync():
     from pathlib import Path
+
     from kinprior.limits import limits_markdown
 
     doc = (Path(__file__).resolve().parents[2] / "docs" / "limits.md").read_text()

@@ -1,11 +1,12 @@
 import numpy as np
 import pytest
 
+from kinprior.feasibility.audit import audit
+from tests.helpers import circle
+
 torch = pytest.importorskip("torch")
 
-from kinprior.feasibility.audit import audit
-from kinprior.losses import acceleration_loss, curvature_loss, jerk_loss, physics_losses
-from tests.helpers import circle
+from kinprior.losses import acceleration_loss, curvature_loss, jerk_loss, physics_losses  # noqa: E402  (needs torch)
 
 DT = 0.1
 
@@ -22,8 +23,14 @@ def straight(speed=10.0, n=30):
 def test_identical_prediction_has_zero_consistency_and_feasible_zero_hinge():
     p = t64(circle(25.0, 12.0, DT, 30))
     losses = physics_losses(p, p, DT, "vehicle")
-    for name in ("acceleration_consistency", "jerk_consistency", "curvature_consistency",
-                 "acceleration_feasibility", "jerk_feasibility", "curvature_feasibility"):
+    for name in (
+        "acceleration_consistency",
+        "jerk_consistency",
+        "curvature_consistency",
+        "acceleration_feasibility",
+        "jerk_feasibility",
+        "curvature_feasibility",
+    ):
         assert getattr(losses, name).item() == pytest.approx(0.0, abs=1e-12), name
 
 
@@ -41,7 +48,9 @@ def test_feasibility_equals_the_audit_excess():
     p = circle(10.0, 15.0, DT, 20)  # lateral 22.5 m/s^2, curvature 0.1
     rep = audit(p, DT, "vehicle")
     _, feas = acceleration_loss(t64(p), None, DT, "vehicle", reduction="none")
-    expected = rep.excess["total_acceleration"] + rep.excess["longitudinal_acceleration"] + rep.excess["lateral_acceleration"]
+    expected = (
+        rep.excess["total_acceleration"] + rep.excess["longitudinal_acceleration"] + rep.excess["lateral_acceleration"]
+    )
     np.testing.assert_allclose(feas.numpy(), expected, rtol=1e-12, atol=1e-12)
     fast = straight(10.0, 20)
     fast[10:, 1] += np.cumsum(np.full(10, 0.3))  # jerk spike
@@ -122,13 +131,16 @@ def test_batched_shapes_and_finite_gradients_at_standstill():
     assert torch.isfinite(p.grad).all()
 
 
-@pytest.mark.parametrize("kwargs,match", [
-    ({"dt_s": 0.0}, "dt_s"),
-    ({"pred": torch.zeros(2, 2, dtype=torch.float64)}, "at least"),
-    ({"pred": torch.full((5, 2), float("nan"), dtype=torch.float64)}, "NaN"),
-    ({"mask": torch.ones(3, dtype=torch.bool)}, "mask must have shape"),
-    ({"reduction": "median"}, "reduction"),
-])
+@pytest.mark.parametrize(
+    "kwargs,match",
+    [
+        ({"dt_s": 0.0}, "dt_s"),
+        ({"pred": torch.zeros(2, 2, dtype=torch.float64)}, "at least"),
+        ({"pred": torch.full((5, 2), float("nan"), dtype=torch.float64)}, "NaN"),
+        ({"mask": torch.ones(3, dtype=torch.bool)}, "mask must have shape"),
+        ({"reduction": "median"}, "reduction"),
+    ],
+)
 def test_bad_arguments(kwargs, match):
     args = {"pred": t64(straight(10.0, 6)), "target": None, "dt_s": DT} | kwargs
     with pytest.raises(ValueError, match=match):

@@ -1,11 +1,20 @@
 import numpy as np
 import pytest
 
+from kinprior.dynamics.lqr import LQRPathTracker, resample_path
+from kinprior.dynamics.models import (
+    State,
+    inverse_bicycle,
+    inverse_bicycle_from_positions,
+    rollout_bicycle,
+    rollout_ca,
+    rollout_ctra,
+    rollout_ctrv,
+    rollout_cv,
+    rollout_unicycle,
+)
 from kinprior.feasibility.audit import audit
 from kinprior.limits import comfort_limits, default_limits
-from kinprior.dynamics.models import (State, inverse_bicycle, inverse_bicycle_from_positions, rollout_bicycle, rollout_ca,
-                             rollout_ctra, rollout_ctrv, rollout_cv, rollout_unicycle)
-from kinprior.dynamics.lqr import LQRPathTracker, resample_path
 
 DT = 0.1
 
@@ -60,8 +69,13 @@ def test_bad_arguments():
 def turn_path():
     s = np.linspace(0, 30, 61)
     th = np.linspace(0, np.pi / 2, 50)
-    path = np.concatenate([np.stack([s, np.zeros_like(s)], -1), np.stack([30 + 15 * np.sin(th), 15 - 15 * np.cos(th)], -1),
-                           np.stack([np.full(40, 45.0), 15 + np.linspace(0.5, 40, 40)], -1)])
+    path = np.concatenate(
+        [
+            np.stack([s, np.zeros_like(s)], -1),
+            np.stack([30 + 15 * np.sin(th), 15 - 15 * np.cos(th)], -1),
+            np.stack([np.full(40, 45.0), 15 + np.linspace(0.5, 40, 40)], -1),
+        ]
+    )
     return resample_path(path, 0.5)
 
 

@@ -3,8 +3,8 @@ import pytest
 
 pytest.importorskip("casadi")
 
-from kinprior.feasibility.audit import MEASURED, audit
 from kinprior.errors import KinpriorInputError
+from kinprior.feasibility.audit import MEASURED, audit
 from kinprior.feasibility.projection import ProjectionStatus, project
 from tests.helpers import circle
 
@@ -82,8 +82,9 @@ def test_interior_point_constraints_are_the_audits_quantities(rng):
         np.testing.assert_allclose(np.sqrt(q["jerk"][0]), vals["jerk"], rtol=1e-10)
         assert "lateral_acceleration" not in q  # implied by the total acceleration for a vehicle: dropped
         q_c = ipm.stencil_quantities(x, h, DT, default_limits("cyclist"))  # 5 m/s^2 < 8 m/s^2: kept
-        np.testing.assert_allclose(q_c["longitudinal_acceleration"][0], vals["longitudinal_acceleration"],
-                                   rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(
+            q_c["longitudinal_acceleration"][0], vals["longitudinal_acceleration"], rtol=1e-10, atol=1e-12
+        )
         for name in ("curvature", "yaw_rate"):  # the forms without the division, read back
             np.testing.assert_allclose(q[name][0], vals[name], rtol=1e-8, atol=1e-12)
 
@@ -171,7 +172,7 @@ def test_band_assembly_matches_dense_assembly_and_inertia_correction_regularises
         m = 2 * (n_pts - 1)
         C = np.zeros((n, m, m))
         for k in range(L.K):
-            C[:, 2 * k:2 * k + 6, 2 * k:2 * k + 6] += Bf[:, k]
+            C[:, 2 * k : 2 * k + 6, 2 * k : 2 * k + 6] += Bf[:, k]
         D = np.zeros((m, 2 * n_pts))
         for j in range(n_pts - 1):
             for c in range(2):
@@ -199,7 +200,11 @@ def test_a_history_no_continuation_can_follow_is_reported_infeasible():
     large elastic violation, IPOPT from the input confirms, and the result says so: failed, with
     status ``INFEASIBLE``, after one IPOPT try instead of three."""
     hist = np.array([[0.0, 0.0], [1.0, 0.0], [4.0, 0.0]])  # 10 m/s, then 30 m/s
-    y = hist[-1] + np.arange(1, 31)[:, None] * np.array([3.0, 0.0]) + np.array([0.0, 0.3]) * np.sin(np.arange(30))[:, None]
+    y = (
+        hist[-1]
+        + np.arange(1, 31)[:, None] * np.array([3.0, 0.0])
+        + np.array([0.0, 0.3]) * np.sin(np.arange(30))[:, None]
+    )
     r = project(y, DT, "vehicle", history_m=hist)
     assert not r.success[0] and r.status[0] == ProjectionStatus.INFEASIBLE, (r.status, r.message)
     assert "retry" not in r.message[0] and "IPOPT from the input" in r.message[0]

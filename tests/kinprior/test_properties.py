@@ -20,8 +20,13 @@ QUICK = {"readers": 40, "describe": 20, "audit": 15, "project": 8, "audit_api": 
 @pytest.mark.parametrize("entry", sorted(QUICK))
 def test_property_quick_subset(entry, tmp_path):
     before = sum(TALLY.counts.get(entry, {}).values())
-    test = settings(max_examples=QUICK[entry], deadline=None, database=None, derandomize=True,
-                    suppress_health_check=list(HealthCheck))(build(entry, tmp_path))
+    test = settings(
+        max_examples=QUICK[entry],
+        deadline=None,
+        database=None,
+        derandomize=True,
+        suppress_health_check=list(HealthCheck),
+    )(build(entry, tmp_path))
     test()
     ran = sum(TALLY.counts.get(entry, {}).values()) - before
     assert ran >= QUICK[entry] // 2  # the property ran (not every case filtered away)

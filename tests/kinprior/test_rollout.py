@@ -38,32 +38,42 @@ def test_lazy_export_and_no_torch_on_import():
 
 
 def test_zero_controls_hold_the_velocity():
-    state = {"position_m": torch.tensor([1.0, 2.0], dtype=torch.float64), "speed_mps": torch.tensor(10.0, dtype=torch.float64),
-             "heading_rad": torch.tensor(0.3, dtype=torch.float64)}
+    state = {
+        "position_m": torch.tensor([1.0, 2.0], dtype=torch.float64),
+        "speed_mps": torch.tensor(10.0, dtype=torch.float64),
+        "heading_rad": torch.tensor(0.3, dtype=torch.float64),
+    }
     p = bounded_rollout(torch.zeros(20, 2, dtype=torch.float64), state, 0.1, "vehicle")
     t = torch.arange(1, 21, dtype=torch.float64)[:, None] * 0.1
     expected = torch.tensor([1.0, 2.0], dtype=torch.float64) + t * 10.0 * torch.tensor(
-        [math.cos(0.3), math.sin(0.3)], dtype=torch.float64)
+        [math.cos(0.3), math.sin(0.3)], dtype=torch.float64
+    )
     torch.testing.assert_close(p, expected, atol=1e-9, rtol=0)
 
 
 def test_full_brake_stops_without_reversing_and_full_throttle_reaches_the_speed_limit():
-    state = {"position_m": torch.zeros(2, 2, dtype=torch.float64), "speed_mps": torch.tensor([12.0, 45.0], dtype=torch.float64),
-             "heading_rad": torch.zeros(2, dtype=torch.float64)}
+    state = {
+        "position_m": torch.zeros(2, 2, dtype=torch.float64),
+        "speed_mps": torch.tensor([12.0, 45.0], dtype=torch.float64),
+        "heading_rad": torch.zeros(2, dtype=torch.float64),
+    }
     c = torch.zeros(2, 80, 2, dtype=torch.float64)
     c[0, :, 0], c[1, :, 0] = -1e3, 1e3
     p = bounded_rollout(c, state, 0.1, "vehicle").numpy()
     v = np.diff(p, axis=1) / 0.1
     b = rollout_bounds("vehicle", 0.1)
-    assert (v[0, :, 0] >= -1e-9).all() and abs(v[0, -1, 0]) < 1e-9       # stopped, never backwards
-    assert np.abs(p[:, :, 1]).max() < 1e-12                                # straight line
-    assert v[1, -1, 0] == pytest.approx(b.speed_mps, abs=1e-6)             # at 0.98 of max speed
+    assert (v[0, :, 0] >= -1e-9).all() and abs(v[0, -1, 0]) < 1e-9  # stopped, never backwards
+    assert np.abs(p[:, :, 1]).max() < 1e-12  # straight line
+    assert v[1, -1, 0] == pytest.approx(b.speed_mps, abs=1e-6)  # at 0.98 of max speed
     assert is_feasible(p, 0.1, "vehicle", dtype=np.float64).all()
 
 
 def test_turning_hard_respects_curvature_and_yaw_rate():
-    state = {"position_m": torch.zeros(3, 2, dtype=torch.float64), "speed_mps": torch.tensor([0.7, 5.0, 25.0], dtype=torch.float64),
-             "heading_rad": torch.zeros(3, dtype=torch.float64)}
+    state = {
+        "position_m": torch.zeros(3, 2, dtype=torch.float64),
+        "speed_mps": torch.tensor([0.7, 5.0, 25.0], dtype=torch.float64),
+        "heading_rad": torch.zeros(3, dtype=torch.float64),
+    }
     c = torch.zeros(3, 60, 2, dtype=torch.float64)
     c[..., 1] = 50.0
     p = bounded_rollout(c, state, 0.1, "vehicle").numpy()
@@ -72,7 +82,7 @@ def test_turning_hard_respects_curvature_and_yaw_rate():
     lim = kinprior.default_limits("vehicle")
     kappa = np.abs(rep.values["curvature"][1])
     assert kappa.max() > 0.5 * lim.max_curvature_1pm  # it does turn, near the limit
-    assert (p[:, -1, 1] > 0).all()                     # to the left
+    assert (p[:, -1, 1] > 0).all()  # to the left
 
 
 def test_history_state_continues_the_prefix_and_is_feasible_after_it():
@@ -87,8 +97,12 @@ def test_history_state_continues_the_prefix_and_is_feasible_after_it():
 
 
 def test_infeasible_initial_state_recovers_within_the_predicted_points():
-    state = {"position_m": torch.zeros(2), "speed_mps": torch.tensor(40.0), "heading_rad": torch.tensor(0.0),
-             "acceleration_mps2": torch.tensor([30.0, -20.0])}
+    state = {
+        "position_m": torch.zeros(2),
+        "speed_mps": torch.tensor(40.0),
+        "heading_rad": torch.tensor(0.0),
+        "acceleration_mps2": torch.tensor([30.0, -20.0]),
+    }
     p = bounded_rollout(torch.randn(4, 30, 2) * 5, state, 0.1, "cyclist").double().numpy()
     assert is_feasible(p, 0.1, "cyclist", dtype=np.float64).all()
     pre = rollout_prefix(state, 0.1, "cyclist", batch_shape=(4,)).numpy()
@@ -100,8 +114,11 @@ def test_gradients_finite_at_standstill_and_saturation():
     for scale in (0.0, 1.0, 1e3):
         c = (torch.ones(5, 20, 2, dtype=torch.float64) * scale).requires_grad_(True)
         speed = torch.zeros(5, dtype=torch.float64, requires_grad=True)
-        state = {"position_m": torch.zeros(5, 2, dtype=torch.float64), "speed_mps": speed,
-                 "heading_rad": torch.zeros(5, dtype=torch.float64)}
+        state = {
+            "position_m": torch.zeros(5, 2, dtype=torch.float64),
+            "speed_mps": speed,
+            "heading_rad": torch.zeros(5, dtype=torch.float64),
+        }
         p = bounded_rollout(c, state, 0.2, "vehicle")
         p.sum().backward()
         assert torch.isfinite(c.grad).all() and torch.isfinite(speed.grad).all()
@@ -110,8 +127,11 @@ def test_gradients_finite_at_standstill_and_saturation():
 
 def test_controls_are_a_gradient_path():
     c = torch.zeros(1, 10, 2, dtype=torch.float64, requires_grad=True)
-    state = {"position_m": torch.zeros(2, dtype=torch.float64), "speed_mps": torch.tensor(8.0, dtype=torch.float64),
-             "heading_rad": torch.tensor(0.0, dtype=torch.float64)}
+    state = {
+        "position_m": torch.zeros(2, dtype=torch.float64),
+        "speed_mps": torch.tensor(8.0, dtype=torch.float64),
+        "heading_rad": torch.tensor(0.0, dtype=torch.float64),
+    }
     p = bounded_rollout(c, state, 0.1, "vehicle")
     p[..., -1, 1].backward()  # lateral end point: steering left moves it
     assert (c.grad[0, :, 1] > 0).all()
@@ -126,9 +146,11 @@ def test_dtype_follows_the_controls(dtype):
 def test_per_row_limits_match_one_class_at_a_time():
     g = torch.Generator().manual_seed(4)
     c = torch.randn(3, 5, 20, 2, generator=g, dtype=torch.float64) * 4
-    state = {"position_m": torch.zeros(3, 1, 2, dtype=torch.float64),
-             "speed_mps": torch.tensor([[12.0], [6.0], [2.0]], dtype=torch.float64),
-             "heading_rad": torch.zeros(3, 1, dtype=torch.float64)}
+    state = {
+        "position_m": torch.zeros(3, 1, 2, dtype=torch.float64),
+        "speed_mps": torch.tensor([[12.0], [6.0], [2.0]], dtype=torch.float64),
+        "heading_rad": torch.zeros(3, 1, dtype=torch.float64),
+    }
     classes = ["vehicle", "cyclist", "pedestrian"]
     mixed = bounded_rollout(c, state, 0.2, classes)
     for i, cls in enumerate(classes):

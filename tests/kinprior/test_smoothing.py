@@ -3,14 +3,28 @@ import pytest
 
 from kinprior import kinematics as K
 from kinprior.errors import KinpriorInputError
-from kinprior.smoothing import (DEFAULT_NOISE, SmootherNoise, fit_noise, hold_heading, smooth_batch,
-                                smooth_track_filterpy, smooth_tracks)
+from kinprior.smoothing import (
+    DEFAULT_NOISE,
+    SmootherNoise,
+    fit_noise,
+    hold_heading,
+    smooth_batch,
+    smooth_tracks,
+)
 from kinprior.smoothing.kalman import pack_tracks
 from kinprior.tracks import Track
 from tests.helpers import circle
 
-STATE_FIELDS = ["position_m", "velocity_mps", "acceleration_mps2", "jerk_mps3", "speed_mps", "heading_rad",
-                "curvature_1pm", "yaw_rate_radps"]
+STATE_FIELDS = [
+    "position_m",
+    "velocity_mps",
+    "acceleration_mps2",
+    "jerk_mps3",
+    "speed_mps",
+    "heading_rad",
+    "curvature_1pm",
+    "yaw_rate_radps",
+]
 
 
 def random_tracks(rng, n_tracks=40, city_offset=1e5):
@@ -135,6 +149,7 @@ def test_hold_heading_holds_and_backfills():
 
 def test_filterpy_q_matches_closed_form():
     from filterpy.common import Q_continuous_white_noise
+
     from kinprior.smoothing.kalman import process_noise
 
     for dt in (0.05, 0.1, 0.37):
@@ -149,6 +164,7 @@ def test_fit_noise_recovers_the_simulation(rng):
         n = 60
         # exact discretisation of white-noise jerk: sample w ~ N(0, Q) per step
         from kinprior.smoothing.kalman import process_noise, transition_matrix
+
         F, Q = transition_matrix(np.asarray(dt)), process_noise(np.asarray(dt), sigma_j**2)
         L = np.linalg.cholesky(Q)
         s = np.zeros((3, 2))

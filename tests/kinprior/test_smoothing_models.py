@@ -7,12 +7,20 @@ import pytest
 
 from kinprior.cli import main as cli_main
 from kinprior.limits import default_limits
-from kinprior.smoothing import (DEFAULT_NOISE, SmootherNoise, fit_noise_by_class, gate_curvature, smooth_tracks)
+from kinprior.smoothing import DEFAULT_NOISE, SmootherNoise, fit_noise_by_class, gate_curvature, smooth_tracks
 from kinprior.smoothing.kalman import stationary_batch
 from kinprior.tracks import Track
 
-STATE_FIELDS = ["position_m", "velocity_mps", "acceleration_mps2", "jerk_mps3", "speed_mps", "heading_rad",
-                "curvature_1pm", "yaw_rate_radps"]
+STATE_FIELDS = [
+    "position_m",
+    "velocity_mps",
+    "acceleration_mps2",
+    "jerk_mps3",
+    "speed_mps",
+    "heading_rad",
+    "curvature_1pm",
+    "yaw_rate_radps",
+]
 
 
 def parked(rng, n=30, sigma=0.1, track_id="p", cls="vehicle"):
@@ -76,12 +84,23 @@ def test_batched_agrees_with_filterpy_with_stationary_tracks(rng):
     """Both branches of the model choice occur and both paths choose and estimate alike."""
     tracks = []
     for i in range(12):
-        tr = parked(rng, n=int(rng.integers(8, 40)), sigma=float(rng.uniform(0.02, 0.08)), track_id=f"p{i}",
-                    cls=["vehicle", "pedestrian", "cyclist"][i % 3]) if i % 2 else moving(rng, n=int(rng.integers(3, 40)), track_id=f"m{i}")
+        tr = (
+            parked(
+                rng,
+                n=int(rng.integers(8, 40)),
+                sigma=float(rng.uniform(0.02, 0.08)),
+                track_id=f"p{i}",
+                cls=["vehicle", "pedestrian", "cyclist"][i % 3],
+            )
+            if i % 2
+            else moving(rng, n=int(rng.integers(3, 40)), track_id=f"m{i}")
+        )
         p = tr.positions_m.copy()
         p[rng.random(p.shape[0]) < 0.1] = np.nan
         p[0] = tr.positions_m[0]
-        tracks.append(Track(tr.track_id, tr.timestamps_s + np.cumsum(rng.uniform(0, 0.05, p.shape[0])), p, tr.object_class))
+        tracks.append(
+            Track(tr.track_id, tr.timestamps_s + np.cumsum(rng.uniform(0, 0.05, p.shape[0])), p, tr.object_class)
+        )
     ref = smooth_tracks(tracks, method="filterpy")
     fast = smooth_tracks(tracks)
     assert sum("stationary" in st.flags for st in fast) >= 3
@@ -129,9 +148,14 @@ def test_default_vehicle_velocity_on_noisy_truth_drone_like(rng):
     MAE over all rows <= 0.10 m/s (validation/smoothing_real.py prints the full table)."""
     t = np.arange(150) * 0.1
     w = 12.0 / 25.0
-    motions = [(np.c_[25 * np.sin(w * t), 25 * (1 - np.cos(w * t))], np.c_[12 * np.cos(w * t), 12 * np.sin(w * t)]),
-               (np.c_[5 * t + 0.75 * t**2, 0 * t], np.c_[5 + 1.5 * t, 0 * t]),
-               (np.c_[15 * t, 1.75 * (1 - np.cos(2 * np.pi * t / 6))], np.c_[15 + 0 * t, 1.75 * 2 * np.pi / 6 * np.sin(2 * np.pi * t / 6)])]
+    motions = [
+        (np.c_[25 * np.sin(w * t), 25 * (1 - np.cos(w * t))], np.c_[12 * np.cos(w * t), 12 * np.sin(w * t)]),
+        (np.c_[5 * t + 0.75 * t**2, 0 * t], np.c_[5 + 1.5 * t, 0 * t]),
+        (
+            np.c_[15 * t, 1.75 * (1 - np.cos(2 * np.pi * t / 6))],
+            np.c_[15 + 0 * t, 1.75 * 2 * np.pi / 6 * np.sin(2 * np.pi * t / 6)],
+        ),
+    ]
     for p, v in motions:
         sm = smooth_tracks([Track(str(k), t, p + rng.normal(0, 0.05, p.shape)) for k in range(10)])
         mae = np.mean([np.linalg.norm(s.velocity_mps - v, axis=1).mean() for s in sm])

@@ -10,14 +10,25 @@ import torch
 
 from kinprior.feasibility.audit import audit
 from siptraj.bench.generate import generate_split
-from siptraj.dataset import DatasetError, load_split
 from siptraj.bench.scene import generate_scene
 from siptraj.cli import main as cli_main
 from siptraj.config import SIPTrajConfig
+from siptraj.dataset import DatasetError, load_split
 from siptraj.train import CheckpointError, TrainConfig, load_checkpoint, load_inference, train
 
-TINY = SIPTrajConfig(name="tiny", max_agents=8, hidden_dim=16, n_heads=2, n_scene_queries=16, k_scene=4, k_neighbours=3,
-                     n_modes=6, n_anchors=8, decoder_layers=1, pcar_dim=16)
+TINY = SIPTrajConfig(
+    name="tiny",
+    max_agents=8,
+    hidden_dim=16,
+    n_heads=2,
+    n_scene_queries=16,
+    k_scene=4,
+    k_neighbours=3,
+    n_modes=6,
+    n_anchors=8,
+    decoder_layers=1,
+    pcar_dim=16,
+)
 
 
 @pytest.fixture(scope="module")
@@ -117,15 +128,47 @@ def test_resume_gives_the_same_weights_and_cut_checkpoints_are_refused(tmp_path,
     from kinprior.io.predictions import read_predictions
 
     csv_path = tmp_path / "pred.csv"
-    assert cli_main(["predict", "--model", str(tmp_path / "a" / "model"), "--data", str(data), "--split", "val",
-                     "--out", str(csv_path)]) == 0
+    assert (
+        cli_main(
+            [
+                "predict",
+                "--model",
+                str(tmp_path / "a" / "model"),
+                "--data",
+                str(data),
+                "--split",
+                "val",
+                "--out",
+                str(csv_path),
+            ]
+        )
+        == 0
+    )
     metrics_path = tmp_path / "eval.json"
-    assert cli_main(["eval", "--model", str(tmp_path / "a" / "model"), "--data", str(data), "--split", "val",
-                     "--out", str(metrics_path), "--project", "5"]) == 0
+    assert (
+        cli_main(
+            [
+                "eval",
+                "--model",
+                str(tmp_path / "a" / "model"),
+                "--data",
+                str(data),
+                "--split",
+                "val",
+                "--out",
+                str(metrics_path),
+                "--project",
+                "5",
+            ]
+        )
+        == 0
+    )
     import json
 
     res = json.loads(metrics_path.read_text())
-    assert {"all", "av2", "nuscenes", "feasibility", "feasibility_junction", "by_agent_class", "by_scenario"} <= set(res)
+    assert {"all", "av2", "nuscenes", "feasibility", "feasibility_junction", "by_agent_class", "by_scenario"} <= set(
+        res
+    )
     assert res["after_projection"]["projection"]["projected"] <= 5
     preds = read_predictions(csv_path, dt_s=TINY.dt_s)
     assert preds.trajectories_m.shape == (len(va) * TINY.n_modes, TINY.future_steps, 2)

@@ -123,7 +123,9 @@ def test_feasibility_metrics_flag_the_infeasible_mode():
     ok = np.c_[10 * t[:, 0], 0 * t[:, 0]]
     bad = ok.copy()
     bad[10:, 1] += 3.0  # a 3 m lateral teleport
-    f = feasibility_metrics(np.stack([ok, bad])[None], ["vehicle"], 0.2, history=np.array([[[-4.0, 0.0], [-2.0, 0.0], [0.0, 0.0]]]))
+    f = feasibility_metrics(
+        np.stack([ok, bad])[None], ["vehicle"], 0.2, history=np.array([[[-4.0, 0.0], [-2.0, 0.0], [0.0, 0.0]]])
+    )
     assert f["infeasible_rate"] == pytest.approx(0.5)
     assert f["infeasible_rate_lateral_acceleration"] == pytest.approx(0.5)
 

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -24,7 +22,9 @@ def _tracks(shift_future: float = 0.0):
         y = 0.2 * t**2 * (i - 1)
         pos = np.stack([x, y], -1)
         pos[t > 4.0] += shift_future
-        out.append(Track(str(i), t, pos, "vehicle", yaw_rad=np.arctan2(0.4 * t * (i - 1), 8.0), length_m=4.5, width_m=1.9))
+        out.append(
+            Track(str(i), t, pos, "vehicle", yaw_rad=np.arctan2(0.4 * t * (i - 1), 8.0), length_m=4.5, width_m=1.9)
+        )
     return out
 
 

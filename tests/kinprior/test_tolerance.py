@@ -1,0 +1,33 @@
+"""The measured tolerance policy: position tolerance plus its own curvature gate."""
+
+import numpy as np
+import pytest
+
+from kinprior.errors import KinpriorInputError
+from kinprior.feasibility.audit import MEASURED, STRICT, TolerancePolicy, audit
+from tests.helpers import circle
+
+DT = 0.1
+
+
+def test_curvature_below_the_policys_gate_is_forgiven_without_a_solve():
+    slow = circle(2.0, 0.8, DT, 30)  # 0.5 1/m at 0.8 m/s: beyond a car's 0.3, judged above 0.6 m/s
+    rep = audit(slow, DT, "vehicle", tolerance=MEASURED)
+    assert not rep.strictly_feasible and rep.violated("curvature")
+    assert rep.feasible and rep.projection_change_m == 0.0
+    # the class gate alone (the earlier policy) does not forgive it: 2 m off a 2 m circle is far
+    class_gate = TolerancePolicy("position", MEASURED.position_tolerance_m, 0.0)
+    assert not audit(slow, DT, "vehicle", tolerance=class_gate).feasible
+
+
+def test_curvature_above_the_policys_gate_is_still_judged():
+    fast = circle(2.0, 1.5, DT, 30)  # 0.5 1/m at 1.5 m/s
+    assert not audit(fast, DT, "vehicle", tolerance=MEASURED).feasible
+    assert not audit(fast, DT, "vehicle", tolerance=STRICT).feasible
+
+
+def test_the_policy_rejects_a_bad_gate():
+    with pytest.raises(KinpriorInputError, match="min_speed_for_curvature_mps"):
+        TolerancePolicy("position", 0.05, -1.0)
+    with pytest.raises(KinpriorInputError, match="min_speed_for_curvature_mps"):
+        TolerancePolicy("position", 0.05, float("nan"))
