@@ -86,7 +86,7 @@ def _build_parser() -> argparse.ArgumentParser:
         default=None,
         help=(
             "strict (no tolerance; the default for predictions) "
-            "or measured (5 cm in position, curvature above 1 m/s; the default for --tracks)"
+            "or measured (5 cm in position, curvature above 1.5 m/s; the default for --tracks)"
         ),
     )
     a.add_argument("--format", choices=("table", "json", "csv"), default="table")

@@ -91,11 +91,11 @@ class TolerancePolicy:
 
 #: No tolerance: what predictions (exact, uniformly sampled) are judged with.
 STRICT = TolerancePolicy("strict", 0.0)
-#: For smoothed measured tracks: 5 cm in position, curvature and yaw rate judged above 1 m/s.
+#: For smoothed measured tracks: 5 cm in position, curvature and yaw rate judged above 1.5 m/s.
 #: Chosen on the even half of the shared Argoverse 1 scenarios, checked on the odd half
-#: (``python -m validation.feasibility_heldout``, docs/feasibility.md); it was 2 cm and the
+#: (``python -m validation.feasibility_heldout``, docs/validation.md); it was 2 cm and the
 #: class gate (0.6 m/s), which left 1.1 % of real vehicle windows infeasible.
-MEASURED = TolerancePolicy("position", 0.05, 1.0)
+MEASURED = TolerancePolicy("position", 0.05, 1.5)
 
 
 def audit_quantities(

@@ -41,7 +41,7 @@ __all__ = [
 
 HISTORY_POINTS = 3
 #: Named tolerance policies of the command line: ``strict`` (predictions' default) and
-#: ``measured`` (smoothed measured tracks' default, 5 cm in position, curvature above 1 m/s).
+#: ``measured`` (smoothed measured tracks' default, 5 cm in position, curvature above 1.5 m/s).
 TOLERANCES: dict[str, TolerancePolicy] = {"strict": STRICT, "measured": MEASURED}
 #: Relative spread of the sampling interval within one audited run of a track.
 TRACK_DT_RTOL = 0.01

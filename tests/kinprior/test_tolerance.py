@@ -11,7 +11,7 @@ DT = 0.1
 
 
 def test_curvature_below_the_policys_gate_is_forgiven_without_a_solve():
-    slow = circle(2.0, 0.8, DT, 30)  # 0.5 1/m at 0.8 m/s: beyond a car's 0.3, judged above 0.6 m/s
+    slow = circle(2.0, 1.2, DT, 30)  # 0.5 1/m at 1.2 m/s: beyond a car's 0.3, judged above 0.6 m/s
     rep = audit(slow, DT, "vehicle", tolerance=MEASURED)
     assert not rep.strictly_feasible and rep.violated("curvature")
     assert rep.feasible and rep.projection_change_m == 0.0
@@ -21,7 +21,7 @@ def test_curvature_below_the_policys_gate_is_forgiven_without_a_solve():
 
 
 def test_curvature_above_the_policys_gate_is_still_judged():
-    fast = circle(2.0, 1.5, DT, 30)  # 0.5 1/m at 1.5 m/s
+    fast = circle(2.0, 2.0, DT, 30)  # 0.5 1/m at 2 m/s (above the policy's 1.5 m/s)
     assert not audit(fast, DT, "vehicle", tolerance=MEASURED).feasible
     assert not audit(fast, DT, "vehicle", tolerance=STRICT).feasible
 
