@@ -25,8 +25,8 @@ from pathlib import Path
 import numpy as np
 
 from siptraj.bench.generate import generate_split
-from siptraj.dataset import load_split
 from siptraj.config import SIPTrajConfig
+from siptraj.dataset import load_split
 from siptraj.evaluate import constant_velocity, evaluate_predictions, predict
 from siptraj.train import TrainConfig, train
 
@@ -84,7 +84,9 @@ def main(argv=None) -> None:
         switches = VARIANTS[name]
         cfg = replace(cfg0, **switches)
         run = out / name.split()[0].lower().replace("_", "")
-        model = train(cfg, TrainConfig(epochs=args.epochs, seed=0, threads=args.threads), tr, run, resume=True, progress=False)
+        model = train(
+            cfg, TrainConfig(epochs=args.epochs, seed=0, threads=args.threads), tr, run, resume=True, progress=False
+        )
         pred, prob = predict(model, te)
         rows[name] = evaluate_predictions(pred, prob, te, cfg.dt_s)
         print(name, json.dumps(rows[name]["all"]), flush=True)
@@ -100,20 +102,36 @@ def main(argv=None) -> None:
 
 def _write(rows: dict, out: Path, n_train: int, epochs: int, n_test: int) -> str:
     """The markdown table and the JSON of every row so far, written to ``out``; returns the table."""
-    lines = [f"train {n_train} samples x {epochs} epochs, test {n_test} samples", "",
-             "| variant | mADE5 | mADE10 | mFDE1 | mFDE10 | MR | minADE6 | infeasible modes | after the smoothed history |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        f"train {n_train} samples x {epochs} epochs, test {n_test} samples",
+        "",
+        "| variant | mADE5 | mADE10 | mFDE1 | mFDE10 | MR | minADE6 | infeasible modes | after the smoothed history |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     for name, r in rows.items():
         a = r["all"]
-        lines.append(f"| {name} | {a['mADE5']:.3f} | {a['mADE10']:.3f} | {a['mFDE1']:.3f} | {a['mFDE10']:.3f} | "
-                     f"{a['MR']:.3f} | {r['av2']['minADE']:.3f} | {100 * r['feasibility']['infeasible_rate']:.1f} % | "
-                     f"{100 * r['feasibility_junction']['infeasible_rate']:.1f} % |")
+        lines.append(
+            f"| {name} | {a['mADE5']:.3f} | {a['mADE10']:.3f} | {a['mFDE1']:.3f} | {a['mFDE10']:.3f} | "
+            f"{a['MR']:.3f} | {r['av2']['minADE']:.3f} | {100 * r['feasibility']['infeasible_rate']:.1f} % | "
+            f"{100 * r['feasibility_junction']['infeasible_rate']:.1f} % |"
+        )
     text = "\n".join(lines)
     out.mkdir(parents=True, exist_ok=True)
     (out / "ablations.md").write_text(text + "\n")
-    (out / "ablations.json").write_text(json.dumps({k: {"all": v["all"], "av2": v.get("av2"), "feasibility": v["feasibility"],
-                                                        "feasibility_junction": v["feasibility_junction"]}
-                                                    for k, v in rows.items()}, indent=1))
+    (out / "ablations.json").write_text(
+        json.dumps(
+            {
+                k: {
+                    "all": v["all"],
+                    "av2": v.get("av2"),
+                    "feasibility": v["feasibility"],
+                    "feasibility_junction": v["feasibility_junction"],
+                }
+                for k, v in rows.items()
+            },
+            indent=1,
+        )
+    )
     return text
 
 

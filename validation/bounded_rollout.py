@@ -58,12 +58,15 @@ def check_cases(n: int, seed: int, agent_class: str, dt_s: float, steps: int, dt
     grads = [controls.grad] + [v.grad for v in state.values() if v.grad is not None]
     finite = torch.stack([torch.isfinite(gr).reshape(n, -1).all(-1) for gr in grads]).all(0)
     pos = p.detach().double().numpy()
-    prefix = rollout_prefix({k: v.detach() for k, v in state.items()}, dt_s, agent_class,
-                            batch_shape=(n,)).numpy()
+    prefix = rollout_prefix({k: v.detach() for k, v in state.items()}, dt_s, agent_class, batch_shape=(n,)).numpy()
     alone = is_feasible(pos, dt_s, agent_class, dtype=np.float64)
     after = is_feasible(pos, dt_s, agent_class, history_m=prefix, dtype=np.float64)
-    return {"n": n, "infeasible": int((~alone).sum()), "infeasible_after_prefix": int((~after).sum()),
-            "nonfinite_grad": int((~finite).sum())}
+    return {
+        "n": n,
+        "infeasible": int((~alone).sum()),
+        "infeasible_after_prefix": int((~after).sum()),
+        "nonfinite_grad": int((~finite).sum()),
+    }
 
 
 def run(n_total: int, seed: int = 0, dtype=torch.float64) -> dict[tuple, dict]:
@@ -93,10 +96,15 @@ def main() -> None:
         print("|---|---|---|---|---|---|---|")
         tot = {"n": 0, "infeasible": 0, "infeasible_after_prefix": 0, "nonfinite_grad": 0}
         for (c, dt, steps), r in res.items():
-            print(f"| {c} | {dt} | {steps} | {r['n']} | {r['infeasible']} | {r['infeasible_after_prefix']} | "
-                  f"{r['nonfinite_grad']} |")
+            print(
+                f"| {c} | {dt} | {steps} | {r['n']} | {r['infeasible']} | {r['infeasible_after_prefix']} | "
+                f"{r['nonfinite_grad']} |"
+            )
             tot = {k: tot[k] + r[k] for k in tot}
-        print(f"| all | | | {tot['n']} | {tot['infeasible']} | {tot['infeasible_after_prefix']} | {tot['nonfinite_grad']} |")
+        print(
+            f"| all | | | {tot['n']} | {tot['infeasible']} | {tot['infeasible_after_prefix']} | "
+            f"{tot['nonfinite_grad']} |"
+        )
 
 
 if __name__ == "__main__":

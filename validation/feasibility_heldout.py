@@ -116,7 +116,8 @@ def main() -> int:
     print(
         f"{len(scenarios)} scenarios, {len(tracks)} vehicle tracks (AGENT, AV), {len(wins)} windows, "
         f"noise {args.noise}, "
-        f"position tolerance {policy.position_tolerance_m} m, curvature gate {policy.min_speed_for_curvature_mps} m/s ({time.perf_counter() - t0:.0f} s)",
+        f"position tolerance {policy.position_tolerance_m} m, curvature gate {policy.min_speed_for_curvature_mps} m/s "
+        f"({time.perf_counter() - t0:.0f} s)",
         flush=True,
     )
     for half, name in ((0, "calibration (even scenarios)"), (1, "held-out (odd scenarios)")):

@@ -89,8 +89,16 @@ from kinprior.errors import KinpriorInputError
 from kinprior.feasibility.audit import resolve_limits
 from kinprior.limits import AgentLimits
 
-__all__ = ["SAFETY_FACTOR", "SQRT_FLOOR", "STANDSTILL_MPS", "UNBOUNDED", "RolloutBounds", "bounded_rollout", "rollout_prefix",
-           "rollout_bounds"]
+__all__ = [
+    "SAFETY_FACTOR",
+    "SQRT_FLOOR",
+    "STANDSTILL_MPS",
+    "UNBOUNDED",
+    "RolloutBounds",
+    "bounded_rollout",
+    "rollout_prefix",
+    "rollout_bounds",
+]
 
 #: Every limit is applied at this fraction of the class's value.
 SAFETY_FACTOR = 0.98
@@ -125,11 +133,19 @@ def rollout_bounds(limits: AgentLimits | str, dt_s: float, safety: float = SAFET
     lim = resolve_limits(limits)
     if not (isinstance(safety, (int, float)) and 0 < safety <= 1):
         raise KinpriorInputError(f"safety must be in (0, 1], got {safety!r}", "safety")
-    tot = min(lim.max_total_acceleration_mps2, max(lim.max_longitudinal_acceleration_mps2,
-                                                   lim.max_longitudinal_deceleration_mps2, lim.max_lateral_acceleration_mps2))
+    tot = min(
+        lim.max_total_acceleration_mps2,
+        max(
+            lim.max_longitudinal_acceleration_mps2,
+            lim.max_longitudinal_deceleration_mps2,
+            lim.max_lateral_acceleration_mps2,
+        ),
+    )
     if not math.isfinite(tot):
-        raise KinpriorInputError("bounded_rollout needs a finite total (or longitudinal and lateral) acceleration limit",
-                                 "max_total_acceleration_mps2")
+        raise KinpriorInputError(
+            "bounded_rollout needs a finite total (or longitudinal and lateral) acceleration limit",
+            "max_total_acceleration_mps2",
+        )
     return RolloutBounds(
         speed_mps=safety * lim.max_speed_mps,
         longitudinal_mps2=safety * min(lim.max_longitudinal_acceleration_mps2, tot),
@@ -152,42 +168,53 @@ def _check_dt(dt_s: Any) -> float:
     return float(dt_s)
 
 
-def _field(state: Mapping[str, Any], name: str, batch: tuple[int, ...], tail: tuple[int, ...], like: torch.Tensor
-           ) -> torch.Tensor:
+def _field(
+    state: Mapping[str, Any], name: str, batch: tuple[int, ...], tail: tuple[int, ...], like: torch.Tensor
+) -> torch.Tensor:
     value = state[name]
     try:
         t = torch.as_tensor(value, dtype=like.dtype, device=like.device)
     except (TypeError, ValueError, RuntimeError) as exc:
         raise KinpriorInputError(f"state[{name!r}] must be numeric: {exc}", name) from None
-    if tuple(t.shape[t.dim() - len(tail):]) != tail or t.dim() < len(tail):
-        raise KinpriorInputError(f"state[{name!r}] must have shape (...{', ' if tail else ''}"
-                                 f"{', '.join(map(str, tail))}), got {tuple(t.shape)}", name)
+    if tuple(t.shape[t.dim() - len(tail) :]) != tail or t.dim() < len(tail):
+        raise KinpriorInputError(
+            f"state[{name!r}] must have shape (...{', ' if tail else ''}"
+            f"{', '.join(map(str, tail))}), got {tuple(t.shape)}",
+            name,
+        )
     if not torch.isfinite(t).all():
         raise KinpriorInputError(f"state[{name!r}] contains NaN or inf", name)
     try:
-        return torch.broadcast_to(t, batch + t.shape[t.dim() - len(tail):])
+        return torch.broadcast_to(t, batch + t.shape[t.dim() - len(tail) :])
     except RuntimeError:
-        raise KinpriorInputError(f"state[{name!r}] batch shape {tuple(t.shape[:t.dim() - len(tail)])} does not broadcast "
-                                 f"to the controls' {batch}", name) from None
+        raise KinpriorInputError(
+            f"state[{name!r}] batch shape {tuple(t.shape[: t.dim() - len(tail)])} does not broadcast "
+            f"to the controls' {batch}",
+            name,
+        ) from None
 
 
-def _initial(state: Mapping[str, Any], batch: tuple[int, ...], like: torch.Tensor, dt_s: float
-             ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+def _initial(
+    state: Mapping[str, Any], batch: tuple[int, ...], like: torch.Tensor, dt_s: float
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """Position, velocity, acceleration (..., 2) and a unit direction (..., 2) from the state."""
     if not isinstance(state, Mapping):
         raise KinpriorInputError(f"state must be a dict, got {type(state).__name__}", "state")
     if "history_m" in state:
         value = torch.as_tensor(state["history_m"], dtype=like.dtype, device=like.device)
         if value.dim() < 2 or value.shape[-1] != 2 or value.shape[-2] < 3:
-            raise KinpriorInputError(f"state['history_m'] must have shape (..., H >= 3, 2), got {tuple(value.shape)}",
-                                     "history_m")
+            raise KinpriorInputError(
+                f"state['history_m'] must have shape (..., H >= 3, 2), got {tuple(value.shape)}", "history_m"
+            )
         if not torch.isfinite(value).all():
             raise KinpriorInputError("state['history_m'] contains NaN or inf", "history_m")
         try:
             h = torch.broadcast_to(value[..., -3:, :], batch + (3, 2))
         except RuntimeError:
-            raise KinpriorInputError(f"state['history_m'] batch shape {tuple(value.shape[:-2])} does not broadcast to "
-                                     f"the controls' {batch}", "history_m") from None
+            raise KinpriorInputError(
+                f"state['history_m'] batch shape {tuple(value.shape[:-2])} does not broadcast to the controls' {batch}",
+                "history_m",
+            ) from None
         hx, hy = h[..., 0], h[..., 1]
         # the audit's differences of the last three points: v_{-1}, a_{-1}
         vx, vy = K.difference(hx, dt_s), K.difference(hy, dt_s)
@@ -233,8 +260,9 @@ def _scale_to(vec: torch.Tensor, bound: torch.Tensor) -> torch.Tensor:
     return vec * torch.clamp(bound / torch.clamp(n, min=1e-300), max=1.0)[..., None]
 
 
-def _bound_tensors(limits: Any, batch: tuple[int, ...], like: torch.Tensor, dt: float, safety: float
-                   ) -> dict[str, torch.Tensor]:
+def _bound_tensors(
+    limits: Any, batch: tuple[int, ...], like: torch.Tensor, dt: float, safety: float
+) -> dict[str, torch.Tensor]:
     """The :class:`RolloutBounds` fields as tensors broadcastable to ``batch`` (``inf`` ->
     :data:`UNBOUNDED`). ``limits``: one class (name or :class:`AgentLimits`) or a sequence of
     them, one per entry of the first batch axis."""
@@ -245,11 +273,13 @@ def _bound_tensors(limits: Any, batch: tuple[int, ...], like: torch.Tensor, dt: 
         try:
             rows = [rollout_bounds(x, dt, safety) for x in limits]
         except TypeError:
-            raise KinpriorInputError(f"limits must be AgentLimits, a class name or a sequence of them, got "
-                                     f"{type(limits).__name__}", "limits") from None
+            raise KinpriorInputError(
+                f"limits must be AgentLimits, a class name or a sequence of them, got {type(limits).__name__}", "limits"
+            ) from None
         if not batch or len(rows) != batch[0]:
-            raise KinpriorInputError(f"limits: {len(rows)} entries for a first batch axis of "
-                                     f"{batch[0] if batch else 'none'}", "limits")
+            raise KinpriorInputError(
+                f"limits: {len(rows)} entries for a first batch axis of {batch[0] if batch else 'none'}", "limits"
+            )
         shape = (len(rows),) + (1,) * (len(batch) - 1)
     out = {}
     for name in RolloutBounds.__dataclass_fields__:
@@ -261,7 +291,9 @@ def _bound_tensors(limits: Any, batch: tuple[int, ...], like: torch.Tensor, dt: 
 
 def _prepare(controls: Any, state: Mapping[str, Any], dt_s: Any, limits: Any, safety: float):
     if not isinstance(controls, torch.Tensor):
-        raise KinpriorInputError(f"controls must be a torch tensor (..., T, 2), got {type(controls).__name__}", "controls")
+        raise KinpriorInputError(
+            f"controls must be a torch tensor (..., T, 2), got {type(controls).__name__}", "controls"
+        )
     if not controls.is_floating_point():
         raise KinpriorInputError(f"controls must be floating point, got {controls.dtype}", "controls")
     if controls.dim() < 2 or controls.shape[-1] != 2 or controls.shape[-2] < 1:
@@ -277,9 +309,15 @@ def _prepare(controls: Any, state: Mapping[str, Any], dt_s: Any, limits: Any, sa
     return dt, b, p, v, a, e0
 
 
-def rollout_prefix(state: Mapping[str, Any], dt_s: float, limits: Any = "vehicle", *,
-                   batch_shape: tuple[int, ...] = (), dtype: torch.dtype = torch.float64,
-                   safety: float = SAFETY_FACTOR) -> torch.Tensor:
+def rollout_prefix(
+    state: Mapping[str, Any],
+    dt_s: float,
+    limits: Any = "vehicle",
+    *,
+    batch_shape: tuple[int, ...] = (),
+    dtype: torch.dtype = torch.float64,
+    safety: float = SAFETY_FACTOR,
+) -> torch.Tensor:
     """The rollout's implied history (..., 3, 2): three points whose audit differences are the
     (invariant) initial velocity ``v_{-1}`` and acceleration ``a_{-1}`` the rollout starts from::
 
@@ -295,8 +333,14 @@ def rollout_prefix(state: Mapping[str, Any], dt_s: float, limits: Any = "vehicle
     return torch.stack((p3, p2, p), -2)
 
 
-def bounded_rollout(controls: torch.Tensor, state: Mapping[str, Any], dt_s: float,
-                    limits: Any = "vehicle", *, safety: float = SAFETY_FACTOR) -> torch.Tensor:
+def bounded_rollout(
+    controls: torch.Tensor,
+    state: Mapping[str, Any],
+    dt_s: float,
+    limits: Any = "vehicle",
+    *,
+    safety: float = SAFETY_FACTOR,
+) -> torch.Tensor:
     """Integrate unconstrained controls into a trajectory inside the class's limits.
 
     Args:

@@ -1,6 +1,5 @@
 """The measured tolerance policy: position tolerance plus its own curvature gate."""
 
-import numpy as np
 import pytest
 
 from kinprior.errors import KinpriorInputError

@@ -21,8 +21,10 @@ def _feasible_rates(out, batch, cfg):
     hist = batch.agent_hist[:, 0, -3:, :2].numpy()
     traj = out.trajectories.detach().double().numpy()
     alone = [is_feasible(traj[i], cfg.dt_s, batch.target_class[i], dtype=np.float64) for i in range(len(traj))]
-    after = [is_feasible(traj[i], cfg.dt_s, batch.target_class[i], history_m=hist[i], dtype=np.float64)
-             for i in range(len(traj))]
+    after = [
+        is_feasible(traj[i], cfg.dt_s, batch.target_class[i], history_m=hist[i], dtype=np.float64)
+        for i in range(len(traj))
+    ]
     return float(np.mean(alone)), float(np.mean(after))
 
 
@@ -32,9 +34,18 @@ def test_config_field():
         dataclasses.replace(CPU, output_head="controls")
 
 
-@pytest.mark.parametrize("variant", [{}, {"physics_losses": False}, {"physics_query": False}, {"use_bev": False},
-                                     {"s2a_rel": False, "gsf": False, "a2s": False}, {"dense_future": False},
-                                     {"trajectory_basis": 0}])
+@pytest.mark.parametrize(
+    "variant",
+    [
+        {},
+        {"physics_losses": False},
+        {"physics_query": False},
+        {"use_bev": False},
+        {"s2a_rel": False, "gsf": False, "a2s": False},
+        {"dense_future": False},
+        {"trajectory_basis": 0},
+    ],
+)
 def test_every_switch_works_and_every_mode_is_feasible(variant):
     cfg = dataclasses.replace(BOUNDED, **variant)
     batch = siptraj.example_batch(cfg, batch_size=4, seed=5)
@@ -46,8 +57,11 @@ def test_every_switch_works_and_every_mode_is_feasible(variant):
     loss = siptraj_loss(out, batch, cfg)
     assert ("accel" in loss.terms) == cfg.physics_losses
     loss.total.backward()
-    bad = [n for n, p in model.named_parameters() if p.grad is None or not torch.isfinite(p.grad).all()
-           or p.grad.abs().sum() == 0]
+    bad = [
+        n
+        for n, p in model.named_parameters()
+        if p.grad is None or not torch.isfinite(p.grad).all() or p.grad.abs().sum() == 0
+    ]
     assert all(torch.isfinite(p.grad).all() for p in model.parameters() if p.grad is not None)
     if not cfg.physics_query:  # the descriptor's embeddings are unused by design (B1)
         bad = [n for n in bad if "phys_embed" not in n and ".pq." not in n]
