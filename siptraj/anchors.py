@@ -49,8 +49,9 @@ def fit_anchors(endpoints_m: np.ndarray, n_anchors: int, seed: int = 0) -> np.nd
     return c[np.lexsort((np.arctan2(c[:, 1], c[:, 0]), np.linalg.norm(c, axis=1)))]
 
 
-def fit_class_anchors(endpoints_m: np.ndarray, classes: list[str], n_anchors: int, seed: int = 0,
-                      fallback: np.ndarray | None = None) -> np.ndarray:
+def fit_class_anchors(
+    endpoints_m: np.ndarray, classes: list[str], n_anchors: int, seed: int = 0, fallback: np.ndarray | None = None
+) -> np.ndarray:
     """Anchors per kinprior class: (len(AGENT_CLASSES), P, 2).
 
     A class with fewer than ``4 * n_anchors`` endpoints gets the anchors of all endpoints (or

@@ -50,8 +50,16 @@ from siptraj.config import SIPTrajConfig
 from siptraj.dataset import SPLITS, DatasetError, write_split
 from siptraj.sample import SceneAgents, rotate, se2, target_centric_sample
 
-__all__ = ["AV1_BEV_CHANNELS", "BEV_FORWARD_M", "RAW_HISTORY_FILE", "assign_splits", "import_av1", "parse_splits",
-           "scenario_samples", "track_bev"]
+__all__ = [
+    "AV1_BEV_CHANNELS",
+    "BEV_FORWARD_M",
+    "RAW_HISTORY_FILE",
+    "assign_splits",
+    "import_av1",
+    "parse_splits",
+    "scenario_samples",
+    "track_bev",
+]
 
 AV1_BEV_CHANNELS = ("track_sweep", "flow_cos", "flow_sin", "occupancy_now", "occupancy_0.5s", "occupancy_1.0s")
 BEV_FORWARD_M = 20.0
@@ -69,7 +77,9 @@ def parse_splits(text: str) -> dict[str, float]:
     for part in text.split(","):
         name, eq, value = part.strip().partition("=")
         if not eq or name not in SPLITS:
-            raise KinpriorInputError(f"--splits: expected NAME=FRACTION with NAME in {sorted(SPLITS)}, got {part!r}", "splits")
+            raise KinpriorInputError(
+                f"--splits: expected NAME=FRACTION with NAME in {sorted(SPLITS)}, got {part!r}", "splits"
+            )
         if name in out:
             raise KinpriorInputError(f"--splits: {name} is given twice", "splits")
         try:
@@ -111,7 +121,9 @@ def _disc_mask(cfg: SIPTrajConfig, centres_m: np.ndarray, radius_m: float) -> np
     c = c0[:, None, None] + off[None, None, :]
     r = r0[:, None, None] + off[None, :, None]
     # |cell centre - centre| <= radius, cell centre x = (c + 0.5) res - hx
-    d2 = ((c + 0.5) * res - hx - centres_m[:, 0, None, None]) ** 2 + ((r + 0.5) * res - hy - centres_m[:, 1, None, None]) ** 2
+    d2 = ((c + 0.5) * res - hx - centres_m[:, 0, None, None]) ** 2 + (
+        (r + 0.5) * res - hy - centres_m[:, 1, None, None]
+    ) ** 2
     c, r = np.broadcast_arrays(c, r)
     ok = (d2 <= radius_m**2) & (c >= 0) & (c < W) & (r >= 0) & (r < H)
     out[r[ok], c[ok]] = 1.0
@@ -127,14 +139,14 @@ def track_bev(cfg: SIPTrajConfig, scenario: AV1Scenario, world_from_bev: np.ndar
     hx, hy = cfg.bev_half_extent_m
     F = AV1_HISTORY_FRAMES
     inv = np.linalg.inv(world_from_bev)
-    p = scenario.positions_m[:, :F]                                   # (A, 20, 2) city frame
-    pb = p @ inv[:2, :2].T + inv[:2, 2]                               # BEV frame
+    p = scenario.positions_m[:, :F]  # (A, 20, 2) city frame
+    pb = p @ inv[:2, :2].T + inv[:2, 2]  # BEV frame
     out = np.zeros((6, H, W), np.float32)
     # sweep and flow: segments between consecutive observed frames, 3 points each
     a0, a1 = pb[:, :-1], pb[:, 1:]
     ok = np.isfinite(a0[..., 0]) & np.isfinite(a1[..., 0])
     dt = np.diff(scenario.frame_times_s[:F])
-    vel = (a1 - a0) / dt[None, :, None]                               # (A, 19, 2) BEV frame, m/s
+    vel = (a1 - a0) / dt[None, :, None]  # (A, 19, 2) BEV frame, m/s
     sub = np.array([0.0, 1 / 3, 2 / 3])
     pts = a0[..., None, :] + sub[None, None, :, None] * (a1 - a0)[..., None, :]  # (A, 19, 3, 2)
     track = np.broadcast_to(np.arange(len(p))[:, None, None], pts.shape[:3])
@@ -175,8 +187,10 @@ def _smoothed_scene(sc: AV1Scenario) -> tuple[SceneAgents, np.ndarray]:
     F = AV1_HISTORY_FRAMES
     present = sc.present
     keep = np.flatnonzero(present[:, F - 1])
-    tracks = [Track(str(a), sc.frame_times_s[:F][present[a, :F]], sc.positions_m[a, :F][present[a, :F]], sc.object_class(a))
-              for a in keep]
+    tracks = [
+        Track(str(a), sc.frame_times_s[:F][present[a, :F]], sc.positions_m[a, :F][present[a, :F]], sc.object_class(a))
+        for a in keep
+    ]
     sm = smooth_tracks(tracks, noise=AV1_NOISE)
     A = len(keep)
     pos, vel, acc = (np.zeros((A, F, 2)) for _ in range(3))
@@ -184,42 +198,77 @@ def _smoothed_scene(sc: AV1Scenario) -> tuple[SceneAgents, np.ndarray]:
     valid = present[keep, :F].copy()
     for i, s in enumerate(sm):
         rows = valid[i]
-        pos[i, rows], vel[i, rows], acc[i, rows], head[i, rows] = s.position_m, s.velocity_mps, s.acceleration_mps2, s.heading_rad
+        pos[i, rows], vel[i, rows], acc[i, rows], head[i, rows] = (
+            s.position_m,
+            s.velocity_mps,
+            s.acceleration_mps2,
+            s.heading_rad,
+        )
     fut = np.nan_to_num(sc.positions_m[keep, F:])
     fvalid = present[keep, F:]
     classes = [sc.object_class(a) for a in keep]
     ego = int(np.flatnonzero(keep == sc.av_index)[0]) if sc.av_index in keep else -1
-    scene = SceneAgents(pos, vel, acc, head, valid, np.full(A, VEHICLE_SIZE_M[0]), np.full(A, VEHICLE_SIZE_M[1]),
-                        classes, ego, fut, fvalid)
+    scene = SceneAgents(
+        pos,
+        vel,
+        acc,
+        head,
+        valid,
+        np.full(A, VEHICLE_SIZE_M[0]),
+        np.full(A, VEHICLE_SIZE_M[1]),
+        classes,
+        ego,
+        fut,
+        fvalid,
+    )
     return scene, keep
 
 
 def _sub_scene(scene: SceneAgents, rows: np.ndarray) -> SceneAgents:
     ego = int(np.flatnonzero(rows == scene.ego_index)[0]) if scene.ego_index in rows else -1
-    return SceneAgents(scene.position_m[rows], scene.velocity_mps[rows], scene.acceleration_mps2[rows],
-                       scene.heading_rad[rows], scene.valid[rows], scene.length_m[rows], scene.width_m[rows],
-                       [scene.agent_class[i] for i in rows], ego, scene.future_m[rows], scene.future_valid[rows])
+    return SceneAgents(
+        scene.position_m[rows],
+        scene.velocity_mps[rows],
+        scene.acceleration_mps2[rows],
+        scene.heading_rad[rows],
+        scene.valid[rows],
+        scene.length_m[rows],
+        scene.width_m[rows],
+        [scene.agent_class[i] for i in rows],
+        ego,
+        scene.future_m[rows],
+        scene.future_valid[rows],
+    )
 
 
-def scenario_samples(sc: AV1Scenario, cfg: SIPTrajConfig, targets: str) -> list[tuple[dict, np.ndarray, dict, np.ndarray]]:
+def scenario_samples(
+    sc: AV1Scenario, cfg: SIPTrajConfig, targets: str
+) -> list[tuple[dict, np.ndarray, dict, np.ndarray]]:
     """Samples of one scenario: ``targets`` ``"agent"`` or ``"moving"`` (see the module docstring).
 
     Returns:
         One (sample dict, BEV (6, H, W) uint8, info, raw target history (20, 2) target frame) per target.
     """
     if cfg.history_steps != AV1_HISTORY_FRAMES or cfg.future_steps != AV1_FRAMES - AV1_HISTORY_FRAMES:
-        raise DatasetError(f"config: Argoverse 1 needs history_steps={AV1_HISTORY_FRAMES} and future_steps="
-                           f"{AV1_FRAMES - AV1_HISTORY_FRAMES} (the av1 preset), got {cfg.history_steps} / {cfg.future_steps}")
+        raise DatasetError(
+            f"config: Argoverse 1 needs history_steps={AV1_HISTORY_FRAMES} and future_steps="
+            f"{AV1_FRAMES - AV1_HISTORY_FRAMES} (the av1 preset), got {cfg.history_steps} / {cfg.future_steps}"
+        )
     if cfg.bev_channels != len(AV1_BEV_CHANNELS):
-        raise DatasetError(f"config: bev_channels must be {len(AV1_BEV_CHANNELS)} for {AV1_BEV_CHANNELS}, got {cfg.bev_channels}")
+        raise DatasetError(
+            f"config: bev_channels must be {len(AV1_BEV_CHANNELS)} for {AV1_BEV_CHANNELS}, got {cfg.bev_channels}"
+        )
     F = AV1_HISTORY_FRAMES
     scene, keep = _smoothed_scene(sc)
     full = sc.present.all(1)
     disp = np.linalg.norm(np.nan_to_num(sc.positions_m[:, -1] - sc.positions_m[:, 0]), axis=-1)
     wanted = [sc.agent_index]
     if targets == "moving":
-        wanted += [a for a in range(len(sc.track_ids))
-                   if a != sc.agent_index and full[a] and disp[a] >= MOVING_MIN_DISPLACEMENT_M]
+        wanted += [
+            a
+            for a in range(len(sc.track_ids))
+            if a != sc.agent_index and full[a] and disp[a] >= MOVING_MIN_DISPLACEMENT_M
+        ]
     hx, hy = cfg.bev_half_extent_m
     out = []
     for a in wanted:
@@ -235,10 +284,15 @@ def scenario_samples(sc: AV1Scenario, cfg: SIPTrajConfig, targets: str) -> list[
         bev = track_bev(cfg, sc, world_from_bev, a)
         sample = target_centric_sample(sub, 0, cfg.dt_s, cfg.max_agents, bev, bev_from_frame(cfg, world_from_bev))
         raw = rotate(sc.positions_m[a, :F] - p0, -yaw0).astype(np.float32)
-        info = {"scenario_id": sc.scenario_id, "city": sc.city, "track_id": sc.track_ids[a],
-                "object_type": sc.object_types[a], "agent_class": sc.object_class(a),
-                "scenario": "agent" if a == sc.agent_index else "moving_other",
-                "frame_times_s": [round(float(t - sc.frame_times_s[F - 1]), 4) for t in sc.frame_times_s]}
+        info = {
+            "scenario_id": sc.scenario_id,
+            "city": sc.city,
+            "track_id": sc.track_ids[a],
+            "object_type": sc.object_types[a],
+            "agent_class": sc.object_class(a),
+            "scenario": "agent" if a == sc.agent_index else "moving_other",
+            "frame_times_s": [round(float(t - sc.frame_times_s[F - 1]), 4) for t in sc.frame_times_s],
+        }
         out.append((sample, np.round(np.clip(bev, 0, 1) * 255).astype(np.uint8), info, raw))
     return out
 
@@ -249,8 +303,16 @@ def _job(args):
     return [scenario_samples(sc, cfg, t) for sc, t in zip(scenarios, targets)]
 
 
-def import_av1(src: str | Path, out: str | Path, splits: dict[str, float], config: SIPTrajConfig, seed: int = 0,
-               targets: str = "moving", workers: int = 2, progress: bool = True) -> dict[str, Path]:
+def import_av1(
+    src: str | Path,
+    out: str | Path,
+    splits: dict[str, float],
+    config: SIPTrajConfig,
+    seed: int = 0,
+    targets: str = "moving",
+    workers: int = 2,
+    progress: bool = True,
+) -> dict[str, Path]:
     """Read ``src`` (CSV file / folder / parquet bundle), write one cache split per entry of ``splits``.
 
     ``targets`` applies to ``train``; ``val`` and ``test`` always take the AGENT only.
@@ -262,14 +324,16 @@ def import_av1(src: str | Path, out: str | Path, splits: dict[str, float], confi
     scenarios = read_av1_scenarios(src)
     which = assign_splits([s.scenario_id for s in scenarios], splits, seed)
     if len(which) != len(scenarios):
-        raise KinpriorInputError(f"{src}: scenario ids are not unique ({len(scenarios)} scenarios, {len(which)} ids)", "SCENARIO")
+        raise KinpriorInputError(
+            f"{src}: scenario ids are not unique ({len(scenarios)} scenarios, {len(which)} ids)", "SCENARIO"
+        )
     cfg_dict = config.to_dict()
     per_split = {name: [] for name in splits}
     jobs = []
     chunk = 50
     order = [s for s in scenarios]
     for k in range(0, len(order), chunk):
-        part = order[k:k + chunk]
+        part = order[k : k + chunk]
         jobs.append((part, cfg_dict, [("agent" if which[s.scenario_id] in EVAL_SPLITS else targets) for s in part]))
     bar = None
     if progress:
@@ -293,14 +357,24 @@ def import_av1(src: str | Path, out: str | Path, splits: dict[str, float], confi
     for name, groups in per_split.items():
         flat = [s for g in groups for s in g]
         if not flat:
-            raise DatasetError(f"split {name}: no scenario fell into it ({len(scenarios)} scenarios, fraction {splits[name]})")
+            raise DatasetError(
+                f"split {name}: no scenario fell into it ({len(scenarios)} scenarios, fraction {splits[name]})"
+            )
         folder = Path(out) / name
         folder.mkdir(parents=True, exist_ok=True)
         for stale in folder.glob("*.npy"):
             stale.unlink()
         np.save(folder / RAW_HISTORY_FILE, np.stack([s[3] for s in flat]))
-        written[name] = write_split(out, name, [s[0] for s in flat], [s[1] for s in flat], np.arange(len(flat)),
-                                    [s[2] for s in flat], config, seed)
+        written[name] = write_split(
+            out,
+            name,
+            [s[0] for s in flat],
+            [s[1] for s in flat],
+            np.arange(len(flat)),
+            [s[2] for s in flat],
+            config,
+            seed,
+        )
         if progress:
             n_sc = len(groups)
             print(f"{name}: {len(flat)} samples from {n_sc} scenarios -> {written[name]}")

@@ -33,9 +33,17 @@ def _table(results: dict[str, dict], keys) -> str:
     return head + "\n" + "\n".join(_row(n, r, keys) for n, r in results.items())
 
 
-def write_av1_report(out_dir: str | Path, model_dir: str | Path, data_dir: str | Path, split: str,
-                     metrics_path: str | Path, log_csv: str | Path | None = None,
-                     extra: dict[str, str | Path] | None = None, n_plots: int = 6, command: str = "") -> Path:
+def write_av1_report(
+    out_dir: str | Path,
+    model_dir: str | Path,
+    data_dir: str | Path,
+    split: str,
+    metrics_path: str | Path,
+    log_csv: str | Path | None = None,
+    extra: dict[str, str | Path] | None = None,
+    n_plots: int = 6,
+    command: str = "",
+) -> Path:
     """Write ``out_dir/report.md`` and its PNGs; returns the report's path."""
     from siptraj.dataset import load_split
     from siptraj.evaluate import predict
@@ -54,17 +62,28 @@ def write_av1_report(out_dir: str | Path, model_dir: str | Path, data_dir: str |
     lines = [f"# SIPTraj on Argoverse 1 ({split} split)", ""]
     if command:
         lines += [f"Produced by `{command}`.", ""]
-    lines += [f"{s['n']} {split} scenarios (the AGENT of each, the Argoverse protocol), preset `{cfg.name}` "
-              f"(D = {cfg.hidden_dim}, K = {cfg.n_modes}, {cfg.history_steps} history / {cfg.future_steps} future "
-              f"frames, use_bev = {cfg.use_bev}).", "",
-              "## Headline metrics", "", _table(res, HEADLINE_KEYS), "",
-              f"SIPTraj's minADE6 is **{gain:.1f} %** below constant velocity's (goal: >= 55 %; minADE6 <= 1.2 m, "
-              f"minFDE6 <= 2.4 m).", "",
-              "minADE_k / minFDE_k: the k most probable modes, the FDE-best of them (its ADE is minADE, the Argoverse "
-              "convention); MR6: that mode's final error > 2 m; brier-minFDE6 = minFDE6 + (1 - p)^2; "
-              "infeasible_rate: share of modes kinprior's strict audit rejects on their own motion "
-              "(`infeasible_rate_after_history`: after the target's last three smoothed positions).", "",
-              "## The paper's five metrics (over the K modes)", "", _table(res, PAPER_KEYS + ("infeasible_rate_after_history",)), ""]
+    lines += [
+        f"{s['n']} {split} scenarios (the AGENT of each, the Argoverse protocol), preset `{cfg.name}` "
+        f"(D = {cfg.hidden_dim}, K = {cfg.n_modes}, {cfg.history_steps} history / {cfg.future_steps} future "
+        f"frames, use_bev = {cfg.use_bev}).",
+        "",
+        "## Headline metrics",
+        "",
+        _table(res, HEADLINE_KEYS),
+        "",
+        f"SIPTraj's minADE6 is **{gain:.1f} %** below constant velocity's (goal: >= 55 %; minADE6 <= 1.2 m, "
+        f"minFDE6 <= 2.4 m).",
+        "",
+        "minADE_k / minFDE_k: the k most probable modes, the FDE-best of them (its ADE is minADE, the Argoverse "
+        "convention); MR6: that mode's final error > 2 m; brier-minFDE6 = minFDE6 + (1 - p)^2; "
+        "infeasible_rate: share of modes kinprior's strict audit rejects on their own motion "
+        "(`infeasible_rate_after_history`: after the target's last three smoothed positions).",
+        "",
+        "## The paper's five metrics (over the K modes)",
+        "",
+        _table(res, PAPER_KEYS + ("infeasible_rate_after_history",)),
+        "",
+    ]
     if extra:
         others = {"SIPTraj (this run)": s}
         for name, path in extra.items():
@@ -72,30 +91,56 @@ def write_av1_report(out_dir: str | Path, model_dir: str | Path, data_dir: str |
             if p.exists():
                 others[name] = json.loads(p.read_text())["siptraj"]
         lines += ["## Variants", "", _table(others, HEADLINE_KEYS), ""]
-    lines += ["## By city", "", "| model | city | n | minADE6 | minFDE6 | MR6 | minADE1 | minFDE1 |", "|---|---|---|---|---|---|---|---|"]
+    lines += [
+        "## By city",
+        "",
+        "| model | city | n | minADE6 | minFDE6 | MR6 | minADE1 | minFDE1 |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for name, r in res.items():
         for city, c in r.get("by_city", {}).items():
-            lines.append(f"| {name} | {city} | {c['n']} | {c['minADE6']:.3f} | {c['minFDE6']:.3f} | {100 * c['MR6']:.1f} % | "
-                         f"{c['minADE1']:.3f} | {c['minFDE1']:.3f} |")
+            lines.append(
+                f"| {name} | {city} | {c['n']} | {c['minADE6']:.3f} | {c['minFDE6']:.3f} | {100 * c['MR6']:.1f} % | "
+                f"{c['minADE1']:.3f} | {c['minFDE1']:.3f} |"
+            )
     lines.append("")
     if log_csv is not None and Path(log_csv).exists():
         plot_training(out / "training.png", log_csv)
         rows = list(open(log_csv))
-        lines += ["## Training", "", f"{len(rows) - 1} epochs logged in `{log_csv}`.", "", "![training](training.png)", ""]
+        lines += [
+            "## Training",
+            "",
+            f"{len(rows) - 1} epochs logged in `{log_csv}`.",
+            "",
+            "![training](training.png)",
+            "",
+        ]
     rows = np.linspace(0, len(sp) - 1, n_plots).astype(int)
     pred, prob = predict(model, sp, rows=rows)
-    lines += ["## Real validation scenes", "",
-              "Target frame (x along the AGENT's heading). Background: the track-derived BEV (cyan: where the scene's "
-              "tracks drove in the observed 2 s and their direction; red: the others now, -0.5 s, -1 s). Yellow: the "
-              "AGENT's smoothed history; white: other agents; green: ground truth; orange: the modes (width by "
-              "probability).", ""]
+    lines += [
+        "## Real validation scenes",
+        "",
+        "Target frame (x along the AGENT's heading). Background: the track-derived BEV (cyan: where the scene's "
+        "tracks drove in the observed 2 s and their direction; red: the others now, -0.5 s, -1 s). Yellow: the "
+        "AGENT's smoothed history; white: other agents; green: ground truth; orange: the modes (width by "
+        "probability).",
+        "",
+    ]
     for j, i in enumerate(rows):
         b = sp.batch([i])
         info = sp.info[i]
         name = f"scene_{j}.png"
-        plot_scene(out / name, b.bev[0].numpy(), b.bev_from_target[0].numpy(), b.agent_hist[0, :, :, :2].numpy(),
-                   b.agent_mask[0].numpy(), b.fut[0].numpy(), pred[j], prob[j],
-                   title=f"{split} scenario {info['scenario_id']} ({info['city']})")
+        plot_scene(
+            out / name,
+            b.bev[0].numpy(),
+            b.bev_from_target[0].numpy(),
+            b.agent_hist[0, :, :, :2].numpy(),
+            b.agent_mask[0].numpy(),
+            b.fut[0].numpy(),
+            pred[j],
+            prob[j],
+            title=f"{split} scenario {info['scenario_id']} ({info['city']})",
+        )
         lines.append(f"![{name}]({name})")
     path = out / "report.md"
     path.write_text("\n".join(lines) + "\n")

@@ -28,8 +28,16 @@ from siptraj.av1 import RAW_HISTORY_FILE
 from siptraj.dataset import Split, load_split
 from siptraj.metrics import av2_metrics, feasibility_metrics, prediction_metrics, summarise
 
-__all__ = ["HEADLINE_KEYS", "NearestNeighbour", "constant_velocity_kinprior", "constant_velocity_mean",
-           "evaluate_with_baselines", "headline_metrics", "raw_target_history", "write_nn_bank"]
+__all__ = [
+    "HEADLINE_KEYS",
+    "NearestNeighbour",
+    "constant_velocity_kinprior",
+    "constant_velocity_mean",
+    "evaluate_with_baselines",
+    "headline_metrics",
+    "raw_target_history",
+    "write_nn_bank",
+]
 
 HEADLINE_KEYS = ("minADE1", "minFDE1", "minADE6", "minFDE6", "MR6", "brier_minFDE6", "infeasible_rate")
 
@@ -51,13 +59,15 @@ def raw_target_history(split: Split) -> np.ndarray:
 
 def constant_velocity_mean(split: Split, n_modes: int, future_steps: int) -> tuple[np.ndarray, np.ndarray]:
     """(S, K, T_f, 2), (S, K): the Argoverse constant-velocity baseline (module docstring)."""
-    p = raw_target_history(split)                                     # (S, T_h, 2)
-    v_step = (p[:, -1] - p[:, 0]) / (p.shape[1] - 1)                  # m per step
+    p = raw_target_history(split)  # (S, T_h, 2)
+    v_step = (p[:, -1] - p[:, 0]) / (p.shape[1] - 1)  # m per step
     k = np.arange(1, future_steps + 1)[None, :, None]
     return _single_mode(p[:, -1:, :] + k * v_step[:, None], n_modes)
 
 
-def constant_velocity_kinprior(split: Split, n_modes: int, dt_s: float, future_steps: int) -> tuple[np.ndarray, np.ndarray]:
+def constant_velocity_kinprior(
+    split: Split, n_modes: int, dt_s: float, future_steps: int
+) -> tuple[np.ndarray, np.ndarray]:
     """(S, K, T_f, 2), (S, K): kinprior's smoothed current velocity held, ``y_k = k dt_s v``."""
     v = np.asarray(split.arrays["agent_vel"])[:, 0].astype(np.float64)  # (S, 2) m/s, target frame
     k = np.arange(1, future_steps + 1)[None, :, None]
@@ -78,16 +88,20 @@ class NearestNeighbour:
         self.histories_m = np.asarray(histories_m, np.float64)
         self.futures_m = np.asarray(futures_m, np.float64)
         if self.histories_m.ndim != 3 or self.futures_m.ndim != 3 or len(self.histories_m) != len(self.futures_m):
-            raise ValueError(f"nearest-neighbour bank: expected (S, T_h, 2) and (S, T_f, 2), got "
-                             f"{self.histories_m.shape} and {self.futures_m.shape}")
+            raise ValueError(
+                f"nearest-neighbour bank: expected (S, T_h, 2) and (S, T_f, 2), got "
+                f"{self.histories_m.shape} and {self.futures_m.shape}"
+            )
         self.tree = cKDTree(self.histories_m.reshape(len(self.histories_m), -1))
 
     @classmethod
     def from_split(cls, split: Split) -> "NearestNeighbour":
+        """The bank of a (training) split: its targets' histories (N, T_h, 2) and futures (N, T_f, 2)."""
         return cls(np.asarray(split.arrays["agent_hist"])[:, 0, :, :2], np.asarray(split.arrays["fut"]))
 
     @classmethod
     def load(cls, path: str | Path) -> "NearestNeighbour":
+        """The bank saved with the model (``nearest_neighbour.npz``)."""
         with np.load(path) as z:
             return cls(z["histories_m"], z["futures_m"])
 
@@ -107,8 +121,11 @@ def write_nn_bank(split: Split, path: str | Path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.stem + ".tmp.npz")
-    np.savez(tmp, histories_m=np.asarray(split.arrays["agent_hist"])[:, 0, :, :2].astype(np.float32),
-             futures_m=np.asarray(split.arrays["fut"]).astype(np.float32))
+    np.savez(
+        tmp,
+        histories_m=np.asarray(split.arrays["agent_hist"])[:, 0, :, :2].astype(np.float32),
+        futures_m=np.asarray(split.arrays["fut"]).astype(np.float32),
+    )
     tmp.replace(path)
     return path
 
@@ -127,8 +144,15 @@ def headline_metrics(pred: np.ndarray, prob: np.ndarray, split: Split, dt_s: flo
     pred, prob = np.asarray(pred, np.float64), np.asarray(prob, np.float64)
     k1 = av2_metrics(pred, prob, gt, mask, k=1)
     k6 = av2_metrics(pred, prob, gt, mask, k=6)
-    per = {"minADE1": k1["minADE"], "minFDE1": k1["minFDE"], "minADE6": k6["minADE"], "minFDE6": k6["minFDE"],
-           "MR6": k6["MR"], "brier_minFDE6": k6["brier_minFDE"], **prediction_metrics(pred, prob, gt, mask)}
+    per = {
+        "minADE1": k1["minADE"],
+        "minFDE1": k1["minFDE"],
+        "minADE6": k6["minADE"],
+        "minFDE6": k6["minFDE"],
+        "MR6": k6["MR"],
+        "brier_minFDE6": k6["brier_minFDE"],
+        **prediction_metrics(pred, prob, gt, mask),
+    }
     out = summarise(per)
     info = [split.info[i] for i in rows]
     classes = [i["agent_class"] for i in info]
@@ -140,12 +164,22 @@ def headline_metrics(pred: np.ndarray, prob: np.ndarray, split: Split, dt_s: flo
         out["by_city"] = {}
         for city in sorted({i["city"] for i in info}):
             sel = np.array([i["city"] == city for i in info])
-            out["by_city"][city] = {**{k: float(np.mean(per[k][sel])) for k in HEADLINE_KEYS if k in per}, "n": int(sel.sum())}
+            out["by_city"][city] = {
+                **{k: float(np.mean(per[k][sel])) for k in HEADLINE_KEYS if k in per},
+                "n": int(sel.sum()),
+            }
     return out
 
 
-def evaluate_with_baselines(pred: np.ndarray, prob: np.ndarray, split: Split, cfg, model_dir: str | Path | None = None,
-                            data_dir: str | Path | None = None, nn_bank: str | Path | None = None) -> dict:
+def evaluate_with_baselines(
+    pred: np.ndarray,
+    prob: np.ndarray,
+    split: Split,
+    cfg,
+    model_dir: str | Path | None = None,
+    data_dir: str | Path | None = None,
+    nn_bank: str | Path | None = None,
+) -> dict:
     """``{model: headline_metrics}`` for ``siptraj`` (``pred``, ``prob``) and the three baselines.
 
     The nearest-neighbour bank: ``nn_bank``, else ``model_dir/nearest_neighbour.npz`` (written by
@@ -155,7 +189,8 @@ def evaluate_with_baselines(pred: np.ndarray, prob: np.ndarray, split: Split, cf
     out = {"siptraj": headline_metrics(pred, prob, split, cfg.dt_s)}
     out["constant_velocity"] = headline_metrics(*constant_velocity_mean(split, K, cfg.future_steps), split, cfg.dt_s)
     out["constant_velocity_kinprior"] = headline_metrics(
-        *constant_velocity_kinprior(split, K, cfg.dt_s, cfg.future_steps), split, cfg.dt_s)
+        *constant_velocity_kinprior(split, K, cfg.dt_s, cfg.future_steps), split, cfg.dt_s
+    )
     nn = None
     if nn_bank is not None:
         nn = NearestNeighbour.load(nn_bank)

@@ -17,6 +17,7 @@ def _cfg(args):
 
 
 def main(argv: list[str] | None = None) -> int:
+    """``siptraj generate | import | train | eval | predict | demo | av1-report``; returns the exit code."""
     ap = argparse.ArgumentParser(prog="siptraj", description="SIPTraj: map-free BEV-grounded trajectory prediction")
     sub = ap.add_subparsers(dest="cmd", required=True)
     g = sub.add_parser("generate", help="generate benchmark splits")
@@ -29,14 +30,22 @@ def main(argv: list[str] | None = None) -> int:
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--workers", type=int, default=2)
     im = sub.add_parser("import", help="import a real dataset into the sample cache (av1: Argoverse 1 forecasting)")
-    im.add_argument("dataset", choices=("av1",), help="av1: Argoverse 1 CSV file / folder of CSV files / parquet bundle")
+    im.add_argument(
+        "dataset", choices=("av1",), help="av1: Argoverse 1 CSV file / folder of CSV files / parquet bundle"
+    )
     im.add_argument("src", help="the CSV file, the folder of CSV files or the parquet bundle")
     im.add_argument("--out", required=True)
-    im.add_argument("--splits", default="train=0.9,val=0.1", help="NAME=FRACTION,... (by scenario; test=1 puts all in test)")
+    im.add_argument(
+        "--splits", default="train=0.9,val=0.1", help="NAME=FRACTION,... (by scenario; test=1 puts all in test)"
+    )
     im.add_argument("--seed", type=int, default=0)
-    im.add_argument("--targets", choices=("agent", "moving"), default="moving",
-                    help="training targets: the AGENT only, or also every other track present in all 50 frames that moves "
-                         "(val / test always take the AGENT only)")
+    im.add_argument(
+        "--targets",
+        choices=("agent", "moving"),
+        default="moving",
+        help="training targets: the AGENT only, or also every other track present in all 50 frames that moves "
+        "(val / test always take the AGENT only)",
+    )
     im.add_argument("--preset", default="av1")
     im.add_argument("--config")
     im.add_argument("--workers", type=int, default=2)
@@ -50,23 +59,38 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--lr", type=float, default=1e-3)
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--tensorboard", action="store_true")
-    t.add_argument("--max-minutes", type=float, default=0.0, help="stop after this many minutes of training (0: no limit)")
+    t.add_argument(
+        "--max-minutes", type=float, default=0.0, help="stop after this many minutes of training (0: no limit)"
+    )
     t.add_argument("--warmup-epochs", type=float, default=1.0)
-    t.add_argument("--timed-schedule", action="store_true",
-                   help="with --max-minutes: warm-up and cosine follow the elapsed share of the budget; stop at its end")
+    t.add_argument(
+        "--timed-schedule",
+        action="store_true",
+        help="with --max-minutes: warm-up and cosine follow the elapsed share of the budget; stop at its end",
+    )
     t.add_argument("--init", help="model folder to start from (tensors of matching name and shape are copied)")
     e = sub.add_parser("eval", help="evaluate a trained model folder on a split")
     e.add_argument("--model", required=True, help="folder with model.safetensors + config.json")
     e.add_argument("--data", required=True)
     e.add_argument("--split", default="test")
     e.add_argument("--out", help="write the metrics JSON here")
-    e.add_argument("--format", choices=("full", "json"), default="full",
-                   help="full: every metric and breakdown of SIPTraj; json: per model (siptraj and the baselines "
-                        "constant_velocity, constant_velocity_kinprior, nearest_neighbour) the headline metrics")
-    e.add_argument("--nn-bank", help="nearest-neighbour bank (.npz; default: MODEL/nearest_neighbour.npz, "
-                   "else DATA/train)")
-    e.add_argument("--project", type=int, default=0, metavar="N",
-                   help="also project the first N modes that are infeasible after the history and report the metrics after it")
+    e.add_argument(
+        "--format",
+        choices=("full", "json"),
+        default="full",
+        help="full: every metric and breakdown of SIPTraj; json: per model (siptraj and the baselines "
+        "constant_velocity, constant_velocity_kinprior, nearest_neighbour) the headline metrics",
+    )
+    e.add_argument(
+        "--nn-bank", help="nearest-neighbour bank (.npz; default: MODEL/nearest_neighbour.npz, else DATA/train)"
+    )
+    e.add_argument(
+        "--project",
+        type=int,
+        default=0,
+        metavar="N",
+        help="also project the first N modes that are infeasible after the history and report the metrics after it",
+    )
     p = sub.add_parser("predict", help="write predictions of a split as a long table (kinprior audit can read it)")
     p.add_argument("--model", required=True)
     p.add_argument("--data", required=True)
@@ -79,8 +103,13 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--metrics", required=True, help="the JSON of siptraj eval --format json")
     r.add_argument("--log", help="training log.csv")
     r.add_argument("--out", required=True)
-    r.add_argument("--extra", action="append", default=[], metavar="NAME=JSON",
-                   help="another run's eval JSON to tabulate (its siptraj entry)")
+    r.add_argument(
+        "--extra",
+        action="append",
+        default=[],
+        metavar="NAME=JSON",
+        help="another run's eval JSON to tabulate (its siptraj entry)",
+    )
     r.add_argument("--command", default="", help="the command to quote in the report")
     d = sub.add_parser("demo", help="the README's main job")
     d.add_argument("--out", default="out/demo")
@@ -89,8 +118,8 @@ def main(argv: list[str] | None = None) -> int:
     d.add_argument("--max-minutes", type=float, default=12.0)
     d.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
-    from siptraj.dataset import DatasetError
     from siptraj.config import ConfigError
+    from siptraj.dataset import DatasetError
     from siptraj.train import CheckpointError
 
     try:
@@ -114,8 +143,15 @@ def _run(args) -> int:
         from siptraj.av1 import import_av1, parse_splits
 
         cfg = _cfg(args)
-        import_av1(args.src, args.out, parse_splits(args.splits), cfg, seed=args.seed, targets=args.targets,
-                   workers=args.workers)
+        import_av1(
+            args.src,
+            args.out,
+            parse_splits(args.splits),
+            cfg,
+            seed=args.seed,
+            targets=args.targets,
+            workers=args.workers,
+        )
         return 0
     if args.cmd == "train":
         from siptraj.dataset import load_split
@@ -124,10 +160,23 @@ def _run(args) -> int:
         cfg = _cfg(args)
         tr = load_split(args.data, "train", cfg)
         va = load_split(args.data, "val", cfg) if (Path(args.data) / "val" / "manifest.json").exists() else None
-        train(cfg, TrainConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, seed=args.seed,
-                               tensorboard=args.tensorboard, max_minutes=args.max_minutes,
-                               warmup_epochs=args.warmup_epochs, timed_schedule=args.timed_schedule), tr, args.out, va,
-              init_from=args.init)
+        train(
+            cfg,
+            TrainConfig(
+                epochs=args.epochs,
+                batch_size=args.batch_size,
+                lr=args.lr,
+                seed=args.seed,
+                tensorboard=args.tensorboard,
+                max_minutes=args.max_minutes,
+                warmup_epochs=args.warmup_epochs,
+                timed_schedule=args.timed_schedule,
+            ),
+            tr,
+            args.out,
+            va,
+            init_from=args.init,
+        )
         from siptraj.baselines import write_nn_bank
 
         write_nn_bank(tr, Path(args.out) / "model" / "nearest_neighbour.npz")
@@ -171,8 +220,17 @@ def _run(args) -> int:
             for i in range(len(pred)):
                 for k in range(pred.shape[1]):
                     for t in range(pred.shape[2]):
-                        w.writerow([i, k, t, f"{pred[i, k, t, 0]:.4f}", f"{pred[i, k, t, 1]:.4f}",
-                                    f"{prob[i, k]:.6f}", split.info[i]["agent_class"]])
+                        w.writerow(
+                            [
+                                i,
+                                k,
+                                t,
+                                f"{pred[i, k, t, 0]:.4f}",
+                                f"{pred[i, k, t, 1]:.4f}",
+                                f"{prob[i, k]:.6f}",
+                                split.info[i]["agent_class"],
+                            ]
+                        )
         print(args.out)
         return 0
     if args.cmd == "av1-report":
@@ -184,8 +242,11 @@ def _run(args) -> int:
             if not eq:
                 raise ValueError(f"--extra: expected NAME=JSON, got {item!r}")
             extra[name] = path
-        print(write_av1_report(args.out, args.model, args.data, args.split, args.metrics, args.log, extra,
-                               command=args.command))
+        print(
+            write_av1_report(
+                args.out, args.model, args.data, args.split, args.metrics, args.log, extra, command=args.command
+            )
+        )
         return 0
     if args.cmd == "demo":
         from siptraj.demo import run_demo

@@ -8,22 +8,22 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from siptraj.bench.generate import generate_split
-from siptraj.dataset import load_split
 from siptraj.config import SIPTrajConfig
+from siptraj.dataset import load_split
 from siptraj.evaluate import constant_velocity, evaluate_predictions, ground_truth_feasibility, predict
 from siptraj.train import TrainConfig, train
 
 METRICS = ("mADE5", "mADE10", "mFDE1", "mFDE10", "MR")
 
 
-def project_infeasible(pred: np.ndarray, prob: np.ndarray, split, rows: np.ndarray, dt_s: float,
-                       max_trajectories: int = 400) -> tuple[np.ndarray, dict]:
+def project_infeasible(
+    pred: np.ndarray, prob: np.ndarray, split, rows: np.ndarray, dt_s: float, max_trajectories: int = 400
+) -> tuple[np.ndarray, dict]:
     """Project the (first ``max_trajectories``) infeasible modes onto the class limits with kinprior."""
     from kinprior.feasibility.audit import is_feasible
     from kinprior.feasibility.projection import project
@@ -46,24 +46,44 @@ def project_infeasible(pred: np.ndarray, prob: np.ndarray, split, rows: np.ndarr
                 out[b, k] = traj
                 n_ok += int(ok)
             n_infeasible += st.startswith("infeasible")
-    return out, {"projected": len(todo), "succeeded": n_ok, "infeasible": n_infeasible, "seconds": round(time.time() - t0, 1)}
+    return out, {
+        "projected": len(todo),
+        "succeeded": n_ok,
+        "infeasible": n_infeasible,
+        "seconds": round(time.time() - t0, 1),
+    }
 
 
 def _table(results: dict[str, dict]) -> str:
     """Metrics and both infeasibility definitions: the modes alone, and after the smoothed
     history the model was given (its last three points)."""
-    lines = ["| model | " + " | ".join(METRICS) + " | minADE6 | infeasible modes | ... after the smoothed history |",
-             "|---" * (len(METRICS) + 4) + "|"]
+    lines = [
+        "| model | " + " | ".join(METRICS) + " | minADE6 | infeasible modes | ... after the smoothed history |",
+        "|---" * (len(METRICS) + 4) + "|",
+    ]
     for name, r in results.items():
-        lines.append(f"| {name} | " + " | ".join(f"{r['all'][m]:.3f}" for m in METRICS)
-                     + f" | {r.get('av2', {}).get('minADE', float('nan')):.3f}"
-                     + f" | {100 * r['feasibility']['infeasible_rate']:.1f} %"
-                     + f" | {100 * r['feasibility_junction']['infeasible_rate']:.1f} % |")
+        lines.append(
+            f"| {name} | "
+            + " | ".join(f"{r['all'][m]:.3f}" for m in METRICS)
+            + f" | {r.get('av2', {}).get('minADE', float('nan')):.3f}"
+            + f" | {100 * r['feasibility']['infeasible_rate']:.1f} %"
+            + f" | {100 * r['feasibility_junction']['infeasible_rate']:.1f} % |"
+        )
     return "\n".join(lines)
 
 
-def run_demo(out_dir: str | Path, n_train: int = 6000, n_val: int = 400, n_test: int = 1000, epochs: int = 8,
-             max_minutes: float = 12.0, seed: int = 0, workers: int = 2, progress: bool = True) -> dict:
+def run_demo(
+    out_dir: str | Path,
+    n_train: int = 6000,
+    n_val: int = 400,
+    n_test: int = 1000,
+    epochs: int = 8,
+    max_minutes: float = 12.0,
+    seed: int = 0,
+    workers: int = 2,
+    progress: bool = True,
+) -> dict:
+    """Generate, train, evaluate, audit and project, write the report to ``out_dir``; the metrics."""
     from siptraj.plots import plot_scene, plot_training
 
     t0 = time.time()
@@ -85,19 +105,27 @@ def run_demo(out_dir: str | Path, n_train: int = 6000, n_val: int = 400, n_test:
     rows = np.arange(len(te))
     pred, prob = predict(model, te)
     cv_pred, cv_prob = constant_velocity(te, cfg.n_modes, cfg.dt_s, cfg.future_steps)
-    results = {"siptraj": evaluate_predictions(pred, prob, te, cfg.dt_s),
-               "constant_velocity": evaluate_predictions(cv_pred, cv_prob, te, cfg.dt_s)}
+    results = {
+        "siptraj": evaluate_predictions(pred, prob, te, cfg.dt_s),
+        "constant_velocity": evaluate_predictions(cv_pred, cv_prob, te, cfg.dt_s),
+    }
     proj, proj_info = project_infeasible(pred, prob, te, rows, cfg.dt_s)
     results["siptraj_projected"] = evaluate_predictions(proj, prob, te, cfg.dt_s)
     timings["total_s"] = round(time.time() - t0, 1)
 
     gt_feas = ground_truth_feasibility(te, cfg.dt_s)
-    metrics = {name: {**{m: r["all"][m] for m in METRICS}, "infeasible_rate": r["feasibility"]["infeasible_rate"],
-                      "infeasible_rate_after_history": r["feasibility_junction"]["infeasible_rate"]}
-               for name, r in results.items()}
+    metrics = {
+        name: {
+            **{m: r["all"][m] for m in METRICS},
+            "infeasible_rate": r["feasibility"]["infeasible_rate"],
+            "infeasible_rate_after_history": r["feasibility_junction"]["infeasible_rate"],
+        }
+        for name, r in results.items()
+    }
     (out / "metrics.json").write_text(json.dumps(metrics, indent=1))
-    (out / "results_full.json").write_text(json.dumps({"results": results, "projection": proj_info,
-                                                       "ground_truth": gt_feas, "timings": timings}, indent=1))
+    (out / "results_full.json").write_text(
+        json.dumps({"results": results, "projection": proj_info, "ground_truth": gt_feas, "timings": timings}, indent=1)
+    )
     plot_training(out / "training.png", out / "run" / "log.csv")
     from kinprior.feasibility.audit import is_feasible
 
@@ -107,42 +135,54 @@ def run_demo(out_dir: str | Path, n_train: int = 6000, n_val: int = 400, n_test:
         cls = te.info[i]["agent_class"]
         infeas = ~is_feasible(pred[i], cfg.dt_s, cls, dtype=np.float64)
         name = f"scene_{i:04d}.png"
-        plot_scene(out / name, b.bev[0].numpy(), b.bev_from_target[0].numpy(), b.agent_hist[0, :, :, :2].numpy(),
-                   b.agent_mask[0].numpy(), b.fut[0].numpy(), pred[i], prob[i], infeas,
-                   title=f"test sample {i}: {te.info[i]['scenario']} ({cls}); red x: infeasible mode")
+        plot_scene(
+            out / name,
+            b.bev[0].numpy(),
+            b.bev_from_target[0].numpy(),
+            b.agent_hist[0, :, :, :2].numpy(),
+            b.agent_mask[0].numpy(),
+            b.fut[0].numpy(),
+            pred[i],
+            prob[i],
+            infeas,
+            title=f"test sample {i}: {te.info[i]['scenario']} ({cls}); red x: infeasible mode",
+        )
         pics.append(name)
     epochs_run = sum(1 for _ in open(out / "run" / "log.csv")) - 1
     s, c = results["siptraj"]["all"]["mADE10"], results["constant_velocity"]["all"]["mADE10"]
     gain = 100 * (1 - s / c)
     by_scn = results["siptraj"]["by_scenario"]
     cv_scn = results["constant_velocity"]["by_scenario"]
-    scen_lines = "\n".join(f"| {k} | {v['n']} | {v['mADE10']:.2f} | {cv_scn[k]['mADE10']:.2f} | {v['MR']:.3f} |"
-                           for k, v in by_scn.items())
-    report = f"""# SIPTraj demo report
+    scen_lines = "\n".join(
+        f"| {k} | {v['n']} | {v['mADE10']:.2f} | {cv_scn[k]['mADE10']:.2f} | {v['MR']:.3f} |" for k, v in by_scn.items()
+    )
+    report = (
+        f"""# SIPTraj demo report
 
-Produced by `python -m siptraj demo --out {out}` (seed {seed}) in {timings['total_s'] / 60:.1f} min
-(generation {timings['generate_s']:.0f} s, training {timings['train_s']:.0f} s).
+Produced by `python -m siptraj demo --out {out}` (seed {seed}) in {timings["total_s"] / 60:.1f} min
+(generation {timings["generate_s"]:.0f} s, training {timings["train_s"]:.0f} s).
 Benchmark: {len(tr)} train / {len(va)} val / {len(te)} test samples of the synthetic driving
 benchmark (map-free: the road is seen only through a sensor-like BEV), cpu preset
-(D={cfg.hidden_dim}, K={cfg.n_modes}, {cfg.future_steps} steps of {cfg.dt_s} s, output head `{cfg.output_head}`), {epochs_run} of {tc.epochs} epochs
+(D={cfg.hidden_dim}, K={cfg.n_modes}, {cfg.future_steps} steps of {cfg.dt_s} s,
+output head `{cfg.output_head}`), {epochs_run} of {tc.epochs} epochs
 (a {max_minutes:g}-minute guard ends training after the epoch that crosses it).
 
 ## Test split
 
 {_table(results)}
 
-SIPTraj mADE10 is **{abs(gain):.1f} % {'lower' if gain >= 0 else 'higher'}** than constant velocity on this run.
+SIPTraj mADE10 is **{abs(gain):.1f} % {"lower" if gain >= 0 else "higher"}** than constant velocity on this run.
 `siptraj_projected`: infeasible modes projected onto the class limits by kinprior
-with the observed history held fixed ({proj_info['succeeded']} of {proj_info['projected']} infeasible-after-history
-modes, the first of them in test order, projected successfully in {proj_info['seconds']} s;
-{proj_info.get('infeasible', 0)} found infeasible by both solvers: no continuation of that
+with the observed history held fixed ({proj_info["succeeded"]} of {proj_info["projected"]} infeasible-after-history
+modes, the first of them in test order, projected successfully in {proj_info["seconds"]} s;
+{proj_info.get("infeasible", 0)} found infeasible by both solvers: no continuation of that
 history stays within the limits, so the mode is kept as predicted).
 Infeasible modes: share of predicted modes kinprior's strict audit rejects (hard class limits),
 on their own and after the target's last three smoothed history positions, the history the model
 was given (with the `bounded_rollout` head the same three points its rollout starts from, so its
 modes pass both by construction wherever that state is inside the rollout's invariant). For reference the
-ground truth itself: {100 * gt_feas['feasibility']['infeasible_rate']:.1f} % alone,
-{100 * gt_feas['feasibility_junction']['infeasible_rate']:.1f} % after the observed history (the
+ground truth itself: {100 * gt_feas["feasibility"]["infeasible_rate"]:.1f} % alone,
+{100 * gt_feas["feasibility_junction"]["infeasible_rate"]:.1f} % after the observed history (the
 junction of a true future with a *measured* history carries the tracker's noise: at 5 Hz a 4 cm
 offset is a jerk of 40 m/s^3).
 
@@ -162,6 +202,9 @@ BEV under the target frame (cyan: road / curb / paint returns; red: occupancy no
 histories (yellow: target), ground truth (green), modes (orange, width by probability; a red x
 marks a mode whose own motion the audit rejects).
 
-""" + "\n".join(f"![{p}]({p})" for p in pics) + "\n"
+"""
+        + "\n".join(f"![{p}]({p})" for p in pics)
+        + "\n"
+    )
     (out / "report.md").write_text(report)
     return metrics

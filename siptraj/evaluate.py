@@ -20,8 +20,10 @@ def ground_truth_feasibility(split: Split, dt_s: float, rows=None) -> dict:
     gt = np.asarray(split.arrays["fut"])[rows][:, None]
     classes = [split.info[i]["agent_class"] for i in rows]
     hist = np.asarray(split.arrays["agent_hist"])[rows, 0, -3:, :2]
-    return {"feasibility": feasibility_metrics(gt, classes, dt_s),
-            "feasibility_junction": feasibility_metrics(gt, classes, dt_s, history=hist)}
+    return {
+        "feasibility": feasibility_metrics(gt, classes, dt_s),
+        "feasibility_junction": feasibility_metrics(gt, classes, dt_s, history=hist),
+    }
 
 
 @torch.inference_mode()
@@ -31,7 +33,7 @@ def predict(model: SIPTraj, split: Split, batch_size: int = 64, rows: np.ndarray
     rows = np.arange(len(split)) if rows is None else np.asarray(rows)
     preds, probs = [], []
     for i in range(0, len(rows), batch_size):
-        out = model(split.batch(rows[i:i + batch_size]))
+        out = model(split.batch(rows[i : i + batch_size]))
         preds.append(out.trajectories.numpy())
         probs.append(out.probabilities.numpy())
     return np.concatenate(preds), np.concatenate(probs)
@@ -66,6 +68,11 @@ def evaluate_predictions(pred: np.ndarray, prob: np.ndarray, split: Split, dt_s:
     out["feasibility_junction"] = feasibility_metrics(pred, classes, dt_s, history=hist)
     for key in ("agent_class", "scenario"):
         groups = sorted({i[key] for i in info})
-        out[f"by_{key}"] = {g: {**{k: float(np.mean(v[[i[key] == g for i in info]])) for k, v in per.items()},
-                                "n": int(sum(i[key] == g for i in info))} for g in groups}
+        out[f"by_{key}"] = {
+            g: {
+                **{k: float(np.mean(v[[i[key] == g for i in info]])) for k, v in per.items()},
+                "n": int(sum(i[key] == g for i in info)),
+            }
+            for g in groups
+        }
     return out

@@ -90,40 +90,78 @@ class SIPTraj(nn.Module):
         return self.mode_init.anchors
 
     def set_anchors(self, anchors_m: torch.Tensor) -> None:
+        """Replace the goal anchors (see :meth:`ModeInitialisation.set_anchors`)."""
         self.mode_init.set_anchors(anchors_m)
 
     def forward(self, batch: Batch) -> SIPTrajOutput:
+        """Encode the scene and decode the modes (flow in the class docstring)."""
         cfg = self.config
         valid = batch.agent_valid
         bev_value = self.bev_adapter(batch.bev) if cfg.use_bev else None
         H, F = self.pre_encoder(batch.agent_hist, batch.agent_mask, batch.agent_pos)
-        Z, ref = self.a2s(H, valid, batch.agent_pos, batch.agent_vel, batch.agent_heading, bev_value,
-                          batch.bev_from_target)
+        Z, ref = self.a2s(
+            H, valid, batch.agent_pos, batch.agent_vel, batch.agent_heading, bev_value, batch.bev_from_target
+        )
         Ft = self.s2a(F, valid, batch.agent_pos, batch.agent_vel, batch.agent_heading, Z, ref)
         C = self.gsf(Ft, valid, batch.agent_pos, Z, ref)
         dense = None
         if self.dense is not None:
             C, dense = self.dense(C, valid)
         integrate = ControlIntegrator(batch, cfg) if cfg.output_head == "bounded_rollout" else None
-        init = self.mode_init(batch.phys, C, valid, batch.agent_pos, batch.agent_vel[:, 0].norm(dim=-1),
-                              batch.target_class_index,
-                              bev_value, batch.bev_from_target, target_velocity_mps=batch.agent_vel[:, 0],
-                              integrate=integrate)
+        init = self.mode_init(
+            batch.phys,
+            C,
+            valid,
+            batch.agent_pos,
+            batch.agent_vel[:, 0].norm(dim=-1),
+            batch.target_class_index,
+            bev_value,
+            batch.bev_from_target,
+            target_velocity_mps=batch.agent_vel[:, 0],
+            integrate=integrate,
+        )
         Y, content = init["trajectory"], init["content"]
         U = init.get("controls")
-        out = SIPTrajOutput(trajectories=Y, probabilities=Y.new_zeros(Y.shape[:2]), intention=init["intention"],
-                            anchor_weights=init["anchor_weights"], initial=Y, dense_future=dense,
-                            scene_memory=Z, context=C)
+        out = SIPTrajOutput(
+            trajectories=Y,
+            probabilities=Y.new_zeros(Y.shape[:2]),
+            intention=init["intention"],
+            anchor_weights=init["anchor_weights"],
+            initial=Y,
+            dense_future=dense,
+            scene_memory=Z,
+            context=C,
+        )
         for pcar, layer in zip(self.pcar, self.decoder):
             if integrate is not None:
                 Y_p, tokens, U_p = pcar(Y, batch.phys, U, integrate)
-                content, gmm, logits, U = layer(content, init["intention_pos"], Y_p, tokens, C, valid,
-                                                batch.agent_pos, bev_value, batch.bev_from_target, U_p, integrate)
+                content, gmm, logits, U = layer(
+                    content,
+                    init["intention_pos"],
+                    Y_p,
+                    tokens,
+                    C,
+                    valid,
+                    batch.agent_pos,
+                    bev_value,
+                    batch.bev_from_target,
+                    U_p,
+                    integrate,
+                )
                 out.controls.append(U)
             else:
                 Y_p, tokens = pcar(Y, batch.phys)
-                content, gmm, logits = layer(content, init["intention_pos"], Y_p, tokens, C, valid, batch.agent_pos,
-                                             bev_value, batch.bev_from_target)
+                content, gmm, logits = layer(
+                    content,
+                    init["intention_pos"],
+                    Y_p,
+                    tokens,
+                    C,
+                    valid,
+                    batch.agent_pos,
+                    bev_value,
+                    batch.bev_from_target,
+                )
             out.refined.append(Y_p)
             out.gmm.append(gmm)
             out.logits.append(logits)
@@ -133,4 +171,5 @@ class SIPTraj(nn.Module):
         return out
 
     def parameter_count(self) -> int:
+        """Number of parameters."""
         return sum(p.numel() for p in self.parameters())

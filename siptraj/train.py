@@ -21,12 +21,21 @@ import numpy as np
 import torch
 
 from siptraj.anchors import fit_class_anchors
-from siptraj.dataset import Split
 from siptraj.config import SIPTrajConfig
+from siptraj.dataset import Split
 from siptraj.losses import last_valid, siptraj_loss
 from siptraj.model import SIPTraj
 
-__all__ = ["CheckpointError", "TrainConfig", "init_from_model", "load_checkpoint", "lr_time_factor", "load_inference", "save_inference", "train"]
+__all__ = [
+    "CheckpointError",
+    "TrainConfig",
+    "init_from_model",
+    "load_checkpoint",
+    "lr_time_factor",
+    "load_inference",
+    "save_inference",
+    "train",
+]
 
 
 class CheckpointError(ValueError):
@@ -35,6 +44,8 @@ class CheckpointError(ValueError):
 
 @dataclass(frozen=True)
 class TrainConfig:
+    """Optimisation settings of :func:`train` (epochs, batch, AdamW, schedule, checkpoints, time budget)."""
+
     epochs: int = 12
     batch_size: int = 32
     lr: float = 1e-3
@@ -44,9 +55,11 @@ class TrainConfig:
     grad_clip: float = 1.0
     seed: int = 0
     threads: int = 2
-    max_minutes: float = 0.0   # 0: no limit; else stop after the epoch that crosses it (timed_schedule: at the step)
+    max_minutes: float = 0.0  # 0: no limit; else stop after the epoch that crosses it (timed_schedule: at the step)
     tensorboard: bool = False
-    timed_schedule: bool = False  # with max_minutes: the schedule runs on elapsed time, ending at max_minutes (see train())
+    timed_schedule: bool = (
+        False  # with max_minutes: the schedule runs on elapsed time, ending at max_minutes (see train())
+    )
 
     def __post_init__(self) -> None:
         for name in ("epochs", "batch_size", "threads"):
@@ -94,8 +107,9 @@ def load_checkpoint(path: str | Path, config: SIPTrajConfig | None = None) -> di
         raise CheckpointError(f"{path}: incomplete checkpoint")
     if config is not None and ck["config"] != config.to_dict():
         diff = sorted(k for k in ck["config"] if ck["config"][k] != config.to_dict().get(k))
-        raise CheckpointError(f"{path}: made for another config (preset {ck['config'].get('name')!r}; "
-                              f"fields differ: {diff})")
+        raise CheckpointError(
+            f"{path}: made for another config (preset {ck['config'].get('name')!r}; fields differ: {diff})"
+        )
     return ck
 
 
@@ -165,9 +179,17 @@ def _dist():
     return 0, 1
 
 
-def train(config: SIPTrajConfig, tc: TrainConfig, train_split: Split, out_dir: str | Path,
-          val_split: Split | None = None, resume: bool = True, progress: bool = True,
-          stop_after_epochs: int | None = None, init_from: str | Path | None = None) -> SIPTraj:
+def train(
+    config: SIPTrajConfig,
+    tc: TrainConfig,
+    train_split: Split,
+    out_dir: str | Path,
+    val_split: Split | None = None,
+    resume: bool = True,
+    progress: bool = True,
+    stop_after_epochs: int | None = None,
+    init_from: str | Path | None = None,
+) -> SIPTraj:
     """Train, writing ``out_dir/checkpoint.pt`` each epoch, ``log.csv`` and finally ``model/``.
 
     ``stop_after_epochs`` ends the run early (as a kill would) after that many epochs in this
@@ -187,8 +209,9 @@ def train(config: SIPTrajConfig, tc: TrainConfig, train_split: Split, out_dir: s
     fit_model_anchors(model, train_split)
     decay = [p for n, p in model.named_parameters() if p.dim() > 1]
     no_decay = [p for n, p in model.named_parameters() if p.dim() <= 1]
-    opt = torch.optim.AdamW([{"params": decay, "weight_decay": tc.weight_decay},
-                             {"params": no_decay, "weight_decay": 0.0}], lr=tc.lr)
+    opt = torch.optim.AdamW(
+        [{"params": decay, "weight_decay": tc.weight_decay}, {"params": no_decay, "weight_decay": 0.0}], lr=tc.lr
+    )
     n = len(train_split)
     per_rank = tc.batch_size // world if world > 1 else tc.batch_size
     steps_per_epoch = max(1, n // tc.batch_size)
@@ -242,8 +265,8 @@ def train(config: SIPTrajConfig, tc: TrainConfig, train_split: Split, out_dir: s
             if timed:
                 for g in opt.param_groups:
                     g["lr"] = tc.lr * lr_time_factor((time.time() - t_start) / (60 * tc.max_minutes), tc.min_lr_ratio)
-            rows = order[step * tc.batch_size:(step + 1) * tc.batch_size]
-            rows = rows[rank * per_rank:(rank + 1) * per_rank] if world > 1 else rows
+            rows = order[step * tc.batch_size : (step + 1) * tc.batch_size]
+            rows = rows[rank * per_rank : (rank + 1) * per_rank] if world > 1 else rows
             batch = train_split.batch(np.sort(rows))
             out_ = net(batch)
             loss = siptraj_loss(out_, batch, config)
@@ -258,15 +281,22 @@ def train(config: SIPTrajConfig, tc: TrainConfig, train_split: Split, out_dir: s
                 sums[k] = sums.get(k, 0.0) + v
         if out_of_time and not sums:
             break
-        row = {"epoch": epoch + 1, "lr": opt.param_groups[0]["lr"], "seconds": round(time.time() - t_start, 1),
-               **{f"train_{k}": v / max(1, step + (not out_of_time)) for k, v in sums.items()}}
+        row = {
+            "epoch": epoch + 1,
+            "lr": opt.param_groups[0]["lr"],
+            "seconds": round(time.time() - t_start, 1),
+            **{f"train_{k}": v / max(1, step + (not out_of_time)) for k, v in sums.items()},
+        }
         if val_split is not None and rank == 0:
             from siptraj.evaluate import predict
             from siptraj.metrics import prediction_metrics, summarise
 
             pred, prob = predict(model, val_split, batch_size=64)
-            m = summarise(prediction_metrics(pred, prob, np.asarray(val_split.arrays["fut"]),
-                                             np.asarray(val_split.arrays["fut_mask"])))
+            m = summarise(
+                prediction_metrics(
+                    pred, prob, np.asarray(val_split.arrays["fut"]), np.asarray(val_split.arrays["fut_mask"])
+                )
+            )
             row.update({f"val_{k}": v for k, v in m.items()})
         if rank == 0:
             new = not log_path.exists() or epoch == 0
@@ -278,9 +308,20 @@ def train(config: SIPTrajConfig, tc: TrainConfig, train_split: Split, out_dir: s
             if writer is not None:
                 for k, v in row.items():
                     writer.add_scalar(k, v, epoch + 1)
-            _atomic_save({"complete": True, "epoch": epoch, "model": model.state_dict(), "optimizer": opt.state_dict(),
-                          "scheduler": sched.state_dict(), "torch_rng": torch.get_rng_state(),
-                          "config": config.to_dict(), "train_config": asdict(tc), "elapsed_s": time.time() - t_start}, ck_path)
+            _atomic_save(
+                {
+                    "complete": True,
+                    "epoch": epoch,
+                    "model": model.state_dict(),
+                    "optimizer": opt.state_dict(),
+                    "scheduler": sched.state_dict(),
+                    "torch_rng": torch.get_rng_state(),
+                    "config": config.to_dict(),
+                    "train_config": asdict(tc),
+                    "elapsed_s": time.time() - t_start,
+                },
+                ck_path,
+            )
         done_here += 1
         epoch += 1
         if stop_after_epochs is not None and done_here >= stop_after_epochs:

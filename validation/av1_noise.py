@@ -34,8 +34,10 @@ def main() -> None:
                 groups[kind].append(Track(f"{sc.scenario_id}/{a}", sc.frame_times_s[:F], sc.positions_m[a, :F]))
     for kind, tracks in groups.items():
         nz = fit_noise(tracks[:1500])
-        print(f"{kind}: {len(tracks[:1500])} tracks of {F} frames: sigma_position_m = {nz.sigma_position_m:.3f}, "
-              f"sigma_jerk_mps3 = {nz.sigma_jerk_mps3:.3f}")
+        print(
+            f"{kind}: {len(tracks[:1500])} tracks of {F} frames: sigma_position_m = {nz.sigma_position_m:.3f}, "
+            f"sigma_jerk_mps3 = {nz.sigma_jerk_mps3:.3f}"
+        )
 
 
 if __name__ == "__main__":

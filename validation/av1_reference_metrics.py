@@ -39,9 +39,13 @@ def main() -> int:
     gt = rng.normal(0, 0.5, (B, T, 2)).cumsum(1)
     pred = gt[:, None] + rng.normal(0, 0.4, (B, K, T, 2)).cumsum(2)
     prob = rng.dirichlet(np.ones(K), B)
-    split = Split(Path("."), {"fut": gt, "fut_mask": np.ones((B, T), bool),
-                              "agent_hist": np.zeros((B, 1, 20, 18))}, np.zeros((1, 6, 1, 1)), np.zeros(B, int),
-                  [{"agent_class": "vehicle"}] * B)
+    split = Split(
+        Path("."),
+        {"fut": gt, "fut_mask": np.ones((B, T), bool), "agent_hist": np.zeros((B, 1, 20, 18))},
+        np.zeros((1, 6, 1, 1)),
+        np.zeros(B, int),
+        [{"agent_class": "vehicle"}] * B,
+    )
     ours = headline_metrics(pred, prob, split, 0.1)
     ref: dict[str, list[float]] = {k: [] for k in ("minADE1", "minFDE1", "minADE6", "minFDE6", "MR6", "brier_minFDE6")}
     for b in range(B):

@@ -41,8 +41,18 @@ from kinprior.io.arrow import numeric_column, read_table, require_columns
 from kinprior.smoothing.kalman import SmootherNoise
 from kinprior.tracks import Track
 
-__all__ = ["AV1_CLASS", "AV1_COLUMNS", "AV1_FRAMES", "AV1_HISTORY_FRAMES", "AV1_NOISE", "AV1Scenario",
-           "is_av1_path", "read_av1", "read_av1_scenarios", "scenario_tracks"]
+__all__ = [
+    "AV1_CLASS",
+    "AV1_COLUMNS",
+    "AV1_FRAMES",
+    "AV1_HISTORY_FRAMES",
+    "AV1_NOISE",
+    "AV1Scenario",
+    "is_av1_path",
+    "read_av1",
+    "read_av1_scenarios",
+    "scenario_tracks",
+]
 
 AV1_COLUMNS = ("TIMESTAMP", "TRACK_ID", "OBJECT_TYPE", "X", "Y", "CITY_NAME")
 AV1_FRAMES = 50
@@ -85,6 +95,7 @@ class AV1Scenario:
         return ~np.isnan(self.positions_m[..., 0])
 
     def object_class(self, a: int) -> str:
+        """kinprior's class of track ``a`` (AGENT and AV: vehicle; OTHERS: other)."""
         return AV1_CLASS[self.object_types[a]]
 
 
@@ -105,15 +116,29 @@ def _dictionary(table, name: str) -> tuple[np.ndarray, list[str]]:
     return np.asarray(codes, np.int64), values
 
 
-def _scenario(path: Path, scenario_id: str, t: np.ndarray, tid: np.ndarray, tid_values: list[str], typ: np.ndarray,
-              typ_values: list[str], x: np.ndarray, y: np.ndarray, city: np.ndarray, city_values: list[str],
-              first_row: int) -> AV1Scenario:
+def _scenario(
+    path: Path,
+    scenario_id: str,
+    t: np.ndarray,
+    tid: np.ndarray,
+    tid_values: list[str],
+    typ: np.ndarray,
+    typ_values: list[str],
+    x: np.ndarray,
+    y: np.ndarray,
+    city: np.ndarray,
+    city_values: list[str],
+    first_row: int,
+) -> AV1Scenario:
     where = f"{path}" if scenario_id == path.stem else f"{path}: scenario {scenario_id}"
     bad = ~np.isin(typ, [i for i, v in enumerate(typ_values) if v in AV1_CLASS])
     if bad.any():
         r = int(np.flatnonzero(bad)[0])
-        raise KinpriorInputError(f"{where}: column OBJECT_TYPE, row {first_row + r + 1}: {typ_values[typ[r]]!r}; expected AGENT, AV or OTHERS",
-                                 "OBJECT_TYPE")
+        raise KinpriorInputError(
+            f"{where}: column OBJECT_TYPE, row {first_row + r + 1}: {typ_values[typ[r]]!r}; "
+            "expected AGENT, AV or OTHERS",
+            "OBJECT_TYPE",
+        )
     empty = [i for i in np.unique(tid) if tid_values[i] == ""]
     if empty:
         r = int(np.flatnonzero(np.isin(tid, empty))[0])
@@ -121,20 +146,30 @@ def _scenario(path: Path, scenario_id: str, t: np.ndarray, tid: np.ndarray, tid_
     is_agent = typ == (typ_values.index("AGENT") if "AGENT" in typ_values else -1)
     agent_ids = np.unique(tid[is_agent])
     if agent_ids.size == 0:
-        raise KinpriorInputError(f"{where}: no track has OBJECT_TYPE AGENT (the target); expected exactly one", "OBJECT_TYPE")
+        raise KinpriorInputError(
+            f"{where}: no track has OBJECT_TYPE AGENT (the target); expected exactly one", "OBJECT_TYPE"
+        )
     if agent_ids.size > 1:
-        raise KinpriorInputError(f"{where}: {agent_ids.size} tracks have OBJECT_TYPE AGENT; expected exactly one", "OBJECT_TYPE")
+        raise KinpriorInputError(
+            f"{where}: {agent_ids.size} tracks have OBJECT_TYPE AGENT; expected exactly one", "OBJECT_TYPE"
+        )
     frames = np.sort(t[is_agent])
     if frames.size != AV1_FRAMES or np.unique(frames).size != AV1_FRAMES:
-        raise KinpriorInputError(f"{where}: the AGENT has {np.unique(frames).size} distinct frames "
-                                 f"({frames.size} rows); expected {AV1_FRAMES} (2 s observed + 3 s to predict)", "TIMESTAMP")
+        raise KinpriorInputError(
+            f"{where}: the AGENT has {np.unique(frames).size} distinct frames "
+            f"({frames.size} rows); expected {AV1_FRAMES} (2 s observed + 3 s to predict)",
+            "TIMESTAMP",
+        )
     k = np.clip(np.searchsorted(frames, t), 1, AV1_FRAMES - 1)
     k = np.where(np.abs(t - frames[k - 1]) <= np.abs(t - frames[k]), k - 1, k)
     off = np.abs(t - frames[k]) > FRAME_TOLERANCE_S
     if off.any():
         r = int(np.flatnonzero(off)[0])
-        raise KinpriorInputError(f"{where}: column TIMESTAMP, row {first_row + r + 1}: {t[r]!r} s is not one of the "
-                                 f"AGENT's {AV1_FRAMES} frames", "TIMESTAMP")
+        raise KinpriorInputError(
+            f"{where}: column TIMESTAMP, row {first_row + r + 1}: {t[r]!r} s is not one of the "
+            f"AGENT's {AV1_FRAMES} frames",
+            "TIMESTAMP",
+        )
     ids, inv = np.unique(tid, return_inverse=True)
     # tracks in order of first appearance
     first = np.full(ids.size, len(tid))
@@ -147,26 +182,38 @@ def _scenario(path: Path, scenario_id: str, t: np.ndarray, tid: np.ndarray, tid_
     if np.unique(slot).size != slot.size:
         dup = np.flatnonzero(np.bincount(slot) > 1)[0]
         rows = np.flatnonzero(slot == dup)
-        raise KinpriorInputError(f"{where}: track {tid_values[tid[rows[0]]]!r} has two rows at frame {dup % AV1_FRAMES} "
-                                 f"(rows {first_row + rows[0] + 1} and {first_row + rows[1] + 1})", "TIMESTAMP")
+        raise KinpriorInputError(
+            f"{where}: track {tid_values[tid[rows[0]]]!r} has two rows at frame {dup % AV1_FRAMES} "
+            f"(rows {first_row + rows[0] + 1} and {first_row + rows[1] + 1})",
+            "TIMESTAMP",
+        )
     A = ids.size
     pos = np.full((A * AV1_FRAMES, 2), np.nan)
     pos[slot, 0], pos[slot, 1] = x, y
-    first_rows = first[order]                       # the first row of each track, in track order
+    first_rows = first[order]  # the first row of each track, in track order
     changed = typ != typ[first_rows][a_idx]
     if changed.any():
         r = int(np.flatnonzero(changed)[0])
-        raise KinpriorInputError(f"{where}: track {tid_values[tid[r]]!r} changes OBJECT_TYPE (row {first_row + r + 1})", "OBJECT_TYPE")
+        raise KinpriorInputError(
+            f"{where}: track {tid_values[tid[r]]!r} changes OBJECT_TYPE (row {first_row + r + 1})", "OBJECT_TYPE"
+        )
     track_types = [typ_values[v] for v in typ[first_rows]]
     cities = np.unique(city)
     if cities.size != 1:
-        raise KinpriorInputError(f"{where}: CITY_NAME changes within the scenario "
-                                 f"({', '.join(city_values[c] for c in cities)})", "CITY_NAME")
+        raise KinpriorInputError(
+            f"{where}: CITY_NAME changes within the scenario ({', '.join(city_values[c] for c in cities)})", "CITY_NAME"
+        )
     avs = [a for a in range(A) if track_types[a] == "AV"]
-    return AV1Scenario(scenario_id=scenario_id, city=city_values[int(cities[0])], frame_times_s=frames,
-                       track_ids=[tid_values[ids[order[a]]] for a in range(A)], object_types=track_types,
-                       positions_m=pos.reshape(A, AV1_FRAMES, 2), agent_index=track_types.index("AGENT"),
-                       av_index=avs[0] if avs else -1)
+    return AV1Scenario(
+        scenario_id=scenario_id,
+        city=city_values[int(cities[0])],
+        frame_times_s=frames,
+        track_ids=[tid_values[ids[order[a]]] for a in range(A)],
+        object_types=track_types,
+        positions_m=pos.reshape(A, AV1_FRAMES, 2),
+        agent_index=track_types.index("AGENT"),
+        av_index=avs[0] if avs else -1,
+    )
 
 
 def _read_file(path: Path) -> list[AV1Scenario]:
@@ -189,9 +236,23 @@ def _read_file(path: Path) -> list[AV1Scenario]:
     bounds = np.concatenate([[0], np.cumsum(np.bincount(inverse, minlength=uniq.size))])
     out = []
     for g, sid in enumerate(uniq):
-        rows = order[bounds[g]:bounds[g + 1]]
-        out.append(_scenario(path, str(int(sid)), t[rows], tid[rows], tid_values, typ[rows], typ_values, x[rows], y[rows],
-                             city[rows], city_values, int(rows[0])))
+        rows = order[bounds[g] : bounds[g + 1]]
+        out.append(
+            _scenario(
+                path,
+                str(int(sid)),
+                t[rows],
+                tid[rows],
+                tid_values,
+                typ[rows],
+                typ_values,
+                x[rows],
+                y[rows],
+                city[rows],
+                city_values,
+                int(rows[0]),
+            )
+        )
     return out
 
 
@@ -236,9 +297,15 @@ def scenario_tracks(scenario: AV1Scenario, last_frame: int | None = None, prefix
         ok = scenario.present[a, :F]
         if not ok.any():
             continue
-        out.append(Track(f"{scenario.scenario_id}/{tid}" if prefix else tid, scenario.frame_times_s[:F][ok],
-                         scenario.positions_m[a, :F][ok], scenario.object_class(a),
-                         extras={"object_type": np.array([scenario.object_types[a]] * int(ok.sum()), dtype=object)}))
+        out.append(
+            Track(
+                f"{scenario.scenario_id}/{tid}" if prefix else tid,
+                scenario.frame_times_s[:F][ok],
+                scenario.positions_m[a, :F][ok],
+                scenario.object_class(a),
+                extras={"object_type": np.array([scenario.object_types[a]] * int(ok.sum()), dtype=object)},
+            )
+        )
     return out
 
 

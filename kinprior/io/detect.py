@@ -24,8 +24,11 @@ def detect_format(path: Path) -> str:
             return "av2-sensor"
         if is_av1_path(path):
             return "av1"
-        raise KinpriorInputError(f"{path}: a folder is read as an AV2 sensor log (needs annotations.feather) "
-                                 "or as Argoverse 1 CSV files (*.csv with TIMESTAMP, TRACK_ID, OBJECT_TYPE, X, Y, CITY_NAME)", str(path))
+        raise KinpriorInputError(
+            f"{path}: a folder is read as an AV2 sensor log (needs annotations.feather) "
+            "or as Argoverse 1 CSV files (*.csv with TIMESTAMP, TRACK_ID, OBJECT_TYPE, X, Y, CITY_NAME)",
+            str(path),
+        )
     if path.suffix == ".txt" and path.parent.name.startswith("label_"):
         return "kitti"
     if path.suffix == ".parquet" and path.name.startswith("scenario_"):
@@ -35,7 +38,9 @@ def detect_format(path: Path) -> str:
     return "table"
 
 
-def read_tracks(path: str | Path, input_format: str = "auto", default_class: str = "vehicle", sort: bool = False) -> list[Track]:
+def read_tracks(
+    path: str | Path, input_format: str = "auto", default_class: str = "vehicle", sort: bool = False
+) -> list[Track]:
     """Read tracks with the reader for ``input_format`` (see :data:`INPUT_FORMATS`)."""
     from kinprior.io.av1 import read_av1
     from kinprior.io.av2 import read_av2_scenario, read_av2_sensor_log
@@ -44,7 +49,9 @@ def read_tracks(path: str | Path, input_format: str = "auto", default_class: str
 
     path = Path(path)
     if input_format not in INPUT_FORMATS:
-        raise KinpriorInputError(f"input format must be one of {', '.join(INPUT_FORMATS)}, got {input_format!r}", "format")
+        raise KinpriorInputError(
+            f"input format must be one of {', '.join(INPUT_FORMATS)}, got {input_format!r}", "format"
+        )
     if not path.exists():
         raise KinpriorInputError(f"{path}: does not exist", str(path))
     fmt = detect_format(path) if input_format == "auto" else input_format

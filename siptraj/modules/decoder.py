@@ -8,7 +8,6 @@ from torch import nn
 
 from kinprior.dynamics.rollout import bounded_rollout, rollout_bounds
 from kinprior.limits import AGENT_CLASSES
-
 from siptraj.config import SIPTrajConfig
 from siptraj.layers import MLP, AttentionBlock, DeformableBEVAttention, FeedForward, SinusoidalPositionEncoder
 from siptraj.layers.basis import spline_projection
@@ -44,7 +43,11 @@ class ControlIntegrator:
         self.classes = batch.target_class
 
     def __call__(self, controls: torch.Tensor) -> torch.Tensor:
-        state = {"history_m": self.history[:, None].to(controls.dtype), "heading_rad": self.heading[:, None].to(controls.dtype)}
+        """(B, K, T_f, 2) controls -> (B, K, T_f, 2) positions, one rollout call for the batch."""
+        state = {
+            "history_m": self.history[:, None].to(controls.dtype),
+            "heading_rad": self.heading[:, None].to(controls.dtype),
+        }
         return bounded_rollout(controls, state, self.dt_s, self.classes)
 
 
@@ -78,8 +81,14 @@ class GMMHead(nn.Module):
         # no bias on the logit: softmax is shift invariant, a shared bias would get no gradient
         self.cls = nn.Sequential(nn.Linear(D, D), nn.LayerNorm(D), nn.ReLU(), nn.Linear(D, 1, bias=False))
 
-    def forward(self, content: torch.Tensor, Y_p: torch.Tensor, controls_p: torch.Tensor | None = None,
-                integrate: ControlIntegrator | None = None):
+    def forward(
+        self,
+        content: torch.Tensor,
+        Y_p: torch.Tensor,
+        controls_p: torch.Tensor | None = None,
+        integrate: ControlIntegrator | None = None,
+    ):
+        """Gaussians and logits (and the controls with ``integrate``); shapes in the class docstring."""
         B, K, _ = content.shape
         out = torch.einsum("ts,bksc->bktc", self.smooth, self.reg(content).view(B, K, self.T, 5))
         log_s = out[..., 2:4].clamp(*LOG_SCALE_RANGE)
@@ -119,10 +128,21 @@ class DecoderLayer(nn.Module):
         self.ffn = FeedForward(D)
         self.head = GMMHead(config)
 
-    def forward(self, content: torch.Tensor, intention_pos: torch.Tensor, Y_p: torch.Tensor, tokens: torch.Tensor,
-                C: torch.Tensor, agent_valid: torch.Tensor, agent_pos: torch.Tensor, bev_value: torch.Tensor | None,
-                bev_from_target: torch.Tensor, controls_p: torch.Tensor | None = None,
-                integrate: ControlIntegrator | None = None):
+    def forward(
+        self,
+        content: torch.Tensor,
+        intention_pos: torch.Tensor,
+        Y_p: torch.Tensor,
+        tokens: torch.Tensor,
+        C: torch.Tensor,
+        agent_valid: torch.Tensor,
+        agent_pos: torch.Tensor,
+        bev_value: torch.Tensor | None,
+        bev_from_target: torch.Tensor,
+        controls_p: torch.Tensor | None = None,
+        integrate: ControlIntegrator | None = None,
+    ):
+        """One decoder iteration; shapes in the class docstring."""
         end = Y_p[:, :, -1].detach()
         pos = self.pos(torch.cat([intention_pos, self.end_pe(end)], -1))
         x = self.self_attn(content, content, pos_q=pos, pos_k=pos)

@@ -65,7 +65,9 @@ class ModeInitialisation(nn.Module):
         self.agent_pe = SinusoidalPositionEncoder(2, D)
         self.scene = AttentionBlock(D, config.n_heads, config.dropout)
         if config.use_bev:  # the BEV parts exist only where they are used
-            self.deform = DeformableBEVAttention(D, config.n_heads, config.deform_points, config.deform_offset_m, value_channels)
+            self.deform = DeformableBEVAttention(
+                D, config.n_heads, config.deform_points, config.deform_offset_m, value_channels
+            )
             self.norm = nn.LayerNorm(D)
         self.ffn = FeedForward(D)
         self._trackers: dict = {}
@@ -84,10 +86,20 @@ class ModeInitialisation(nn.Module):
             raise ValueError(f"anchors: expected shape {tuple(self.anchors.shape)}, got {tuple(anchors_m.shape)}")
         self.anchors.copy_(anchors_m.to(self.anchors))
 
-    def forward(self, phys: torch.Tensor, C: torch.Tensor, agent_valid: torch.Tensor, agent_pos: torch.Tensor,
-                target_speed_mps: torch.Tensor, target_class_index: torch.Tensor, bev_value: torch.Tensor | None,
-                bev_from_target: torch.Tensor, target_velocity_mps: torch.Tensor | None = None,
-                integrate=None) -> dict[str, torch.Tensor]:
+    def forward(
+        self,
+        phys: torch.Tensor,
+        C: torch.Tensor,
+        agent_valid: torch.Tensor,
+        agent_pos: torch.Tensor,
+        target_speed_mps: torch.Tensor,
+        target_class_index: torch.Tensor,
+        bev_value: torch.Tensor | None,
+        bev_from_target: torch.Tensor,
+        target_velocity_mps: torch.Tensor | None = None,
+        integrate=None,
+    ) -> dict[str, torch.Tensor]:
+        """Mode queries, intention points, Y^0 and C^0; shapes in the class docstring."""
         B = phys.shape[0]
         K, D = self.slots.shape
         m = phys if self.use_phys else torch.zeros_like(phys)
@@ -118,8 +130,13 @@ class ModeInitialisation(nn.Module):
         q = self.scene(Qm, C, valid=agent_valid, pos_q=pos, pos_k=self.agent_pe(agent_pos))
         if bev_value is not None:
             q = self.norm(q + self.deform(q + pos, intention, bev_value, bev_from_target))
-        out = {"intention": intention, "anchor_weights": W, "trajectory": traj, "content": self.ffn(q),
-               "intention_pos": pos}
+        out = {
+            "intention": intention,
+            "anchor_weights": W,
+            "trajectory": traj,
+            "content": self.ffn(q),
+            "intention_pos": pos,
+        }
         if controls is not None:
             out["controls"] = controls
         return out
@@ -130,8 +147,8 @@ class ModeInitialisation(nn.Module):
         current speed) along a quadratic Bezier to each intention point, with the constant
         acceleration that covers the path in the horizon (clipped to the class limits).
         (B, K, 2), (B,), B class names -> (B, K, T_f, 2) rear-axle positions (no gradient)."""
-        from kinprior.limits import default_limits
         from kinprior.dynamics.lqr import LQRPathTracker, resample_path
+        from kinprior.limits import default_limits
 
         cfg = self.config
         T, dt = cfg.future_steps, cfg.dt_s
@@ -155,20 +172,37 @@ class ModeInitialisation(nn.Module):
                     ctrl = np.array([0.5 * L_guess * (1.0 if g[0] >= 0 else 0.2), 0.0])
                     s = np.linspace(0, 1, 64)[:, None]
                     curve = 2 * (1 - s) * s * ctrl + s**2 * g
-                    curve = np.concatenate([curve, g + (g - curve[-2]) / max(np.linalg.norm(g - curve[-2]), 1e-6)
-                                            * np.arange(1, 40)[:, None] * spacing * 4], 0)
-                    path = resample_path(curve, spacing) if np.linalg.norm(g) > 1.0 else \
-                        np.stack([np.arange(0, 200) * spacing, np.zeros(200)], -1)
+                    curve = np.concatenate(
+                        [
+                            curve,
+                            g
+                            + (g - curve[-2])
+                            / max(np.linalg.norm(g - curve[-2]), 1e-6)
+                            * np.arange(1, 40)[:, None]
+                            * spacing
+                            * 4,
+                        ],
+                        0,
+                    )
+                    path = (
+                        resample_path(curve, spacing)
+                        if np.linalg.norm(g) > 1.0
+                        else np.stack([np.arange(0, 200) * spacing, np.zeros(200)], -1)
+                    )
                     length = float(np.linalg.norm(np.diff(curve[:64], axis=0), axis=1).sum())
-                    a = np.clip(2 * (length - v0[i] * horizon) / horizon**2,
-                                -lim.max_longitudinal_deceleration_mps2 * 0.5, lim.max_longitudinal_acceleration_mps2 * 0.5)
+                    a = np.clip(
+                        2 * (length - v0[i] * horizon) / horizon**2,
+                        -lim.max_longitudinal_deceleration_mps2 * 0.5,
+                        lim.max_longitudinal_acceleration_mps2 * 0.5,
+                    )
                     si = np.arange(path.shape[0]) * spacing
                     vref.append(np.sqrt(np.clip(v0[i] ** 2 + 2 * a * si, 0.0, lim.max_speed_mps**2)))
                     paths.append(path)
                     s0.append([0.0, 0.0, 0.0, v0[i]])
             M = min(p.shape[0] for p in paths)
-            res = tracker.track(np.stack([p[:M] for p in paths]), np.stack([v[:M] for v in vref]),
-                                np.array(s0), T, spacing_m=spacing)
+            res = tracker.track(
+                np.stack([p[:M] for p in paths]), np.stack([v[:M] for v in vref]), np.array(s0), T, spacing_m=spacing
+            )
             xy = res.states[:, 1:, :2].reshape(len(rows), K, T, 2)
             out[rows] = xy
         return torch.from_numpy(out).to(intention)

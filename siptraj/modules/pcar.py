@@ -34,12 +34,16 @@ class PCAR(nn.Module):
         self.couple = MLP(2 * Dp, Dp, Dp)
         self.temporal = AttentionBlock(Dp, config.n_heads, config.dropout)
         self.residual = MLP(Dp, Dp, 2)
-        self.register_buffer("smooth", spline_projection(config.future_steps, config.trajectory_basis or config.future_steps),
-                             persistent=False)
+        self.register_buffer(
+            "smooth",
+            spline_projection(config.future_steps, config.trajectory_basis or config.future_steps),
+            persistent=False,
+        )
         nn.init.normal_(self.residual.net[-1].weight, std=1e-3)
         nn.init.zeros_(self.residual.net[-1].bias)
 
     def forward(self, Y: torch.Tensor, phys: torch.Tensor, controls: torch.Tensor | None = None, integrate=None):
+        """Refine Y (or its controls, with ``integrate``); shapes in the class docstring."""
         B, K, T, _ = Y.shape
         tok = self.token(sinusoidal_encoding(Y, self.n_freqs, 200.0)) + self.time
         Dp = tok.shape[-1]

@@ -7,8 +7,13 @@ import pytest
 
 from kinprior.io.av1 import read_av1_scenarios
 from siptraj.av1 import AV1_BEV_CHANNELS, assign_splits, import_av1, parse_splits, scenario_samples
-from siptraj.baselines import (HEADLINE_KEYS, NearestNeighbour, constant_velocity_kinprior, constant_velocity_mean,
-                               headline_metrics)
+from siptraj.baselines import (
+    HEADLINE_KEYS,
+    NearestNeighbour,
+    constant_velocity_kinprior,
+    constant_velocity_mean,
+    headline_metrics,
+)
 from siptraj.cli import main
 from siptraj.config import SIPTrajConfig
 from siptraj.dataset import load_split
@@ -47,7 +52,7 @@ def test_samples_do_not_see_the_future(tmp_path):
     assert [i["object_type"] for _, _, i, _ in scenario_samples(sc, CFG, "moving")] == ["AGENT", "AV", "OTHERS"]
     s1, s2 = scenario_samples(sc, CFG, "agent"), scenario_samples(sc2, CFG, "agent")
     assert len(s1) == len(s2) == 1
-    for (a, bev_a, info_a, raw_a), (b, bev_b, _, raw_b) in zip(s1, s2):
+    for (a, bev_a, _, raw_a), (b, bev_b, _, raw_b) in zip(s1, s2):
         for name in ("agent_hist", "agent_mask", "phys", "bev_from_target"):
             np.testing.assert_array_equal(a[name], b[name])
         np.testing.assert_array_equal(bev_a, bev_b)
@@ -135,8 +140,21 @@ def test_baselines_and_eval_json(tmp_path, capsys):
     torch.manual_seed(0)
     save_inference(SIPTraj(CFG), model_dir)
     out = tmp_path / "m.json"
-    code = main(["eval", "--model", str(model_dir), "--data", str(data), "--split", "val", "--format", "json",
-                 "--out", str(out)])
+    code = main(
+        [
+            "eval",
+            "--model",
+            str(model_dir),
+            "--data",
+            str(data),
+            "--split",
+            "val",
+            "--format",
+            "json",
+            "--out",
+            str(out),
+        ]
+    )
     assert code == 0, capsys.readouterr().err
     res = json.loads(out.read_text())
     assert set(res) == {"siptraj", "constant_velocity", "constant_velocity_kinprior", "nearest_neighbour"}
@@ -148,8 +166,8 @@ def test_baselines_and_eval_json(tmp_path, capsys):
 
 
 def test_timed_schedule_and_init(tmp_path):
-    from siptraj.train import TrainConfig, init_from_model, lr_time_factor, save_inference, train
     from siptraj.model import SIPTraj
+    from siptraj.train import TrainConfig, init_from_model, lr_time_factor, save_inference, train
 
     assert lr_time_factor(0.0, 0.02) == pytest.approx(1e-3 / 0.05)
     assert lr_time_factor(0.05, 0.02) == pytest.approx(1.0)
