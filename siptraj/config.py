@@ -23,8 +23,24 @@ __all__ = ["ConfigError", "SIPTrajConfig", "AGENT_FEATURES", "N_AGENT_FEATURES"]
 
 #: Per-step agent features of ``agent_hist`` in this order (see docs/siptraj.md).
 AGENT_FEATURES: tuple[str, ...] = (
-    "x_m", "y_m", "vx_mps", "vy_mps", "ax_mps2", "ay_mps2", "sin_heading", "cos_heading", "length_m", "width_m",
-    "is_vehicle", "is_large_vehicle", "is_cyclist", "is_pedestrian", "is_other", "is_target", "is_ego", "time_s",
+    "x_m",
+    "y_m",
+    "vx_mps",
+    "vy_mps",
+    "ax_mps2",
+    "ay_mps2",
+    "sin_heading",
+    "cos_heading",
+    "length_m",
+    "width_m",
+    "is_vehicle",
+    "is_large_vehicle",
+    "is_cyclist",
+    "is_pedestrian",
+    "is_other",
+    "is_target",
+    "is_ego",
+    "time_s",
 )
 N_AGENT_FEATURES = len(AGENT_FEATURES)
 
@@ -57,24 +73,24 @@ class SIPTrajConfig:
     n_heads: int = 4
     temporal_layers: int = 1
     social_layers: int = 1
-    n_scene_queries: int = 64          # M, a square grid
-    scene_extent_m: float = 40.0       # the grid of scene references spans +-extent around the target
+    n_scene_queries: int = 64  # M, a square grid
+    scene_extent_m: float = 40.0  # the grid of scene references spans +-extent around the target
     scene_layers: int = 1
-    k_scene: int = 8                   # K_s
-    k_neighbours: int = 4              # K_n
-    relation_sigma_m: float = 20.0     # sigma_d of the distance decay
-    relation_alpha: float = 1.0        # initial value of the learnable residual scale alpha
-    n_modes: int = 10                  # K
-    n_anchors: int = 32                # P
-    decoder_layers: int = 2            # N_dec
+    k_scene: int = 8  # K_s
+    k_neighbours: int = 4  # K_n
+    relation_sigma_m: float = 20.0  # sigma_d of the distance decay
+    relation_alpha: float = 1.0  # initial value of the learnable residual scale alpha
+    n_modes: int = 10  # K
+    n_anchors: int = 32  # P
+    decoder_layers: int = 2  # N_dec
     deform_points: int = 4
     deform_offset_m: float = 4.0
     dropout: float = 0.0
-    trajectory_init: str = "linear"    # "linear" (paper) or "kinematic" (bicycle + LQR toward I)
-    bev_adapter: str = "conv"          # "conv" (raw sensor-like channels) or "linear" (backbone features)
-    pcar_dim: int = 64                 # width of PCAR's trajectory tokens
-    trajectory_basis: int = 8          # 0: per-step residuals (paper); n: projected onto n cubic B-splines
-    output_head: str = "positions"     # "positions" (paper) or "bounded_rollout" (controls integrated by kinprior)
+    trajectory_init: str = "linear"  # "linear" (paper) or "kinematic" (bicycle + LQR toward I)
+    bev_adapter: str = "conv"  # "conv" (raw sensor-like channels) or "linear" (backbone features)
+    pcar_dim: int = 64  # width of PCAR's trajectory tokens
+    trajectory_basis: int = 8  # 0: per-step residuals (paper); n: projected onto n cubic B-splines
+    output_head: str = "positions"  # "positions" (paper) or "bounded_rollout" (controls integrated by kinprior)
     # ablation switches
     a2s: bool = True
     s2a_rel: bool = True
@@ -93,7 +109,7 @@ class SIPTrajConfig:
     lambda_j: float = 0.005
     lambda_c: float = 1.0
     physics_feasibility_weight: float = 1.0
-    w_feasibility_all: float = 1.0     # limits' hinges on every mode (0: the paper's selected mode only)
+    w_feasibility_all: float = 1.0  # limits' hinges on every mode (0: the paper's selected mode only)
     physics_history_steps: int = 3
 
     # ------------------------------------------------------------------ construction
@@ -105,22 +121,57 @@ class SIPTrajConfig:
             return cls(output_head="bounded_rollout")
         if name == "paper":
             return cls(
-                name="paper", dt_s=0.1, history_steps=21, future_steps=60, max_agents=32,
-                bev_channels=256, bev_height=128, bev_width=128, bev_resolution_m=0.8,
-                hidden_dim=256, n_heads=8, temporal_layers=1, social_layers=2,
-                n_scene_queries=256, scene_extent_m=51.2, scene_layers=3, k_scene=16, k_neighbours=8,
-                n_modes=10, n_anchors=64, decoder_layers=6, deform_points=4, deform_offset_m=4.0,
-                bev_adapter="linear", pcar_dim=128, trajectory_basis=0, output_head="positions",
+                name="paper",
+                dt_s=0.1,
+                history_steps=21,
+                future_steps=60,
+                max_agents=32,
+                bev_channels=256,
+                bev_height=128,
+                bev_width=128,
+                bev_resolution_m=0.8,
+                hidden_dim=256,
+                n_heads=8,
+                temporal_layers=1,
+                social_layers=2,
+                n_scene_queries=256,
+                scene_extent_m=51.2,
+                scene_layers=3,
+                k_scene=16,
+                k_neighbours=8,
+                n_modes=10,
+                n_anchors=64,
+                decoder_layers=6,
+                deform_points=4,
+                deform_offset_m=4.0,
+                bev_adapter="linear",
+                pcar_dim=128,
+                trajectory_basis=0,
+                output_head="positions",
             )
         if name == "av1":
             # Argoverse 1 forecasting (docs/argoverse1.md): 10 Hz, 20 observed + 30 future frames,
             # K = 6 (the benchmark's), a track-derived BEV 64 x 48 cells of 1.25 m (80 m along the
             # target's heading, 60 m across), sized to train on 2 cores within a 25-minute budget.
             return cls(
-                name="av1", dt_s=0.1, history_steps=20, future_steps=30, max_agents=16,
-                bev_channels=6, bev_height=48, bev_width=64, bev_resolution_m=1.25,
-                hidden_dim=48, n_heads=4, n_scene_queries=25, scene_extent_m=36.0,
-                n_modes=6, n_anchors=36, decoder_layers=2, trajectory_basis=8, pcar_dim=32,
+                name="av1",
+                dt_s=0.1,
+                history_steps=20,
+                future_steps=30,
+                max_agents=16,
+                bev_channels=6,
+                bev_height=48,
+                bev_width=64,
+                bev_resolution_m=1.25,
+                hidden_dim=48,
+                n_heads=4,
+                n_scene_queries=25,
+                scene_extent_m=36.0,
+                n_modes=6,
+                n_anchors=36,
+                decoder_layers=2,
+                trajectory_basis=8,
+                pcar_dim=32,
                 physics_history_steps=3,
             )
         raise ConfigError(f"preset: unknown preset {name!r}; expected one of 'paper', 'cpu', 'av1'")
@@ -155,6 +206,7 @@ class SIPTrajConfig:
             raise ConfigError(f"{path}: {exc}") from exc
 
     def to_dict(self) -> dict[str, Any]:
+        """The config as a JSON-serialisable dict (field name -> value)."""
         return dataclasses.asdict(self)
 
     # ------------------------------------------------------------------ validation
@@ -176,20 +228,42 @@ class SIPTrajConfig:
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ConfigError(f"{name}: expected > 0, got {getattr(self, name)!r}")
-        at_least_one = ("history_steps", "future_steps", "max_agents", "bev_channels", "bev_height", "bev_width",
-                        "hidden_dim", "n_heads", "temporal_layers", "social_layers", "n_scene_queries",
-                        "scene_layers", "k_scene", "k_neighbours", "n_modes", "n_anchors", "decoder_layers",
-                        "deform_points", "physics_history_steps", "pcar_dim")
+        at_least_one = (
+            "history_steps",
+            "future_steps",
+            "max_agents",
+            "bev_channels",
+            "bev_height",
+            "bev_width",
+            "hidden_dim",
+            "n_heads",
+            "temporal_layers",
+            "social_layers",
+            "n_scene_queries",
+            "scene_layers",
+            "k_scene",
+            "k_neighbours",
+            "n_modes",
+            "n_anchors",
+            "decoder_layers",
+            "deform_points",
+            "physics_history_steps",
+            "pcar_dim",
+        )
         for name in at_least_one:
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name}: expected >= 1, got {getattr(self, name)!r}")
         if self.history_steps < 3:
             raise ConfigError(f"history_steps: expected >= 3 (acceleration needs 3 points), got {self.history_steps}")
         if self.future_steps < 3:
-            raise ConfigError(f"future_steps: expected >= 3 (jerk needs 4 points with the origin), got {self.future_steps}")
+            raise ConfigError(
+                f"future_steps: expected >= 3 (jerk needs 4 points with the origin), got {self.future_steps}"
+            )
         if self.physics_history_steps > self.history_steps:
-            raise ConfigError(f"physics_history_steps: expected <= history_steps ({self.history_steps}), "
-                              f"got {self.physics_history_steps}")
+            raise ConfigError(
+                f"physics_history_steps: expected <= history_steps ({self.history_steps}), "
+                f"got {self.physics_history_steps}"
+            )
         if self.hidden_dim % self.n_heads:
             raise ConfigError(f"hidden_dim: {self.hidden_dim} is not divisible by n_heads {self.n_heads}")
         g = math.isqrt(self.n_scene_queries)
@@ -200,8 +274,10 @@ class SIPTrajConfig:
         if self.trajectory_init not in ("linear", "kinematic"):
             raise ConfigError(f"trajectory_init: expected 'linear' or 'kinematic', got {self.trajectory_init!r}")
         if self.trajectory_basis != 0 and not 4 <= self.trajectory_basis:
-            raise ConfigError(f"trajectory_basis: expected 0 (per step) or >= 4 cubic B-spline control points, "
-                              f"got {self.trajectory_basis}")
+            raise ConfigError(
+                f"trajectory_basis: expected 0 (per step) or >= 4 cubic B-spline control points, "
+                f"got {self.trajectory_basis}"
+            )
         if self.output_head not in ("positions", "bounded_rollout"):
             raise ConfigError(f"output_head: expected 'positions' or 'bounded_rollout', got {self.output_head!r}")
         if self.bev_adapter not in ("conv", "linear"):
@@ -210,14 +286,25 @@ class SIPTrajConfig:
             raise ConfigError(f"pcar_dim: {self.pcar_dim} is not divisible by n_heads {self.n_heads}")
         if not 0.0 <= self.dropout < 1.0:
             raise ConfigError(f"dropout: expected in [0, 1), got {self.dropout!r}")
-        for name in ("w_nll", "w_cls", "w_pcar", "w_intention", "w_dense", "lambda_a", "lambda_j", "lambda_c",
-                     "physics_feasibility_weight", "w_feasibility_all"):
+        for name in (
+            "w_nll",
+            "w_cls",
+            "w_pcar",
+            "w_intention",
+            "w_dense",
+            "lambda_a",
+            "lambda_j",
+            "lambda_c",
+            "physics_feasibility_weight",
+            "w_feasibility_all",
+        ):
             if getattr(self, name) < 0:
                 raise ConfigError(f"{name}: expected >= 0, got {getattr(self, name)!r}")
 
     # ------------------------------------------------------------------ derived
     @property
     def scene_grid(self) -> int:
+        """Scene queries per side of the fixed reference grid (M = scene_grid^2)."""
         return math.isqrt(self.n_scene_queries)
 
     @property

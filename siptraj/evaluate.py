@@ -9,7 +9,28 @@ from siptraj.dataset import Split
 from siptraj.metrics import av2_metrics, feasibility_metrics, nuscenes_metrics, prediction_metrics, summarise
 from siptraj.model import SIPTraj
 
-__all__ = ["constant_velocity", "evaluate_predictions", "ground_truth_feasibility", "predict"]
+__all__ = [
+    "constant_velocity",
+    "evaluate_predictions",
+    "ground_truth_feasibility",
+    "predict",
+    "smoothed_history_prefix",
+]
+
+
+def smoothed_history_prefix(split: Split, rows, dt_s: float) -> np.ndarray:
+    """(n, 3, 2) the target's last three smoothed history points, the prefix the "after the
+    smoothed history" rates judge the modes after: where one of those steps is unobserved (its
+    stored point is padding, not a position), the three points implied by the current position,
+    smoothed velocity and acceleration, ``p - v dt - (v - a dt) dt, p - v dt, p`` (the start the
+    ``bounded_rollout`` head's :class:`siptraj.modules.decoder.ControlIntegrator` uses)."""
+    h = np.asarray(split.arrays["agent_hist"])[rows, 0]
+    ok = np.asarray(split.arrays["agent_mask"])[rows, 0, -3:].all(-1)
+    p = np.asarray(split.arrays["agent_pos"])[rows, 0]
+    v = np.asarray(split.arrays["agent_vel"])[rows, 0]
+    a = h[:, -1, 4:6]
+    implied = np.stack([p - v * dt_s - (v - a * dt_s) * dt_s, p - v * dt_s, p], 1)
+    return np.where(ok[:, None, None], h[:, -3:, :2], implied)
 
 
 def ground_truth_feasibility(split: Split, dt_s: float, rows=None) -> dict:
@@ -19,7 +40,7 @@ def ground_truth_feasibility(split: Split, dt_s: float, rows=None) -> dict:
     rows = np.arange(len(split)) if rows is None else np.asarray(rows)
     gt = np.asarray(split.arrays["fut"])[rows][:, None]
     classes = [split.info[i]["agent_class"] for i in rows]
-    hist = np.asarray(split.arrays["agent_hist"])[rows, 0, -3:, :2]
+    hist = smoothed_history_prefix(split, rows, dt_s)
     return {
         "feasibility": feasibility_metrics(gt, classes, dt_s),
         "feasibility_junction": feasibility_metrics(gt, classes, dt_s, history=hist),
@@ -61,7 +82,7 @@ def evaluate_predictions(pred: np.ndarray, prob: np.ndarray, split: Split, dt_s:
     out["nuscenes"] = summarise(nuscenes_metrics(pred, prob, gt, mask, ks=(1, 5, 10)))
     info = [split.info[i] for i in rows]
     classes = [i["agent_class"] for i in info]
-    hist = np.asarray(split.arrays["agent_hist"])[rows, 0, -3:, :2]
+    hist = smoothed_history_prefix(split, rows, dt_s)
     # the modes' own motion, and the junction with the target's observed (smoothed) history; the
     # latter also counts measurement noise of the history (see ground_truth_feasibility)
     out["feasibility"] = feasibility_metrics(pred, classes, dt_s)

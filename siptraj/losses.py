@@ -48,10 +48,13 @@ __all__ = ["LossTerms", "gaussian_nll", "positive_mode", "siptraj_loss", "last_v
 
 @dataclass
 class LossTerms:
+    """The training loss: ``total`` (scalar, differentiable) and its named terms."""
+
     total: torch.Tensor
     terms: dict[str, torch.Tensor] = field(default_factory=dict)
 
     def as_floats(self) -> dict[str, float]:
+        """Every term as a Python float (for logs)."""
         return {"total": float(self.total.detach()), **{k: float(v.detach()) for k, v in self.terms.items()}}
 
 
@@ -113,7 +116,7 @@ def siptraj_loss(out: SIPTrajOutput, batch: Batch, config: SIPTrajConfig) -> Los
     end = last_valid(fut, fmask)
     intention = F.smooth_l1_loss(_select(out.intention, k), end)
     terms = {"nll": nll, "cls": cls, "pcar": pcar, "intention": intention}
-    total = (config.w_nll * nll + config.w_cls * cls + config.w_pcar * pcar + config.w_intention * intention)
+    total = config.w_nll * nll + config.w_cls * cls + config.w_pcar * pcar + config.w_intention * intention
 
     if out.dense_future is not None and batch.agent_fut is not None and config.w_dense > 0:
         rel = batch.agent_fut - batch.agent_pos[:, :, None, :]
@@ -133,12 +136,14 @@ def siptraj_loss(out: SIPTrajOutput, batch: Batch, config: SIPTrajConfig) -> Los
         B = len(classes)
         groups = list(_groups(classes, hist_ok))
         for cls_name, ok, rows in groups:
-            pl = physics_losses(sel[rows], fut[rows], config.dt_s, cls_name, mask=fmask[rows],
-                                history=hist[rows] if ok else None)
+            pl = physics_losses(
+                sel[rows], fut[rows], config.dt_s, cls_name, mask=fmask[rows], history=hist[rows] if ok else None
+            )
             w = rows.numel() / B
             fw = config.physics_feasibility_weight
-            parts["accel"] = parts["accel"] + w * (pl.acceleration_consistency + fw * pl.acceleration_feasibility
-                                                   + fw * pl.velocity_feasibility)
+            parts["accel"] = parts["accel"] + w * (
+                pl.acceleration_consistency + fw * pl.acceleration_feasibility + fw * pl.velocity_feasibility
+            )
             parts["jerk"] = parts["jerk"] + w * (pl.jerk_consistency + fw * pl.jerk_feasibility)
             parts["curvature"] = parts["curvature"] + w * (pl.curvature_consistency + fw * pl.curvature_feasibility)
         for name, lam in (("accel", config.lambda_a), ("jerk", config.lambda_j), ("curvature", config.lambda_c)):
@@ -150,9 +155,11 @@ def siptraj_loss(out: SIPTrajOutput, batch: Batch, config: SIPTrajConfig) -> Los
             for cls_name, ok, rows in groups:
                 h = hist[rows][:, None].expand(-1, K, -1, -1) if ok else None
                 pl = physics_losses(out.trajectories[rows], None, config.dt_s, cls_name, history=h)
-                feas = feas + rows.numel() / B * (config.lambda_a * (pl.acceleration_feasibility + pl.velocity_feasibility)
-                                                  + config.lambda_j * pl.jerk_feasibility
-                                                  + config.lambda_c * pl.curvature_feasibility)
+                feas = feas + rows.numel() / B * (
+                    config.lambda_a * (pl.acceleration_feasibility + pl.velocity_feasibility)
+                    + config.lambda_j * pl.jerk_feasibility
+                    + config.lambda_c * pl.curvature_feasibility
+                )
             terms["feasibility_all"] = torch.as_tensor(feas, dtype=total.dtype)
             total = total + config.w_feasibility_all * terms["feasibility_all"]
     return LossTerms(total, terms)

@@ -179,6 +179,44 @@ def _dist():
     return 0, 1
 
 
+def train_step(
+    net, model: SIPTraj, opt: torch.optim.Optimizer, batch, config: SIPTrajConfig, grad_clip: float
+) -> dict[str, float]:
+    """One optimiser step on ``batch``: forward through ``net`` (the model, or its DDP wrapper),
+    :func:`siptraj.losses.siptraj_loss`, backward, gradient clipping at ``grad_clip`` (norm over
+    ``model``'s parameters), AdamW step. Returns the loss terms as floats."""
+    loss = siptraj_loss(net(batch), batch, config)
+    opt.zero_grad(set_to_none=True)
+    loss.total.backward()
+    torch.nn.utils.clip_grad_norm_(model.parameters(), grad_clip)
+    opt.step()
+    return loss.as_floats()
+
+
+def validate(model: SIPTraj, val_split: Split) -> dict[str, float]:
+    """The prediction metrics (``siptraj.metrics``) of ``model`` on a split, averaged."""
+    from siptraj.evaluate import predict
+    from siptraj.metrics import prediction_metrics, summarise
+
+    pred, prob = predict(model, val_split, batch_size=64)
+    fut, fut_mask = np.asarray(val_split.arrays["fut"]), np.asarray(val_split.arrays["fut_mask"])
+    return summarise(prediction_metrics(pred, prob, fut, fut_mask))
+
+
+def log_epoch(log_path: Path, row: dict, first: bool, writer=None) -> None:
+    """Append one epoch's row to ``log.csv`` (a new file with a header when ``first``), and to
+    TensorBoard when a writer is given."""
+    new = first or not log_path.exists()
+    with open(log_path, "w" if first else "a", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(row))
+        if new:
+            w.writeheader()
+        w.writerow(row)
+    if writer is not None:
+        for k, v in row.items():
+            writer.add_scalar(k, v, row["epoch"])
+
+
 def train(
     config: SIPTrajConfig,
     tc: TrainConfig,
@@ -191,6 +229,10 @@ def train(
     init_from: str | Path | None = None,
 ) -> SIPTraj:
     """Train, writing ``out_dir/checkpoint.pt`` each epoch, ``log.csv`` and finally ``model/``.
+
+    The loop: resume from the checkpoint if any; per epoch a seeded permutation of the split, a
+    :func:`train_step` per batch (the learning rate by step, or by elapsed time with
+    ``timed_schedule``), then :func:`validate`, :func:`log_epoch` and an atomic checkpoint.
 
     ``stop_after_epochs`` ends the run early (as a kill would) after that many epochs in this
     call, leaving a resumable checkpoint.
@@ -267,17 +309,11 @@ def train(
                     g["lr"] = tc.lr * lr_time_factor((time.time() - t_start) / (60 * tc.max_minutes), tc.min_lr_ratio)
             rows = order[step * tc.batch_size : (step + 1) * tc.batch_size]
             rows = rows[rank * per_rank : (rank + 1) * per_rank] if world > 1 else rows
-            batch = train_split.batch(np.sort(rows))
-            out_ = net(batch)
-            loss = siptraj_loss(out_, batch, config)
-            opt.zero_grad(set_to_none=True)
-            loss.total.backward()
-            torch.nn.utils.clip_grad_norm_(model.parameters(), tc.grad_clip)
-            opt.step()
+            terms = train_step(net, model, opt, train_split.batch(np.sort(rows)), config, tc.grad_clip)
             if not timed:
                 sched.step()
             global_step += 1
-            for k, v in loss.as_floats().items():
+            for k, v in terms.items():
                 sums[k] = sums.get(k, 0.0) + v
         if out_of_time and not sums:
             break
@@ -288,26 +324,9 @@ def train(
             **{f"train_{k}": v / max(1, step + (not out_of_time)) for k, v in sums.items()},
         }
         if val_split is not None and rank == 0:
-            from siptraj.evaluate import predict
-            from siptraj.metrics import prediction_metrics, summarise
-
-            pred, prob = predict(model, val_split, batch_size=64)
-            m = summarise(
-                prediction_metrics(
-                    pred, prob, np.asarray(val_split.arrays["fut"]), np.asarray(val_split.arrays["fut_mask"])
-                )
-            )
-            row.update({f"val_{k}": v for k, v in m.items()})
+            row.update({f"val_{k}": v for k, v in validate(model, val_split).items()})
         if rank == 0:
-            new = not log_path.exists() or epoch == 0
-            with open(log_path, "w" if epoch == 0 else "a", newline="") as f:
-                w = csv.DictWriter(f, fieldnames=list(row))
-                if new:
-                    w.writeheader()
-                w.writerow(row)
-            if writer is not None:
-                for k, v in row.items():
-                    writer.add_scalar(k, v, epoch + 1)
+            log_epoch(log_path, row, first=epoch == 0, writer=writer)
             _atomic_save(
                 {
                     "complete": True,

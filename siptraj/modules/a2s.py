@@ -6,7 +6,14 @@ import torch
 from torch import nn
 
 from siptraj.config import SIPTrajConfig
-from siptraj.layers import AttentionBlock, DeformableBEVAttention, FeedForward, FiLM, GatedFusion, SinusoidalPositionEncoder
+from siptraj.layers import (
+    AttentionBlock,
+    DeformableBEVAttention,
+    FeedForward,
+    FiLM,
+    GatedFusion,
+    SinusoidalPositionEncoder,
+)
 from siptraj.layers.attention import RelationCrossAttention
 
 N_REF_AGENT_FEATURES = 7
@@ -20,8 +27,9 @@ def scene_reference_grid(config: SIPTrajConfig) -> torch.Tensor:
     return torch.stack([xx.flatten(), yy.flatten()], -1)
 
 
-def reference_agent_relation(ref_m: torch.Tensor, agent_pos: torch.Tensor, agent_vel: torch.Tensor,
-                             agent_heading: torch.Tensor) -> torch.Tensor:
+def reference_agent_relation(
+    ref_m: torch.Tensor, agent_pos: torch.Tensor, agent_vel: torch.Tensor, agent_heading: torch.Tensor
+) -> torch.Tensor:
     """``r_mi``: agent i seen from reference m. (M, 2), (B, N, 2), (B, N, 2), (B, N) -> (B, M, N, 7).
 
     ``[dx, dy, |d|] / 10 m`` (agent minus reference), the agent's velocity / 10 m/s and its
@@ -48,12 +56,21 @@ class SceneUpdateLayer(nn.Module):
         D = config.hidden_dim
         self.self_attn = AttentionBlock(D, config.n_heads, config.dropout)
         if config.use_bev:  # the BEV parts exist only where they are used
-            self.deform = DeformableBEVAttention(D, config.n_heads, config.deform_points, config.deform_offset_m, value_channels)
+            self.deform = DeformableBEVAttention(
+                D, config.n_heads, config.deform_points, config.deform_offset_m, value_channels
+            )
             self.norm = nn.LayerNorm(D)
         self.ffn = FeedForward(D)
 
-    def forward(self, Q: torch.Tensor, ref: torch.Tensor, pos: torch.Tensor, bev_value: torch.Tensor | None,
-                bev_from_target: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self,
+        Q: torch.Tensor,
+        ref: torch.Tensor,
+        pos: torch.Tensor,
+        bev_value: torch.Tensor | None,
+        bev_from_target: torch.Tensor,
+    ) -> torch.Tensor:
+        """Forward pass; shapes in the class docstring."""
         Q = self.self_attn(Q, Q, pos_q=pos, pos_k=pos)
         if bev_value is not None:
             Q = self.norm(Q + self.deform(Q + pos, ref, bev_value, bev_from_target))
@@ -88,9 +105,17 @@ class AgentToScene(nn.Module):
             self.norm = nn.LayerNorm(D)
         self.layers = nn.ModuleList([SceneUpdateLayer(config, value_channels) for _ in range(config.scene_layers)])
 
-    def forward(self, H: torch.Tensor, agent_valid: torch.Tensor, agent_pos: torch.Tensor, agent_vel: torch.Tensor,
-                agent_heading: torch.Tensor, bev_value: torch.Tensor | None,
-                bev_from_target: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(
+        self,
+        H: torch.Tensor,
+        agent_valid: torch.Tensor,
+        agent_pos: torch.Tensor,
+        agent_vel: torch.Tensor,
+        agent_heading: torch.Tensor,
+        bev_value: torch.Tensor | None,
+        bev_from_target: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Forward pass; shapes in the class docstring."""
         B = bev_from_target.shape[0]
         ref = self.ref[None].expand(B, -1, -1)
         e = self.ref_pe(ref)

@@ -30,4 +30,5 @@ class BEVAdapter(nn.Module):
             self.out_channels = config.bev_channels
 
     def forward(self, bev: torch.Tensor) -> torch.Tensor:
+        """(B, C_b, H, W) BEV features -> the encoded map; shapes in the class docstring."""
         return self.net(bev)

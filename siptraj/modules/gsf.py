@@ -29,8 +29,10 @@ class GlobalSceneFusion(nn.Module):
         self.social = AttentionBlock(D, h, config.dropout)
         self.ffn = FeedForward(D)
 
-    def forward(self, Ft: torch.Tensor, agent_valid: torch.Tensor, agent_pos: torch.Tensor, Z: torch.Tensor,
-                ref: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self, Ft: torch.Tensor, agent_valid: torch.Tensor, agent_pos: torch.Tensor, Z: torch.Tensor, ref: torch.Tensor
+    ) -> torch.Tensor:
+        """Forward pass; shapes in the class docstring."""
         if not self.enabled:
             return Ft
         pa = self.psi_a(agent_pos)
@@ -58,6 +60,7 @@ class DenseFuture(nn.Module):
         self.norm = nn.LayerNorm(D)
 
     def forward(self, C: torch.Tensor, agent_valid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Forward pass; shapes in the class docstring."""
         B, N, _ = C.shape
         fut = self.head(C).view(B, N, self.T, 4)
         mu = fut[..., :2]

@@ -44,8 +44,10 @@ class PreEncoder(nn.Module):
         x = x.masked_fill(~mask[..., None], float("-inf")).amax(dim=-2)
         return torch.where(torch.isfinite(x), x, torch.zeros_like(x))
 
-    def forward(self, agent_hist: torch.Tensor, agent_mask: torch.Tensor,
-                agent_pos: torch.Tensor) -> tuple[torch.Tensor | None, torch.Tensor]:
+    def forward(
+        self, agent_hist: torch.Tensor, agent_mask: torch.Tensor, agent_pos: torch.Tensor
+    ) -> tuple[torch.Tensor | None, torch.Tensor]:
+        """Forward pass; shapes in the class docstring."""
         valid = agent_mask.any(-1)  # (B, N)
         f = self.poly_in(agent_hist)
         pooled = self._maxpool(f, agent_mask)

@@ -66,8 +66,17 @@ class SceneToAgent(nn.Module):
         self.relation = MultiHeadAttention(D, h, config.dropout)
         self.alpha = nn.Parameter(torch.tensor(float(config.relation_alpha)))
 
-    def forward(self, F: torch.Tensor, agent_valid: torch.Tensor, agent_pos: torch.Tensor, agent_vel: torch.Tensor,
-                agent_heading: torch.Tensor, Z: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self,
+        F: torch.Tensor,
+        agent_valid: torch.Tensor,
+        agent_pos: torch.Tensor,
+        agent_vel: torch.Tensor,
+        agent_heading: torch.Tensor,
+        Z: torch.Tensor,
+        ref: torch.Tensor,
+    ) -> torch.Tensor:
+        """Forward pass; shapes in the class docstring."""
         if not self.enabled:
             return self.norm(F + self.pool(Z.mean(dim=1))[:, None]) * agent_valid[..., None]
         idx, _, _ = nearest(agent_pos, ref, self.k_scene)

@@ -25,8 +25,11 @@ def _model(cfg, seed=0):
 
 def _all_grads(model, out, batch, cfg):
     siptraj_loss(out, batch, cfg).total.backward()
-    return [n for n, p in model.named_parameters() if p.grad is None or not torch.isfinite(p.grad).all()
-            or p.grad.abs().sum() == 0]
+    return [
+        n
+        for n, p in model.named_parameters()
+        if p.grad is None or not torch.isfinite(p.grad).all() or p.grad.abs().sum() == 0
+    ]
 
 
 def test_paper_preset_forward_backward_on_cpu():
@@ -44,8 +47,17 @@ def test_paper_preset_forward_backward_on_cpu():
     assert 5_000_000 < model.parameter_count() < 60_000_000
 
 
-@pytest.mark.parametrize("variant", [{}, {"trajectory_init": "kinematic"}, {"use_bev": False},
-                                     {"s2a_rel": False, "gsf": False}, {"a2s": False}, {"dense_future": False}])
+@pytest.mark.parametrize(
+    "variant",
+    [
+        {},
+        {"trajectory_init": "kinematic"},
+        {"use_bev": False},
+        {"s2a_rel": False, "gsf": False},
+        {"a2s": False},
+        {"dense_future": False},
+    ],
+)
 def test_cpu_preset_every_parameter_gets_a_gradient(variant):
     cfg = dataclasses.replace(CPU, **variant)
     batch = siptraj.example_batch(cfg, batch_size=3, seed=2)
@@ -94,16 +106,32 @@ def _world_scene(rng, cfg, n=6):
     H = cfg.history_steps
     valid = np.ones((n, T), bool)
     valid[3, :4] = False
-    return SceneAgents(pos[:, :H], vel[:, :H], acc[:, :H], yaw[:, :H], valid[:, :H], np.full(n, 4.5), np.full(n, 1.9),
-                       ["vehicle"] * 5 + ["cyclist"], ego_index=1, future_m=pos[:, H:], future_valid=valid[:, H:])
+    return SceneAgents(
+        pos[:, :H],
+        vel[:, :H],
+        acc[:, :H],
+        yaw[:, :H],
+        valid[:, :H],
+        np.full(n, 4.5),
+        np.full(n, 1.9),
+        ["vehicle"] * 5 + ["cyclist"],
+        ego_index=1,
+        future_m=pos[:, H:],
+        future_valid=valid[:, H:],
+    )
 
 
 def _transform(scene: SceneAgents, T: np.ndarray) -> SceneAgents:
     R, t = T[:2, :2], T[:2, 2]
     yaw = np.arctan2(R[1, 0], R[0, 0])
-    return dataclasses.replace(scene, position_m=scene.position_m @ R.T + t, velocity_mps=scene.velocity_mps @ R.T,
-                               acceleration_mps2=scene.acceleration_mps2 @ R.T, heading_rad=scene.heading_rad + yaw,
-                               future_m=scene.future_m @ R.T + t)
+    return dataclasses.replace(
+        scene,
+        position_m=scene.position_m @ R.T + t,
+        velocity_mps=scene.velocity_mps @ R.T,
+        acceleration_mps2=scene.acceleration_mps2 @ R.T,
+        heading_rad=scene.heading_rad + yaw,
+        future_m=scene.future_m @ R.T + t,
+    )
 
 
 def test_translating_and_rotating_the_scene_changes_nothing():
@@ -114,9 +142,12 @@ def test_translating_and_rotating_the_scene_changes_nothing():
     ego = se2(*scene.position_m[1, -1], scene.heading_rad[1, -1])
     T = se2(153.0, -87.0, 2.1)
     moved = _transform(scene, T)
-    samples_a = [target_centric_sample(scene, i, cfg.dt_s, cfg.max_agents, bev, bev_from_frame(cfg, ego)) for i in (0, 2)]
-    samples_b = [target_centric_sample(moved, i, cfg.dt_s, cfg.max_agents, bev, bev_from_frame(cfg, T @ ego))
-                 for i in (0, 2)]
+    samples_a = [
+        target_centric_sample(scene, i, cfg.dt_s, cfg.max_agents, bev, bev_from_frame(cfg, ego)) for i in (0, 2)
+    ]
+    samples_b = [
+        target_centric_sample(moved, i, cfg.dt_s, cfg.max_agents, bev, bev_from_frame(cfg, T @ ego)) for i in (0, 2)
+    ]
     a, b = collate(samples_a), collate(samples_b)
     for name in ("agent_hist", "agent_pos", "agent_vel", "phys", "bev_from_target", "fut"):
         assert torch.allclose(getattr(a, name), getattr(b, name), atol=2e-4), name
@@ -140,16 +171,27 @@ def test_a1_pools_the_scene_memory_onto_agents():
     a1 = SceneToAgent(dataclasses.replace(CPU, s2a_rel=False, gsf=False))
     full = SceneToAgent(CPU)
     with torch.no_grad():
-        assert torch.allclose(a1(F, valid, pos, vel, head, Z, ref), a1(F, valid, pos, vel, head, Z[:, perm], ref), atol=1e-6)
-        assert not torch.allclose(full(F, valid, pos, vel, head, Z, ref), full(F, valid, pos, vel, head, Z[:, perm], ref),
-                                  atol=1e-4)
+        assert torch.allclose(
+            a1(F, valid, pos, vel, head, Z, ref), a1(F, valid, pos, vel, head, Z[:, perm], ref), atol=1e-6
+        )
+        assert not torch.allclose(
+            full(F, valid, pos, vel, head, Z, ref), full(F, valid, pos, vel, head, Z[:, perm], ref), atol=1e-4
+        )
 
 
 def test_gsf_off_passes_the_grounded_tokens_through():
     model = _model(dataclasses.replace(CPU, gsf=False))
     Ft = torch.randn(2, 4, CPU.hidden_dim)
-    assert torch.equal(model.gsf(Ft, torch.ones(2, 4, dtype=torch.bool), torch.zeros(2, 4, 2),
-                                 torch.zeros(2, 3, CPU.hidden_dim), torch.zeros(2, 3, 2)), Ft)
+    assert torch.equal(
+        model.gsf(
+            Ft,
+            torch.ones(2, 4, dtype=torch.bool),
+            torch.zeros(2, 4, 2),
+            torch.zeros(2, 3, CPU.hidden_dim),
+            torch.zeros(2, 3, 2),
+        ),
+        Ft,
+    )
 
 
 def _changed(cfg, edit) -> bool:
@@ -164,6 +206,7 @@ def _changed(cfg, edit) -> bool:
 def test_b1_without_physics_query_the_descriptor_never_enters():
     def edit(b):
         return dataclasses.replace(b, phys=b.phys + 0.7)
+
     assert _changed(CPU, edit)
     assert not _changed(dataclasses.replace(CPU, physics_query=False), edit)
 
@@ -171,6 +214,7 @@ def test_b1_without_physics_query_the_descriptor_never_enters():
 def test_use_bev_off_ignores_the_bev():
     def edit(b):
         return dataclasses.replace(b, bev=torch.randn_like(b.bev) * 3)
+
     assert _changed(CPU, edit)
     assert not _changed(dataclasses.replace(CPU, use_bev=False), edit)
 
@@ -197,8 +241,12 @@ def test_b2_trains_without_physics_losses():
     b2 = siptraj_loss(out, batch, dataclasses.replace(CPU, physics_losses=False))
     names = {"accel", "jerk", "curvature", "feasibility_all"}
     assert names <= set(full.terms) and not names & set(b2.terms)
-    physics = (CPU.lambda_a * full.terms["accel"] + CPU.lambda_j * full.terms["jerk"] + CPU.lambda_c * full.terms["curvature"]
-               + CPU.w_feasibility_all * full.terms["feasibility_all"])
+    physics = (
+        CPU.lambda_a * full.terms["accel"]
+        + CPU.lambda_j * full.terms["jerk"]
+        + CPU.lambda_c * full.terms["curvature"]
+        + CPU.w_feasibility_all * full.terms["feasibility_all"]
+    )
     assert float(physics.detach()) > 0
     assert torch.allclose(full.total - physics, b2.total, rtol=1e-5)
 
@@ -258,4 +306,7 @@ def test_the_readme_entry_points_exist():
     assert callable(siptraj.metrics.prediction_metrics)
     cfg = dataclasses.replace(siptraj.SIPTrajConfig.preset("cpu"), physics_query=False)
     out = siptraj.SIPTraj(cfg)(siptraj.example_batch(cfg, batch_size=2, seed=0))
-    assert out.trajectories.shape == (2, cfg.n_modes, cfg.future_steps, 2) and out.probabilities.shape == (2, cfg.n_modes)
+    assert out.trajectories.shape == (2, cfg.n_modes, cfg.future_steps, 2) and out.probabilities.shape == (
+        2,
+        cfg.n_modes,
+    )
