@@ -38,7 +38,7 @@ from typing import Any, Callable, Iterator
 
 from kinprior import kinematics as K
 from kinprior.errors import KinpriorInputError
-from kinprior.kinematics import Backend, Differences
+from kinprior.kinematics import Differences
 from kinprior.limits import AgentLimits
 
 __all__ = [
@@ -47,7 +47,6 @@ __all__ = [
     "FEASIBLE_SET",
     "FeasibleSet",
     "SolverRow",
-    "backend_relu",
     "gate_floor",
     "gate_of",
     "solver_rows",
@@ -439,14 +438,3 @@ def solver_rows(
             rows.append(SolverRow(c.name, (cross - rhs) / ref, c.order, -inf, 0.0, u, False, +1))
             rows.append(SolverRow(c.name, (-cross - rhs) / ref, c.order, -inf, 0.0, u, False, -1))
     return rows
-
-
-def backend_relu(xp: Backend) -> Callable[[Any], Any]:
-    """``max(x, 0)`` on the backend's arrays (numpy, torch)."""
-    if xp.name == "torch":
-        import torch
-
-        return torch.relu
-    import numpy as np
-
-    return lambda x: np.maximum(x, 0.0)
