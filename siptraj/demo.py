@@ -15,7 +15,13 @@ import numpy as np
 from siptraj.bench.generate import generate_split
 from siptraj.config import SIPTrajConfig
 from siptraj.dataset import load_split
-from siptraj.evaluate import constant_velocity, evaluate_predictions, ground_truth_feasibility, predict
+from siptraj.evaluate import (
+    constant_velocity,
+    evaluate_predictions,
+    ground_truth_feasibility,
+    predict,
+    smoothed_history_prefix,
+)
 from siptraj.train import TrainConfig, train
 
 METRICS = ("mADE5", "mADE10", "mFDE1", "mFDE10", "MR")
@@ -29,7 +35,7 @@ def project_infeasible(
     from kinprior.feasibility.projection import project
 
     out = pred.copy()
-    hist = np.asarray(split.arrays["agent_hist"])[rows, 0, -3:, :2]
+    hist = smoothed_history_prefix(split, rows, dt_s)  # the prefix the rates judge the modes after
     classes = [split.info[i]["agent_class"] for i in rows]
     todo = []
     for b in range(len(rows)):
