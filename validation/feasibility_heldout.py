@@ -35,38 +35,11 @@ import numpy as np
 
 from kinprior.feasibility.audit import MEASURED, QUANTITIES, TolerancePolicy, audit
 from kinprior.feasibility.review import resample_smoothed, sampling_runs
+from validation.feasibility_real import inject
 
 AV1 = Path(__file__).resolve().parents[2] / "shared" / "data" / "argoverse1" / "forecasting_3000.parquet"
 DT = 0.1
 FAULTS = ("teleport", "hard_brake", "kink", "lateral", "reversal")
-
-
-def inject(p: np.ndarray, fault: str, dt: float = DT) -> np.ndarray:
-    """(T, 2) -> (T, 2) with the fault injected at the middle (feasibility_real's faults; its
-    direction of travel there, or +x for a vehicle standing still, where feasibility_real's
-    injection would add nothing)."""
-    T = p.shape[0]
-    q = p.copy()
-    mid = T // 2
-    d = p[mid + 1] - p[mid - 1]
-    # a standing vehicle (the smoother holds it exactly still) has no heading: take +x
-    u = d / np.linalg.norm(d) if np.linalg.norm(d) > 1e-6 else np.array([1.0, 0.0])
-    n = np.array([-u[1], u[0]])
-    tau = np.clip((np.arange(T) - mid) * dt, 0.0, None)
-    one = np.minimum(tau, 1.0)
-    ramp = 0.5 * one**2 + one * (tau - one)
-    if fault == "teleport":
-        q[mid:] += 3.0 * n
-    elif fault == "hard_brake":
-        q -= 15.0 * ramp[:, None] * u
-    elif fault == "lateral":
-        q += 15.0 * ramp[:, None] * n
-    elif fault == "kink":
-        R = np.array([[0.0, -1.0], [1.0, 0.0]])
-        q[mid:] = p[mid] + (p[mid:] - p[mid]) @ R.T
-    elif fault == "reversal":
-        q[mid:] = p[mid] - (p[mid:] - p[mid])
-    return q
 
 
 def windows(tracks, noise):
@@ -91,8 +64,12 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--noise", choices=("default", "av1"), default="default")
     parser.add_argument("--position-tolerance-m", type=float, default=MEASURED.position_tolerance_m)
-    parser.add_argument("--curvature-gate-mps", type=float, default=MEASURED.min_speed_for_curvature_mps,
-                        help="the policy's curvature / yaw-rate gate speed (0: the class's)")
+    parser.add_argument(
+        "--curvature-gate-mps",
+        type=float,
+        default=MEASURED.min_speed_for_curvature_mps,
+        help="the policy's curvature / yaw-rate gate speed (0: the class's)",
+    )
     parser.add_argument("--scenarios", type=int, default=3000, help="read only the first N scenarios")
     parser.add_argument("--qa", action="store_true", help="measure audit_tracks (the --tracks path) on raw tracks")
     args = parser.parse_args()

@@ -62,15 +62,19 @@ def windows(smoothed):
     return out
 
 
-def inject(p: np.ndarray, fault: str) -> np.ndarray:
+def inject(p: np.ndarray, fault: str, dt: float = DT) -> np.ndarray:
+    """(T, 2) -> (T, 2) with the fault injected at the middle, along its direction of travel there
+    (or +x for a vehicle standing still, which has none: a direction-free injection would add
+    nothing). Shared with ``validation.feasibility_heldout``."""
+    T = p.shape[0]
     q = p.copy()
-    mid = WINDOW // 2
+    mid = T // 2
     d = p[mid + 1] - p[mid - 1]
-    u = d / max(np.linalg.norm(d), 1e-9)
+    # a standing vehicle (the smoother holds it exactly still) has no heading: take +x
+    u = d / np.linalg.norm(d) if np.linalg.norm(d) > 1e-6 else np.array([1.0, 0.0])
     n = np.array([-u[1], u[0]])
-    tau = np.clip((np.arange(WINDOW) - mid) * DT, 0.0, None)
+    tau = np.clip((np.arange(T) - mid) * dt, 0.0, None)
     one = np.minimum(tau, 1.0)
-    # offset of a constant acceleration a for 1 s, then the velocity it left: a (t1^2/2 + t1 (tau - t1))
     ramp = 0.5 * one**2 + one * (tau - one)
     if fault == "teleport":
         q[mid:] += 3.0 * n
