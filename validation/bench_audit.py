@@ -1,9 +1,10 @@
 """Audit speed: trajectories of 60 steps judged per second, on one core.
 
 Compares, in one process on the same batch: the strict check :func:`kinprior.feasibility.audit.is_feasible`
-(float32, cache-sized chunks), the same in float64, a plain float64 numpy version (the same
-check on the whole batch at once, no chunks), and the full per-step report
-:func:`kinprior.feasibility.audit.audit`.
+(float32 and float64 arithmetic, on float64 input and on float32 input, the dtype a network
+emits), a plain float64 numpy version (the same definitions on the whole ``(N, T)`` batch at
+once, each constraint's value then its bound: what one writes first), and the full per-step
+report :func:`kinprior.feasibility.audit.audit`.
 
 Run: ``OMP_NUM_THREADS=1 .venv/bin/python -m validation.bench_audit [--n 200000]``
 """
@@ -15,7 +16,10 @@ import time
 
 import numpy as np
 
+from kinprior import kinematics as K
 from kinprior.feasibility.audit import audit, is_feasible
+from kinprior.feasibility.constraints import FEASIBLE_SET, gate_of
+from kinprior.limits import default_limits
 
 
 def make(n: int, seed: int = 0) -> np.ndarray:
@@ -25,6 +29,19 @@ def make(n: int, seed: int = 0) -> np.ndarray:
     th = rng.uniform(-3, 3, (n, 1))
     p = np.stack([v * t * np.cos(th), v * t * np.sin(th)], -1) + rng.uniform(-1e4, 1e4, (n, 1, 2))
     return p + rng.normal(0, 0.002, p.shape)
+
+
+def plain(p: np.ndarray, dt_s: float, agent_class: str = "vehicle") -> np.ndarray:
+    """(N, T, 2) -> (N,) bool: the strict check written plainly, in float64 over the whole batch."""
+    lim = default_limits(agent_class)
+    q = p - p[:, :1]
+    d = K.differences(q[..., 0], q[..., 1], dt_s, q.shape[1], K.backend_of(q))
+    gate = gate_of(d, lim)
+    ok = np.ones(q.shape[0], dtype=bool)
+    for c in FEASIBLE_SET:
+        holds = c.holds(c.value(d), lim)
+        ok &= ((~gate | holds) if c.gated else holds).all(axis=-1)
+    return ok
 
 
 def rate(fn, n: int, repeats: int = 3) -> float:
@@ -43,12 +60,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--n", type=int, default=200_000)
     args = parser.parse_args(argv)
     p = make(args.n)
+    p32 = (p - p[:, :1]).astype(np.float32)  # a network's output: float32, in its own frame
     verdict = is_feasible(p, 0.1)
     assert (verdict == is_feasible(p, 0.1, dtype=np.float64)).all()
+    assert (verdict == plain(p, 0.1)).all()
     print(f"{args.n} trajectories x 60 steps, {100 * verdict.mean():.1f} % feasible, best of 3")
-    base = rate(lambda: is_feasible(p, 0.1, dtype=np.float64, chunk=args.n), args.n)
+    base = rate(lambda: plain(p, 0.1), args.n)
     rows = [
         ("strict check, float32, chunked", rate(lambda: is_feasible(p, 0.1), args.n)),
+        ("  same, float32 input", rate(lambda: is_feasible(p32, 0.1), args.n)),
         ("strict check, float64, chunked", rate(lambda: is_feasible(p, 0.1, dtype=np.float64), args.n)),
         ("plain float64 numpy (one pass)", base),
     ]

@@ -78,18 +78,18 @@ def jerk_vector(d: Differences) -> tuple[Any, Any]:
 
 def _direction_norm(d: Differences) -> Any:
     """``sqrt(|c_k|^2 + eps^2)``, the lon / lat split's denominator (``DIRECTION_EPS_MPS``)."""
-    return d.xp.sqrt(d.cx * d.cx + d.cy * d.cy + K.DIRECTION_EPS_MPS**2)
+    return d.xp.sqrt(d.central_speed_sq + K.DIRECTION_EPS_MPS**2)
 
 
 def longitudinal_acceleration(d: Differences) -> tuple[Any, Any]:
     """``a_k . c_k / |c_k|`` (n_a), m/s^2, as (numerator, denominator) (the definition of
     :func:`kinprior.kinematics.longitudinal_lateral_components`)."""
-    return d.ax * d.cx + d.ay * d.cy, _direction_norm(d)
+    return d.dot, _direction_norm(d)
 
 
 def lateral_acceleration(d: Differences) -> tuple[Any, Any]:
     """``cross(c_k, a_k) / |c_k|`` (n_a), m/s^2, positive to the left, as (numerator, denominator)."""
-    return d.cx * d.ay - d.cy * d.ax, _direction_norm(d)
+    return d.cross, _direction_norm(d)
 
 
 @dataclass(frozen=True)
@@ -163,12 +163,12 @@ class Constraint:
         if self.kind == "norm":
             return K.speed_components(*self.vector(d), xp)
         if self.kind == "turning":
-            cross, den = K.curvature_terms(d.cx, d.cy, d.ax, d.ay, AUDIT_CURVATURE_EPS_MPS)
+            den = d.central_speed_sq + AUDIT_CURVATURE_EPS_MPS**2  # D = |c|^2 + eps^2
             if speed_floor_mps > 0:
                 f = speed_floor_mps * speed_floor_mps
                 den = (den + f + abs(den - f)) * 0.5  # max(D, floor^2) on any backend
-            kappa = cross / (den * xp.sqrt(den))  # kappa = cross(c, a) / D^(3/2)
-            return kappa * K.speed_components(d.cx, d.cy, xp) ** self.speed_power if self.speed_power else kappa
+            kappa = d.cross / (den * xp.sqrt(den))  # kappa = cross(c, a) / D^(3/2)
+            return kappa * d.central_speed**self.speed_power if self.speed_power else kappa
         if self.ratio is not None:
             num, den = self.ratio(d)
             return num / den
@@ -213,6 +213,64 @@ class Constraint:
         if self.kind == "interval":
             return (value <= u) & (-value <= self.lower_limit(lim))
         return (value if self.kind == "norm" else abs(value)) <= u
+
+    @property
+    def time_power(self) -> int:
+        """``q`` with the value scaling as ``dt^-q`` when the positions are kept and the sampling
+        interval changes: the order for a difference vector or a ratio of them (``a . c / |c|``
+        is an acceleration), ``p`` for ``turning`` (curvature 0, yaw rate 1)."""
+        return self.speed_power if self.kind == "turning" else self.order
+
+    def strict_holds(
+        self, d: Differences, lim: AgentLimits, dt_s: float, feasible_set: "FeasibleSet | None" = None
+    ) -> Any:
+        """(..., n) bool, or None where the constraint cannot bind: :meth:`holds` of :meth:`value`
+        in per-step units and without divisions (nor square roots for norms), for the strict
+        check's speed. ``d`` are differences taken with ``dt = 1`` (per step: ``v dt``, ``a dt^2``,
+        ``j dt^3``); each bound is multiplied by ``dt^q`` (:attr:`time_power`) and the curvature
+        regulariser by ``dt``. Equal in exact arithmetic; in floating point the two can differ
+        within a few ulps of a bound. Gating not applied.
+
+        * ``norm``: ``e_x^2 + e_y^2 <= (u dt^q)^2``;
+        * ratio ``num / den`` (``den > 0``): ``num <= u dt^q den`` and ``-num <= l dt^q den``; None
+          when ``implied_by`` names a norm of ``feasible_set`` whose bound is at most both
+          (``|num / den| <= |e|`` then). The ratios' own regulariser (1e-6 m/s) stays unscaled:
+          below 1e-5 m/s, where it matters, the acceleration is far from any bound;
+        * ``turning``: ``|cross| |c|^p <= u dt^q D^(3/2)``, ``D = |c|^2 + (eps dt)^2``;
+        * a ``scalar``: ``|x| <= u dt^q`` (or both sides), taken to scale as ``dt^-order``.
+
+        An infinite bound gives None.
+        """
+        u, lo = self.upper_limit(lim), self.lower_limit(lim)
+        if not (math.isfinite(u) or math.isfinite(lo)):
+            return None
+        if feasible_set is not None and self.implied_by in feasible_set.names:
+            cap = feasible_set[self.implied_by].upper_limit(lim)
+            if u >= cap and lo >= cap:
+                return None
+        scale = dt_s**self.time_power
+        u, lo = u * scale, lo * scale
+        if self.kind == "norm":
+            ex, ey = self.vector(d)
+            return ex * ex + ey * ey <= u * u
+        if self.kind == "turning":
+            eps2 = (AUDIT_CURVATURE_EPS_MPS * dt_s) ** 2
+
+            def den32() -> Any:  # D^(3/2), shared by curvature and yaw rate
+                den = d.central_speed_sq + eps2
+                return den * d.xp.sqrt(den)
+
+            lhs = d.shared("|cross|", lambda: abs(d.cross))
+            if self.speed_power:
+                lhs = lhs * d.central_speed
+            return lhs <= u * d.shared(("D^3/2", eps2), den32)
+        if self.ratio is None:  # a scalar, taken to scale like its difference order
+            x = self.scalar(d)
+            return abs(x) <= u if self.kind == "abs" else (x <= u) & (-x <= lo)
+        num, den = self.ratio(d)
+        if self.kind == "abs":
+            return abs(num) <= u * den
+        return (num <= u * den) & (-num <= lo * den)
 
     def displacement_scale(self, dt_s: float) -> float | None:
         """For a norm of an order-r difference, moving every point by at most ``d`` changes it by
@@ -299,7 +357,7 @@ FEASIBLE_SET = FeasibleSet(
 
 def gate_of(d: Differences, lim: AgentLimits) -> Any:
     """(..., n_a) bool: where gated constraints are judged, ``|c_k| >= min_speed_for_curvature_mps``."""
-    return K.speed_components(d.cx, d.cy, d.xp) >= lim.min_speed_for_curvature_mps
+    return d.central_speed >= lim.min_speed_for_curvature_mps
 
 
 # -- the solvers' rows ------------------------------------------------------------------------------

@@ -30,7 +30,8 @@ velocity, acceleration and jerk all have T entries, and entry k ends at predicte
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from functools import cached_property
+from typing import Any, Callable
 
 from kinprior.kinematics.backend import Backend, backend_of, prepend_history
 
@@ -43,6 +44,8 @@ __all__ = [
     "speed",
     "speed_components",
     "curvature_components",
+    "cross_components",
+    "dot_components",
     "curvature_terms",
     "longitudinal_lateral_components",
     "heading",
@@ -68,9 +71,13 @@ def _split(xp: Backend, vec: Any) -> tuple[Any, Any]:
 
 
 def difference(series: Any, dt_s: float, xp: Backend | None = None) -> Any:
-    """Forward difference along time: (..., n) -> (..., n-1), ``(x_{k+1} - x_k) / dt``."""
+    """Forward difference along time: (..., n) -> (..., n-1), ``(x_{k+1} - x_k) / dt``.
+
+    ``dt_s = 1`` (a number) gives the plain difference with no division: the per-step units in
+    which :func:`kinprior.feasibility.strict.strict_check` judges."""
     xp = xp or backend_of(series)
-    return (xp.tslice(series, 1, None) - xp.tslice(series, None, -1)) / dt_s
+    step = xp.tslice(series, 1, None) - xp.tslice(series, None, -1)
+    return step if isinstance(dt_s, (int, float)) and dt_s == 1 else step / dt_s
 
 
 def central_average(series: Any, xp: Backend | None = None) -> Any:
@@ -85,13 +92,25 @@ def speed_components(vx: Any, vy: Any, xp: Backend | None = None) -> Any:
     return xp.sqrt(vx * vx + vy * vy)
 
 
+def cross_components(cx: Any, cy: Any, ax: Any, ay: Any) -> Any:
+    """``cross(c, a) = c_x a_y - c_y a_x`` from components (..., n): ``|c|`` times the part of
+    ``a`` to the left of ``c``."""
+    return cx * ay - cy * ax
+
+
+def dot_components(cx: Any, cy: Any, ax: Any, ay: Any) -> Any:
+    """``a . c = a_x c_x + a_y c_y`` from components (..., n): ``|c|`` times the part of ``a``
+    along ``c``."""
+    return ax * cx + ay * cy
+
+
 def longitudinal_lateral_components(
     cx: Any, cy: Any, ax: Any, ay: Any, eps_mps: float = DIRECTION_EPS_MPS, xp: Backend | None = None
 ) -> tuple[Any, Any]:
     """``a . c / sqrt(|c|^2 + eps^2)`` and ``cross(c, a) / sqrt(|c|^2 + eps^2)`` from components."""
     xp = xp or backend_of(cx)
     norm = xp.sqrt(cx * cx + cy * cy + eps_mps * eps_mps)
-    return (ax * cx + ay * cy) / norm, (cx * ay - cy * ax) / norm
+    return dot_components(cx, cy, ax, ay) / norm, cross_components(cx, cy, ax, ay) / norm
 
 
 def curvature_terms(cx: Any, cy: Any, ax: Any, ay: Any, eps_mps: float = CURVATURE_EPS_MPS) -> tuple[Any, Any]:
@@ -99,7 +118,7 @@ def curvature_terms(cx: Any, cy: Any, ax: Any, ay: Any, eps_mps: float = CURVATU
     ``cross(c, a)`` and ``D = |c|^2 + eps^2``, so that ``kappa = cross / D^(3/2)``. For bounds
     written without the division (the projection's ``cross^2 <= kappa_max^2 D^3``), which stay
     polynomial where ``|c|`` goes to 0."""
-    return cx * ay - cy * ax, cx * cx + cy * cy + eps_mps * eps_mps
+    return cross_components(cx, cy, ax, ay), cx * cx + cy * cy + eps_mps * eps_mps
 
 
 def curvature_components(
@@ -174,6 +193,10 @@ class Differences:
         cx, cy: central velocity ``c_k = (v_k + v_{k+1}) / 2``, aligned with ``a_k`` (n_a).
         jx, jy: jerk ``j_k = (a_{k+1} - a_k) / dt`` (n_j entries).
         xp: the array backend they live on (resolved once by the caller).
+
+    The terms several constraints share are computed once, on first use (same backend):
+    :attr:`central_speed_sq` ``|c_k|^2``, :attr:`central_speed` ``|c_k|``, :attr:`cross`
+    ``cross(c_k, a_k)`` and :attr:`dot` ``a_k . c_k`` (each n_a entries).
     """
 
     vx: Any
@@ -185,6 +208,34 @@ class Differences:
     jx: Any
     jy: Any
     xp: Backend
+
+    def shared(self, key: Any, compute: Callable[[], Any]) -> Any:
+        """A derived term computed once per differences: ``compute()`` on the first call with
+        ``key``, the stored value after (for terms that depend on a constant, e.g. a regulariser)."""
+        memo = self.__dict__.setdefault("_shared", {})
+        if key not in memo:
+            memo[key] = compute()
+        return memo[key]
+
+    @cached_property
+    def central_speed_sq(self) -> Any:
+        """``|c_k|^2 = c_x^2 + c_y^2`` (n_a)."""
+        return self.cx * self.cx + self.cy * self.cy
+
+    @cached_property
+    def central_speed(self) -> Any:
+        """``|c_k|`` (n_a), the speed the gate and the yaw rate read."""
+        return self.xp.sqrt(self.central_speed_sq)
+
+    @cached_property
+    def cross(self) -> Any:
+        """``cross(c_k, a_k) = c_x a_y - c_y a_x`` (n_a): lateral acceleration times ``|c_k|``."""
+        return cross_components(self.cx, self.cy, self.ax, self.ay)
+
+    @cached_property
+    def dot(self) -> Any:
+        """``a_k . c_k = a_x c_x + a_y c_y`` (n_a): longitudinal acceleration times ``|c_k|``."""
+        return dot_components(self.cx, self.cy, self.ax, self.ay)
 
 
 def differences(px: Any, py: Any, dt_s: float, n_keep: int, xp: Backend) -> Differences:

@@ -298,3 +298,48 @@ def test_curvature_gate_on_both_sides_of_the_minimum_speed(side):
     rep = audit(p, DT)
     assert rep.violated("curvature") == (side > 0)
     assert is_feasible(p, DT, dtype=np.float64) == (side < 0) == rep.strictly_feasible
+
+
+# --- the strict check's layout: trajectories end to end in one series -------------------------
+
+
+@pytest.mark.parametrize("chunk", [1, 3, 512])
+@pytest.mark.parametrize("where", ["first", "last"])
+def test_strict_check_flags_exactly_the_row_whose_edge_breaks_a_limit(chunk, where):
+    """A kink at a trajectory's first or last step sits next to the entries that straddle two
+    trajectories in the strict check's series; only its own row may be flagged, at any chunk size."""
+    n, T = 11, 20
+    rng = np.random.default_rng(4)
+    base = np.stack([np.arange(T) * 1.0, np.zeros(T)], -1)  # 10 m/s along x
+    p = base + rng.uniform(-500, 500, (n, 1, 2))
+    bad = [2, 3, 10]
+    for k in bad:
+        i = 0 if where == "first" else T - 1
+        p[k, i, 1] += 0.5  # a 0.5 m lateral jump at the edge: 50 m/s^2 and far more jerk
+    expected = np.ones(n, dtype=bool)
+    expected[bad] = False
+    np.testing.assert_array_equal(audit(p, DT).strictly_feasible, expected)
+    for dtype in (np.float32, np.float64):
+        np.testing.assert_array_equal(is_feasible(p, DT, dtype=dtype, chunk=chunk), expected)
+
+
+@pytest.mark.parametrize("chunk", [1, 4, 512])
+def test_strict_check_with_a_history_judges_the_junction(chunk):
+    n, T, H = 9, 12, 3
+    p = np.stack([np.arange(H, H + T) * 1.0, np.zeros(T)], -1) + np.zeros((n, 1, 2))
+    h = np.stack([np.arange(H) * 1.0, np.zeros(H)], -1) + np.zeros((n, 1, 2))
+    h[5, -1, 1] += 0.4  # a jump between the last observed and the first predicted point
+    expected = np.arange(n) != 5
+    np.testing.assert_array_equal(audit(p, DT, history_m=h).strictly_feasible, expected)
+    np.testing.assert_array_equal(is_feasible(p, DT, history_m=h, chunk=chunk), expected)
+    np.testing.assert_array_equal(is_feasible(p, DT, history_m=h[0], chunk=chunk), np.ones(n, dtype=bool))
+
+
+def test_strict_check_reports_nan_in_a_later_chunk():
+    p = np.zeros((10, 8, 2)) + np.arange(8)[:, None] * 0.5
+    p[9, 4, 0] = np.nan
+    with pytest.raises(KinpriorInputError, match="NaN"):
+        is_feasible(p, DT, chunk=2)
+    p[9, 4, 0] = 2e9
+    with pytest.raises(KinpriorInputError, match="beyond"):
+        is_feasible(p, DT, chunk=2)
