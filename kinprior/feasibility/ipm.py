@@ -55,7 +55,7 @@ goes to IPOPT, started from the last iterate.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from functools import lru_cache
 
 import numpy as np
@@ -408,6 +408,330 @@ class IPMOptions:
             raise ValueError(f"IPMOptions.max_iter must be an integer >= 1, got {self.max_iter!r}")
 
 
+class _Problem:
+    """What one :func:`solve` call holds fixed: the stencil functions, the index bookkeeping, the
+    objective weights and the options; with the maps between the slot axis and the stencil rows."""
+
+    def __init__(self, st: _Stencil, L: BandLayout, S: _Slots, w: np.ndarray, options: IPMOptions) -> None:
+        self.st, self.L, self.S, self.o = st, L, S, options
+        self.w = w
+        self.wv = w[None, :, None]  # (1, T, 1)
+
+    def cons(self, g: np.ndarray) -> np.ndarray:
+        """(N, K, Q) stencil values -> (N, M + 1) one-sided values ``c_i >= 0``."""
+        return g.reshape(g.shape[0], -1)[:, self.S.kq] * self.S.sign + self.S.off
+
+    def pair(self, a: np.ndarray, sign_lo: float) -> np.ndarray:
+        """(N, M + 1) slot values -> (N, K, Q): ``a_upper + sign_lo a_lower`` per (k, o)."""
+        S = self.S
+        return (a[:, S.upper_of] + sign_lo * a[:, S.lower_of]).reshape(a.shape[0], self.L.K, self.st.nq)
+
+    def constraint_values(self, x: np.ndarray, hh: np.ndarray, Rk: np.ndarray) -> np.ndarray:
+        """(n, T, 2) iterates -> (n, M + 1) ``c(x)`` (a new array)."""
+        n = x.shape[0]
+        g = self.st.value(_windows(_padded(x, hh), self.L.K), Rk.reshape(1, -1), reuse=True)[0]
+        return self.cons(g.T.reshape(n, self.L.K, self.st.nq))
+
+    def merit(self, x, s, r, y, hh, Rk, act, mu, rho) -> tuple[np.ndarray, np.ndarray]:
+        """The line search's two measures at a trial point, per trajectory: the infeasibility
+        ``theta = |c + r - s|_1`` and the barrier objective ``phi = f + rho sum r - mu sum log(s r)``."""
+        c = self.constraint_values(x, hh, Rk)
+        theta = np.abs(np.where(act, c + r - s, 0.0)).sum(axis=1)
+        # inactive entries: s = r = 1, so log(s r) = 0 and they add a constant rho to sum r
+        phi = (self.wv * (x - y) ** 2).sum(axis=(1, 2)) + rho * r.sum(axis=1) - mu * np.log(s * r).sum(axis=1)
+        return theta, phi
+
+
+@dataclass
+class _State:
+    """The iterate of the trajectories still running (row i is trajectory ``idx[i]`` of the batch).
+
+    Attributes (n rows each): x, y (n, T, 2) iterate and input; hh (n, 3, 2) the history kept;
+    Rk (n, K) the turning rows' fixed scale; act, s, r, z, v (n, M + 1) active slots, slacks,
+    elastic variables and their multipliers; n_act (n,) active slots; mu, rho (n,) barrier
+    parameter and l1 penalty; idx (n,) batch row; delta (n,) last inertia correction; n_stalled
+    (n,) consecutive iterations without an accepted step.
+    """
+
+    x: np.ndarray
+    y: np.ndarray
+    hh: np.ndarray
+    Rk: np.ndarray
+    act: np.ndarray
+    n_act: np.ndarray
+    s: np.ndarray
+    r: np.ndarray
+    z: np.ndarray
+    v: np.ndarray
+    mu: np.ndarray
+    rho: np.ndarray
+    idx: np.ndarray
+    delta: np.ndarray
+    n_stalled: np.ndarray
+
+    def keep(self, mask: np.ndarray) -> None:
+        """Drop the rows where ``mask`` is False (trajectories that finished)."""
+        for f in fields(self):
+            setattr(self, f.name, getattr(self, f.name)[mask])
+
+
+@dataclass
+class _Residuals:
+    """What the Newton step and the convergence test read at the present iterate (n rows each).
+
+    Attributes: g (n, K, Q) stencil values; G (Q, 6, n, K) their gradients; B (6 x 6 triangle,
+    n, K) the Newton blocks; c (n, M + 1) one-sided values; sig the elastic pair's ``Sigma``;
+    zs, vs the multipliers with 1 where inactive; r_p ``c + r - s``; zv ``z + v - rho``; sz, rv
+    the complementarity products; grad_f (n, T, 2); scale_d IPOPT's dual scaling; e_dual,
+    e_primal, e_c, e_elastic, err the optimality errors.
+    """
+
+    g: np.ndarray
+    G: np.ndarray
+    B: np.ndarray
+    c: np.ndarray
+    sig: np.ndarray
+    zs: np.ndarray
+    vs: np.ndarray
+    r_p: np.ndarray
+    zv: np.ndarray
+    sz: np.ndarray
+    rv: np.ndarray
+    grad_f: np.ndarray
+    scale_d: np.ndarray
+    e_dual: np.ndarray
+    e_primal: np.ndarray
+    e_c: np.ndarray
+    e_elastic: np.ndarray
+    err: np.ndarray
+
+    def keep(self, mask: np.ndarray) -> None:
+        """Drop the rows where ``mask`` is False (the batch axis is 2 of G, 1 of B, else 0)."""
+        for f in fields(self):
+            a = getattr(self, f.name)
+            setattr(self, f.name, a[:, :, mask] if f.name == "G" else a[:, mask] if f.name == "B" else a[mask])
+
+
+@dataclass
+class _Step:
+    """The Newton direction and its fraction-to-the-boundary step lengths (n rows each)."""
+
+    dx: np.ndarray
+    ds: np.ndarray
+    dr: np.ndarray
+    dz: np.ndarray
+    dv: np.ndarray
+    qs: np.ndarray  # ds / s
+    qr: np.ndarray  # dr / r
+    alpha_p: np.ndarray
+    alpha_d: np.ndarray
+    delta: np.ndarray  # the inertia correction used
+
+
+def _start(P: _Problem, y_m: np.ndarray, hist: np.ndarray, gate: np.ndarray, lim: AgentLimits, dt_s: float) -> _State:
+    """The elastic start: ``s = max(c, 0) + kappa_s``, ``r = s - c >= kappa_s``, so the start is
+    interior whatever the input violates; ``z = 1``, ``v = rho - 1``."""
+    o, S = P.o, P.S
+    N = y_m.shape[0]
+    active = np.ones((N, S.M + 1), bool)
+    active[:, S.M] = False  # the dummy slot
+    active[:, S.gated] = gate[:, S.gate_col]
+    x = y_m.copy()
+    Rk = _reference(_padded(x, hist), P.L.K, dt_s, lim)  # (N, K), fixed: the product forms' scale
+    c = P.constraint_values(x, hist, Rk)
+    s = np.where(active, np.maximum(c, 0.0) + o.kappa_s, 1.0)
+    return _State(
+        x=x,
+        y=y_m,
+        hh=hist,
+        Rk=Rk,
+        act=active,
+        n_act=np.maximum(active.sum(axis=1), 1),
+        s=s,
+        r=np.where(active, s - c, 1.0),
+        z=np.where(active, 1.0, 0.0),
+        v=np.where(active, o.rho - 1.0, 0.0),
+        mu=np.full(N, float(o.mu_init)),
+        rho=np.full(N, float(o.rho)),
+        idx=np.arange(N),
+        delta=np.zeros(N),
+        n_stalled=np.zeros(N, np.int64),
+    )
+
+
+def _residuals(P: _Problem, x: _State) -> _Residuals:
+    """Stencil values, gradients and Newton blocks at the iterate (one run of the instruction
+    list over every stencil), and the scaled optimality errors (IPOPT's scaling of the dual ones)."""
+    st, L = P.st, P.L
+    n = x.x.shape[0]
+    act = x.act
+    lam = P.pair(x.z, -1.0)  # (n, K, Q) z_upper - z_lower: H = 2W + sum lam hess g
+    zs, vs = np.where(act, x.z, 1.0), np.where(act, x.v, 1.0)
+    sig = np.where(act, 1.0 / (x.r / vs + x.s / zs), 0.0)  # effective S^-1 Z of the elastic pair
+    # g, G and the Newton blocks sum lam hess g + sum_o (d_lo + d_up) G_o G_o^T per stencil
+    g, G, B = st.full(
+        _windows(_padded(x.x, x.hh), L.K),
+        x.Rk.reshape(1, -1),
+        lam.reshape(n * L.K, st.nq).T,
+        P.pair(sig, 1.0).reshape(n * L.K, st.nq).T,
+        reuse=True,
+    )  # views, valid until the next call
+    g = np.ascontiguousarray(g.T).reshape(n, L.K, st.nq)
+    G = G.reshape(st.nq, 2 * _ND, n, L.K)  # G[o, 2a + c, n, k]: as the instruction list writes it
+    B = B.reshape(-1, n, L.K)
+    # the yaw-rate bound cross |c| has no derivative at standstill (|c| = 0): CasADi gives 0/0 there.
+    # Such a stencil's yaw-rate constraint is off (gated by the input's speed) and weighs 0, so
+    # its terms are 0; an active one that reaches standstill gets no curvature information
+    # from that stencil for that step, and the audit still judges the result.
+    if not (np.isfinite(G.sum()) and np.isfinite(B.sum())):  # a sum is finite iff every term is (or overflows)
+        G = np.nan_to_num(G, nan=0.0, posinf=0.0, neginf=0.0)
+        B = np.nan_to_num(B, nan=0.0, posinf=0.0, neginf=0.0)
+    c = P.cons(g)
+    r_p = np.where(act, c + x.r - x.s, 0.0)
+    grad_f = 2.0 * P.wv * (x.x - x.y)
+    jtz = _scatter_grad(_jt(-lam, G), L)  # J^T z, J of the lower side = G, of the upper = -G
+    scale_d = np.maximum(1.0, (np.abs(x.z).sum(axis=1) + np.abs(x.v).sum(axis=1)) / (100.0 * x.n_act))
+    zv = np.where(act, x.z + x.v - x.rho[:, None], 0.0)  # the elastic pair's dual residual (0 where inactive)
+    e_dual = np.maximum(np.abs(grad_f - jtz).max(axis=(1, 2)), np.abs(zv).max(axis=1))
+    # inactive entries hold s = r = 1, z = v = 0 (and zero steps), so products vanish there
+    sz, rv = x.s * x.z, x.r * x.v
+    e_elastic = np.where(act, x.r, 0.0).max(axis=1)
+    e_primal = np.abs(r_p).max(axis=1)
+    e_c = np.maximum(sz.max(axis=1), rv.max(axis=1))
+    err = np.maximum.reduce([e_dual / scale_d, e_c / scale_d, e_primal])
+    return _Residuals(g, G, B, c, sig, zs, vs, r_p, zv, sz, rv, grad_f, scale_d, e_dual, e_primal, e_c, e_elastic, err)
+
+
+def _raise_penalty(x: _State, res: _Residuals, stuck: np.ndarray) -> None:
+    """Where the penalty problem is solved but its optimum is not feasible (``r > 0``): a
+    penalty ten times larger, and the terms of the residuals that depend on it."""
+    x.rho = np.where(stuck, x.rho * 10.0, x.rho)
+    x.v = np.where(x.act & stuck[:, None], x.v + 9.0 * x.rho[:, None] / 10.0, x.v)
+    res.vs, res.rv = np.where(x.act, x.v, 1.0), x.r * x.v
+    res.zv = np.where(x.act, x.z + x.v - x.rho[:, None], 0.0)
+
+
+def _update_barrier(P: _Problem, x: _State, res: _Residuals) -> None:
+    """Fiacco-McCormick as IPOPT's monotone mode: ``mu <- max(tol / 10, min(0.2 mu, mu^1.5))``
+    once the barrier problem is solved to ``10 mu`` (at most four decreases per iteration)."""
+    tol, act, mu = P.o.tol, x.act, x.mu
+    # max |s z - mu| over the active entries is max(max sz - mu, mu - min sz): the extremes once
+    c_lo = np.minimum(np.where(act, res.sz, np.inf).min(axis=1), np.where(act, res.rv, np.inf).min(axis=1))
+    for _ in range(4):
+        e_mu = np.maximum(np.maximum(res.e_dual, res.e_primal), np.maximum(res.e_c - mu, mu - c_lo)) / res.scale_d
+        dec = e_mu <= 10.0 * mu
+        if not dec.any():
+            break
+        mu = np.where(dec, np.maximum(tol / 10.0, np.minimum(0.2 * mu, mu**1.5)), mu)
+    x.mu = mu
+
+
+def _newton_step(P: _Problem, x: _State, res: _Residuals) -> _Step:
+    """The condensed Newton step (module docstring) and the fraction-to-the-boundary lengths.
+
+    ``(H + J^T Sigma J) dx = -grad f + J^T (z + Sigma e)`` on the band matrix, with inertia
+    correction; the slack and multiplier steps from ``dx``. A step that is not finite (a singular
+    Newton matrix) is replaced by 0."""
+    L, S, T = P.L, P.S, P.L.T
+    n = x.x.shape[0]
+    act, s, r, z = x.act, x.s, x.r, x.z
+    m4 = x.mu[:, None]
+    cs, cr = np.where(act, m4 - res.sz, 0.0), np.where(act, m4 - res.rv, 0.0)  # complementarity residuals
+    e = -res.r_p - (cr + r * res.zv) / res.vs + cs / res.zs  # 0 where inactive (r_p = zv = cs = cr = 0)
+    kcoef = z + res.sig * e
+    A = assemble_band(res.B, L, np.broadcast_to(2.0 * P.wv, (n, T, 2)).reshape(n, 2 * T))
+    rhs = -res.grad_f - _scatter_grad(_jt(P.pair(kcoef, -1.0), res.G), L)  # + J^T kcoef
+    dx, delta = regularised_band_solve(A, rhs.reshape(n, 2 * T), x.delta)
+    dx = dx.reshape(n, T, 2)
+    Gdx = np.einsum("ojnk,jnk->nko", res.G, _gather_diffs(dx, L))
+    Jdx = Gdx.reshape(n, -1)[:, S.kq] * S.sign
+    dz = res.sig * (e - Jdx)  # 0 where inactive (sig = 0)
+    dv = -res.zv - dz  # the steps are 0 where inactive
+    ds = (cs - s * dz) / res.zs
+    dr = (cr - r * dv) / res.vs
+    # a sum is finite iff every term is (or it overflows, which is not a step to take either)
+    finite = np.isfinite(dx.sum(axis=(1, 2)) + ds.sum(axis=1) + dr.sum(axis=1) + dz.sum(axis=1) + dv.sum(axis=1))
+    if not finite.all():
+        bad = ~finite[:, None]
+        dx = np.where(~finite[:, None, None], 0.0, dx)
+        ds, dr, dz, dv = (np.where(bad, 0.0, a) for a in (ds, dr, dz, dv))
+    tau = np.maximum(0.99, 1.0 - x.mu)
+    qs, qr = ds / s, dr / r  # relative steps: fraction to the boundary, and the barrier's slope
+    alpha_p = np.minimum(_max_step(qs, tau), _max_step(qr, tau))
+    alpha_d = np.minimum(_max_step(dz / res.zs, tau), _max_step(dv / res.vs, tau))
+    return _Step(dx, ds, dr, dz, dv, qs, qr, alpha_p, alpha_d, delta)
+
+
+def _line_search(P: _Problem, x: _State, res: _Residuals, d: _Step) -> tuple[np.ndarray, np.ndarray]:
+    """Backtracking from ``alpha_p`` (halving, at most 9 times, evaluating only the rejected),
+    with a one-entry filter on ``(theta, phi)`` and IPOPT's switching rule (Armijo on ``phi``
+    once nearly feasible and the step is a descent). Returns the primal and dual step lengths
+    (0 where no step is accepted) and the directional derivative ``D`` of ``phi``."""
+    theta_cap = P.o.theta_cap
+    mu, rho = x.mu, x.rho
+    D = (res.grad_f * d.dx).sum(axis=(1, 2)) + rho * d.dr.sum(axis=1) - mu * (d.qs.sum(axis=1) + d.qr.sum(axis=1))
+    theta0 = np.abs(res.r_p).sum(axis=1)
+    phi0 = (P.wv * (x.x - x.y) ** 2).sum(axis=(1, 2)) + rho * x.r.sum(axis=1) - mu * np.log(x.s * x.r).sum(axis=1)
+    switching = (theta0 <= 1e-4) & (D < 0)
+
+    def accept(th, ph, al, t0, p0, sw, dd):
+        armijo = ph <= p0 + 1e-4 * al * dd + 1e-14 * np.abs(p0)  # round-off slack near the optimum
+        filt = (th <= (1.0 - 1e-5) * t0) | (ph <= p0 - 1e-5 * t0 + 1e-14 * np.abs(p0))
+        return np.where(sw, armijo & (th <= np.maximum(theta_cap, 10.0 * t0)), filt) & (th <= 1e4)
+
+    a_p = d.alpha_p
+    th1, ph1 = P.merit(
+        x.x + a_p[:, None, None] * d.dx,
+        x.s + a_p[:, None] * d.ds,
+        x.r + a_p[:, None] * d.dr,
+        x.y,
+        x.hh,
+        x.Rk,
+        x.act,
+        mu,
+        rho,
+    )
+    alpha = np.where(accept(th1, ph1, a_p, theta0, phi0, switching, D), a_p, 0.0)
+    back = np.flatnonzero(alpha == 0.0)
+    for step in 0.5 ** np.arange(1, 10):  # halve where rejected, evaluating only those
+        if not back.size:
+            break
+        a_b = a_p[back] * step
+        th_b, ph_b = P.merit(
+            x.x[back] + a_b[:, None, None] * d.dx[back],
+            x.s[back] + a_b[:, None] * d.ds[back],
+            x.r[back] + a_b[:, None] * d.dr[back],
+            x.y[back],
+            x.hh[back],
+            x.Rk[back],
+            x.act[back],
+            mu[back],
+            rho[back],
+        )
+        ok = accept(th_b, ph_b, a_b, theta0[back], phi0[back], switching[back], D[back])
+        alpha[back[ok]] = a_b[ok]
+        back = back[~ok]
+    return alpha, np.where(alpha > 0, d.alpha_d, 0.0), D
+
+
+def _take_step(x: _State, d: _Step, alpha: np.ndarray, alpha_d: np.ndarray) -> None:
+    """Move the iterate; keep the duals within a factor of the central path (IPOPT's
+    ``kappa_sigma`` safeguard)."""
+    x.n_stalled = np.where(alpha == 0.0, x.n_stalled + 1, 0)
+    a3, a4, ad4 = alpha[:, None, None], alpha[:, None], alpha_d[:, None]
+    x.x = x.x + a3 * d.dx
+    x.r = x.r + a4 * d.dr  # the steps are 0 where inactive
+    x.s = x.s + a4 * d.ds
+    z = x.z + ad4 * d.dz
+    v = x.v + ad4 * d.dv
+    m4 = x.mu[:, None]
+    q = m4 / x.s
+    x.z = np.where(x.act, np.clip(z, 1e-10 * q, 1e10 * q), 0.0)
+    q = m4 / x.r
+    x.v = np.where(x.act, np.clip(v, 1e-10 * q, 1e10 * q), 0.0)
+    x.delta = d.delta
+
+
 def solve(
     y_m: np.ndarray,
     h_m: np.ndarray | None,
@@ -421,6 +745,17 @@ def solve(
 ) -> IPMResult:
     """Project a batch.
 
+    The loop, per iteration, on the trajectories still running::
+
+        res = _residuals(...)          # values, gradients, Newton blocks; optimality errors
+        done / stuck / hopeless        # converged; penalty optimum infeasible; 3 rejected steps
+        _raise_penalty(...)            # rho x 10 where stuck
+        retire done | hopeless         # their iterate is the result; the others go on
+        _update_barrier(...)           # mu
+        step = _newton_step(...)       # band Cholesky with inertia correction
+        alpha = _line_search(...)      # filter / Armijo backtracking
+        _take_step(...)                # move, keep the duals near the central path
+
     Args:
         y_m: (N, T, 2) inputs.
         h_m: (N, H, 2) fixed history or None.
@@ -433,238 +768,51 @@ def solve(
         feasible_set: the constraints (:data:`kinprior.feasibility.constraints.FEASIBLE_SET`).
     """
     o = options or IPMOptions()
-    tol, max_iter, rho, kappa_s = o.tol, o.max_iter, o.rho, o.kappa_s
-    theta_cap, acceptable_tol, mu_init, verbose = o.theta_cap, o.acceptable_tol, o.mu_init, o.verbose
     N, T = y_m.shape[:2]
     H = 0 if h_m is None else h_m.shape[1]
     st = _stencil(float(dt_s), lim, float(margin), feasible_set)
     L = BandLayout(T, H, st.order)
-    hist = _history_kept(h_m, N, L)
     k_acc = np.flatnonzero(BandLayout(T, H, np.array([1])).exists[:, 0])  # stencils that own an acceleration entry
     if gate.shape != (N, k_acc.size):
         raise ValueError(f"gate must be (N, {k_acc.size}), got {gate.shape}")
-    S = _Slots(L, st, k_acc)
-    active = np.ones((N, S.M + 1), bool)
-    active[:, S.M] = False  # the dummy slot
-    active[:, S.gated] = gate[:, S.gate_col]
-    n_act = np.maximum(active.sum(axis=1), 1)
-
-    def cons(g):  # (N, K, 9) -> (N, M + 1) one-sided values c_i >= 0
-        return g.reshape(g.shape[0], -1)[:, S.kq] * S.sign + S.off
-
-    def pair(a, sign_lo):  # (N, M + 1) slot values -> (N, K, 9): a_upper + sign_lo a_lower per (k, o)
-        return (a[:, S.upper_of] + sign_lo * a[:, S.lower_of]).reshape(a.shape[0], L.K, st.nq)
-
-    def evaluate_value(x, hh, RR):
-        n = x.shape[0]
-        g = st.value(_windows(_padded(x, hh), L.K), RR.reshape(1, -1), reuse=True)[0].T.reshape(n, L.K, st.nq)
-        return cons(g)  # a new array
-
-    wv = w[None, :, None]
-    x = y_m.copy()
-    Rk = _reference(_padded(x, hist), L.K, dt_s, lim)  # (N, K), fixed: the product forms' scale
-    c = evaluate_value(x, hist, Rk)
-    # elastic start: c + r = s > 0 with r >= kappa_s, so the start is interior whatever y violates
-    s = np.where(active, np.maximum(c, 0.0) + kappa_s, 1.0)
-    r = np.where(active, s - c, 1.0)
-    z = np.where(active, 1.0, 0.0)
-    v = np.where(active, rho - 1.0, 0.0)
-    mu = np.full(N, float(mu_init))
-    rho_n = np.full(N, float(rho))
-    out_x = x.copy()
+    P = _Problem(st, L, _Slots(L, st, k_acc), w, o)
+    x = _start(P, y_m, _history_kept(h_m, N, L), gate, lim, dt_s)
+    out_x = x.x.copy()
     converged = np.zeros(N, bool)
     iters = np.zeros(N, np.int64)
-    idx = np.arange(N)
-    y, hh, act = y_m, hist, active
-    steps = 0.5 ** np.arange(10)
-    delta_prev = np.zeros(N)
-    n_stalled = np.zeros(N, np.int64)  # consecutive iterations without an accepted step
     violation = np.zeros(N)
-    red = 1  # the slot axis
 
-    for it in range(max_iter):
-        n = x.shape[0]
-        lam = pair(z, -1.0)  # (n, K, 9) z_upper - z_lower: H = 2W + sum lam hess g
-        zs, vs = np.where(act, z, 1.0), np.where(act, v, 1.0)
-        sig = np.where(act, 1.0 / (r / vs + s / zs), 0.0)  # effective S^-1 Z of the elastic pair
-        # g, G and the Newton blocks sum lam hess g + sum_o (d_lo + d_up) G_o G_o^T per stencil
-        g, G, B_tri = st.full(
-            _windows(_padded(x, hh), L.K),
-            Rk.reshape(1, -1),
-            lam.reshape(n * L.K, st.nq).T,
-            pair(sig, 1.0).reshape(n * L.K, st.nq).T,
-            reuse=True,
-        )  # views, valid until the next iteration's call
-        g = np.ascontiguousarray(g.T).reshape(n, L.K, st.nq)
-        G = G.reshape(st.nq, 2 * _ND, n, L.K)  # G[o, 2a + c, n, k]: as the instruction list writes it
-        B_tri = B_tri.reshape(-1, n, L.K)
-        # the yaw-rate bound cross |c| has no derivative at standstill (|c| = 0): CasADi gives 0/0 there.
-        # Such a stencil's yaw-rate constraint is off (gated by the input's speed) and weighs 0, so
-        # its terms are 0; an active one that reaches standstill gets no curvature information
-        # from that stencil for that step, and the audit still judges the result.
-        if not (np.isfinite(G.sum()) and np.isfinite(B_tri.sum())):  # a sum is finite iff every term is (or overflows)
-            G, B_tri = (
-                np.nan_to_num(G, nan=0.0, posinf=0.0, neginf=0.0),
-                np.nan_to_num(B_tri, nan=0.0, posinf=0.0, neginf=0.0),
-            )
-        c = cons(g)
-        r_p = np.where(act, c + r - s, 0.0)
-        grad_f = 2.0 * wv * (x - y)
-        rho4 = rho_n[:, None]
-        # optimality errors (IPOPT's scaling of the dual ones)
-        jtz = _scatter_grad(_jt(-lam, G), L)  # J^T z, J of the lower side = G, of the upper = -G
-        scale_d = np.maximum(1.0, (np.abs(z).sum(axis=red) + np.abs(v).sum(axis=red)) / (100.0 * n_act))
-        zv = np.where(act, z + v - rho4, 0.0)  # the elastic pair's dual residual (0 where inactive)
-        e_dual = np.maximum(np.abs(grad_f - jtz).max(axis=(1, 2)), np.abs(zv).max(axis=red))
-
-        # inactive entries hold s = r = 1, z = v = 0 (and zero steps), so products vanish there
-        sz, rv = s * z, r * v
-
-        e_elastic = np.where(act, r, 0.0).max(axis=red)
-        e_primal = np.abs(r_p).max(axis=red)
-        e_c = np.maximum(sz.max(axis=red), rv.max(axis=red))
-        err = np.maximum.reduce([e_dual / scale_d, e_c / scale_d, e_primal])
+    for it in range(o.max_iter):
+        res = _residuals(P, x)
         # converged; or stalled (last step rejected) at IPOPT's "acceptable" level
-        done = ((err <= tol) | ((n_stalled > 0) & (err <= acceptable_tol))) & (e_elastic <= tol)
-        stuck = (err <= tol) & (e_elastic > tol)  # an optimum of the penalty problem that is not feasible
-        if stuck.any():  # a larger penalty, and go on
-            rho_n = np.where(stuck, rho_n * 10.0, rho_n)
-            v = np.where(act & stuck[:, None], v + 9.0 * rho_n[:, None] / 10.0, v)
-            rho4 = rho_n[:, None]
-            vs, rv = np.where(act, v, 1.0), r * v
-            zv = np.where(act, z + v - rho4, 0.0)
+        done = ((res.err <= o.tol) | ((x.n_stalled > 0) & (res.err <= o.acceptable_tol))) & (res.e_elastic <= o.tol)
+        stuck = (res.err <= o.tol) & (res.e_elastic > o.tol)  # an optimum of the penalty problem that is not feasible
+        if stuck.any():
+            _raise_penalty(x, res, stuck)
         # no step accepted 3 times in a row: the state no longer changes, so nothing will; leave it
         # unconverged (for IPOPT) instead of holding the batch
-        hopeless = n_stalled >= 3
-        if done.any() or hopeless.any() or it == max_iter - 1:
-            fin = (done | hopeless) if it < max_iter - 1 else np.ones(n, bool)
-            out_x[idx[fin]] = x[fin]
-            converged[idx[fin]] = done[fin]
-            iters[idx[fin]] = it
-            violation[idx[fin]] = e_elastic[fin]
-            keep = ~fin
-            if not keep.any():
+        hopeless = x.n_stalled >= 3
+        last = it == o.max_iter - 1
+        if done.any() or hopeless.any() or last:
+            fin = np.ones(x.x.shape[0], bool) if last else (done | hopeless)
+            out_x[x.idx[fin]] = x.x[fin]
+            converged[x.idx[fin]] = done[fin]
+            iters[x.idx[fin]] = it
+            violation[x.idx[fin]] = res.e_elastic[fin]
+            if fin.all():
                 break
-            x, y, hh, Rk, act, n_act, s, r, z, v, mu, rho_n, idx, delta_prev, n_stalled = (
-                a[keep] for a in (x, y, hh, Rk, act, n_act, s, r, z, v, mu, rho_n, idx, delta_prev, n_stalled)
-            )
-            g, c, grad_f, scale_d, e_dual, rho4, r_p, e_primal, e_c, sig, zs, vs, sz, rv, zv = (
-                a[keep] for a in (g, c, grad_f, scale_d, e_dual, rho4, r_p, e_primal, e_c, sig, zs, vs, sz, rv, zv)
-            )
-            G, B_tri = G[:, :, keep], B_tri[:, keep]
-            n = x.shape[0]
-        # barrier parameter: Fiacco-McCormick as IPOPT's monotone mode (decrease once the barrier
-        # problem is solved to 10 mu)
-        # max |s z - mu| over the active entries is max(max sz - mu, mu - min sz): the extremes once
-        c_lo = np.minimum(np.where(act, sz, np.inf).min(axis=red), np.where(act, rv, np.inf).min(axis=red))
-        for _ in range(4):
-            e_mu = np.maximum(np.maximum(e_dual, e_primal), np.maximum(e_c - mu, mu - c_lo)) / scale_d
-            dec = e_mu <= 10.0 * mu
-            if not dec.any():
-                break
-            mu = np.where(dec, np.maximum(tol / 10.0, np.minimum(0.2 * mu, mu**1.5)), mu)
-        m4 = mu[:, None]
-        cs, cr = np.where(act, m4 - sz, 0.0), np.where(act, m4 - rv, 0.0)  # complementarity residuals
-        e = -r_p - (cr + r * zv) / vs + cs / zs  # 0 where inactive (r_p = zv = cs = cr = 0)
-        kcoef = z + sig * e
-        A = assemble_band(B_tri, L, np.broadcast_to(2.0 * wv, (n, T, 2)).reshape(n, 2 * T))
-        rhs = -grad_f - _scatter_grad(_jt(pair(kcoef, -1.0), G), L)  # + J^T kcoef
-        dx, delta = regularised_band_solve(A, rhs.reshape(n, 2 * T), delta_prev)
-        delta_prev = delta
-        dx = dx.reshape(n, T, 2)
-        Gdx = np.einsum("ojnk,jnk->nko", G, _gather_diffs(dx, L))
-        Jdx = Gdx.reshape(n, -1)[:, S.kq] * S.sign
-        dz = sig * (e - Jdx)  # 0 where inactive (sig = 0)
-        dv = -zv - dz  # the steps are 0 where inactive
-        ds = (cs - s * dz) / zs
-        dr = (cr - r * dv) / vs
-        # a step that is not finite (a singular Newton matrix) is not taken; a sum is finite iff
-        # every term is (or it overflows, which is not a step to take either)
-        finite = np.isfinite(
-            dx.sum(axis=(1, 2)) + ds.sum(axis=red) + dr.sum(axis=red) + dz.sum(axis=red) + dv.sum(axis=red)
-        )
-        if not finite.all():
-            bad4 = ~finite[:, None]
-            dx = np.where(~finite[:, None, None], 0.0, dx)
-            ds, dr, dz, dv = (np.where(bad4, 0.0, a) for a in (ds, dr, dz, dv))
-        tau = np.maximum(0.99, 1.0 - mu)
-        qs, qr = ds / s, dr / r  # relative steps: fraction to the boundary, and the barrier's slope
-        alpha_p = np.minimum(_max_step(qs, tau), _max_step(qr, tau))
-        alpha_d = np.minimum(_max_step(dz / zs, tau), _max_step(dv / vs, tau))
-        # line search: a one-entry filter on (theta = |c + r - s|_1, phi = barrier objective), with
-        # IPOPT's switching rule (Armijo on phi once nearly feasible and the step is a descent)
-        D = (grad_f * dx).sum(axis=(1, 2)) + rho_n * dr.sum(axis=red) - mu * (qs.sum(axis=red) + qr.sum(axis=red))
-
-        def measures(xx, ss, rr, yy, hh_, RR, act_, mu_, rho_):
-            cc = evaluate_value(xx, hh_, RR)
-            theta_ = np.abs(np.where(act_, cc + rr - ss, 0.0)).sum(axis=red)
-            # inactive entries: ss = rr = 1, so log(ss rr) = 0 and they add a constant rho to sum r
-            phi_ = (
-                (wv * (xx - yy) ** 2).sum(axis=(1, 2)) + rho_ * rr.sum(axis=red) - mu_ * np.log(ss * rr).sum(axis=red)
-            )
-            return theta_, phi_
-
-        theta0 = np.abs(r_p).sum(axis=red)
-        phi0 = (wv * (x - y) ** 2).sum(axis=(1, 2)) + rho_n * r.sum(axis=red) - mu * np.log(s * r).sum(axis=red)
-        switching = (theta0 <= 1e-4) & (D < 0)
-
-        def accept(th, ph, al, t0, p0, sw, d):
-            armijo = ph <= p0 + 1e-4 * al * d + 1e-14 * np.abs(p0)  # round-off slack near the optimum
-            filt = (th <= (1.0 - 1e-5) * t0) | (ph <= p0 - 1e-5 * t0 + 1e-14 * np.abs(p0))
-            return np.where(sw, armijo & (th <= np.maximum(theta_cap, 10.0 * t0)), filt) & (th <= 1e4)
-
-        th1, ph1 = measures(
-            x + alpha_p[:, None, None] * dx,
-            s + alpha_p[:, None] * ds,
-            r + alpha_p[:, None] * dr,
-            y,
-            hh,
-            Rk,
-            act,
-            mu,
-            rho_n,
-        )
-        alpha = np.where(accept(th1, ph1, alpha_p, theta0, phi0, switching, D), alpha_p, 0.0)
-        back = np.flatnonzero(alpha == 0.0)
-        for step in steps[1:]:  # halve where rejected, evaluating only those
-            if not back.size:
-                break
-            a_b = alpha_p[back] * step
-            th_b, ph_b = measures(
-                x[back] + a_b[:, None, None] * dx[back],
-                s[back] + a_b[:, None] * ds[back],
-                r[back] + a_b[:, None] * dr[back],
-                y[back],
-                hh[back],
-                Rk[back],
-                act[back],
-                mu[back],
-                rho_n[back],
-            )
-            ok = accept(th_b, ph_b, a_b, theta0[back], phi0[back], switching[back], D[back])
-            alpha[back[ok]] = a_b[ok]
-            back = back[~ok]
-        alpha_d = np.where(alpha > 0, alpha_d, 0.0)
-        n_stalled = np.where(alpha == 0.0, n_stalled + 1, 0)
-        a3 = alpha[:, None, None]
-        a4 = alpha[:, None]
-        x = x + a3 * dx
-        r = r + a4 * dr  # the steps are 0 where inactive
-        s = s + a4 * ds
-        ad4 = alpha_d[:, None]
-        z = z + ad4 * dz
-        v = v + ad4 * dv
-        # duals stay within a factor of the central path (IPOPT's kappa_sigma safeguard)
-        q = m4 / s
-        z = np.where(act, np.clip(z, 1e-10 * q, 1e10 * q), 0.0)
-        q = m4 / r
-        v = np.where(act, np.clip(v, 1e-10 * q, 1e10 * q), 0.0)
-        iters[idx] = it + 1
-        if verbose:
+            x.keep(~fin)
+            res.keep(~fin)
+        _update_barrier(P, x, res)
+        step = _newton_step(P, x, res)
+        alpha, alpha_d, D = _line_search(P, x, res, step)
+        _take_step(x, step, alpha, alpha_d)
+        iters[x.idx] = it + 1
+        if o.verbose:
             print(
-                f"it {it:3d} n {n:4d} err {err[0]:.2e} el {e_elastic[0]:.1e} mu {mu[0]:.1e} "
-                f"a_p {alpha_p[0]:.3f} a {alpha[0]:.3e} a_d {alpha_d[0]:.3f} delta {delta[0]:.1e} "
-                f"f {(w[:, None] * (x[0] - y[0]) ** 2).sum():.4f} D {D[0]:.2e}"
+                f"it {it:3d} n {x.x.shape[0]:4d} err {res.err[0]:.2e} el {res.e_elastic[0]:.1e} mu {x.mu[0]:.1e} "
+                f"a_p {step.alpha_p[0]:.3f} a {alpha[0]:.3e} a_d {alpha_d[0]:.3f} delta {step.delta[0]:.1e} "
+                f"f {(w[:, None] * (x.x[0] - x.y[0]) ** 2).sum():.4f} D {D[0]:.2e}"
             )
     return IPMResult(out_x, converged, iters, violation)
 
