@@ -142,12 +142,13 @@ def kinprior_estimator(
     return run
 
 
-def ctrv_estimator(tracks: list[Track]) -> LastStates:
-    """The filterpy UKF CTRV smoother (kinprior.smoothing.ukf, its default noise), one track at a time."""
-    from kinprior.smoothing.ukf import smooth_track_ctrv
+def ctrv_estimator(tracks: list[Track], model: str = "ctrv") -> LastStates:
+    """The filterpy UKF CTRV (or CTRA) smoother (kinprior.smoothing.ukf, its default noise), one track at a time."""
+    from kinprior.smoothing.ukf import smooth_track_ctra, smooth_track_ctrv
 
+    smooth = smooth_track_ctrv if model == "ctrv" else smooth_track_ctra
     t0 = time.perf_counter()
-    sm = [smooth_track_ctrv(tr) for tr in tracks]
+    sm = [smooth(tr) for tr in tracks]
     sec = time.perf_counter() - t0
     return LastStates(
         np.array([s.state[-1, :2] for s in sm]),
@@ -317,6 +318,8 @@ def estimators_for(fitted: SmootherNoise | None, with_cli: bool) -> dict[str, Ca
     out["kinprior default (CA + stationary)"] = kinprior_estimator(None)
     if with_cli:
         out["CTRV UKF + RTS (filterpy; 0.3 m, 2 m/s^2, 0.5 rad/s^2)"] = ctrv_estimator
+        out["CTRA UKF + RTS (filterpy; 0.3 m, 2 m/s^3, 0.5 rad/s^2)"] = lambda tr: ctrv_estimator(tr, "ctra")
+        out["IMM over CA, jerk 1 / 6 m/s^3 (filterpy IMMEstimator; 0.3 m)"] = imm_estimator(0.3, (1.0, 6.0))
         out["describe (CLI, generic table)"] = describe_cli
     return out
 
@@ -475,63 +478,24 @@ def experimental_ca(
     return LastStates(x[:, [0, 3]] + p[:, 0], x[:, [1, 4]], np.zeros(N), np.full(N, np.nan), sec, [])
 
 
-def experimental_imm(
-    history: list[Track], sigma_position_m: float, sigma_jerks_mps3: tuple[float, ...], p_stay: float = 0.95
-) -> LastStates:
-    """Causal IMM (Blom / Bar-Shalom: mixing, mode-matched CA filters, mode update) over CA models
-    that differ in jerk intensity, per axis 3x3 blocks (the axes share the mode), diagnostics only."""
-    t0 = time.perf_counter()
-    t = np.stack([tr.timestamps_s for tr in history])
-    p = np.stack([tr.positions_m for tr in history])
-    N, T = t.shape
-    M = len(sigma_jerks_mps3)
-    z = p - p[:, :1]
-    x = np.zeros((M, N, 2, 3))
-    P = np.zeros((M, N, 2, 3, 3))
-    P[..., 0, 0], P[..., 1, 1], P[..., 2, 2] = sigma_position_m**2, 15.0**2, 2.0**2
-    mu = np.full((M, N), 1.0 / M)
-    Pi = np.full((M, M), (1 - p_stay) / (M - 1))
-    np.fill_diagonal(Pi, p_stay)
-    r2 = sigma_position_m**2
+def imm_estimator(sigma_position_m: float, sigma_jerks_mps3: tuple[float, ...]) -> Callable:
+    """kinprior.smoothing.imm: filterpy's IMMEstimator over CA modes, one track at a time."""
+    from kinprior.smoothing.imm import IMMNoise, filter_track_imm
 
-    def update(x, P, zk):
-        S = P[..., 0, 0] + r2
-        K = P[..., :, 0] / S[..., None]
-        y = zk[None] - x[..., 0]
-        x = x + K * y[..., None]
-        P = P - K[..., :, None] * P[..., None, 0, :]
-        return x, P, (-0.5 * (np.log(2 * np.pi * S) + y * y / S)).sum(-1)
+    def run(tracks: list[Track]) -> LastStates:
+        t0 = time.perf_counter()
+        sm = [filter_track_imm(tr, IMMNoise(sigma_position_m, sigma_jerks_mps3)) for tr in tracks]
+        sec = time.perf_counter() - t0
+        return LastStates(
+            np.array([s.position_m[-1] for s in sm]),
+            np.array([s.velocity_mps[-1] for s in sm]),
+            np.zeros(len(tracks)),
+            np.full(len(tracks), np.nan),
+            sec,
+            [s.velocity_mps for s in sm],
+        )
 
-    x, P, _ = update(x, P, z[:, 0])
-    for k in range(1, T):
-        c = Pi.T @ mu
-        w = Pi[:, :, None] * mu[:, None, :] / c[None]
-        x0 = np.einsum("ijn,inab->jnab", w, x)
-        dx = x[:, None] - x0[None]
-        P0 = np.einsum("ijn,ijnabc->jnabc", w, P[:, None] + dx[..., :, None] * dx[..., None, :])
-        d = t[:, k] - t[:, k - 1]
-        F = np.zeros((N, 1, 3, 3))
-        F[..., 0, 0] = F[..., 1, 1] = F[..., 2, 2] = 1.0
-        F[..., 0, 1] = F[..., 1, 2] = d[:, None]
-        F[..., 0, 2] = (d * d / 2)[:, None]
-        Q1 = np.stack(
-            [
-                np.stack([d**5 / 20, d**4 / 8, d**3 / 6], -1),
-                np.stack([d**4 / 8, d**3 / 3, d**2 / 2], -1),
-                np.stack([d**3 / 6, d**2 / 2, d], -1),
-            ],
-            -2,
-        )[:, None]
-        x = np.einsum("nacd,mnad->mnac", F, x0)
-        P = np.stack([F @ P0[m] @ np.swapaxes(F, -1, -2) + sigma_jerks_mps3[m] ** 2 * Q1 for m in range(M)])
-        x, P, ll = update(x, P, z[:, k])
-        lw = np.log(c) + ll
-        lw -= lw.max(0)
-        mu = np.exp(lw)
-        mu /= mu.sum(0)
-    xm = np.einsum("mn,mnab->nab", mu, x)
-    sec = time.perf_counter() - t0
-    return LastStates(xm[:, :, 0] + p[:, 0], xm[:, :, 1], np.zeros(N), np.full(N, np.nan), sec, [])
+    return run
 
 
 def descriptor_change(history: list[Track]) -> None:
@@ -597,7 +561,7 @@ def diagnostics(split: str, max_scenarios: int | None) -> None:
     est["Huber update c = 2 (0.3 m, 2 m/s^3)"] = lambda tr: experimental_ca(tr, 0.3, 2.0, 2.0, huber=2.0)
     for sj in ((0.3, 3.0), (1.0, 6.0)):
         sp = 0.3 if sj[0] < 1 else 0.5
-        est[f"IMM over CA, jerk {sj} m/s^3 ({sp} m)"] = lambda tr, sj=sj, sp=sp: experimental_imm(tr, sp, sj)
+        est[f"IMM over CA, jerk {sj} m/s^3 ({sp} m)"] = imm_estimator(sp, sj)
     print_table(f"Diagnostics, Argoverse 1 AGENT, {len(hist)} scenarios", evaluate(win, est))
     # measurement noise: whiteness and tails of the innovations of the default CA filter over 5 s
     from kinprior.smoothing.kalman import pack_tracks, smooth_batch

@@ -3,8 +3,9 @@
 * :mod:`kinprior.smoothing.kalman`: the constant-acceleration Kalman + RTS smoother with a
   stationary model chosen by likelihood (filterpy, and a batched implementation of the same
   equations), the curvature gate, noise defaults, :func:`fit_noise` and :func:`fit_noise_by_class`.
-* :mod:`kinprior.smoothing.ukf`: a CTRV smoother on filterpy's UKF (an alternative, measured in
-  validation/smoothing_real.py; not the default).
+* :mod:`kinprior.smoothing.ukf`: CTRV and CTRA smoothers on filterpy's UKF, and
+  :mod:`kinprior.smoothing.imm`: an IMM filter over CA modes on filterpy's ``IMMEstimator``
+  (alternatives, measured in validation/smoothing_real.py; not the default).
 * :mod:`kinprior.smoothing.descriptor`: the SIPTraj physics descriptor of smoothed states.
 * :mod:`kinprior.smoothing.summary`: ``kinprior describe``'s per-track summary (table, CSV, JSON).
 """

@@ -219,3 +219,114 @@ def test_ctrv_needs_two_observations():
 
     with pytest.raises(KinpriorInputError, match="needs >= 2 observed positions"):
         smooth_track_ctrv(Track("one", [0.0, 0.1], [[0.0, 0.0], [np.nan, np.nan]]))
+
+
+# --- CTRA (filterpy UKF) -------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("w", [0.0, 3e-5, 0.2, -0.7])
+def test_ctra_transition_is_the_integral_of_its_ode(w):
+    """Closed form against a fine numerical integration of x' = v cos psi, y' = v sin psi,
+    v' = a, psi' = omega (both branches: omega = 0, below the switch, and turning)."""
+    from kinprior.smoothing.ukf import ctra_transition
+
+    s = np.array([1.0, -2.0, 6.0, 0.4, w, -1.5])
+    dt, n = 0.7, 20000
+    x, y, v, psi = s[:4]
+    h = dt / n
+    for _ in range(n):  # midpoint rule
+        vm, pm = v + 0.5 * h * s[5], psi + 0.5 * h * w
+        x, y, v, psi = x + h * vm * np.cos(pm), y + h * vm * np.sin(pm), v + h * s[5], psi + h * w
+    np.testing.assert_allclose(ctra_transition(s, dt), [x, y, v, psi, w, s[5]], atol=1e-7)
+
+
+def test_ctra_ukf_recovers_an_accelerating_arc(rng):
+    """Noise-free: speed 5 + 1.5 t on a turn of 0.15 rad/s; the CTRA state is the truth (the
+    speed, acceleration and yaw rate inside the track); with 0.1 m noise it stays close."""
+    from kinprior.smoothing.ukf import CTRANoise, ctra_transition, smooth_track_ctra
+
+    t = np.arange(60) * 0.1
+    s = np.array([0.0, 0.0, 5.0, 0.3, 0.15, 1.5])
+    states = [s]
+    for _ in range(59):
+        states.append(ctra_transition(states[-1], 0.1))
+    truth = np.array(states)
+    st = smooth_track_ctra(Track("a", t, truth[:, :2]), CTRANoise(0.01, 0.5, 0.1))
+    assert st.state.shape == (60, 6)
+    np.testing.assert_allclose(st.state[10:-5, 2], truth[10:-5, 2], rtol=2e-3)
+    np.testing.assert_allclose(st.state[10:-5, 5], 1.5, atol=0.05)
+    np.testing.assert_allclose(st.yaw_rate_radps[10:-5], 0.15, atol=0.01)
+    noisy = smooth_track_ctra(Track("n", t, truth[:, :2] + rng.normal(0, 0.1, (60, 2))))
+    assert noisy.state[-1, 2] == pytest.approx(truth[-1, 2], abs=0.8)
+    assert np.median(noisy.state[10:-10, 5]) == pytest.approx(1.5, abs=0.6)
+
+
+def test_ctra_noise_is_validated():
+    from kinprior.errors import KinpriorInputError
+    from kinprior.smoothing.ukf import CTRANoise
+
+    with pytest.raises(KinpriorInputError, match="sigma_jerk_mps3"):
+        CTRANoise(sigma_jerk_mps3=0.0)
+
+
+# --- IMM (filterpy IMMEstimator) -----------------------------------------------------------------
+
+
+def test_imm_with_equal_modes_is_the_ca_filter(rng):
+    """With every mode the same CA model the mixing changes nothing: the IMM's state at the last
+    row is the CA filter's (= the RTS smoother's last state), to rounding; irregular steps and a
+    gap included."""
+    from kinprior.smoothing.imm import IMMNoise, filter_track_imm
+
+    t = np.cumsum(rng.uniform(0.08, 0.12, 40))
+    p = np.c_[8 * t + 0.3 * t**2, 2 * np.sin(t)] + rng.normal(0, 0.2, (40, 2)) + [4e5, -3e5]
+    p[17] = np.nan
+    tr = Track("g", t, p, "vehicle")
+    imm = filter_track_imm(tr, IMMNoise(0.3, (2.0, 2.0), 0.9, 15.0, 2.0))
+    ca = smooth_tracks([tr], SmootherNoise(0.3, 2.0, 15.0, 2.0), detect_stationary=False)[0]
+    np.testing.assert_allclose(imm.position_m[-1], ca.position_m[-1], atol=1e-8)
+    np.testing.assert_allclose(imm.velocity_mps[-1], ca.velocity_mps[-1], atol=1e-8)
+    np.testing.assert_allclose(imm.acceleration_mps2[-1], ca.acceleration_mps2[-1], atol=1e-8)
+    np.testing.assert_allclose(imm.mode_probability.sum(axis=1), 1.0)
+
+
+def test_imm_switches_to_the_manoeuvring_mode_when_braking(rng):
+    """Noisy truth: 15 m/s cruise, then a 6 m/s^2 brake from t = 3 s. The manoeuvring mode's
+    probability rises at the brake; the IMM follows the brake's onset better than the calm mode
+    alone and the cruise better than the manoeuvring mode alone (the point of mixing)."""
+    from kinprior.smoothing.imm import IMMNoise, filter_track_imm
+
+    t = np.arange(60) * 0.1
+    tb = np.clip(t - 3.0, 0, None)
+    x = 15 * t - 3.0 * tb**2
+    v_true = 15 - 6.0 * tb
+    onset, cruise = slice(31, 41), slice(15, 30)
+    err = {"imm": [], "calm": [], "agile": []}
+    p_brake, p_cruise = [], []
+    for k in range(20):
+        tr = Track(f"b{k}", t, np.c_[x, 0 * t] + rng.normal(0, 0.2, (60, 2)), "vehicle")
+        imm = filter_track_imm(tr, IMMNoise(0.2, (0.5, 8.0)))
+        for name, v in (
+            ("imm", imm.velocity_mps[:, 0]),
+            ("calm", filter_track_imm(tr, IMMNoise(0.2, (0.5, 0.5))).velocity_mps[:, 0]),
+            ("agile", filter_track_imm(tr, IMMNoise(0.2, (8.0, 8.0))).velocity_mps[:, 0]),
+        ):
+            err[name].append((np.abs(v[onset] - v_true[onset]).mean(), np.abs(v[cruise] - v_true[cruise]).mean()))
+        p_cruise.append(imm.mode_probability[cruise, 1].mean())
+        p_brake.append(imm.mode_probability[onset, 1].mean())
+    e = {k: np.mean(v, axis=0) for k, v in err.items()}  # (onset, cruise) mean abs errors
+    assert np.mean(p_brake) > np.mean(p_cruise) + 0.1
+    assert e["imm"][0] < e["calm"][0]
+    assert e["imm"][1] < e["agile"][1]
+
+
+def test_imm_bad_noise_and_empty_track():
+    from kinprior.errors import KinpriorInputError
+    from kinprior.smoothing.imm import IMMNoise, filter_track_imm
+
+    with pytest.raises(KinpriorInputError, match="sigma_jerks_mps3"):
+        IMMNoise(sigma_jerks_mps3=(1.0,))
+    with pytest.raises(KinpriorInputError, match="p_stay"):
+        IMMNoise(p_stay=1.0)
+    with pytest.raises(KinpriorInputError, match="needs an observed position"):
+        filter_track_imm(Track("e", [0.0, 0.1], [[np.nan, np.nan], [np.nan, np.nan]]))
