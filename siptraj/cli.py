@@ -114,8 +114,8 @@ def main(argv: list[str] | None = None) -> int:
     d = sub.add_parser("demo", help="the README's main job")
     d.add_argument("--out", default="out/demo")
     d.add_argument("--train", type=int, default=6000)
-    d.add_argument("--epochs", type=int, default=8)
-    d.add_argument("--max-minutes", type=float, default=12.0)
+    d.add_argument("--epochs", type=int, default=30, help="upper bound; the time budget ends training")
+    d.add_argument("--max-minutes", type=float, default=11.0, help="training budget (timed schedule)")
     d.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
     from siptraj.config import ConfigError

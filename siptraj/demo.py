@@ -83,8 +83,8 @@ def run_demo(
     n_train: int = 6000,
     n_val: int = 400,
     n_test: int = 1000,
-    epochs: int = 8,
-    max_minutes: float = 12.0,
+    epochs: int = 30,
+    max_minutes: float = 11.0,
     seed: int = 0,
     workers: int = 2,
     progress: bool = True,
@@ -103,7 +103,10 @@ def run_demo(
             generate_split(data, split, n, cfg, seed=seed, workers=workers, progress=progress)
     timings["generate_s"] = round(time.time() - t0, 1)
     tr, va, te = (load_split(data, s, cfg) for s in ("train", "val", "test"))
-    tc = TrainConfig(epochs=epochs, seed=seed, max_minutes=max_minutes)
+    # a time budget: the learning rate warms up and follows its cosine over max_minutes (the
+    # schedule completes on any machine; epochs is only an upper bound), so the demo's length is
+    # bounded and its result is the end of a schedule, not a cut through one
+    tc = TrainConfig(epochs=epochs, seed=seed, max_minutes=max_minutes, timed_schedule=True)
     t1 = time.time()
     model = train(cfg, tc, tr, out / "run", va, resume=True, progress=progress)
     timings["train_s"] = round(time.time() - t1, 1)
@@ -170,8 +173,8 @@ Produced by `python -m siptraj demo --out {out}` (seed {seed}) in {timings["tota
 Benchmark: {len(tr)} train / {len(va)} val / {len(te)} test samples of the synthetic driving
 benchmark (map-free: the road is seen only through a sensor-like BEV), cpu preset
 (D={cfg.hidden_dim}, K={cfg.n_modes}, {cfg.future_steps} steps of {cfg.dt_s} s,
-output head `{cfg.output_head}`), {epochs_run} of {tc.epochs} epochs
-(a {max_minutes:g}-minute guard ends training after the epoch that crosses it).
+output head `{cfg.output_head}`), trained on a {max_minutes:g}-minute budget ({epochs_run} epochs; the
+learning rate warms up over 5 % of the budget and follows a cosine to its end).
 
 ## Test split
 

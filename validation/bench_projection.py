@@ -131,7 +131,67 @@ def families(n: int, lim) -> int:
             f"{1e3 * np.percentile(t, 90):>8.1f} {1e3 * t.max():>8.1f} {1e3 * wall / len(y):>12.1f}"
         )
     print(f"all families: {1e3 * walls / counts:.1f} ms wall per trajectory")
+    cli_families(fams)
     return 0
+
+
+def cli_families(fams: dict[str, np.ndarray]) -> None:
+    """The user's path end to end: the families in long tables (one per length: a table holds one
+    horizon), ``kinprior project --workers 2`` then ``kinprior audit`` in fresh processes (imports
+    and solver builds included), wall time per trajectory of each command over all tables; the
+    share feasible afterwards and whether feasible inputs came back unchanged."""
+    import subprocess
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    lim = default_limits("vehicle")
+    by_T: dict[int, list[np.ndarray]] = {}
+    for y in fams.values():
+        by_T.setdefault(y.shape[1], []).append(y)
+    walls = {"project": 0.0, "audit": 0.0}
+    inputs, outs = [], []
+    for T_, ys in by_T.items():
+        Y = np.concatenate(ys)
+        n, T_ = Y.shape[:2]
+        ids = np.repeat([f"t{i}" for i in range(n)], T_)
+        steps = np.tile(np.arange(T_), n)
+        with tempfile.TemporaryDirectory() as tmp:
+            src, out = Path(tmp) / "families.parquet", Path(tmp) / "projected.parquet"
+            cols = {"track_id": ids, "mode": np.zeros(n * T_, np.int64), "step": steps}
+            pq.write_table(pa.table(cols | {"x_m": Y[..., 0].ravel(), "y_m": Y[..., 1].ravel()}), src)
+            for name, cmd in (
+                (
+                    "project",
+                    ["project", str(src), "--dt", str(DT), "--out", str(out), "--workers", "2", "--no-progress"],
+                ),
+                ("audit", ["audit", str(out), "--dt", str(DT)]),
+            ):
+                t0 = time.perf_counter()
+                proc = subprocess.run([sys.executable, "-m", "kinprior", *cmd], capture_output=True, text=True)
+                walls[name] += time.perf_counter() - t0
+                if proc.returncode not in (0, 1) or "Traceback" in proc.stderr:
+                    print(f"kinprior {name} exited {proc.returncode}: {proc.stderr.strip()[-400:]}")
+                    return
+            table = pq.read_table(out).to_pydict()
+        got: dict[str, list] = {}
+        for tid, step, x, y in zip(table["track_id"], table["step"], table["x_m"], table["y_m"]):
+            got.setdefault(tid, []).append((step, x, y))
+        outs += [np.array(sorted(got[f"t{i}"]))[:, 1:] for i in range(n)]
+        inputs += list(Y)
+    n = len(inputs)
+    feas_in = np.array([bool(is_feasible(y, DT, lim, dtype=np.float64)) for y in inputs])
+    feas_out = np.array([bool(is_feasible(p, DT, lim, dtype=np.float64)) for p in outs])
+    untouched = all(np.array_equal(p, y) for p, y, f in zip(outs, inputs, feas_in) if f)
+    print(
+        f"CLI, {n} trajectories in {len(by_T)} tables: kinprior project --workers 2 "
+        f"{1e3 * walls['project'] / n:.1f} ms + kinprior audit {1e3 * walls['audit'] / n:.1f} ms wall per "
+        f"trajectory (fresh processes); {100 * feas_out.mean():.2f} % feasible after, "
+        f"feasible inputs untouched: {untouched}"
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
