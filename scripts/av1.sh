@@ -5,8 +5,9 @@
 # writes ${1:-runs/av1}/model/ and ${1:-runs/av1}/report.md (tables, per city, plots of real scenes).
 #
 # Environment: AV1_SRC (CSV folder or parquet bundle), AV1_TRAIN_MINUTES (training budget, default
-# 25: the whole command then takes about 30-35 minutes on 2 idle cores), AV1_NO_BEV=1 also trains
-# the use_bev=false variant with the same budget (doubles the time) and tabulates it.
+# 25: the whole command then takes about 27 minutes on 2 idle cores), AV1_NO_BEV=1 also trains
+# the use_bev=false variant with the same budget and tabulates it; AV1_VARIANTS="NAME:KEY=VALUE ..."
+# any others (e.g. 'bounded:output_head="bounded_rollout"'); each adds one budget.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
@@ -24,14 +25,19 @@ TRAIN_ARGS=(--data "$DATA" --preset av1 --epochs 40 --batch-size 32 --lr 1e-3 --
 $PY -m siptraj train "${TRAIN_ARGS[@]}" --out "$OUT"
 $PY -m siptraj eval --model "$OUT/model" --data "$DATA" --split val --format json --out "$OUT/metrics_val.json" > /dev/null
 EXTRA=()
-if [ "${AV1_NO_BEV:-0}" = "1" ]; then
-  printf 'preset = "av1"\nuse_bev = false\n' > "$OUT/no_bev.toml"
-  $PY -m siptraj train --data "$DATA" --config "$OUT/no_bev.toml" --epochs 40 --batch-size 32 --lr 1e-3 \
-    --max-minutes "$MINUTES" --timed-schedule --out "$OUT/no_bev"
-  $PY -m siptraj eval --model "$OUT/no_bev/model" --data "$DATA" --split val --format json \
-    --out "$OUT/no_bev/metrics_val.json" > /dev/null
-  EXTRA=(--extra "use_bev off=$OUT/no_bev/metrics_val.json")
-fi
+# variants trained with the same budget and tabulated beside the main model: NAME:KEY=VALUE (TOML
+# values), space-separated; AV1_NO_BEV=1 is short for "no_bev:use_bev=false"
+VARIANTS=${AV1_VARIANTS:-}
+if [ "${AV1_NO_BEV:-0}" = "1" ]; then VARIANTS="no_bev:use_bev=false $VARIANTS"; fi
+for V in $VARIANTS; do
+  NAME=${V%%:*}
+  printf 'preset = "av1"\n%s\n' "${V#*:}" > "$OUT/$NAME.toml"
+  $PY -m siptraj train --data "$DATA" --config "$OUT/$NAME.toml" --epochs 40 --batch-size 32 --lr 1e-3 \
+    --max-minutes "$MINUTES" --timed-schedule --out "$OUT/$NAME"
+  $PY -m siptraj eval --model "$OUT/$NAME/model" --data "$DATA" --split val --format json \
+    --out "$OUT/$NAME/metrics_val.json" > /dev/null
+  EXTRA+=(--extra "$NAME (${V#*:})=$OUT/$NAME/metrics_val.json")
+done
 $PY -m siptraj av1-report --model "$OUT/model" --data "$DATA" --split val --metrics "$OUT/metrics_val.json" \
   --log "$OUT/log.csv" --out "$OUT" "${EXTRA[@]}" --command "bash scripts/av1.sh $OUT"
 echo "av1: $(( ($(date +%s) - START) / 60 )) min; report: $OUT/report.md"

@@ -108,7 +108,7 @@ def main(argv: list[str] | None = None) -> int:
         action="append",
         default=[],
         metavar="NAME=JSON",
-        help="another run's eval JSON to tabulate (its siptraj entry)",
+        help="another run's eval JSON to tabulate (its siptraj entry); split at the last =",
     )
     r.add_argument("--command", default="", help="the command to quote in the report")
     d = sub.add_parser("demo", help="the README's main job")
@@ -238,7 +238,7 @@ def _run(args) -> int:
 
         extra = {}
         for item in args.extra:
-            name, eq, path = item.partition("=")
+            name, eq, path = item.rpartition("=")  # the last "=": a name may hold one
             if not eq:
                 raise ValueError(f"--extra: expected NAME=JSON, got {item!r}")
             extra[name] = path

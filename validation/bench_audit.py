@@ -44,6 +44,23 @@ def plain(p: np.ndarray, dt_s: float, agent_class: str = "vehicle") -> np.ndarra
     return ok
 
 
+def former(p: np.ndarray, dt_s: float, agent_class: str = "vehicle", chunk: int = 2048) -> np.ndarray:
+    """The strict check as it was before the end-to-end layout: float32 chunks of (n, T) rows,
+    each constraint's value then its bound (for the same-run comparison)."""
+    lim = default_limits(agent_class)
+    out = np.empty(p.shape[0], dtype=bool)
+    for s in range(0, p.shape[0], chunk):
+        q = (p[s : s + chunk] - p[s : s + chunk, :1]).astype(np.float32)
+        d = K.differences(q[..., 0], q[..., 1], dt_s, q.shape[1], K.backend_of(q))
+        gate = gate_of(d, lim)
+        ok = np.ones(q.shape[0], dtype=bool)
+        for c in FEASIBLE_SET:
+            holds = c.holds(c.value(d), lim)
+            ok &= ((~gate | holds) if c.gated else holds).all(axis=-1)
+        out[s : s + chunk] = ok
+    return out
+
+
 def rate(fn, n: int, repeats: int = 3) -> float:
     best = min(_timed(fn) for _ in range(repeats))
     return n / best
@@ -63,13 +80,14 @@ def main(argv: list[str] | None = None) -> int:
     p32 = (p - p[:, :1]).astype(np.float32)  # a network's output: float32, in its own frame
     verdict = is_feasible(p, 0.1)
     assert (verdict == is_feasible(p, 0.1, dtype=np.float64)).all()
-    assert (verdict == plain(p, 0.1)).all()
+    assert (verdict == plain(p, 0.1)).all() and (verdict == former(p, 0.1)).all()
     print(f"{args.n} trajectories x 60 steps, {100 * verdict.mean():.1f} % feasible, best of 3")
     base = rate(lambda: plain(p, 0.1), args.n)
     rows = [
         ("strict check, float32, chunked", rate(lambda: is_feasible(p, 0.1), args.n)),
         ("  same, float32 input", rate(lambda: is_feasible(p32, 0.1), args.n)),
         ("strict check, float64, chunked", rate(lambda: is_feasible(p, 0.1, dtype=np.float64), args.n)),
+        ("former layout, float32 (n, T) rows", rate(lambda: former(p, 0.1), args.n)),
         ("plain float64 numpy (one pass)", base),
     ]
     m = min(args.n, 20_000)
