@@ -163,6 +163,13 @@ def test_baselines_and_eval_json(tmp_path, capsys):
         assert r["minADE6"] <= r["minADE1"] + 1e-9 and r["n"] == len(va)
         assert set(r["by_city"]) == {"PIT"}
     assert res["constant_velocity"]["minADE1"] == pytest.approx(res["constant_velocity"]["minADE6"])
+    # the report, with a variant whose name holds "=" (av1.sh's AV1_VARIANTS: "no_bev (use_bev=false)")
+    rep = tmp_path / "report"
+    args = ["av1-report", "--model", str(model_dir), "--data", str(data), "--split", "val", "--metrics", str(out)]
+    code = main(args + ["--out", str(rep), "--extra", f"no_bev (use_bev=false)={out}"])
+    assert code == 0, capsys.readouterr().err
+    text = (rep / "report.md").read_text()
+    assert "no_bev (use_bev=false)" in text
 
 
 def test_timed_schedule_and_init(tmp_path):
