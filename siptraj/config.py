@@ -151,8 +151,11 @@ class SIPTrajConfig:
             )
         if name == "av1":
             # Argoverse 1 forecasting (docs/argoverse1.md): 10 Hz, 20 observed + 30 future frames,
-            # K = 6 (the benchmark's), a track-derived BEV 64 x 48 cells of 1.25 m (80 m along the
-            # target's heading, 60 m across), sized to train on 2 cores within a 25-minute budget.
+            # K = 6 (the benchmark's), sized to train on 2 cores within a time budget. The data
+            # carries a track-derived BEV 64 x 48 cells of 1.25 m (80 m along the target's heading,
+            # 60 m across), but use_bev is off: with the same 25-minute budget the BEV-free network
+            # takes three times the steps and reached minADE6 1.255 / minFDE6 2.380 on the
+            # validation split against 1.390 / 2.780 with the BEV (docs/argoverse1.md).
             return cls(
                 name="av1",
                 dt_s=0.1,
@@ -173,6 +176,7 @@ class SIPTrajConfig:
                 trajectory_basis=8,
                 pcar_dim=32,
                 physics_history_steps=3,
+                use_bev=False,
             )
         raise ConfigError(f"preset: unknown preset {name!r}; expected one of 'paper', 'cpu', 'av1'")
 
