@@ -153,9 +153,10 @@ class SIPTrajConfig:
             # Argoverse 1 forecasting (docs/argoverse1.md): 10 Hz, 20 observed + 30 future frames,
             # K = 6 (the benchmark's), sized to train on 2 cores within a time budget. The data
             # carries a track-derived BEV 64 x 48 cells of 1.25 m (80 m along the target's heading,
-            # 60 m across), but use_bev is off: with the same 25-minute budget the BEV-free network
-            # takes three times the steps and reached minADE6 1.255 / minFDE6 2.380 on the
-            # validation split against 1.390 / 2.780 with the BEV (docs/argoverse1.md).
+            # 60 m across), but use_bev is off: a step costs 0.41 s without the BEV branch against
+            # 0.67 s with it, and with the same 25-minute budget the BEV-free network reached
+            # minADE6 1.255 / minFDE6 2.380 on the validation split against 1.390 / 2.780 with the
+            # BEV (docs/argoverse1.md, with its caveat on the machine's speed).
             return cls(
                 name="av1",
                 dt_s=0.1,
