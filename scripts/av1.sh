@@ -5,9 +5,8 @@
 # writes ${1:-runs/av1}/model/ and ${1:-runs/av1}/report.md (tables, per city, plots of real scenes).
 #
 # Environment: AV1_SRC (CSV folder or parquet bundle), AV1_TRAIN_MINUTES (training budget, default
-# 33: the whole command then takes about 35 minutes after setup on 2 idle cores, an estimate from a
-# measured 26 minutes with a 25-minute budget; the import took 61 s idle, 261 s on a loaded
-# machine), AV1_NO_BEV=1 also trains
+# 33: the whole command measured 34 minutes from a set-up .venv on 2 idle cores; the import took
+# 31-61 s idle, 261 s on a loaded machine), AV1_NO_BEV=1 also trains
 # the use_bev=false variant with the same budget and tabulates it; AV1_VARIANTS="NAME:KEY=VALUE ..."
 # any others (e.g. 'bounded:output_head="bounded_rollout"'); each adds one budget.
 set -euo pipefail
