@@ -390,7 +390,6 @@ def audit_tracks(
             flags[n].append(f"split_runs:{len(runs)}")
         if not all(r[3] for r in runs):
             flags[n].append("resampled")
-        judged[n] = True
         for a, b, dt, uniform in runs:
             if uniform:
                 t, p = st.timestamps_s[a:b], st.position_m[a:b]
@@ -398,8 +397,11 @@ def audit_tracks(
                 t, p = resample_smoothed(
                     st.timestamps_s[a:b], st.position_m[a:b], st.velocity_mps[a:b], st.acceleration_mps2[a:b], dt
                 )
-            if t.size >= 4:
+            if t.size >= 4:  # judged only where some run keeps the 4 points jerk needs
+                judged[n] = True
                 groups.setdefault((st.object_class, float(f"{dt:.3g}"), t.size), []).append((n, t, p))
+        if not judged[n]:
+            flags[n].append("too_short")
     for (cls, dt, _), members in groups.items():
         P = np.stack([p for _, _, p in members])
         rep = audit(P, dt, cls, tolerance=policy)

@@ -483,3 +483,20 @@ def test_audit_tracks_resamples_a_jittering_clock(tmp_path, capsys, rng):
     assert main(["audit", "--tracks", str(f), "--format", "json"]) == 0
     (r,) = json.loads(capsys.readouterr().out)["tracks"]
     assert r["judged"] and r["feasible"] is True and "resampled" in r["flags"]
+
+
+def test_audit_tracks_a_track_resampled_below_four_points_is_not_judged(tmp_path, capsys):
+    """Found by the property campaign: four irregular rows (0.0018 .. 0.318 s) resample to three
+    points on their grid, too few for jerk; the track was reported judged with an empty worst."""
+    rows = ["track_id,timestamp_s,x_m,y_m,object_class"]
+    irregular = [(0.001803, -0.0265, 0.1206), (0.108151, -1.5908, 1.8227), (0.214236, -3.1513, 3.5517)]
+    irregular.append((0.31767, -4.6727, 5.3188))
+    rows += [f"irregular,{t},{x},{y},large_vehicle" for t, x, y in irregular]
+    rows += [f"steady,{k * DT:.1f},{10 * k * DT:.3f},0,car" for k in range(20)]
+    path = tmp_path / "tracks.csv"
+    path.write_text("\n".join(rows) + "\n")
+    assert main(["audit", "--tracks", str(path), "--format", "json"]) == 0
+    r = {t["track_id"]: t for t in json.loads(capsys.readouterr().out)["tracks"]}
+    assert r["irregular"]["judged"] is False and r["irregular"]["feasible"] is None
+    assert "too_short" in r["irregular"]["flags"] and r["irregular"]["worst"] == {}
+    assert r["steady"]["judged"] is True and r["steady"]["worst"]["quantity"]
