@@ -32,7 +32,8 @@ def make(n: int, seed: int = 0) -> np.ndarray:
 
 
 def plain(p: np.ndarray, dt_s: float, agent_class: str = "vehicle") -> np.ndarray:
-    """(N, T, 2) -> (N,) bool: the strict check written plainly, in float64 over the whole batch."""
+    """(N, T, 2) -> (N,) bool: the strict check written plainly, in float64 over the whole batch:
+    each constraint's value (the audit's definitions), then its bound."""
     lim = default_limits(agent_class)
     q = p - p[:, :1]
     d = K.differences(q[..., 0], q[..., 1], dt_s, q.shape[1], K.backend_of(q))
@@ -45,19 +46,12 @@ def plain(p: np.ndarray, dt_s: float, agent_class: str = "vehicle") -> np.ndarra
 
 
 def former(p: np.ndarray, dt_s: float, agent_class: str = "vehicle", chunk: int = 2048) -> np.ndarray:
-    """The strict check as it was before the end-to-end layout: float32 chunks of (n, T) rows,
-    each constraint's value then its bound (for the same-run comparison)."""
-    lim = default_limits(agent_class)
+    """The strict check as it was before the end-to-end layout: :func:`plain` on float32 chunks
+    of (n, T) rows (for the same-run comparison)."""
     out = np.empty(p.shape[0], dtype=bool)
     for s in range(0, p.shape[0], chunk):
-        q = (p[s : s + chunk] - p[s : s + chunk, :1]).astype(np.float32)
-        d = K.differences(q[..., 0], q[..., 1], dt_s, q.shape[1], K.backend_of(q))
-        gate = gate_of(d, lim)
-        ok = np.ones(q.shape[0], dtype=bool)
-        for c in FEASIBLE_SET:
-            holds = c.holds(c.value(d), lim)
-            ok &= ((~gate | holds) if c.gated else holds).all(axis=-1)
-        out[s : s + chunk] = ok
+        part = p[s : s + chunk]
+        out[s : s + chunk] = plain((part - part[:, :1]).astype(np.float32), dt_s, agent_class)
     return out
 
 

@@ -55,6 +55,14 @@ __all__ = [
 ]
 
 
+def _check_positive(noise) -> None:
+    """Every field of a noise dataclass must be a finite number > 0 (the error names it)."""
+    for name in type(noise).__dataclass_fields__:
+        value = getattr(noise, name)
+        if not (isinstance(value, (int, float)) and np.isfinite(value) and value > 0):
+            raise KinpriorInputError(f"{name} must be a finite number > 0, got {value!r}", name)
+
+
 @dataclass(frozen=True)
 class CTRVNoise:
     """Noise of the CTRV model.
@@ -74,16 +82,7 @@ class CTRVNoise:
     initial_yaw_rate_std_radps: float = 0.5
 
     def __post_init__(self) -> None:
-        for name in (
-            "sigma_position_m",
-            "sigma_acceleration_mps2",
-            "sigma_yaw_acceleration_radps2",
-            "initial_speed_std_mps",
-            "initial_yaw_rate_std_radps",
-        ):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and np.isfinite(value) and value > 0):
-                raise KinpriorInputError(f"{name} must be a finite number > 0, got {value!r}", name)
+        _check_positive(self)
 
 
 @dataclass
@@ -170,10 +169,7 @@ class CTRANoise:
     initial_acceleration_std_mps2: float = 2.0
 
     def __post_init__(self) -> None:
-        for name in CTRANoise.__dataclass_fields__:
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and np.isfinite(value) and value > 0):
-                raise KinpriorInputError(f"{name} must be a finite number > 0, got {value!r}", name)
+        _check_positive(self)
 
 
 def _ctrv_G(dt: float, psi: float) -> np.ndarray:
