@@ -8,21 +8,26 @@
 # 33: the whole command measured 34 minutes from a set-up .venv on 2 idle cores; the import took
 # 31-61 s idle, 261 s on a loaded machine), AV1_NO_BEV=1 also trains
 # the use_bev=false variant with the same budget and tabulates it; AV1_VARIANTS="NAME:KEY=VALUE ..."
-# any others (e.g. 'bounded:output_head="bounded_rollout"'); each adds one budget.
+# any others (e.g. 'bounded:output_head="bounded_rollout"'); each adds one budget. AV1_MIRROR: the
+# share of training samples mirrored per step (siptraj.augment); AV1_MIN_HISTORY: training targets
+# other than the AGENT need this many of the 20 history frames (default 20: present in all 50).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 OUT=${1:-runs/av1}
 SRC=${AV1_SRC:-../shared/data/argoverse1/forecasting_3000.parquet}
 MINUTES=${AV1_TRAIN_MINUTES:-33}
+MIRROR=${AV1_MIRROR:-0}
+MIN_HISTORY=${AV1_MIN_HISTORY:-20}
 PY=.venv/bin/python
 DATA="$OUT/data"
 START=$(date +%s)
 mkdir -p "$OUT"
 if [ ! -f "$DATA/val/manifest.json" ]; then
-  $PY -m siptraj import av1 "$SRC" --out "$DATA" --splits train=0.9,val=0.1 --seed 0
+  $PY -m siptraj import av1 "$SRC" --out "$DATA" --splits train=0.9,val=0.1 --seed 0 \
+    --min-history-frames "$MIN_HISTORY"
 fi
-TRAIN_ARGS=(--data "$DATA" --preset av1 --epochs 40 --batch-size 32 --lr 1e-3 --max-minutes "$MINUTES" --timed-schedule)
+TRAIN_ARGS=(--data "$DATA" --preset av1 --epochs 40 --batch-size 32 --lr 1e-3 --max-minutes "$MINUTES" --timed-schedule --mirror-prob "$MIRROR")
 $PY -m siptraj train "${TRAIN_ARGS[@]}" --out "$OUT"
 $PY -m siptraj eval --model "$OUT/model" --data "$DATA" --split val --format json --out "$OUT/metrics_val.json" > /dev/null
 EXTRA=()
@@ -34,7 +39,7 @@ for V in $VARIANTS; do
   NAME=${V%%:*}
   printf 'preset = "av1"\n%s\n' "${V#*:}" > "$OUT/$NAME.toml"
   $PY -m siptraj train --data "$DATA" --config "$OUT/$NAME.toml" --epochs 40 --batch-size 32 --lr 1e-3 \
-    --max-minutes "$MINUTES" --timed-schedule --out "$OUT/$NAME"
+    --max-minutes "$MINUTES" --timed-schedule --mirror-prob "$MIRROR" --out "$OUT/$NAME"
   $PY -m siptraj eval --model "$OUT/$NAME/model" --data "$DATA" --split val --format json \
     --out "$OUT/$NAME/metrics_val.json" > /dev/null
   EXTRA+=(--extra "$NAME (${V#*:})=$OUT/$NAME/metrics_val.json")

@@ -242,9 +242,11 @@ def _sub_scene(scene: SceneAgents, rows: np.ndarray) -> SceneAgents:
 
 
 def scenario_samples(
-    sc: AV1Scenario, cfg: SIPTrajConfig, targets: str
+    sc: AV1Scenario, cfg: SIPTrajConfig, targets: str, min_history_frames: int = AV1_HISTORY_FRAMES
 ) -> list[tuple[dict, np.ndarray, dict, np.ndarray]]:
-    """Samples of one scenario: ``targets`` ``"agent"`` or ``"moving"`` (see the module docstring).
+    """Samples of one scenario: ``targets`` ``"agent"`` or ``"moving"`` (see the module docstring);
+    with ``"moving"``, the other tracks observed in at least ``min_history_frames`` of the 20
+    history frames (the last one included) and in all 30 future frames (20: present in all 50).
 
     Returns:
         One (sample dict, BEV (6, H, W) uint8, info, raw target history (20, 2) target frame) per target.
@@ -260,14 +262,17 @@ def scenario_samples(
         )
     F = AV1_HISTORY_FRAMES
     scene, keep = _smoothed_scene(sc)
-    full = sc.present.all(1)
-    disp = np.linalg.norm(np.nan_to_num(sc.positions_m[:, -1] - sc.positions_m[:, 0]), axis=-1)
+    present = sc.present
+    enough = present[:, F - 1] & present[:, F:].all(1) & (present[:, :F].sum(1) >= min_history_frames)
+    first = np.argmax(present, axis=1)  # the first observed frame
+    start = sc.positions_m[np.arange(len(first)), first]
+    disp = np.linalg.norm(np.nan_to_num(sc.positions_m[:, -1] - start), axis=-1)
     wanted = [sc.agent_index]
     if targets == "moving":
         wanted += [
             a
             for a in range(len(sc.track_ids))
-            if a != sc.agent_index and full[a] and disp[a] >= MOVING_MIN_DISPLACEMENT_M
+            if a != sc.agent_index and enough[a] and disp[a] >= MOVING_MIN_DISPLACEMENT_M
         ]
     hx, hy = cfg.bev_half_extent_m
     out = []
@@ -298,9 +303,9 @@ def scenario_samples(
 
 
 def _job(args):
-    scenarios, cfg_dict, targets = args
+    scenarios, cfg_dict, targets, min_history_frames = args
     cfg = SIPTrajConfig(**cfg_dict)
-    return [scenario_samples(sc, cfg, t) for sc, t in zip(scenarios, targets)]
+    return [scenario_samples(sc, cfg, t, min_history_frames) for sc, t in zip(scenarios, targets)]
 
 
 def import_av1(
@@ -312,14 +317,20 @@ def import_av1(
     targets: str = "moving",
     workers: int = 2,
     progress: bool = True,
+    min_history_frames: int = AV1_HISTORY_FRAMES,
 ) -> dict[str, Path]:
     """Read ``src`` (CSV file / folder / parquet bundle), write one cache split per entry of ``splits``.
 
-    ``targets`` applies to ``train``; ``val`` and ``test`` always take the AGENT only.
-    Returns the written split folders.
+    ``targets`` and ``min_history_frames`` apply to ``train``; ``val`` and ``test`` always take
+    the AGENT only. Returns the written split folders.
     """
     if targets not in ("agent", "moving"):
         raise KinpriorInputError(f"--targets: expected 'agent' or 'moving', got {targets!r}", "targets")
+    if not (isinstance(min_history_frames, int) and 1 <= min_history_frames <= AV1_HISTORY_FRAMES):
+        raise KinpriorInputError(
+            f"--min-history-frames: expected an integer in 1..{AV1_HISTORY_FRAMES}, got {min_history_frames!r}",
+            "min_history_frames",
+        )
     t0 = time.time()
     scenarios = read_av1_scenarios(src)
     which = assign_splits([s.scenario_id for s in scenarios], splits, seed)
@@ -334,7 +345,8 @@ def import_av1(
     order = [s for s in scenarios]
     for k in range(0, len(order), chunk):
         part = order[k : k + chunk]
-        jobs.append((part, cfg_dict, [("agent" if which[s.scenario_id] in EVAL_SPLITS else targets) for s in part]))
+        kinds = [("agent" if which[s.scenario_id] in EVAL_SPLITS else targets) for s in part]
+        jobs.append((part, cfg_dict, kinds, min_history_frames))
     bar = None
     if progress:
         from tqdm import tqdm
@@ -343,7 +355,7 @@ def import_av1(
     pool = ProcessPoolExecutor(workers) if workers > 1 and len(jobs) > 1 else None
     try:
         results = pool.map(_job, jobs) if pool else map(_job, jobs)
-        for (part, _, _), res in zip(jobs, results):
+        for (part, *_), res in zip(jobs, results):
             for sc, samples in zip(part, res):
                 per_split[which[sc.scenario_id]].append(samples)
             if bar is not None:
@@ -374,6 +386,7 @@ def import_av1(
             [s[2] for s in flat],
             config,
             seed,
+            bev_channel_names=AV1_BEV_CHANNELS,
         )
         if progress:
             n_sc = len(groups)

@@ -46,6 +46,13 @@ def main(argv: list[str] | None = None) -> int:
         help="training targets: the AGENT only, or also every other track present in all 50 frames that moves "
         "(val / test always take the AGENT only)",
     )
+    im.add_argument(
+        "--min-history-frames",
+        type=int,
+        default=20,
+        help="with --targets moving: other tracks observed in at least this many of the 20 history frames (the "
+        "last included) and all 30 future frames (20: present in all 50)",
+    )
     im.add_argument("--preset", default="av1")
     im.add_argument("--config")
     im.add_argument("--workers", type=int, default=2)
@@ -69,6 +76,12 @@ def main(argv: list[str] | None = None) -> int:
         help="with --max-minutes: warm-up and cosine follow the elapsed share of the budget; stop at its end",
     )
     t.add_argument("--init", help="model folder to start from (tensors of matching name and shape are copied)")
+    t.add_argument(
+        "--mirror-prob",
+        type=float,
+        default=0.0,
+        help="share of training samples mirrored across the target's heading axis per step (siptraj.augment; 0: off)",
+    )
     e = sub.add_parser("eval", help="evaluate a trained model folder on a split")
     e.add_argument("--model", required=True, help="folder with model.safetensors + config.json")
     e.add_argument("--data", required=True)
@@ -151,6 +164,7 @@ def _run(args) -> int:
             seed=args.seed,
             targets=args.targets,
             workers=args.workers,
+            min_history_frames=args.min_history_frames,
         )
         return 0
     if args.cmd == "train":
@@ -171,6 +185,7 @@ def _run(args) -> int:
                 max_minutes=args.max_minutes,
                 warmup_epochs=args.warmup_epochs,
                 timed_schedule=args.timed_schedule,
+                mirror_prob=args.mirror_prob,
             ),
             tr,
             args.out,

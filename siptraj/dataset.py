@@ -75,6 +75,7 @@ def write_split(
     infos: Sequence[dict],
     config: SIPTrajConfig,
     seed: int,
+    bev_channel_names: Sequence[str] | None = None,
 ) -> Path:
     """Write ``root/split`` atomically (the manifest last) and return that folder.
 
@@ -83,6 +84,8 @@ def write_split(
         bevs: one (C, H, W) array per scene (uint8 x 255, or float features).
         scene_index: (n_samples,) index into ``bevs`` for each sample.
         infos: one JSON-serialisable dict per sample.
+        bev_channel_names: the BEV channels' names in order (kept in the manifest; the mirror
+            augmentation reads them to find direction-coded channels).
     """
     if split not in SPLITS:
         raise DatasetError(f"split: expected one of {sorted(SPLITS)}, got {split!r}")
@@ -113,6 +116,12 @@ def write_split(
         "contract": {c: cfg_dict[c] for c in CONTRACT},
         "files": files,
     }
+    if bev_channel_names is not None:
+        if len(bev_channel_names) != config.bev_channels:
+            raise DatasetError(
+                f"{split}: bev_channel_names has {len(bev_channel_names)} names for {config.bev_channels} channels"
+            )
+        manifest["bev_channel_names"] = list(bev_channel_names)
     tmp = out / "manifest.json.tmp"
     tmp.write_text(json.dumps(manifest, indent=1, sort_keys=True))
     os.replace(tmp, out / "manifest.json")
@@ -128,6 +137,7 @@ class Split:
     bev: np.ndarray
     scene_index: np.ndarray
     info: list[dict]
+    bev_channel_names: tuple[str, ...] | None = None
 
     def __len__(self) -> int:
         return len(self.scene_index)
@@ -173,4 +183,5 @@ def load_split(root: str | Path, split: str, config: SIPTrajConfig, verify: bool
     except (ValueError, OSError) as exc:
         raise DatasetError(f"{path}: cannot read arrays ({exc})") from exc
     info = json.loads((path / "info.json").read_text())
-    return Split(path, arrays, bev, scene_index, info)
+    names = manifest.get("bev_channel_names")
+    return Split(path, arrays, bev, scene_index, info, tuple(names) if names is not None else None)

@@ -21,6 +21,7 @@ import numpy as np
 import torch
 
 from siptraj.anchors import fit_class_anchors
+from siptraj.augment import mirror_batch
 from siptraj.config import SIPTrajConfig
 from siptraj.dataset import Split
 from siptraj.losses import last_valid, siptraj_loss
@@ -60,6 +61,7 @@ class TrainConfig:
     timed_schedule: bool = (
         False  # with max_minutes: the schedule runs on elapsed time, ending at max_minutes (see train())
     )
+    mirror_prob: float = 0.0  # share of training samples mirrored per step (siptraj.augment.mirror_batch)
 
     def __post_init__(self) -> None:
         for name in ("epochs", "batch_size", "threads"):
@@ -68,6 +70,8 @@ class TrainConfig:
         for name in ("lr", "grad_clip"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name}: expected > 0, got {getattr(self, name)!r}")
+        if not 0.0 <= self.mirror_prob <= 1.0:
+            raise ValueError(f"mirror_prob: expected a share in [0, 1], got {self.mirror_prob!r}")
 
 
 def _lr_factor(step: int, steps_per_epoch: int, tc: TrainConfig) -> float:
@@ -145,11 +149,15 @@ def load_inference(model_dir: str | Path) -> SIPTraj:
     return model.eval()
 
 
-def fit_model_anchors(model: SIPTraj, split: Split) -> None:
+def fit_model_anchors(model: SIPTraj, split: Split, mirrored: bool = False) -> None:
+    """Goal anchors per class from the split's ground-truth endpoints (with ``mirrored``, the
+    endpoints and their mirror images ``(x, -y)``, the distribution the mirror augmentation trains on)."""
     fut = torch.from_numpy(np.array(split.arrays["fut"]))
     mask = torch.from_numpy(np.array(split.arrays["fut_mask"]))
     ends = last_valid(fut, mask).numpy()
     classes = [i["agent_class"] for i in split.info]
+    if mirrored:
+        ends, classes = np.concatenate([ends, ends * np.array([1.0, -1.0], ends.dtype)]), classes + classes
     model.set_anchors(torch.from_numpy(fit_class_anchors(ends, classes, model.config.n_anchors, seed=0)).float())
 
 
@@ -248,7 +256,13 @@ def train(
         copied, total = init_from_model(model, init_from)
         if rank == 0 and progress:
             print(f"initialised {copied} of {total} tensors from {init_from}")
-    fit_model_anchors(model, train_split)
+    fit_model_anchors(model, train_split, mirrored=tc.mirror_prob > 0)
+    mirror_names = train_split.bev_channel_names if config.use_bev else None
+    if tc.mirror_prob > 0 and config.use_bev and mirror_names is None:
+        raise ValueError(
+            f"mirror_prob: {train_split.path} has no bev_channel_names in its manifest, so its direction-coded "
+            "BEV channels cannot be mirrored; re-import the data or train with use_bev=false"
+        )
     decay = [p for n, p in model.named_parameters() if p.dim() > 1]
     no_decay = [p for n, p in model.named_parameters() if p.dim() <= 1]
     opt = torch.optim.AdamW(
@@ -309,7 +323,11 @@ def train(
                     g["lr"] = tc.lr * lr_time_factor((time.time() - t_start) / (60 * tc.max_minutes), tc.min_lr_ratio)
             rows = order[step * tc.batch_size : (step + 1) * tc.batch_size]
             rows = rows[rank * per_rank : (rank + 1) * per_rank] if world > 1 else rows
-            terms = train_step(net, model, opt, train_split.batch(np.sort(rows)), config, tc.grad_clip)
+            batch = train_split.batch(np.sort(rows))
+            if tc.mirror_prob > 0:
+                flip = np.random.default_rng([tc.seed, epoch, step, 1]).random(len(rows)) < tc.mirror_prob
+                batch = mirror_batch(batch, torch.from_numpy(flip), mirror_names)
+            terms = train_step(net, model, opt, batch, config, tc.grad_clip)
             if not timed:
                 sched.step()
             global_step += 1

@@ -528,16 +528,24 @@ class _Step:
     delta: np.ndarray  # the inertia correction used
 
 
-def _start(P: _Problem, y_m: np.ndarray, hist: np.ndarray, gate: np.ndarray, lim: AgentLimits, dt_s: float) -> _State:
-    """The elastic start: ``s = max(c, 0) + kappa_s``, ``r = s - c >= kappa_s``, so the start is
-    interior whatever the input violates; ``z = 1``, ``v = rho - 1``."""
+def _start(
+    P: _Problem,
+    y_m: np.ndarray,
+    hist: np.ndarray,
+    gate: np.ndarray,
+    lim: AgentLimits,
+    dt_s: float,
+    x0_m: np.ndarray | None = None,
+) -> _State:
+    """The elastic start at the input (or at ``x0_m``): ``s = max(c, 0) + kappa_s``,
+    ``r = s - c >= kappa_s``, so the start is interior whatever it violates; ``z = 1``, ``v = rho - 1``."""
     o, S = P.o, P.S
     N = y_m.shape[0]
     active = np.ones((N, S.M + 1), bool)
     active[:, S.M] = False  # the dummy slot
     active[:, S.gated] = gate[:, S.gate_col]
-    x = y_m.copy()
-    Rk = _reference(_padded(x, hist), P.L.K, dt_s, lim)  # (N, K), fixed: the product forms' scale
+    x = y_m.copy() if x0_m is None else np.array(x0_m, dtype=float)
+    Rk = _reference(_padded(y_m, hist), P.L.K, dt_s, lim)  # (N, K), the input's, fixed: the product forms' scale
     c = P.constraint_values(x, hist, Rk)
     s = np.where(active, np.maximum(c, 0.0) + o.kappa_s, 1.0)
     return _State(
@@ -742,6 +750,7 @@ def solve(
     margin: float,
     options: IPMOptions | None = None,
     feasible_set: FeasibleSet = FEASIBLE_SET,
+    x0_m: np.ndarray | None = None,
 ) -> IPMResult:
     """Project a batch.
 
@@ -766,6 +775,9 @@ def solve(
         margin: relative tightening of every bound.
         options: :class:`IPMOptions` (defaults when None).
         feasible_set: the constraints (:data:`kinprior.feasibility.constraints.FEASIBLE_SET`).
+        x0_m: (N, T, 2) the primal start (None: the input); slacks, elastics and multipliers
+            start as at the input (``_start``), so a restart from a stalled iterate begins on
+            a fresh central path.
     """
     o = options or IPMOptions()
     N, T = y_m.shape[:2]
@@ -776,7 +788,9 @@ def solve(
     if gate.shape != (N, k_acc.size):
         raise ValueError(f"gate must be (N, {k_acc.size}), got {gate.shape}")
     P = _Problem(st, L, _Slots(L, st, k_acc), w, o)
-    x = _start(P, y_m, _history_kept(h_m, N, L), gate, lim, dt_s)
+    if x0_m is not None and np.shape(x0_m) != y_m.shape:
+        raise ValueError(f"x0_m must have the inputs' shape {y_m.shape}, got {np.shape(x0_m)}")
+    x = _start(P, y_m, _history_kept(h_m, N, L), gate, lim, dt_s, x0_m)
     out_x = x.x.copy()
     converged = np.zeros(N, bool)
     iters = np.zeros(N, np.int64)

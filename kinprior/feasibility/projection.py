@@ -55,6 +55,10 @@ __all__ = ["BOUND_MARGIN", "ProjectionResult", "ProjectionStatus", "project"]
 #: Relative tightening of every bound inside the solver.
 BOUND_MARGIN = 1e-4
 
+#: Initial barrier parameter of the interior point's restart from its own stalled iterate (see
+#: :func:`_ipm_batch`): low, since that iterate is already nearly feasible and nearly optimal.
+RESTART_MU = 1e-3
+
 #: Largest batch the interior-point solver takes at once (about 0.3 MB of working arrays per
 #: 60-step trajectory); larger inputs are solved batch by batch.
 IPM_BATCH = 512
@@ -266,13 +270,32 @@ def _ipm_batch(
 ):
     """The interior-point solver on one batch: (last iterates (n, T, 2), solved and verified by the
     strict audit (n,), iterations (n,), elastic violations (n,)). A non-finite iterate is replaced
-    by the input, so NaN is never handed on or judged."""
+    by the input, so NaN is never handed on or judged.
+
+    What the first run leaves (it stalls: the fraction to the boundary shrinks the steps to 0,
+    typically braking to a standstill) is run once more from its last iterate, on a fresh central
+    path at ``mu = RESTART_MU``; only what the restart leaves too goes to IPOPT. On the unseen
+    families every such trajectory converged on the restart, in 0.1-0.3 s against IPOPT's
+    0.4-2.4 s (``docs/feasibility.md``)."""
     from kinprior.feasibility import ipm
 
-    res = ipm.solve(y, h, dt_s, lim, w, curvature_gate(y, h, dt_s, lim), BOUND_MARGIN, feasible_set=feasible_set)
-    finite = np.isfinite(res.x_m).all(axis=(1, 2))
-    res.x_m[~finite] = y[~finite]
-    ok = res.converged & finite & is_feasible(res.x_m, dt_s, lim, h, dtype=np.float64, feasible_set=feasible_set)
+    gate = curvature_gate(y, h, dt_s, lim)
+
+    def run(rows: np.ndarray, x0: np.ndarray | None, options=None):
+        hr = None if h is None else h[rows]
+        r = ipm.solve(y[rows], hr, dt_s, lim, w, gate[rows], BOUND_MARGIN, options, feasible_set, x0)
+        finite = np.isfinite(r.x_m).all(axis=(1, 2))
+        r.x_m[~finite] = (y[rows] if x0 is None else x0)[~finite]
+        ok = r.converged & finite & is_feasible(r.x_m, dt_s, lim, hr, dtype=np.float64, feasible_set=feasible_set)
+        return r, ok
+
+    res, ok = run(np.arange(len(y)), None)
+    left = np.flatnonzero(~ok)
+    if left.size:
+        again, ok2 = run(left, res.x_m[left], ipm.IPMOptions(mu_init=RESTART_MU))
+        res.iterations[left] += again.iterations
+        took = left[ok2]
+        res.x_m[took], res.violation[took], ok[took] = again.x_m[ok2], again.violation[ok2], True
     return res.x_m, ok, res.iterations, res.violation
 
 

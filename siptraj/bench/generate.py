@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from siptraj.bench.bev import BEV_CHANNELS
 from siptraj.bench.scene import generate_scene
 from siptraj.config import SIPTrajConfig
 from siptraj.dataset import SPLITS, DatasetError, write_split
@@ -71,4 +72,4 @@ def generate_split(
             pool.shutdown()
         if bar is not None:
             bar.close()
-    return write_split(root, split, samples, bevs, scene_index, infos, config, seed)
+    return write_split(root, split, samples, bevs, scene_index, infos, config, seed, bev_channel_names=BEV_CHANNELS)

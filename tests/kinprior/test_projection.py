@@ -261,3 +261,28 @@ def test_braking_to_a_standstill_gives_no_nan_in_either_solver():
     r = project(y[:1], DT, "vehicle", solver="ipopt")
     assert np.isfinite(r.trajectories_m).all()
     assert not any("NaN" in m or "nlp_jac_g" in m or "Invalid_Number" in m for m in r.message), r.message
+
+
+def test_a_stalled_interior_point_is_restarted_before_ipopt():
+    """Two stops of the families bench on which the first interior-point run stalls (its steps
+    shrink to 0 at the boundary): the restart from its own iterate converges, so nothing goes to
+    IPOPT, and the result is the nearest point IPOPT finds from the stalled iterate, as the hand-off
+    did (within 0.5 % in squared distance; IPOPT from the input exceeds its iterations on one)."""
+    from kinprior.feasibility import ipm
+    from kinprior.feasibility.projection import BOUND_MARGIN, curvature_gate, project_with_ipopt
+    from kinprior.limits import default_limits
+    from validation.families import make_families
+
+    lim = default_limits("vehicle")
+    y = make_families(100, seed=1)["brake_to_stop"][[81, 98]]
+    w = np.ones(y.shape[1])
+    first = ipm.solve(y, None, DT, lim, w, curvature_gate(y, None, DT, lim), BOUND_MARGIN)
+    assert not first.converged.any()  # the case this test is about
+    r = project(y, DT, lim)
+    assert r.success.all() and r.solver == ["ipm", "ipm"], (r.status, r.message)
+    assert audit(r.trajectories_m, DT, lim).strictly_feasible.all()
+    for i in range(2):
+        ref = project_with_ipopt(y[i], None, DT, lim, w, first.x_m[i], float(first.violation[i]))
+        assert ref[1], ref[2:4]  # IPOPT succeeded
+        d, d_ref = ((r.trajectories_m[i] - y[i]) ** 2).sum(), ((ref[0] - y[i]) ** 2).sum()
+        assert d <= d_ref * 1.005, (i, d, d_ref)

@@ -5,6 +5,7 @@ import json
 import numpy as np
 import pytest
 
+from kinprior.errors import KinpriorInputError
 from kinprior.io.av1 import read_av1_scenarios
 from siptraj.av1 import AV1_BEV_CHANNELS, assign_splits, import_av1, parse_splits, scenario_samples
 from siptraj.baselines import (
@@ -52,6 +53,9 @@ def test_samples_do_not_see_the_future(tmp_path):
     assert [i["object_type"] for _, _, i, _ in scenario_samples(sc, CFG, "moving")] == ["AGENT", "AV", "OTHERS"]
     s1, s2 = scenario_samples(sc, CFG, "agent"), scenario_samples(sc2, CFG, "agent")
     assert len(s1) == len(s2) == 1
+    # other-3 (frames 15-39 with gaps, moving) has 4 of 20 history frames and misses future frames;
+    # lowering the history requirement does not take a track that misses future frames
+    assert len(scenario_samples(sc, CFG, "moving", min_history_frames=1)) == 3
     for (a, bev_a, _, raw_a), (b, bev_b, _, raw_b) in zip(s1, s2):
         for name in ("agent_hist", "agent_mask", "phys", "bev_from_target"):
             np.testing.assert_array_equal(a[name], b[name])
@@ -195,3 +199,21 @@ def test_timed_schedule_and_init(tmp_path):
     copied, total = init_from_model(other, tmp_path / "run" / "model")
     assert copied == total - 1  # everything but the anchors (refitted on the training split)
     save_inference(other, tmp_path / "m2")
+
+
+def test_partial_history_targets(tmp_path):
+    """A moving OTHERS track that appears at frame 8 and stays to the end: a training target with
+    --min-history-frames 12 or less (its history masked before frame 8), not with the default 20."""
+    rows = av1_scenario_rows(seed=4, n_others=2)
+    frame8 = sorted({r[0] for r in rows})[8]
+    rows = [r for r in rows if not (r[1] == "other-1" and r[0] < frame8)]
+    (sc,) = read_av1_scenarios(_one(tmp_path / "x.csv", rows))
+    ids = lambda m: [i["track_id"] for _, _, i, _ in scenario_samples(sc, CFG, "moving", min_history_frames=m)]  # noqa: E731
+    assert "other-1" not in ids(20) and "other-1" not in ids(13)
+    sample = next(
+        s for s, _, i, _ in scenario_samples(sc, CFG, "moving", min_history_frames=12) if i["track_id"] == "other-1"
+    )
+    assert not sample["agent_mask"][0, :8].any() and sample["agent_mask"][0, 8:].all()
+    assert sample["fut_mask"].all()
+    with pytest.raises(KinpriorInputError, match="min-history-frames"):
+        import_av1(_one(tmp_path / "y.csv", rows), tmp_path / "d", {"train": 1.0}, CFG, min_history_frames=0)

@@ -20,8 +20,12 @@ def _split(observed_last3: bool) -> Split:
     if not observed_last3:
         mask[0, 0, -2] = False
         hist[0, 0, -2, :2] = 0.0  # padding, not a position
-    arrays = {"agent_hist": hist, "agent_mask": mask, "agent_pos": np.zeros((1, 1, 2), np.float32),
-              "agent_vel": np.array([[[2.0, 0.0]]], np.float32)}
+    arrays = {
+        "agent_hist": hist,
+        "agent_mask": mask,
+        "agent_pos": np.zeros((1, 1, 2), np.float32),
+        "agent_vel": np.array([[[2.0, 0.0]]], np.float32),
+    }
     return Split(Path("."), arrays, np.zeros((1, 1, 1, 1), np.uint8), np.zeros(1, np.int64), [{}])
 
 
