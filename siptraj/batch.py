@@ -35,7 +35,7 @@ from kinprior.limits import AGENT_CLASSES
 from siptraj.config import N_AGENT_FEATURES, SIPTrajConfig
 from siptraj.sample import SceneAgents, se2, target_centric_sample
 
-__all__ = ["Batch", "BatchError", "bev_from_frame", "collate", "example_batch"]
+__all__ = ["Batch", "BatchError", "bev_from_frame", "collate", "example_batch", "random_scene"]
 
 CLASS_SLICE = slice(10, 10 + len(AGENT_CLASSES))
 
@@ -161,8 +161,11 @@ def bev_from_frame(config: SIPTrajConfig, world_from_bev: np.ndarray) -> np.ndar
     return np.diag([1.0 / hx, 1.0 / hy, 1.0]) @ np.linalg.inv(world_from_bev)
 
 
-def _random_scene(cfg: SIPTrajConfig, rng: np.random.Generator) -> tuple[SceneAgents, np.ndarray, np.ndarray]:
-    """Agents on constant-turn, constant-acceleration arcs within vehicle limits, and a smooth BEV."""
+def random_scene(cfg: SIPTrajConfig, rng: np.random.Generator) -> tuple[SceneAgents, np.ndarray, np.ndarray]:
+    """A random scene for ``cfg``: agents on constant-turn, constant-acceleration arcs within
+    vehicle limits (the target, a vehicle, at index 0; the ego at 1), late-appearing agents, and a
+    smooth random BEV. Returns (scene, BEV (C_b, H, W), bev_from_world (3, 3)): the inputs of
+    :func:`siptraj.sample.target_centric_sample`."""
     n = int(rng.integers(2, cfg.max_agents + 1))
     T_h, T_f, dt = cfg.history_steps, cfg.future_steps, cfg.dt_s
     T = T_h + T_f
@@ -223,6 +226,6 @@ def example_batch(config: SIPTrajConfig, batch_size: int = 2, seed: int = 0) -> 
     rng = np.random.default_rng(seed)
     samples = []
     for _ in range(batch_size):
-        scene, bev, bev_from_world = _random_scene(config, rng)
+        scene, bev, bev_from_world = random_scene(config, rng)
         samples.append(target_centric_sample(scene, 0, config.dt_s, config.max_agents, bev, bev_from_world))
     return collate(samples)

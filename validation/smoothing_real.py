@@ -9,7 +9,9 @@ Per data set and estimator:
   consecutive observed rows of every track, one every 10 rows. Two time bases: ``time`` rolls out
   to the future rows' timestamps; ``frames`` to ``k * 0.1 s`` (the k-th future frame), which is
   what a frame-indexed benchmark does (on AV1 the two differ: 31 % of its scenarios were logged
-  at a mean rate below 9.5 Hz, so 30 frames span up to 6 s).
+  at a mean rate below 9.5 Hz, so 30 frames span up to 6 s). Argoverse 1 also on a third, the
+  ``frame clock``: the histories handed over with row k at ``k * 0.1 s`` instead of their real
+  timestamps, CV to ``k * 0.1 s`` (:func:`frame_clock`).
 * ``ratio``: CV ADE over the best naive estimator's CV ADE in the same run and time base.
 * ``beyond``: share of the history states beyond the class's hard limits (speed, total
   acceleration, jerk; curvature and yaw rate above the gate speed). Naive estimators: the raw
@@ -588,6 +590,32 @@ def diagnostics(split: str, max_scenarios: int | None) -> None:
     )
 
 
+def frame_clock(win: Windows, noises: dict[str, SmootherNoise | None]) -> None:
+    """A third protocol: the histories handed over *without* their real timestamps, on a frame
+    clock (row k at ``k * 0.1 s``), and CV rolled out at ``k * 0.1 s``: every estimate is then in
+    metres per nominal frame time, as a benchmark that indexes frames sees it. (The issue's own
+    figures match this protocol: raw last step 4.49 m, mean of the last 0.5 s 2.70 m.)"""
+    clocked = [
+        Track(tr.track_id, np.arange(tr.timestamps_s.size) * NOMINAL_DT_S, tr.positions_m, tr.object_class)
+        for tr in win.history
+    ]
+    tau = np.broadcast_to(NOMINAL_DT_S * np.arange(1, FUTURE + 1), win.future_t_s.shape)
+    ests: dict[str, Callable] = {f"naive {k}": naive_estimator(k) for k in ("last step", "whole", "last 0.5 s")}
+    for name, noise in noises.items():
+        ests[name] = kinprior_estimator(None if noise is None else {"vehicle": noise})
+    ests["describe (CLI, generic table)"] = describe_cli
+    ade = {}
+    for name, est in ests.items():
+        ls = est(clocked)
+        ade[name] = float(np.linalg.norm(rollout(ls, tau, False) - win.future_m, axis=-1).mean())
+    best = min(v for k, v in ade.items() if k.startswith("naive"))
+    print(f"\nArgoverse 1 AGENT, {len(clocked)} scenarios on a frame clock (rows at k * 0.1 s, CV to k * 0.1 s)")
+    print("| estimator | CV ADE (m) | ratio to the best naive |")
+    print("| --- | ---: | ---: |")
+    for name, v in ade.items():
+        print(f"| {name} | {v:.3f} | {v / best:.3f} |")
+
+
 def siptraj_bench(n_scenes: int, seed: int = 0) -> None:
     """What the new default changes for SIPTraj's synthetic benchmark (the demo): its observation
     model (siptraj.bench.scene.observe: white noise 0.10 m for vehicles, 5 % missed rows, the cpu
@@ -674,6 +702,15 @@ def main(argv: list[str] | None = None) -> int:
             evaluate(win, estimators_for(fitted, True)),
         )
         descriptor_change(win.history)
+        frame_clock(
+            win,
+            {
+                "kinprior default (CA + stationary)": None,
+                "kinprior 0.3 m, 3 m/s^3": SmootherNoise(0.3, 3.0),
+                "kinprior 0.4 m, 4 m/s^3": SmootherNoise(0.4, 4.0),
+                "kinprior 0.2 m, 2 m/s^3": SmootherNoise(0.2, 2.0),
+            },
+        )
         # frame rate: a history whose mean step is > 0.105 s was logged below 9.5 Hz (dropped sweeps)
         mean_dt = np.array([np.diff(tr.timestamps_s).mean() for tr in win.history])
         for name, sel in (

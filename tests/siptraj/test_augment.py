@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from siptraj.augment import mirror_batch
-from siptraj.batch import _random_scene, collate
+from siptraj.batch import collate, random_scene
 from siptraj.config import SIPTrajConfig
 from siptraj.sample import SceneAgents, target_centric_sample
 
@@ -34,7 +34,7 @@ def _pairs(n: int = 6, seed: int = 3):
     rng = np.random.default_rng(seed)
     plain, mirrored = [], []
     for _ in range(n):
-        scene, bev, bev_from_world = _random_scene(CFG, rng)
+        scene, bev, bev_from_world = random_scene(CFG, rng)
         plain.append(target_centric_sample(scene, 0, CFG.dt_s, CFG.max_agents, bev, bev_from_world))
         m = np.diag([1.0, -1.0, 1.0])
         mirrored.append(
