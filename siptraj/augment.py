@@ -25,6 +25,7 @@ from typing import Sequence
 
 import torch
 
+from kinprior.smoothing.descriptor import DESCRIPTOR_FIELDS
 from siptraj.batch import Batch
 from siptraj.config import AGENT_FEATURES
 
@@ -34,7 +35,7 @@ __all__ = ["SIN_CODED_BEV_CHANNELS", "mirror_batch"]
 SIN_CODED_BEV_CHANNELS = frozenset({"flow_sin"})
 
 _HIST_SIGNED = [AGENT_FEATURES.index(f) for f in ("y_m", "vy_mps", "ay_mps2", "sin_heading")]
-_PHYS_SIGNED = [2, 4, 5]  # accel_y, heading_y, curvature of kinprior's DESCRIPTOR_FIELDS
+_PHYS_SIGNED = [DESCRIPTOR_FIELDS.index(f) for f in ("accel_y", "heading_y", "curvature")]
 
 
 def _sign(n: int, signed: Sequence[int], like: torch.Tensor) -> torch.Tensor:

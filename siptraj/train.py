@@ -283,7 +283,9 @@ def train(
     ck_path = out / "checkpoint.pt"
     if resume and ck_path.exists():
         ck = load_checkpoint(ck_path, config)
-        if ck["train_config"] != asdict(tc) | {"max_minutes": ck["train_config"]["max_minutes"]}:
+        # a setting the checkpoint predates (e.g. mirror_prob) counts as its default
+        saved = asdict(TrainConfig()) | ck["train_config"]
+        if saved != asdict(tc) | {"max_minutes": saved["max_minutes"]}:
             raise CheckpointError(f"{ck_path}: made with other training settings {ck['train_config']}")
         model.load_state_dict(ck["model"])
         opt.load_state_dict(ck["optimizer"])

@@ -110,6 +110,17 @@ def test_resume_gives_the_same_weights_and_cut_checkpoints_are_refused(tmp_path,
     resumed = _state(train(TINY, tc, tr, tmp_path / "b", progress=False))
     assert full.keys() == resumed.keys()
     assert all(torch.equal(full[k], resumed[k]) for k in full)
+    # a checkpoint written before a setting existed resumes with that setting's default ...
+    train(TINY, tc, tr, tmp_path / "c", progress=False, stop_after_epochs=1)
+    ck_c = tmp_path / "c" / "checkpoint.pt"
+    old_ck = torch.load(ck_c, weights_only=False)
+    del old_ck["train_config"]["mirror_prob"]
+    torch.save(old_ck, ck_c)
+    assert all(torch.equal(full[k], v) for k, v in _state(train(TINY, tc, tr, tmp_path / "c", progress=False)).items())
+    # ... and is refused with another one
+    train(TINY, tc, tr, tmp_path / "d", progress=False, stop_after_epochs=1)
+    with pytest.raises(CheckpointError, match="other training settings"):
+        train(TINY, TrainConfig(epochs=2, batch_size=16, seed=1, mirror_prob=0.5), tr, tmp_path / "d", progress=False)
     # a checkpoint cut short (as by a kill mid-write) is never loaded as valid
     ck = tmp_path / "b" / "checkpoint.pt"
     raw = ck.read_bytes()
