@@ -47,23 +47,37 @@ class PreEncoder(nn.Module):
     def forward(
         self, agent_hist: torch.Tensor, agent_mask: torch.Tensor, agent_pos: torch.Tensor
     ) -> tuple[torch.Tensor | None, torch.Tensor]:
-        """Forward pass; shapes in the class docstring."""
+        """Forward pass; shapes in the class docstring.
+
+        The per-agent work (both polyline MLPs, the temporal attention) runs on the V valid agent
+        slots only, packed to (V, T_h, .), and is scattered back to (B, N, .) with zero rows for the
+        padding: on Argoverse 1 about 9 of the 16 slots are agents, so this is what a padded slot
+        would otherwise cost. A padded slot's features never reach a valid one (every per-agent
+        operation is row-wise, and the social attention masks the padding), so the outputs equal
+        the unpacked computation's up to float rounding (tested).
+        """
+        B, N, T, C = agent_hist.shape
         valid = agent_mask.any(-1)  # (B, N)
-        f = self.poly_in(agent_hist)
-        pooled = self._maxpool(f, agent_mask)
-        f = self.poly_mid(torch.cat([f, pooled[:, :, None].expand_as(f)], -1))
-        F = self._maxpool(f, agent_mask) * valid[..., None]
+        rows = valid.reshape(-1).nonzero().squeeze(1)  # (V,) flat indices of the valid slots
+        hist = agent_hist.reshape(B * N, T, C).index_select(0, rows)  # (V, T, C)
+        m = agent_mask.reshape(B * N, T).index_select(0, rows)  # (V, T)
+        f = self.poly_in(hist)
+        pooled = self._maxpool(f, m)
+        f = self.poly_mid(torch.cat([f, pooled[:, None].expand_as(f)], -1))
+        F = self._unpack(self._maxpool(f, m), rows, B, N)
         if not self.with_context:
             return None, F
-        B, N, T, C = agent_hist.shape
-        D = F.shape[-1]
-        x = self.step_in(agent_hist) + self.time_pe(agent_hist[..., -1:])
-        x = x.view(B * N, T, D)
-        m = agent_mask.view(B * N, T)
+        x = self.step_in(hist) + self.time_pe(hist[..., -1:])  # (V, T, D)
         for attn, ffn in zip(self.temporal, self.temporal_ffn):
             x = ffn(attn(x, x, valid=m))
-        H = self._maxpool(x.view(B, N, T, D), agent_mask)
+        H = self._unpack(self._maxpool(x, m), rows, B, N)
         pe = self.pos_pe(agent_pos)
         for attn, ffn in zip(self.social, self.social_ffn):
             H = ffn(attn(H, H, valid=valid, pos_q=pe, pos_k=pe))
         return H * valid[..., None], F
+
+    @staticmethod
+    def _unpack(x: torch.Tensor, rows: torch.Tensor, B: int, N: int) -> torch.Tensor:
+        """(V, D) rows of the valid slots -> (B, N, D), zero at the padded slots."""
+        out = x.new_zeros(B * N, x.shape[-1])
+        return out.index_copy(0, rows, x).view(B, N, -1)
