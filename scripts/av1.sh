@@ -10,7 +10,8 @@
 # the use_bev=false variant with the same budget and tabulates it; AV1_VARIANTS="NAME:KEY=VALUE ..."
 # any others (e.g. 'bounded:output_head="bounded_rollout"'); each adds one budget. AV1_MIRROR: the
 # share of training samples mirrored per step (siptraj.augment); AV1_MIN_HISTORY: training targets
-# other than the AGENT need this many of the 20 history frames (default 20: present in all 50).
+# other than the AGENT need this many of the 20 history frames (default 20: present in all 50);
+# AV1_REPEAT: FIELD=VALUE:N, training samples repeated per epoch (e.g. object_type=AGENT:2; default none).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
@@ -19,6 +20,7 @@ SRC=${AV1_SRC:-../shared/data/argoverse1/forecasting_3000.parquet}
 MINUTES=${AV1_TRAIN_MINUTES:-33}
 MIRROR=${AV1_MIRROR:-0}
 MIN_HISTORY=${AV1_MIN_HISTORY:-20}
+REPEAT=${AV1_REPEAT:-}
 PY=.venv/bin/python
 DATA="$OUT/data"
 START=$(date +%s)
@@ -27,7 +29,7 @@ if [ ! -f "$DATA/val/manifest.json" ]; then
   $PY -m siptraj import av1 "$SRC" --out "$DATA" --splits train=0.9,val=0.1 --seed 0 \
     --min-history-frames "$MIN_HISTORY"
 fi
-TRAIN_ARGS=(--data "$DATA" --preset av1 --epochs 40 --batch-size 32 --lr 1e-3 --max-minutes "$MINUTES" --timed-schedule --mirror-prob "$MIRROR")
+TRAIN_ARGS=(--data "$DATA" --preset av1 --epochs 40 --batch-size 32 --lr 1e-3 --max-minutes "$MINUTES" --timed-schedule --mirror-prob "$MIRROR" --repeat "$REPEAT")
 $PY -m siptraj train "${TRAIN_ARGS[@]}" --out "$OUT"
 $PY -m siptraj eval --model "$OUT/model" --data "$DATA" --split val --format json --out "$OUT/metrics_val.json" > /dev/null
 EXTRA=()

@@ -82,6 +82,12 @@ def main(argv: list[str] | None = None) -> int:
         default=0.0,
         help="share of training samples mirrored across the target's heading axis per step (siptraj.augment; 0: off)",
     )
+    t.add_argument(
+        "--repeat",
+        default="",
+        metavar="FIELD=VALUE:N",
+        help="samples whose info FIELD equals VALUE appear N times per epoch (e.g. object_type=AGENT:2; default: none)",
+    )
     e = sub.add_parser("eval", help="evaluate a trained model folder on a split")
     e.add_argument("--model", required=True, help="folder with model.safetensors + config.json")
     e.add_argument("--data", required=True)
@@ -186,6 +192,7 @@ def _run(args) -> int:
                 warmup_epochs=args.warmup_epochs,
                 timed_schedule=args.timed_schedule,
                 mirror_prob=args.mirror_prob,
+                repeat=args.repeat,
             ),
             tr,
             args.out,

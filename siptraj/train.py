@@ -62,6 +62,9 @@ class TrainConfig:
         False  # with max_minutes: the schedule runs on elapsed time, ending at max_minutes (see train())
     )
     mirror_prob: float = 0.0  # share of training samples mirrored per step (siptraj.augment.mirror_batch)
+    # "FIELD=VALUE:N": the training samples whose per-sample info has FIELD == VALUE appear N times
+    # per epoch (e.g. "object_type=AGENT:2" on Argoverse 1); "" = every sample once
+    repeat: str = ""
 
     def __post_init__(self) -> None:
         for name in ("epochs", "batch_size", "threads"):
@@ -72,6 +75,34 @@ class TrainConfig:
                 raise ValueError(f"{name}: expected > 0, got {getattr(self, name)!r}")
         if not 0.0 <= self.mirror_prob <= 1.0:
             raise ValueError(f"mirror_prob: expected a share in [0, 1], got {self.mirror_prob!r}")
+        if self.repeat:
+            parse_repeat(self.repeat)
+
+
+def parse_repeat(spec: str) -> tuple[str, str, int]:
+    """``"FIELD=VALUE:N"`` -> (FIELD, VALUE, N), N an integer >= 1."""
+    field, eq, rest = spec.partition("=")
+    value, colon, times = rest.rpartition(":")
+    if not (eq and colon and field and value and times.isdigit() and int(times) >= 1):
+        raise ValueError(
+            f"repeat: expected FIELD=VALUE:N with N an integer >= 1 (e.g. object_type=AGENT:2), got {spec!r}"
+        )
+    return field, value, int(times)
+
+
+def epoch_rows(split: Split, repeat: str) -> np.ndarray:
+    """The sample indices one epoch draws from (in order; the epoch permutes them): every sample
+    once, plus N - 1 more copies of those that ``repeat`` selects."""
+    rows = np.arange(len(split))
+    if not repeat:
+        return rows
+    field, value, times = parse_repeat(repeat)
+    if not any(field in info for info in split.info):
+        raise ValueError(f"repeat: no training sample of {split.path} has the info field {field!r}")
+    hit = np.array([str(info.get(field)) == value for info in split.info], dtype=bool)
+    if not hit.any():
+        raise ValueError(f"repeat: no training sample of {split.path} has {field} == {value!r}")
+    return np.concatenate([rows, np.repeat(np.flatnonzero(hit), times - 1)])
 
 
 def _lr_factor(step: int, steps_per_epoch: int, tc: TrainConfig) -> float:
@@ -270,7 +301,8 @@ def train(
         lr=tc.lr,
         fused=True,  # one kernel over all tensors: the same update, ~15 ms less per step on 2 cores
     )
-    n = len(train_split)
+    pool = epoch_rows(train_split, tc.repeat)
+    n = len(pool)
     per_rank = tc.batch_size // world if world > 1 else tc.batch_size
     steps_per_epoch = max(1, n // tc.batch_size)
     # timed_schedule (a time budget): the learning rate follows the elapsed share u = t / max_minutes of
@@ -310,7 +342,7 @@ def train(
     global_step = start_epoch * steps_per_epoch
     while global_step < tc.epochs * steps_per_epoch:
         net.train()
-        order = np.random.default_rng([tc.seed, epoch]).permutation(n)
+        order = pool[np.random.default_rng([tc.seed, epoch]).permutation(n)]
         sums: dict[str, float] = {}
         bar = range(steps_per_epoch)
         if progress and rank == 0:

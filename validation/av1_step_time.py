@@ -1,11 +1,18 @@
-"""Time per training step of the ``av1`` preset with and without its BEV branch, in one process.
+"""Time per training step of the ``av1`` preset, two variants in one process.
 
-Both models are built from the same preset (``use_bev`` on / off), warmed up by one step, then
-timed on the same batch of 32 training samples, interleaved (on, off, on, off, ...), so that a
-change of the machine's speed hits both alike. One thread by default.
+``--compare bev`` (the default): with and without the BEV branch (``use_bev`` on / off).
+``--compare packing``: the pre-encoder on the valid agent slots only (``packed``, the default)
+against every slot (``packed = False``, the former layout), with fused AdamW against the plain
+loop (the rest of the train step as in ``siptraj.train``).
+
+Both models are built from the same preset and seed, warmed up by one step, then timed on the
+same batches of training samples, interleaved (A, B, A, B, ...), so that a change of the
+machine's speed hits both alike. Printed: median, mean, p90 and max per step, and the ratio of
+the medians and of the means. One thread by default.
 
 Run (after ``siptraj import av1``, e.g. by ``bash scripts/av1.sh``):
-``.venv/bin/python -m validation.av1_step_time [--data runs/av1/data] [--steps 4] [--threads 1]``
+``.venv/bin/python -m validation.av1_step_time [--data runs/av1/data] [--compare bev|packing]
+[--steps 4] [--threads 1]``
 """
 
 from __future__ import annotations
@@ -26,34 +33,47 @@ from siptraj.train import fit_model_anchors, train_step
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", default="runs/av1/data")
+    parser.add_argument("--compare", choices=("bev", "packing"), default="bev")
     parser.add_argument("--steps", type=int, default=4)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--batch-size", type=int, default=32)
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
+    torch.use_deterministic_algorithms(True)  # as siptraj.train
+    base = SIPTrajConfig.preset("av1")
+    if args.compare == "bev":
+        variants = {
+            "use_bev on": (dataclasses.replace(base, use_bev=True), True, False),
+            "use_bev off": (dataclasses.replace(base, use_bev=False), True, False),
+        }
+    else:
+        variants = {"packed, fused AdamW": (base, True, True), "every slot, plain AdamW": (base, False, False)}
+    rng = np.random.default_rng(0)
     models = {}
-    for bev in (True, False):
-        cfg = dataclasses.replace(SIPTrajConfig.preset("av1"), use_bev=bev)
+    for name, (cfg, packed, fused) in variants.items():
         split = load_split(args.data, "train", cfg, verify=False)
         torch.manual_seed(0)
         model = SIPTraj(cfg)
+        model.pre_encoder.packed = packed
         fit_model_anchors(model, split)
-        opt = torch.optim.AdamW(model.parameters(), lr=1e-3)
-        batch = split.batch(np.arange(args.batch_size))
-        train_step(model, model, opt, batch, cfg, 1.0)  # warm-up
-        models[bev] = (cfg, model, opt, batch)
-    times: dict[bool, list[float]] = {True: [], False: []}
-    for _ in range(args.steps):
-        for bev, (cfg, model, opt, batch) in models.items():
+        opt = torch.optim.AdamW(model.parameters(), lr=1e-4, fused=fused)
+        models[name] = (cfg, model, opt, split)
+    batches = [np.sort(rng.choice(len(split), args.batch_size, replace=False)) for _ in range(args.steps + 1)]
+    times: dict[str, list[float]] = {name: [] for name in models}
+    for i, rows in enumerate(batches):
+        for name, (cfg, model, opt, split) in models.items():
+            batch = split.batch(rows)
             t0 = time.perf_counter()
             train_step(model, model, opt, batch, cfg, 1.0)
-            times[bev].append(time.perf_counter() - t0)
-    for bev, t in times.items():
+            if i > 0:  # the first is the warm-up
+                times[name].append(time.perf_counter() - t0)
+    for name, t in times.items():
         print(
-            f"use_bev {'on ' if bev else 'off'}: median {np.median(t):.3f} s, mean {np.mean(t):.3f} s, "
+            f"{name}: median {np.median(t):.3f} s, mean {np.mean(t):.3f} s, p90 {np.percentile(t, 90):.3f} s, "
             f"max {np.max(t):.3f} s per step ({args.steps} steps, {args.threads} thread(s), batch {args.batch_size})"
         )
-    print(f"off / on: {np.median(times[False]) / np.median(times[True]):.2f}")
+    a, b = list(times.values())
+    print(f"second / first: median {np.median(b) / np.median(a):.2f}, mean {np.mean(b) / np.mean(a):.2f}")
     return 0
 
 

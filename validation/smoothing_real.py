@@ -34,7 +34,8 @@ Run: ``.venv/bin/python -m validation.smoothing_real [--split val|all] [--max-sc
 ``--tune`` adds the grid over the vehicle noise on the training split that chose the default;
 ``--only diagnostics`` the figures of "why" in docs/smoothing.md (end effects, heading-aligned
 noise, Huber, IMM, innovation whiteness, time steps); ``--only siptraj`` what the default
-changes on SIPTraj's synthetic benchmark.
+changes on SIPTraj's synthetic benchmark; ``--only linear-bound`` the best linear estimator on
+the frame clock (:func:`linear_bound`; also part of the default run).
 """
 
 from __future__ import annotations
@@ -263,6 +264,15 @@ def av1_windows(split: str, max_scenarios: int | None) -> tuple[Windows, list[Tr
 
     win = Windows([mk(i) for i in test], T[test, HISTORY:], P[test, HISTORY:])
     return win, [mk(i) for i in train]
+
+
+def av1_training_windows(train: list[Track]) -> Windows:
+    """The AGENT windows, futures included, of the training histories ``train`` (from
+    :func:`av1_windows`)."""
+    everything, _ = av1_windows("all", None)
+    train_ids = {tr.track_id for tr in train}
+    idx = [i for i, tr in enumerate(everything.history) if tr.track_id in train_ids]
+    return Windows([everything.history[i] for i in idx], everything.future_t_s[idx], everything.future_m[idx])
 
 
 def evaluate(win: Windows, estimators: dict[str, Callable]) -> dict[str, dict]:
@@ -616,6 +626,71 @@ def frame_clock(win: Windows, noises: dict[str, SmootherNoise | None]) -> None:
         print(f"| {name} | {v:.3f} | {v / best:.3f} |")
 
 
+def linear_bound(held: Windows, train: Windows) -> None:
+    """The best any *linear* estimator can do on the frame clock. With every step 0.1 s, a Kalman
+    filter with any constant model, noise and prior (CA, Singer, CV, any sigma) ends at a fixed
+    linear function of the 20 positions: with ``z_i = p_i - p_19``,
+    ``p = p_19 + sum_i (a_i z_i + c_i J z_i)``, ``v = sum_i (b_i z_i + d_i J z_i)`` (``J`` the
+    90-degree rotation; 80 weights, equivariant to rotations and translations). The weights
+    minimising the CV ADE itself are fitted on the training scenarios (L-BFGS, float64, from 0)
+    and evaluated on the held-out ones; the fit's training ADE is a lower bound for the
+    training split, its held-out ADE what the best linear estimator reaches unseen."""
+    import torch
+
+    tau = torch.tensor(NOMINAL_DT_S * np.arange(1, FUTURE + 1))
+
+    def tensors(win: Windows):
+        p = np.stack([tr.positions_m for tr in win.history])  # (N, 20, 2)
+        z = torch.tensor(p - p[:, -1:])
+        return z, torch.stack([z, torch.stack([-z[..., 1], z[..., 0]], -1)], 2), torch.tensor(win.future_m - p[:, -1:])
+
+    def ade(zz, fut, w) -> torch.Tensor:  # zz (N, 20, 2 [z, Jz], 2); w (2 [pos, vel], 20, 2)
+        pos, vel = torch.einsum("nirc,kir->knc", zz, w)
+        return torch.linalg.norm(pos[:, None] + tau[None, :, None] * vel[:, None] - fut, dim=-1).mean()
+
+    _, zz_tr, fut_tr = tensors(train)
+    _, zz_te, fut_te = tensors(held)
+    w = torch.zeros(2, HISTORY, 2, dtype=torch.float64, requires_grad=True)
+    opt = torch.optim.LBFGS([w], max_iter=400, line_search_fn="strong_wolfe", tolerance_grad=1e-10)
+
+    def closure():
+        opt.zero_grad()
+        loss = ade(zz_tr, fut_tr, w)
+        loss.backward()
+        return loss
+
+    for _ in range(4):
+        opt.step(closure)
+    clock = [
+        Track(tr.track_id, np.arange(tr.timestamps_s.size) * NOMINAL_DT_S, tr.positions_m, tr.object_class)
+        for tr in held.history + train.history
+    ]
+    n_held = len(held.history)
+    print(
+        f"\nThe best linear estimator on the frame clock ({len(train.history)} training scenarios fit, "
+        f"{n_held} held out)"
+    )
+    print("| estimator | CV ADE training (m) | ratio | CV ADE held out (m) | ratio |")
+    print("| --- | ---: | ---: | ---: | ---: |")
+    futs = np.concatenate([held.future_m, train.future_m])
+    taus = np.broadcast_to(NOMINAL_DT_S * np.arange(1, FUTURE + 1), futs.shape[:2])
+    rows = {}
+    for name, est in (
+        ("naive last 0.5 s", naive_estimator("last 0.5 s")),
+        ("kinprior default", kinprior_estimator(None)),
+    ):
+        err = np.linalg.norm(rollout(est(clock), taus, False) - futs, axis=-1).mean(1)
+        rows[name] = (float(err[n_held:].mean()), float(err[:n_held].mean()))
+    with torch.no_grad():
+        rows["best linear (80 weights fitted to the training ADE)"] = (
+            float(ade(zz_tr, fut_tr, w)),
+            float(ade(zz_te, fut_te, w)),
+        )
+    base = rows["naive last 0.5 s"]
+    for name, (a, b) in rows.items():
+        print(f"| {name} | {a:.3f} | {a / base[0]:.3f} | {b:.3f} | {b / base[1]:.3f} |")
+
+
 def siptraj_bench(n_scenes: int, seed: int = 0) -> None:
     """What the new default changes for SIPTraj's synthetic benchmark (the demo): its observation
     model (siptraj.bench.scene.observe: white noise 0.10 m for vehicles, 5 % missed rows, the cpu
@@ -680,7 +755,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--max-scenarios", type=int, default=None, help="subsample AV1 (quick runs)")
     parser.add_argument("--tune", action="store_true", help="also print the noise grid on the AV1 training split")
-    parser.add_argument("--only", choices=("av1", "av2", "kitti", "synthetic", "diagnostics", "siptraj"), default=None)
+    parser.add_argument(
+        "--only", choices=("av1", "av2", "kitti", "synthetic", "diagnostics", "siptraj", "linear-bound"), default=None
+    )
     parser.add_argument("--scenes", type=int, default=60, help="synthetic SIPTraj scenes for --only siptraj")
     args = parser.parse_args(argv)
     if not SHARED.is_dir():
@@ -692,6 +769,10 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.only == "siptraj":
         siptraj_bench(args.scenes)
+        return 0
+    if args.only == "linear-bound":
+        held, train = av1_windows("val", None)
+        linear_bound(held, av1_training_windows(train))
         return 0
     if args.only in (None, "av1"):
         win, train = av1_windows(args.split, args.max_scenarios)
@@ -711,6 +792,8 @@ def main(argv: list[str] | None = None) -> int:
                 "kinprior 0.2 m, 2 m/s^3": SmootherNoise(0.2, 2.0),
             },
         )
+        if args.split == "val" and not args.max_scenarios:
+            linear_bound(win, av1_training_windows(train))
         # frame rate: a history whose mean step is > 0.105 s was logged below 9.5 Hz (dropped sweeps)
         mean_dt = np.array([np.diff(tr.timestamps_s).mean() for tr in win.history])
         for name, sel in (
@@ -725,10 +808,7 @@ def main(argv: list[str] | None = None) -> int:
                 evaluate(sub, estimators_for(fitted, False)),
             )
         if args.tune:
-            everything, _ = av1_windows("all", None)
-            train_ids = {tr.track_id for tr in train}
-            idx = [i for i, tr in enumerate(everything.history) if tr.track_id in train_ids]
-            tune(Windows([everything.history[i] for i in idx], everything.future_t_s[idx], everything.future_m[idx]))
+            tune(av1_training_windows(train))
     if args.only in (None, "av2"):
         scen = next((SHARED / "av2" / "motion_forecasting").glob("*/scenario_*.parquet"), None)
         from kinprior.io import read_av2_scenario, read_av2_sensor_log

@@ -28,6 +28,7 @@ class PreEncoder(nn.Module):
         D, h = config.hidden_dim, config.n_heads
         self.poly_in = MLP(N_AGENT_FEATURES, D, D)
         self.poly_mid = MLP(2 * D, D, D)
+        self.packed = True  # compute the valid agent slots only (see forward)
         self.with_context = config.a2s  # H feeds only A2S; without it only F is built
         if not self.with_context:
             return
@@ -44,40 +45,50 @@ class PreEncoder(nn.Module):
         x = x.masked_fill(~mask[..., None], float("-inf")).amax(dim=-2)
         return torch.where(torch.isfinite(x), x, torch.zeros_like(x))
 
+    def _per_agent(self, hist: torch.Tensor, m: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """The row-wise part, on M agent histories: hist (M, T_h, 18), m (M, T_h) -> the pooled
+        polyline token (M, D) and the pooled temporal feature (M, D) (None without context)."""
+        f = self.poly_in(hist)
+        pooled = self._maxpool(f, m)
+        f = self.poly_mid(torch.cat([f, pooled[:, None].expand_as(f)], -1))
+        F = self._maxpool(f, m)
+        if not self.with_context:
+            return F, None
+        x = self.step_in(hist) + self.time_pe(hist[..., -1:])  # (M, T_h, D)
+        for attn, ffn in zip(self.temporal, self.temporal_ffn):
+            x = ffn(attn(x, x, valid=m))
+        return F, self._maxpool(x, m)
+
     def forward(
         self, agent_hist: torch.Tensor, agent_mask: torch.Tensor, agent_pos: torch.Tensor
     ) -> tuple[torch.Tensor | None, torch.Tensor]:
         """Forward pass; shapes in the class docstring.
 
-        The per-agent work (both polyline MLPs, the temporal attention) runs on the V valid agent
-        slots only, packed to (V, T_h, .), and is scattered back to (B, N, .) with zero rows for the
-        padding: on Argoverse 1 about 9 of the 16 slots are agents, so this is what a padded slot
-        would otherwise cost. A padded slot's features never reach a valid one (every per-agent
-        operation is row-wise, and the social attention masks the padding), so the outputs equal
-        the unpacked computation's up to float rounding (tested).
+        With ``packed`` (the default) the row-wise work (both polyline MLPs, the temporal
+        attention) runs on the V valid agent slots only, gathered to (V, T_h, .), and is scattered
+        back to (B, N, .) with zero rows at the padding: on Argoverse 1 about 9 of the 16 slots
+        hold an agent. A padded slot never reaches a valid one (the row-wise work is per row, the
+        social attention masks the padding), so both layouts give the same outputs and gradients
+        up to float rounding (tested); ``packed = False`` computes every slot, the former layout.
         """
         B, N, T, C = agent_hist.shape
         valid = agent_mask.any(-1)  # (B, N)
-        rows = valid.reshape(-1).nonzero().squeeze(1)  # (V,) flat indices of the valid slots
-        hist = agent_hist.reshape(B * N, T, C).index_select(0, rows)  # (V, T, C)
-        m = agent_mask.reshape(B * N, T).index_select(0, rows)  # (V, T)
-        f = self.poly_in(hist)
-        pooled = self._maxpool(f, m)
-        f = self.poly_mid(torch.cat([f, pooled[:, None].expand_as(f)], -1))
-        F = self._unpack(self._maxpool(f, m), rows, B, N)
-        if not self.with_context:
+        if self.packed:
+            rows = valid.reshape(-1).nonzero().squeeze(1)  # (V,) flat indices of the valid slots
+            F, H = self._per_agent(
+                agent_hist.reshape(B * N, T, C).index_select(0, rows),
+                agent_mask.reshape(B * N, T).index_select(0, rows),
+            )
+            F = agent_hist.new_zeros(B * N, F.shape[-1]).index_copy(0, rows, F).view(B, N, -1)
+            if H is not None:
+                H = agent_hist.new_zeros(B * N, H.shape[-1]).index_copy(0, rows, H).view(B, N, -1)
+        else:
+            F, H = self._per_agent(agent_hist.reshape(B * N, T, C), agent_mask.reshape(B * N, T))
+            F = F.view(B, N, -1) * valid[..., None]
+            H = None if H is None else H.view(B, N, -1)
+        if H is None:
             return None, F
-        x = self.step_in(hist) + self.time_pe(hist[..., -1:])  # (V, T, D)
-        for attn, ffn in zip(self.temporal, self.temporal_ffn):
-            x = ffn(attn(x, x, valid=m))
-        H = self._unpack(self._maxpool(x, m), rows, B, N)
         pe = self.pos_pe(agent_pos)
         for attn, ffn in zip(self.social, self.social_ffn):
             H = ffn(attn(H, H, valid=valid, pos_q=pe, pos_k=pe))
         return H * valid[..., None], F
-
-    @staticmethod
-    def _unpack(x: torch.Tensor, rows: torch.Tensor, B: int, N: int) -> torch.Tensor:
-        """(V, D) rows of the valid slots -> (B, N, D), zero at the padded slots."""
-        out = x.new_zeros(B * N, x.shape[-1])
-        return out.index_copy(0, rows, x).view(B, N, -1)

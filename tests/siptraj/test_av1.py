@@ -217,3 +217,29 @@ def test_partial_history_targets(tmp_path):
     assert sample["fut_mask"].all()
     with pytest.raises(KinpriorInputError, match="min-history-frames"):
         import_av1(_one(tmp_path / "y.csv", rows), tmp_path / "d", {"train": 1.0}, CFG, min_history_frames=0)
+
+
+def test_repeat_draws_the_chosen_samples_n_times_per_epoch(tmp_path):
+    from siptraj.train import TrainConfig, epoch_rows
+
+    src = make_folder(tmp_path / "csv", 3)
+    import_av1(src, tmp_path / "d", {"train": 1.0}, CFG, seed=0, workers=1, progress=False)
+    tr = load_split(tmp_path / "d", "train", CFG)
+    agent = [i for i, info in enumerate(tr.info) if info["object_type"] == "AGENT"]
+    assert len(agent) == 3 and len(tr) > 3
+    assert np.array_equal(epoch_rows(tr, ""), np.arange(len(tr)))
+    rows = epoch_rows(tr, "object_type=AGENT:3")
+    counts = np.bincount(rows, minlength=len(tr))
+    assert len(rows) == len(tr) + 2 * 3
+    assert all(counts[i] == 3 for i in agent) and all(c == 1 for i, c in enumerate(counts) if i not in agent)
+    for bad, msg in (
+        ("object_type=AGENT", "FIELD=VALUE:N"),
+        ("object_type=AGENT:0", "FIELD=VALUE:N"),
+        ("=x:2", "FIELD"),
+    ):
+        with pytest.raises(ValueError, match=msg):
+            TrainConfig(repeat=bad)
+    with pytest.raises(ValueError, match="info field 'colour'"):
+        epoch_rows(tr, "colour=red:2")
+    with pytest.raises(ValueError, match="object_type == 'BUS'"):
+        epoch_rows(tr, "object_type=BUS:2")

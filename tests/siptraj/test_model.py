@@ -312,35 +312,26 @@ def test_the_readme_entry_points_exist():
     )
 
 
-def _pre_encoder_unpacked(enc, hist, mask, pos):
-    """The pre-encoder computed on every slot, padding included (its former layout)."""
-    valid = mask.any(-1)
-    f = enc.poly_in(hist)
-    pooled = enc._maxpool(f, mask)
-    f = enc.poly_mid(torch.cat([f, pooled[:, :, None].expand_as(f)], -1))
-    F = enc._maxpool(f, mask) * valid[..., None]
-    B, N, T, _ = hist.shape
-    x = (enc.step_in(hist) + enc.time_pe(hist[..., -1:])).view(B * N, T, -1)
-    for attn, ffn in zip(enc.temporal, enc.temporal_ffn):
-        x = ffn(attn(x, x, valid=mask.view(B * N, T)))
-    H = enc._maxpool(x.view(B, N, T, -1), mask)
-    pe = enc.pos_pe(pos)
-    for attn, ffn in zip(enc.social, enc.social_ffn):
-        H = ffn(attn(H, H, valid=valid, pos_q=pe, pos_k=pe))
-    return H * valid[..., None], F
-
-
-def test_packed_pre_encoder_equals_the_unpacked_computation_and_its_gradients():
-    cfg = dataclasses.replace(CPU, max_agents=8)
+@pytest.mark.parametrize("a2s", [True, False])
+def test_packed_pre_encoder_equals_the_unpacked_computation_and_its_gradients(a2s):
+    cfg = dataclasses.replace(CPU, max_agents=8, a2s=a2s)
     batch = _pad(siptraj.example_batch(cfg, 3, seed=5), 4, seed=6)
-    enc = _model(cfg).pre_encoder
-    hist = batch.agent_hist.clone().requires_grad_(True)
-    H, F = enc(hist, batch.agent_mask, batch.agent_pos)
-    H0, F0 = _pre_encoder_unpacked(enc, hist, batch.agent_mask, batch.agent_pos)
     assert (~batch.agent_mask.any(-1)).any() and batch.agent_mask.any(-1).any()
-    assert torch.allclose(H, H0, atol=1e-5) and torch.allclose(F, F0, atol=1e-5)
-    g = torch.autograd.grad((H.square().sum() + F.sum()), [hist, *enc.parameters()], allow_unused=True)
-    g0 = torch.autograd.grad((H0.square().sum() + F0.sum()), [hist, *enc.parameters()], allow_unused=True)
+    enc = _model(cfg).pre_encoder
+    params = list(enc.parameters())
+    results = []
+    for packed in (True, False):
+        enc.packed = packed
+        hist = batch.agent_hist.clone().requires_grad_(True)
+        H, F = enc(hist, batch.agent_mask, batch.agent_pos)
+        loss = F.sum() + (0.0 if H is None else H.square().sum())
+        results.append((H, F, torch.autograd.grad(loss, [hist, *params], allow_unused=True)))
+    (H, F, g), (H0, F0, g0) = results
+    assert (H is None) == (not a2s) == (H0 is None)
+    if a2s:
+        assert torch.allclose(H, H0, atol=1e-5)
+    assert torch.allclose(F, F0, atol=1e-5)
+    assert F[~batch.agent_mask.any(-1)].abs().max() == 0
     for a, b in zip(g, g0):
         assert (a is None) == (b is None)
         if a is not None:
