@@ -29,8 +29,9 @@ if [ ! -f "$DATA/val/manifest.json" ]; then
   $PY -m siptraj import av1 "$SRC" --out "$DATA" --splits train=0.9,val=0.1 --seed 0 \
     --min-history-frames "$MIN_HISTORY"
 fi
-TRAIN_ARGS=(--data "$DATA" --preset av1 --epochs 40 --batch-size 32 --lr 1e-3 --max-minutes "$MINUTES" --timed-schedule --mirror-prob "$MIRROR" --repeat "$REPEAT")
-$PY -m siptraj train "${TRAIN_ARGS[@]}" --out "$OUT"
+# the training settings, shared by the main model and every variant
+COMMON=(--epochs 40 --batch-size 32 --lr 1e-3 --max-minutes "$MINUTES" --timed-schedule --mirror-prob "$MIRROR" --repeat "$REPEAT")
+$PY -m siptraj train --data "$DATA" --preset av1 "${COMMON[@]}" --out "$OUT"
 $PY -m siptraj eval --model "$OUT/model" --data "$DATA" --split val --format json --out "$OUT/metrics_val.json" > /dev/null
 EXTRA=()
 # variants trained with the same budget and tabulated beside the main model: NAME:KEY=VALUE (TOML
@@ -40,8 +41,7 @@ if [ "${AV1_NO_BEV:-0}" = "1" ]; then VARIANTS="no_bev:use_bev=false $VARIANTS";
 for V in $VARIANTS; do
   NAME=${V%%:*}
   printf 'preset = "av1"\n%s\n' "${V#*:}" > "$OUT/$NAME.toml"
-  $PY -m siptraj train --data "$DATA" --config "$OUT/$NAME.toml" --epochs 40 --batch-size 32 --lr 1e-3 \
-    --max-minutes "$MINUTES" --timed-schedule --mirror-prob "$MIRROR" --out "$OUT/$NAME"
+  $PY -m siptraj train --data "$DATA" --config "$OUT/$NAME.toml" "${COMMON[@]}" --out "$OUT/$NAME"
   $PY -m siptraj eval --model "$OUT/$NAME/model" --data "$DATA" --split val --format json \
     --out "$OUT/$NAME/metrics_val.json" > /dev/null
   EXTRA+=(--extra "$NAME (${V#*:})=$OUT/$NAME/metrics_val.json")

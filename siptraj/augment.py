@@ -62,32 +62,31 @@ def mirror_batch(batch: Batch, which: torch.Tensor, bev_channel_names: Sequence[
         raise ValueError(f"which: expected a ({batch.batch_size},) bool tensor, got shape {tuple(which.shape)}")
     if not bool(which.any()):
         return batch
-    w = which
 
     def flip_last(x: torch.Tensor | None, signs: torch.Tensor) -> torch.Tensor | None:
         if x is None:
             return None
         shape = (-1,) + (1,) * (x.dim() - 2) + (x.shape[-1],)
-        return torch.where(w.view(shape[:-1] + (1,)), x * signs, x)
+        return torch.where(which.view(shape[:-1] + (1,)), x * signs, x)
 
     y_only = _sign(2, [1], batch.agent_pos)
     hist = flip_last(batch.agent_hist, _sign(batch.agent_hist.shape[-1], _HIST_SIGNED, batch.agent_hist))
     phys_sign = _sign(batch.phys.shape[-1], _PHYS_SIGNED, batch.phys)
     m = torch.diag(torch.tensor([1.0, -1.0, 1.0], dtype=batch.bev_from_target.dtype))
-    bev_from_target = torch.where(w[:, None, None], batch.bev_from_target @ m, batch.bev_from_target)
+    bev_from_target = torch.where(which[:, None, None], batch.bev_from_target @ m, batch.bev_from_target)
     bev = batch.bev
     signed = [i for i, name in enumerate(bev_channel_names or ()) if name in SIN_CODED_BEV_CHANNELS]
     if signed:
         bev = bev.clone()
         for c in signed:
             v = bev[:, c]
-            bev[:, c] = torch.where(w[:, None, None] & (v > 0), 1.0 - v, v)
+            bev[:, c] = torch.where(which[:, None, None] & (v > 0), 1.0 - v, v)
     return replace(
         batch,
         agent_hist=hist,
         agent_pos=flip_last(batch.agent_pos, y_only),
         agent_vel=flip_last(batch.agent_vel, y_only),
-        agent_heading=torch.where(w[:, None], -batch.agent_heading, batch.agent_heading),
+        agent_heading=torch.where(which[:, None], -batch.agent_heading, batch.agent_heading),
         phys=flip_last(batch.phys, phys_sign),
         phys_raw=flip_last(batch.phys_raw, phys_sign),
         bev=bev,

@@ -299,7 +299,7 @@ def train(
     opt = torch.optim.AdamW(
         [{"params": decay, "weight_decay": tc.weight_decay}, {"params": no_decay, "weight_decay": 0.0}],
         lr=tc.lr,
-        fused=True,  # one kernel over all tensors: the same update, ~15 ms less per step on 2 cores
+        fused=True,  # the same update in one kernel over all tensors (validation.av1_step_time --compare packing)
     )
     pool = epoch_rows(train_split, tc.repeat)
     n = len(pool)

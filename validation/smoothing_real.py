@@ -600,15 +600,20 @@ def diagnostics(split: str, max_scenarios: int | None) -> None:
     )
 
 
+def on_frame_clock(history: list[Track]) -> list[Track]:
+    """The histories with row k at ``k * 0.1 s`` instead of their real timestamps."""
+    return [
+        Track(tr.track_id, np.arange(tr.timestamps_s.size) * NOMINAL_DT_S, tr.positions_m, tr.object_class)
+        for tr in history
+    ]
+
+
 def frame_clock(win: Windows, noises: dict[str, SmootherNoise | None]) -> None:
     """A third protocol: the histories handed over *without* their real timestamps, on a frame
     clock (row k at ``k * 0.1 s``), and CV rolled out at ``k * 0.1 s``: every estimate is then in
     metres per nominal frame time, as a benchmark that indexes frames sees it. (The issue's own
     figures match this protocol: raw last step 4.49 m, mean of the last 0.5 s 2.70 m.)"""
-    clocked = [
-        Track(tr.track_id, np.arange(tr.timestamps_s.size) * NOMINAL_DT_S, tr.positions_m, tr.object_class)
-        for tr in win.history
-    ]
+    clocked = on_frame_clock(win.history)
     tau = np.broadcast_to(NOMINAL_DT_S * np.arange(1, FUTURE + 1), win.future_t_s.shape)
     ests: dict[str, Callable] = {f"naive {k}": naive_estimator(k) for k in ("last step", "whole", "last 0.5 s")}
     for name, noise in noises.items():
@@ -639,17 +644,18 @@ def linear_bound(held: Windows, train: Windows) -> None:
 
     tau = torch.tensor(NOMINAL_DT_S * np.arange(1, FUTURE + 1))
 
-    def tensors(win: Windows):
+    def tensors(win: Windows) -> tuple[torch.Tensor, torch.Tensor]:
+        """-> [z, J z] (N, 20, 2, 2) and the future relative to p_19 (N, 30, 2)."""
         p = np.stack([tr.positions_m for tr in win.history])  # (N, 20, 2)
         z = torch.tensor(p - p[:, -1:])
-        return z, torch.stack([z, torch.stack([-z[..., 1], z[..., 0]], -1)], 2), torch.tensor(win.future_m - p[:, -1:])
+        return torch.stack([z, torch.stack([-z[..., 1], z[..., 0]], -1)], 2), torch.tensor(win.future_m - p[:, -1:])
 
     def ade(zz, fut, w) -> torch.Tensor:  # zz (N, 20, 2 [z, Jz], 2); w (2 [pos, vel], 20, 2)
         pos, vel = torch.einsum("nirc,kir->knc", zz, w)
         return torch.linalg.norm(pos[:, None] + tau[None, :, None] * vel[:, None] - fut, dim=-1).mean()
 
-    _, zz_tr, fut_tr = tensors(train)
-    _, zz_te, fut_te = tensors(held)
+    zz_tr, fut_tr = tensors(train)
+    zz_te, fut_te = tensors(held)
     w = torch.zeros(2, HISTORY, 2, dtype=torch.float64, requires_grad=True)
     opt = torch.optim.LBFGS([w], max_iter=400, line_search_fn="strong_wolfe", tolerance_grad=1e-10)
 
@@ -661,10 +667,7 @@ def linear_bound(held: Windows, train: Windows) -> None:
 
     for _ in range(4):
         opt.step(closure)
-    clock = [
-        Track(tr.track_id, np.arange(tr.timestamps_s.size) * NOMINAL_DT_S, tr.positions_m, tr.object_class)
-        for tr in held.history + train.history
-    ]
+    clock = on_frame_clock(held.history + train.history)
     n_held = len(held.history)
     print(
         f"\nThe best linear estimator on the frame clock ({len(train.history)} training scenarios fit, "
