@@ -43,6 +43,7 @@ _LAZY = {
     "physics_losses": "kinprior.losses",
     "PhysicsLosses": "kinprior.losses",
     "bounded_rollout": "kinprior.dynamics.rollout",
+    "track_rollout": "kinprior.dynamics.rollout",
 }
 
 
@@ -71,6 +72,7 @@ __all__ = [
     "TrajectoryKinematics",
     "audit",
     "bounded_rollout",
+    "track_rollout",
     "canonical_class",
     "comfort_limits",
     "default_limits",

@@ -24,9 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
-from siptraj.av1 import RAW_HISTORY_FILE
 from siptraj.dataset import Split, load_split
-from siptraj.metrics import av2_metrics, feasibility_metrics, prediction_metrics, summarise
+from siptraj.evaluate import raw_target_history, smoothed_ground_truth, state_prefix_of
+from siptraj.metrics import av2_metrics, prediction_metrics, summarise, verdict_metrics
 
 __all__ = [
     "HEADLINE_KEYS",
@@ -46,15 +46,6 @@ def _single_mode(traj: np.ndarray, n_modes: int) -> tuple[np.ndarray, np.ndarray
     prob = np.zeros((len(traj), n_modes))
     prob[:, 0] = 1.0
     return np.repeat(traj[:, None], n_modes, 1), prob
-
-
-def raw_target_history(split: Split) -> np.ndarray:
-    """(S, T_h, 2) the target's raw observed positions (``target_history_raw_m.npy`` written by
-    the Argoverse 1 import), else its smoothed history from ``agent_hist``."""
-    path = Path(split.path) / RAW_HISTORY_FILE
-    if path.exists():
-        return np.load(path).astype(np.float64)
-    return np.asarray(split.arrays["agent_hist"])[:, 0, :, :2].astype(np.float64)
 
 
 def constant_velocity_mean(split: Split, n_modes: int, future_steps: int) -> tuple[np.ndarray, np.ndarray]:
@@ -130,9 +121,15 @@ def write_nn_bank(split: Split, path: str | Path) -> Path:
     return path
 
 
-def headline_metrics(pred: np.ndarray, prob: np.ndarray, split: Split, dt_s: float, rows=None) -> dict:
-    """The keys of :data:`HEADLINE_KEYS` plus the paper's five metrics, the feasibility rate after
-    the observed history, ``n`` and a per-city breakdown (``by_city``, when the info has ``city``).
+def headline_metrics(
+    pred: np.ndarray, prob: np.ndarray, split: Split, dt_s: float, rows=None, state=None, distance_sample: int = 200
+) -> dict:
+    """The keys of :data:`HEADLINE_KEYS` plus the paper's five metrics, the verdicts of
+    :func:`siptraj.metrics.verdict_metrics` (strict alone, after the state, after the smoothed
+    history; the projection distance of the modes that fail after the state), ``n`` and a per-city
+    breakdown (``by_city``, when the info has ``city``). ``state``: (S, 3, 2) the prefix of the
+    state the modes start from (default: the target's smoothed state,
+    :func:`siptraj.evaluate.state_prefix_of`).
 
     minADE_k / minFDE_k: the k most probable modes, the FDE-best of them (the Argoverse convention:
     its ADE is minADE); MR6: that mode's FDE > 2 m; brier_minFDE6 = minFDE6 + (1 - p_best)^2 with the
@@ -157,8 +154,9 @@ def headline_metrics(pred: np.ndarray, prob: np.ndarray, split: Split, dt_s: flo
     info = [split.info[i] for i in rows]
     classes = [i["agent_class"] for i in info]
     hist = np.asarray(split.arrays["agent_hist"])[rows, 0, -3:, :2]
-    out["infeasible_rate"] = feasibility_metrics(pred, classes, dt_s)["infeasible_rate"]
-    out["infeasible_rate_after_history"] = feasibility_metrics(pred, classes, dt_s, history=hist)["infeasible_rate"]
+    if state is None:
+        state = state_prefix_of(split, rows, dt_s)
+    out.update(verdict_metrics(pred, classes, dt_s, state, hist, distance_sample))
     out["n"] = len(rows)
     if info and all("city" in i for i in info):
         out["by_city"] = {}
@@ -187,6 +185,10 @@ def evaluate_with_baselines(
     """
     K = max(6, pred.shape[1])
     out = {"siptraj": headline_metrics(pred, prob, split, cfg.dt_s)}
+    # the smoothed ground truth, judged after its own smoothed state: what the verdict says of
+    # real motion (validation.after_state_verdict calibrates it on this)
+    gt_future, gt_state = smoothed_ground_truth(split, cfg.dt_s)
+    out["ground_truth_smoothed"] = headline_metrics(*_single_mode(gt_future, K), split, cfg.dt_s, state=gt_state)
     out["constant_velocity"] = headline_metrics(*constant_velocity_mean(split, K, cfg.future_steps), split, cfg.dt_s)
     out["constant_velocity_kinprior"] = headline_metrics(
         *constant_velocity_kinprior(split, K, cfg.dt_s, cfg.future_steps), split, cfg.dt_s

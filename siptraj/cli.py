@@ -108,7 +108,8 @@ def main(argv: list[str] | None = None) -> int:
         type=int,
         default=0,
         metavar="N",
-        help="also project the first N modes that are infeasible after the history and report the metrics after it",
+        help="also project the first N modes that are infeasible (full: after the smoothed history; json: after the "
+        "state) and report the metrics after it (json: the entry siptraj_projected, with its wall time per scenario)",
     )
     p = sub.add_parser("predict", help="write predictions of a split as a long table (kinprior audit can read it)")
     p.add_argument("--model", required=True)
@@ -212,11 +213,30 @@ def _run(args) -> int:
         model = load_inference(args.model)
         cfg = model.config
         split = load_split(args.data, args.split, cfg)
-        pred, prob = predict(model, split)
+        import time
+
+        t0 = time.perf_counter()
+        fo_info: dict = {}
+        pred, prob = predict(model, split, info=fo_info)
+        predict_s = time.perf_counter() - t0
         if args.cmd == "eval" and args.format == "json":
             from siptraj.baselines import evaluate_with_baselines
 
             res = evaluate_with_baselines(pred, prob, split, cfg, args.model, args.data, args.nn_bank)
+            res["siptraj"]["feasible_output"] = {"mode": cfg.feasible_output, **fo_info}
+            res["siptraj"]["predict_seconds_per_scenario"] = predict_s / max(len(split), 1)
+            if args.project > 0:
+                from siptraj.baselines import headline_metrics
+                from siptraj.demo import project_infeasible
+                from siptraj.evaluate import state_prefix_of
+
+                rows = np.arange(len(split))
+                t0 = time.perf_counter()
+                proj, info = project_infeasible(
+                    pred, prob, split, rows, cfg.dt_s, args.project, prefix=state_prefix_of(split, rows, cfg.dt_s)
+                )
+                info["seconds_per_scenario"] = (time.perf_counter() - t0) / len(split)
+                res["siptraj_projected"] = {**headline_metrics(proj, prob, split, cfg.dt_s), "projection": info}
             text = json.dumps(res, indent=1)
             if args.out:
                 Path(args.out).write_text(text)

@@ -91,6 +91,11 @@ class SIPTrajConfig:
     pcar_dim: int = 64  # width of PCAR's trajectory tokens
     trajectory_basis: int = 8  # 0: per-step residuals (paper); n: projected onto n cubic B-splines
     output_head: str = "positions"  # "positions" (paper) or "bounded_rollout" (controls integrated by kinprior)
+    # what predict() makes of the modes (docs/argoverse1.md, "feasible output"): "none"; "project":
+    # every mode strictly infeasible after the target's state projected onto the class's feasible
+    # set after it (kinprior.project), a mode the solver leaves tracked by kinprior.track_rollout;
+    # "track": every mode tracked by kinprior.track_rollout from the state, in forward (eval mode)
+    feasible_output: str = "none"
     # ablation switches
     a2s: bool = True
     s2a_rel: bool = True
@@ -178,6 +183,7 @@ class SIPTrajConfig:
                 pcar_dim=32,
                 physics_history_steps=3,
                 use_bev=False,
+                feasible_output="project",
             )
         raise ConfigError(f"preset: unknown preset {name!r}; expected one of 'paper', 'cpu', 'av1'")
 
@@ -285,6 +291,8 @@ class SIPTrajConfig:
             )
         if self.output_head not in ("positions", "bounded_rollout"):
             raise ConfigError(f"output_head: expected 'positions' or 'bounded_rollout', got {self.output_head!r}")
+        if self.feasible_output not in ("none", "project", "track"):
+            raise ConfigError(f"feasible_output: expected 'none', 'project' or 'track', got {self.feasible_output!r}")
         if self.bev_adapter not in ("conv", "linear"):
             raise ConfigError(f"bev_adapter: expected 'conv' or 'linear', got {self.bev_adapter!r}")
         if self.pcar_dim % self.n_heads:

@@ -28,14 +28,21 @@ METRICS = ("mADE5", "mADE10", "mFDE1", "mFDE10", "MR")
 
 
 def project_infeasible(
-    pred: np.ndarray, prob: np.ndarray, split, rows: np.ndarray, dt_s: float, max_trajectories: int = 400
+    pred: np.ndarray,
+    prob: np.ndarray,
+    split,
+    rows: np.ndarray,
+    dt_s: float,
+    max_trajectories: int = 400,
+    prefix: np.ndarray | None = None,
 ) -> tuple[np.ndarray, dict]:
-    """Project the (first ``max_trajectories``) infeasible modes onto the class limits with kinprior."""
+    """Project the (first ``max_trajectories``) modes infeasible after ``prefix`` (n, H, 2) onto
+    the class limits after it with kinprior (default prefix: the smoothed history's last points)."""
     from kinprior.feasibility.audit import is_feasible
     from kinprior.feasibility.projection import project
 
     out = pred.copy()
-    hist = smoothed_history_prefix(split, rows, dt_s)  # the prefix the rates judge the modes after
+    hist = smoothed_history_prefix(split, rows, dt_s) if prefix is None else prefix
     classes = [split.info[i]["agent_class"] for i in rows]
     todo = []
     for b in range(len(rows)):

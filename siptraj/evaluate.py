@@ -2,18 +2,30 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import torch
 
 from siptraj.dataset import Split
-from siptraj.metrics import av2_metrics, feasibility_metrics, nuscenes_metrics, prediction_metrics, summarise
+from siptraj.metrics import (
+    av2_metrics,
+    feasibility_metrics,
+    nuscenes_metrics,
+    prediction_metrics,
+    summarise,
+    verdict_metrics,
+)
 from siptraj.model import SIPTraj
 
 __all__ = [
     "constant_velocity",
+    "smoothed_ground_truth",
+    "state_prefix_of",
     "evaluate_predictions",
     "ground_truth_feasibility",
     "predict",
+    "raw_target_history",
     "smoothed_history_prefix",
 ]
 
@@ -33,6 +45,68 @@ def smoothed_history_prefix(split: Split, rows, dt_s: float) -> np.ndarray:
     return np.where(ok[:, None, None], h[:, -3:, :2], implied)
 
 
+def raw_target_history(split: Split) -> np.ndarray:
+    """(S, T_h, 2) the target's raw observed positions (``target_history_raw_m.npy`` written by
+    the Argoverse 1 import), else its smoothed history from ``agent_hist``."""
+    from siptraj.av1 import RAW_HISTORY_FILE
+
+    path = Path(split.path) / RAW_HISTORY_FILE
+    if path.exists():
+        return np.load(path).astype(np.float64)
+    return np.asarray(split.arrays["agent_hist"])[:, 0, :, :2].astype(np.float64)
+
+
+def state_prefix_of(split: Split, rows, dt_s: float) -> np.ndarray:
+    """(n, 3, 2) the prefix the "after the state" verdict judges a target's modes after: the
+    three points implied by the state the model was given, its smoothed current position ``p``
+    (the target frame's origin), velocity ``v`` and acceleration ``a``
+    (:func:`kinprior.kinematics.state_prefix`), where the ``bounded_rollout`` head and
+    ``feasible_output="track"`` start."""
+    from kinprior.kinematics import state_prefix
+
+    p = np.asarray(split.arrays["agent_pos"])[rows, 0].astype(np.float64)
+    v = np.asarray(split.arrays["agent_vel"])[rows, 0].astype(np.float64)
+    a = np.asarray(split.arrays["agent_hist"])[rows, 0, -1, 4:6].astype(np.float64)
+    return state_prefix(p, v, a, dt_s)
+
+
+def smoothed_ground_truth(split: Split, dt_s: float, rows=None, noise=None) -> tuple[np.ndarray, np.ndarray]:
+    """The target's whole track (the raw history and the future together) smoothed by kinprior on
+    the frame clock (step k at k dt_s), target frame: ((n, T_f, 2) its smoothed future, (n, 3, 2)
+    the prefix implied by its own smoothed state at the last observed step). What a true future
+    looks like once the tracker's jitter is smoothed away: the reference the "after the state"
+    verdict is calibrated on (``validation.after_state_verdict``).
+
+    The raw history is ``target_history_raw_m.npy`` (Argoverse 1 imports; the smoothing noise is
+    then :data:`kinprior.io.av1.AV1_NOISE` unless ``noise`` is given), else the stored history;
+    unobserved steps are missed observations.
+    """
+    from kinprior.kinematics import state_prefix
+    from kinprior.smoothing import smooth_tracks
+    from kinprior.tracks import Track
+
+    rows = np.arange(len(split)) if rows is None else np.asarray(rows)
+    if noise is None and (Path(split.path) / "target_history_raw_m.npy").exists():
+        from kinprior.io.av1 import AV1_NOISE
+
+        noise = AV1_NOISE
+    hist = raw_target_history(split)[rows]
+    hmask = np.asarray(split.arrays["agent_mask"])[rows, 0]
+    fut = np.asarray(split.arrays["fut"])[rows].astype(np.float64)
+    fmask = np.asarray(split.arrays["fut_mask"])[rows]
+    T_h = hist.shape[1]
+    tracks = []
+    for i in range(len(rows)):
+        p = np.concatenate([np.where(hmask[i, :, None], hist[i], np.nan), np.where(fmask[i, :, None], fut[i], np.nan)])
+        tracks.append(Track(str(i), np.arange(len(p)) * dt_s, p, split.info[rows[i]]["agent_class"]))
+    sm = smooth_tracks(tracks, noise=noise)
+    future = np.stack([s.position_m[T_h:] for s in sm])
+    prefix = np.stack(
+        [state_prefix(s.position_m[T_h - 1], s.velocity_mps[T_h - 1], s.acceleration_mps2[T_h - 1], dt_s) for s in sm]
+    )
+    return future, prefix
+
+
 def ground_truth_feasibility(split: Split, dt_s: float, rows=None) -> dict:
     """The audit of the ground truth itself, alone and after the observed history: the reference
     for the predictions' rates (a true future after a *measured* history has a junction that
@@ -47,9 +121,74 @@ def ground_truth_feasibility(split: Split, dt_s: float, rows=None) -> dict:
     }
 
 
+#: The tracker's pole for the modes the projection leaves (``kinprior.track_rollout``).
+FALLBACK_POLE = 0.6
+
+
+def feasible_after_state(
+    pred: np.ndarray, split: Split, rows, dt_s: float, workers: int = 2
+) -> tuple[np.ndarray, dict]:
+    """Every mode strictly feasible on its own and after the target's state (``feasible_output =
+    "project"``): a mode the strict audit rejects after :func:`state_prefix_of` is projected onto
+    the class's feasible set after that prefix (:func:`kinprior.project`, the nearest feasible
+    trajectory); one the solver does not bring back verified (or that the audit still rejects)
+    is tracked from the state by :func:`kinprior.track_rollout` (feasible by construction, when
+    the state is inside the rollout's invariant).
+
+    Shapes: pred (n, K, T_f, 2) target frame -> the same, and counts
+    ``{"modes", "feasible_input", "projected", "tracked", "seconds"}``.
+    """
+    import time
+
+    from kinprior.dynamics.rollout import track_rollout
+    from kinprior.feasibility.audit import is_feasible
+    from kinprior.feasibility.projection import project
+
+    t0 = time.perf_counter()
+    rows = np.asarray(rows)
+    out = np.array(pred, dtype=np.float64, copy=True)
+    pre = state_prefix_of(split, rows, dt_s)
+    classes = [split.info[i]["agent_class"] for i in rows]
+    n, K = out.shape[:2]
+    info = {"modes": n * K, "feasible_input": 0, "projected": 0, "tracked": 0}
+    for cls in sorted(set(classes)):
+        idx = np.array([i for i, c in enumerate(classes) if c == cls])
+        ok = is_feasible(out[idx], dt_s, cls, history_m=pre[idx][:, None], dtype=np.float64)
+        info["feasible_input"] += int(ok.sum())
+        bad = np.argwhere(~ok)
+        if not len(bad):
+            continue
+        b, k = idx[bad[:, 0]], bad[:, 1]
+        res = project(out[b, k], dt_s, cls, pre[b], workers=workers)
+        done = res.success & is_feasible(res.trajectories_m, dt_s, cls, history_m=pre[b], dtype=np.float64)
+        out[b[done], k[done]] = res.trajectories_m[done]
+        info["projected"] += int(done.sum())
+        if (~done).any():
+            bb, kk = b[~done], k[~done]
+            heading = np.asarray(split.arrays["agent_heading"])[rows[bb], 0]
+            state = {
+                "history_m": torch.as_tensor(pre[bb]),
+                "heading_rad": torch.as_tensor(heading, dtype=torch.float64),
+            }
+            tracked = track_rollout(torch.as_tensor(out[bb, kk]), state, dt_s, cls, pole=FALLBACK_POLE)
+            out[bb, kk] = tracked.numpy()
+            info["tracked"] += len(bb)
+    info["seconds"] = time.perf_counter() - t0
+    return out.astype(np.asarray(pred).dtype), info
+
+
 @torch.inference_mode()
-def predict(model: SIPTraj, split: Split, batch_size: int = 64, rows: np.ndarray | None = None):
-    """(S, K, T_f, 2) trajectories and (S, K) probabilities, target frame."""
+def predict(
+    model: SIPTraj,
+    split: Split,
+    batch_size: int = 64,
+    rows: np.ndarray | None = None,
+    feasible: bool = True,
+    info: dict | None = None,
+):
+    """(S, K, T_f, 2) trajectories and (S, K) probabilities, target frame. With the model's
+    ``feasible_output = "project"`` (and ``feasible``), the modes after
+    :func:`feasible_after_state`; ``info`` (a dict) receives its counts."""
     model.eval()
     rows = np.arange(len(split)) if rows is None else np.asarray(rows)
     preds, probs = [], []
@@ -57,7 +196,12 @@ def predict(model: SIPTraj, split: Split, batch_size: int = 64, rows: np.ndarray
         out = model(split.batch(rows[i : i + batch_size]))
         preds.append(out.trajectories.numpy())
         probs.append(out.probabilities.numpy())
-    return np.concatenate(preds), np.concatenate(probs)
+    pred, prob = np.concatenate(preds), np.concatenate(probs)
+    if feasible and model.config.feasible_output == "project":
+        pred, counts = feasible_after_state(pred, split, rows, model.config.dt_s)
+        if info is not None:
+            info.update(counts)
+    return pred, prob
 
 
 def constant_velocity(split: Split, n_modes: int, dt_s: float, future_steps: int, rows=None):
@@ -87,6 +231,11 @@ def evaluate_predictions(pred: np.ndarray, prob: np.ndarray, split: Split, dt_s:
     # latter also counts measurement noise of the history (see ground_truth_feasibility)
     out["feasibility"] = feasibility_metrics(pred, classes, dt_s)
     out["feasibility_junction"] = feasibility_metrics(pred, classes, dt_s, history=hist)
+    # the verdicts of siptraj eval --format json, for the modes and for the smoothed ground truth
+    # (judged after its own smoothed state)
+    out["verdicts"] = verdict_metrics(pred, classes, dt_s, state_prefix_of(split, rows, dt_s), hist)
+    gt_future, gt_state = smoothed_ground_truth(split, dt_s, rows)
+    out["ground_truth_smoothed"] = verdict_metrics(gt_future[:, None], classes, dt_s, gt_state, hist)
     for key in ("agent_class", "scenario"):
         groups = sorted({i[key] for i in info})
         out[f"by_{key}"] = {

@@ -152,3 +152,73 @@ def feasibility_metrics(pred, classes: list[str], dt_s: float, history=None) -> 
         out[f"infeasible_rate_{q}"] = float(exceeded[q].mean())
         out[f"mean_excess_{q}"] = excess_sum[q] / excess_n[q] if excess_n[q] else 0.0
     return out
+
+
+def verdict_metrics(
+    pred,
+    classes: list[str],
+    dt_s: float,
+    state_prefix: np.ndarray,
+    history_prefix: np.ndarray | None = None,
+    distance_sample: int = 200,
+) -> dict[str, float]:
+    """The verdicts of kinprior's audit on predicted modes, as ``siptraj eval --format json``
+    reports them for every model.
+
+    * ``infeasible_rate``: strictly infeasible on their own;
+    * ``strict_infeasible_rate_after_state`` / ``infeasible_rate_after_state``: after the prefix
+      implied by the state the modes start from, strictly / with the calibrated tolerance
+      :data:`kinprior.feasibility.audit.AFTER_STATE` (``validation.after_state_verdict``);
+    * ``infeasible_rate_after_history``: strictly, after ``history_prefix`` (the last smoothed
+      history points), when given;
+    * ``projection_distance_median_m`` / ``_p90_m``: of the modes strictly infeasible after the
+      state, the largest displacement of their projection onto the feasible set after it (on an
+      evenly spaced sample of at most ``distance_sample`` of them, ``projection_distance_n``).
+
+    Args:
+        pred: (B, K, T, 2). classes: B class names. state_prefix: (B, 3, 2). history_prefix:
+        (B, H, 2) or None.
+    """
+    from kinprior.feasibility.audit import AFTER_STATE, audit
+    from kinprior.feasibility.projection import project
+
+    pred = np.asarray(pred, np.float64)
+    B, K = pred.shape[:2]
+    if len(classes) != B:
+        raise ValueError(f"classes: expected {B} names, got {len(classes)}")
+    state_prefix = np.asarray(state_prefix, np.float64)
+    alone = np.zeros((B, K), bool)
+    strict_state = np.zeros((B, K), bool)
+    tol_state = np.zeros((B, K), bool)
+    after_hist = np.zeros((B, K), bool)
+    for cls in sorted(set(classes)):
+        rows = np.array([i for i, c in enumerate(classes) if c == cls])
+        alone[rows] = ~audit(pred[rows], dt_s, cls).strictly_feasible
+        pre = state_prefix[rows][:, None]
+        strict_state[rows] = ~audit(pred[rows], dt_s, cls, history_m=pre).strictly_feasible
+        bad = np.argwhere(strict_state[rows])
+        if len(bad):
+            rep = audit(pred[rows][bad[:, 0], bad[:, 1]], dt_s, cls, history_m=pre[bad[:, 0], 0], tolerance=AFTER_STATE)
+            tol_state[rows[bad[:, 0]], bad[:, 1]] = ~rep.feasible
+        if history_prefix is not None:
+            h = np.asarray(history_prefix, np.float64)[rows][:, None]
+            after_hist[rows] = ~audit(pred[rows], dt_s, cls, history_m=h).strictly_feasible
+    out = {
+        "infeasible_rate": float(alone.mean()),
+        "strict_infeasible_rate_after_state": float(strict_state.mean()),
+        "infeasible_rate_after_state": float(tol_state.mean()),
+    }
+    if history_prefix is not None:
+        out["infeasible_rate_after_history"] = float(after_hist.mean())
+    bad = np.argwhere(strict_state)
+    dist: list[float] = []
+    if len(bad) and distance_sample > 0:
+        pick = bad[np.unique(np.linspace(0, len(bad) - 1, min(distance_sample, len(bad))).astype(int))]
+        for cls in sorted({classes[b] for b, _ in pick}):
+            sel = np.array([(b, k) for b, k in pick if classes[b] == cls])
+            res = project(pred[sel[:, 0], sel[:, 1]], dt_s, cls, state_prefix[sel[:, 0]], workers=1)
+            dist += [float(d) for d, ok in zip(res.max_change_m, res.success) if ok]
+    out["projection_distance_median_m"] = float(np.median(dist)) if dist else 0.0
+    out["projection_distance_p90_m"] = float(np.percentile(dist, 90)) if dist else 0.0
+    out["projection_distance_n"] = len(dist)
+    return out

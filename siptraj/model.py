@@ -64,6 +64,10 @@ class SIPTraj(nn.Module):
         phys, G, C, BEV --mode init--> I (B, K, 2), Y^0, C^0
         for j in decoder layers: Y^j --PCAR--> Y^j_p, T~^j; C^j --layer--> C^{j+1}, GMM^{j+1}, logits
 
+    With ``feasible_output="track"`` (positions head, eval mode) ``trajectories`` are the last
+    layer's means tracked by :func:`kinprior.track_rollout` from the target's smoothed state, so
+    they pass the strict audit alone and after that state; training is unchanged.
+
     With ``output_head="bounded_rollout"`` every trajectory (Y^0, each Y^j_p and each GMM mean)
     is the integration of controls by :func:`kinprior.bounded_rollout` from the target's smoothed
     state (:class:`siptraj.modules.decoder.ControlIntegrator`); PCAR and the GMM head refine
@@ -166,6 +170,10 @@ class SIPTraj(nn.Module):
             out.gmm.append(gmm)
             out.logits.append(logits)
             Y = gmm[..., :2]
+        if cfg.feasible_output == "track" and integrate is None and not self.training:
+            # eval mode: the modes as the nearest the bounded rollout gets to them from the
+            # target's state (kinprior.track_rollout); out.gmm keeps the raw means
+            Y = ControlIntegrator(batch, cfg).track(Y)
         out.trajectories = Y
         out.probabilities = torch.softmax(out.logits[-1], dim=-1)
         return out

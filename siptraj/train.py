@@ -237,7 +237,7 @@ def validate(model: SIPTraj, val_split: Split) -> dict[str, float]:
     from siptraj.evaluate import predict
     from siptraj.metrics import prediction_metrics, summarise
 
-    pred, prob = predict(model, val_split, batch_size=64)
+    pred, prob = predict(model, val_split, batch_size=64, feasible=False)  # the network's own modes
     fut, fut_mask = np.asarray(val_split.arrays["fut"]), np.asarray(val_split.arrays["fut_mask"])
     return summarise(prediction_metrics(pred, prob, fut, fut_mask))
 
@@ -375,6 +375,7 @@ def train(
             "epoch": epoch + 1,
             "lr": opt.param_groups[0]["lr"],
             "seconds": round(time.time() - t_start, 1),
+            "steps": global_step,
             **{f"train_{k}": v / max(1, step + (not out_of_time)) for k, v in sums.items()},
         }
         if val_split is not None and rank == 0:

@@ -62,14 +62,15 @@ def windows(smoothed):
     return out
 
 
-def inject(p: np.ndarray, fault: str, dt: float = DT) -> np.ndarray:
-    """(T, 2) -> (T, 2) with the fault injected at the middle, along its direction of travel there
-    (or +x for a vehicle standing still, which has none: a direction-free injection would add
-    nothing). Shared with ``validation.feasibility_heldout``."""
+def inject(p: np.ndarray, fault: str, dt: float = DT, at: int | None = None) -> np.ndarray:
+    """(T, 2) -> (T, 2) with the fault injected at point ``at`` (default: the middle), along the
+    direction of travel there (or +x for a vehicle standing still, which has none: a
+    direction-free injection would add nothing). Shared with ``validation.feasibility_heldout``
+    and ``validation.after_state_verdict``."""
     T = p.shape[0]
     q = p.copy()
-    mid = T // 2
-    d = p[mid + 1] - p[mid - 1]
+    mid = T // 2 if at is None else int(at)
+    d = p[min(mid + 1, T - 1)] - p[max(mid - 1, 0)]
     # a standing vehicle (the smoother holds it exactly still) has no heading: take +x
     u = d / np.linalg.norm(d) if np.linalg.norm(d) > 1e-6 else np.array([1.0, 0.0])
     n = np.array([-u[1], u[0]])

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from kinprior.dynamics.models import State, rollout_bicycle
+from kinprior.feasibility.constraints import FEASIBLE_SET, FeasibleSet, guaranteed_limits
 from kinprior.geometry import wrap_angle
 from kinprior.limits import AgentLimits
 
@@ -67,6 +68,9 @@ class LQRPathTracker:
         q_lateral, q_heading, q_curvature, r_curvature_rate: LQR weights on ``e_y`` (1/m^2),
             ``e_yaw`` (1/rad^2), ``e_kappa`` (m^2) and the curvature rate (m^2 s^2).
         speed_gain_1ps: proportional speed gain (1/s).
+        feasible_set: the constraints the commands are saturated by (default
+            :data:`kinprior.feasibility.constraints.FEASIBLE_SET`; one the tracker cannot keep is
+            refused when tracking, one the set lacks is not applied).
     """
 
     def __init__(
@@ -79,9 +83,12 @@ class LQRPathTracker:
         q_curvature: float = 1.0,
         r_curvature_rate: float = 30.0,
         speed_gain_1ps: float = 0.8,
+        feasible_set: FeasibleSet = FEASIBLE_SET,
     ) -> None:
         import control
 
+        guaranteed_limits(limits, feasible_set, "LQRPathTracker")  # refuse what it cannot keep, now
+        self.feasible_set = feasible_set
         if not dt_s > 0:
             raise ValueError(f"dt_s must be > 0, got {dt_s!r}")
         self.limits, self.dt_s, self.speed_gain_1ps = limits, float(dt_s), float(speed_gain_1ps)
@@ -125,25 +132,9 @@ class LQRPathTracker:
         Returns:
             A :class:`TrackingResult`.
         """
-        from dataclasses import replace
-
-        m = SATURATION_MARGIN
-        lim = self.limits
-        lim = replace(
-            lim,
-            **{
-                name: getattr(lim, name) * m
-                for name in (
-                    "max_curvature_1pm",
-                    "max_lateral_acceleration_mps2",
-                    "max_yaw_rate_radps",
-                    "max_jerk_mps3",
-                    "max_longitudinal_deceleration_mps2",
-                    "max_longitudinal_acceleration_mps2",
-                    "max_total_acceleration_mps2",
-                )
-            },
-        )
+        # the limits of the feasible set, each at SATURATION_MARGIN (inf: not in the set)
+        g = guaranteed_limits(self.limits, self.feasible_set, "LQRPathTracker")
+        g = {key: SATURATION_MARGIN * value for key, value in g.items()}
         dt = self.dt_s
         paths = np.asarray(paths_m, dtype=np.float64)
         N, M = paths.shape[:2]
@@ -160,7 +151,7 @@ class LQRPathTracker:
         a_prev = np.zeros(N)
         kappa_prev = np.zeros(N) if kappa0_1pm is None else np.asarray(kappa0_1pm, dtype=np.float64)
         rows = np.arange(N)
-        L = lim.wheelbase_m
+        L = self.limits.wheelbase_m
         # nearest path point: a full search at the start, then a window ahead of the last one
         # (progress along the path is monotone; the window covers 40 m/s for one step)
         i = np.argmin(((paths - s[:, None, :2]) ** 2).sum(-1), axis=1)
@@ -184,18 +175,19 @@ class LQRPathTracker:
             v_sq = np.maximum(v * v, 1e-6)
             kmax = np.minimum.reduce(
                 [
-                    np.full(N, lim.max_curvature_1pm),
-                    lim.max_lateral_acceleration_mps2 / v_sq,
-                    lim.max_yaw_rate_radps / np.maximum(v, 1e-3),
+                    np.full(N, g["curvature"]),
+                    g["lateral"] / v_sq,
+                    g["yaw_rate"] / np.maximum(v, 1e-3),
                 ]
             )
-            dk = lim.max_jerk_mps3 * dt / np.maximum(v_sq, 1.0)
+            dk = g["jerk"] * dt / np.maximum(v_sq, 1.0)
             kappa = np.clip(np.clip(kappa, kappa_prev - dk, kappa_prev + dk), -kmax, kmax)
             a = self.speed_gain_1ps * (v_ref[rows, ahead] - v)
-            a = np.clip(a, a_prev - lim.max_jerk_mps3 * dt, a_prev + lim.max_jerk_mps3 * dt)
-            a = np.clip(a, -lim.max_longitudinal_deceleration_mps2, lim.max_longitudinal_acceleration_mps2)
+            a = np.clip(a, a_prev - g["jerk"] * dt, a_prev + g["jerk"] * dt)
+            a = np.clip(a, -g["deceleration"], g["longitudinal"])
+            a = np.minimum(a, (g["speed"] - v) / dt)  # the speed limit
             a_lat = v_sq * np.abs(kappa)
-            a_room = np.sqrt(np.maximum(lim.max_total_acceleration_mps2**2 - a_lat**2, 0.0))
+            a_room = np.sqrt(np.maximum(g["total"] ** 2 - a_lat**2, 0.0))
             a = np.clip(a, -a_room, a_room)
             a = np.maximum(a, -v / dt)  # never reverse
             controls[:, k] = np.stack([a, np.arctan(kappa * L)], -1)

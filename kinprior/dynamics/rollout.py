@@ -86,7 +86,8 @@ import torch
 
 from kinprior import kinematics as K
 from kinprior.errors import KinpriorInputError
-from kinprior.feasibility.audit import resolve_limits
+from kinprior.feasibility.constraints import FEASIBLE_SET, FeasibleSet, guaranteed_limits
+from kinprior.feasibility.inputs import resolve_limits
 from kinprior.limits import AgentLimits
 
 __all__ = [
@@ -97,6 +98,7 @@ __all__ = [
     "RolloutBounds",
     "bounded_rollout",
     "rollout_prefix",
+    "track_rollout",
     "rollout_bounds",
 ]
 
@@ -128,33 +130,34 @@ class RolloutBounds:
     jerk_step_mps2: float
 
 
-def rollout_bounds(limits: AgentLimits | str, dt_s: float, safety: float = SAFETY_FACTOR) -> RolloutBounds:
-    """:class:`RolloutBounds` from a class's limits (or name) and the step."""
+def rollout_bounds(
+    limits: AgentLimits | str,
+    dt_s: float,
+    safety: float = SAFETY_FACTOR,
+    feasible_set: FeasibleSet = FEASIBLE_SET,
+) -> RolloutBounds:
+    """:class:`RolloutBounds` from a class's limits (or name) and the step, for the constraints
+    of ``feasible_set`` (:func:`kinprior.feasibility.constraints.guaranteed_limits`: a constraint
+    the rollout cannot keep is refused; one the set lacks is not applied)."""
     lim = resolve_limits(limits)
     if not (isinstance(safety, (int, float)) and 0 < safety <= 1):
         raise KinpriorInputError(f"safety must be in (0, 1], got {safety!r}", "safety")
-    tot = min(
-        lim.max_total_acceleration_mps2,
-        max(
-            lim.max_longitudinal_acceleration_mps2,
-            lim.max_longitudinal_deceleration_mps2,
-            lim.max_lateral_acceleration_mps2,
-        ),
-    )
+    g = guaranteed_limits(lim, feasible_set, "bounded_rollout")
+    tot = min(g["total"], max(g["longitudinal"], g["deceleration"], g["lateral"]))
     if not math.isfinite(tot):
         raise KinpriorInputError(
             "bounded_rollout needs a finite total (or longitudinal and lateral) acceleration limit",
             "max_total_acceleration_mps2",
         )
     return RolloutBounds(
-        speed_mps=safety * lim.max_speed_mps,
-        longitudinal_mps2=safety * min(lim.max_longitudinal_acceleration_mps2, tot),
-        deceleration_mps2=safety * min(lim.max_longitudinal_deceleration_mps2, tot),
-        lateral_mps2=safety * min(lim.max_lateral_acceleration_mps2, tot),
+        speed_mps=safety * g["speed"],
+        longitudinal_mps2=safety * min(g["longitudinal"], tot),
+        deceleration_mps2=safety * min(g["deceleration"], tot),
+        lateral_mps2=safety * min(g["lateral"], tot),
         total_mps2=safety * tot,
-        curvature_1pm=safety * lim.max_curvature_1pm,
-        yaw_rate_radps=safety * lim.max_yaw_rate_radps,
-        jerk_step_mps2=safety * lim.max_jerk_mps3 * dt_s,
+        curvature_1pm=safety * g["curvature"],
+        yaw_rate_radps=safety * g["yaw_rate"],
+        jerk_step_mps2=safety * g["jerk"] * dt_s,
     )
 
 
@@ -261,17 +264,17 @@ def _scale_to(vec: torch.Tensor, bound: torch.Tensor) -> torch.Tensor:
 
 
 def _bound_tensors(
-    limits: Any, batch: tuple[int, ...], like: torch.Tensor, dt: float, safety: float
+    limits: Any, batch: tuple[int, ...], like: torch.Tensor, dt: float, safety: float, fs: FeasibleSet = FEASIBLE_SET
 ) -> dict[str, torch.Tensor]:
     """The :class:`RolloutBounds` fields as tensors broadcastable to ``batch`` (``inf`` ->
     :data:`UNBOUNDED`). ``limits``: one class (name or :class:`AgentLimits`) or a sequence of
     them, one per entry of the first batch axis."""
     if isinstance(limits, (str, AgentLimits)):
-        rows = [rollout_bounds(limits, dt, safety)]
+        rows = [rollout_bounds(limits, dt, safety, fs)]
         shape: tuple[int, ...] = ()
     else:
         try:
-            rows = [rollout_bounds(x, dt, safety) for x in limits]
+            rows = [rollout_bounds(x, dt, safety, fs) for x in limits]
         except TypeError:
             raise KinpriorInputError(
                 f"limits must be AgentLimits, a class name or a sequence of them, got {type(limits).__name__}", "limits"
@@ -289,7 +292,9 @@ def _bound_tensors(
     return out
 
 
-def _prepare(controls: Any, state: Mapping[str, Any], dt_s: Any, limits: Any, safety: float):
+def _prepare(
+    controls: Any, state: Mapping[str, Any], dt_s: Any, limits: Any, safety: float, fs: FeasibleSet = FEASIBLE_SET
+):
     if not isinstance(controls, torch.Tensor):
         raise KinpriorInputError(
             f"controls must be a torch tensor (..., T, 2), got {type(controls).__name__}", "controls"
@@ -302,7 +307,7 @@ def _prepare(controls: Any, state: Mapping[str, Any], dt_s: Any, limits: Any, sa
         raise KinpriorInputError("controls contain NaN or inf", "controls")
     dt = _check_dt(dt_s)
     batch = tuple(controls.shape[:-2])
-    b = _bound_tensors(limits, batch, controls, dt, safety)
+    b = _bound_tensors(limits, batch, controls, dt, safety, fs)
     p, v, a, e0 = _initial(state, batch, controls, dt)
     v = _scale_to(v, b["speed_mps"])
     a = _scale_to(a, b["jerk_step_mps2"])
@@ -317,6 +322,7 @@ def rollout_prefix(
     batch_shape: tuple[int, ...] = (),
     dtype: torch.dtype = torch.float64,
     safety: float = SAFETY_FACTOR,
+    feasible_set: FeasibleSet = FEASIBLE_SET,
 ) -> torch.Tensor:
     """The rollout's implied history (..., 3, 2): three points whose audit differences are the
     (invariant) initial velocity ``v_{-1}`` and acceleration ``a_{-1}`` the rollout starts from::
@@ -327,7 +333,7 @@ def rollout_prefix(
     invariant (speed <= V, acceleration <= r). ``batch_shape``: the controls' batch shape.
     """
     like = torch.zeros(batch_shape + (1, 2), dtype=dtype)
-    dt, _, p, v, a, _ = _prepare(like, state, dt_s, limits, safety)
+    dt, _, p, v, a, _ = _prepare(like, state, dt_s, limits, safety, feasible_set)
     p2 = p - v * dt
     p3 = p2 - (v - a * dt) * dt
     return torch.stack((p3, p2, p), -2)
@@ -340,6 +346,7 @@ def bounded_rollout(
     limits: Any = "vehicle",
     *,
     safety: float = SAFETY_FACTOR,
+    feasible_set: FeasibleSet = FEASIBLE_SET,
 ) -> torch.Tensor:
     """Integrate unconstrained controls into a trajectory inside the class's limits.
 
@@ -356,6 +363,9 @@ def bounded_rollout(
         limits: :class:`AgentLimits` or a class name; or a sequence of them, one per entry of
             the first batch axis (a batch of mixed classes in one call).
         safety: fraction of every limit applied.
+        feasible_set: the constraints kept (default :data:`FEASIBLE_SET`); one the rollout cannot
+            guarantee is refused (:func:`kinprior.feasibility.constraints.guaranteed_limits`), one
+            it lacks is not applied.
 
     Returns:
         (..., T, 2) positions ``p_0 .. p_{T-1}`` (one step after the state onwards), in the
@@ -364,7 +374,99 @@ def bounded_rollout(
     Raises:
         KinpriorInputError: wrong shapes, NaN / inf, ``dt_s <= 0``, a negative speed, unknown class.
     """
-    dt, b, p, v, a, e = _prepare(controls, state, dt_s, limits, safety)
+    dt, b, p, v, a, e = _prepare(controls, state, dt_s, limits, safety, feasible_set)
+    u = controls
+
+    def squash(k: int, which: int, lo: torch.Tensor, hi: torch.Tensor, _ctx) -> torch.Tensor:
+        t = torch.tanh(u[..., k, which])
+        return t * torch.where(t >= 0, hi, -lo)
+
+    return _integrate(controls.shape[-2], dt, b, p, v, a, e, squash)
+
+
+def track_rollout(
+    targets_m: torch.Tensor,
+    state: Mapping[str, Any],
+    dt_s: float,
+    limits: Any = "vehicle",
+    *,
+    pole: float = 0.0,
+    safety: float = SAFETY_FACTOR,
+    feasible_set: FeasibleSet = FEASIBLE_SET,
+) -> torch.Tensor:
+    """The trajectory inside the class's limits that follows given positions step by step.
+
+    A saturated tracker on the rollout of :func:`bounded_rollout`: at step k the target's own
+    acceleration plus a correction of the position and velocity errors,
+
+        a*_k = yddot_k + k_p (y_{k-1} - p_{k-1}) / dt^2 + k_d (ydot_{k-1} - v_{k-1}) / dt,
+
+    with ``k_p = (1 - pole)^2``, ``k_d = 1 - pole^2`` (both error modes decay as ``pole^k``;
+    ``pole = 0`` is dead-beat: ``a*_k = (y_k - p_{k-1} - v_{k-1} dt) / dt^2`` lands on each target
+    point), is taken in the frame of ``v_{k-1}`` (``alpha* = a*.e``, ``beta* = cross(e, a*)``) and
+    clamped into the same intervals the controls of :func:`bounded_rollout` are squashed into
+    (``alpha`` first, then ``beta`` in the interval that ``alpha`` leaves). So the result passes the
+    strict audit for the same reasons, alone and after the state's prefix. ``ydot``, ``yddot``: the
+    differences of the targets, extended one point back by quadratic extrapolation (``y_{-1} =
+    3 y_0 - 3 y_1 + y_2``). Where the targets are inside those intervals after the state they are
+    reproduced exactly (up to rounding), whatever the pole. Differentiable in the targets wherever
+    no clamp is active.
+
+    Args:
+        targets_m: (..., T >= 3, 2) positions to follow (e.g. a positions head's modes), any values.
+        state, dt_s, limits, safety, feasible_set: as for :func:`bounded_rollout`.
+        pole: in [0, 1): the closed loop's double pole (0: dead-beat; larger: gentler, slower).
+
+    Returns:
+        (..., T, 2) positions ``p_0 .. p_{T-1}``, in the targets' dtype and device.
+    """
+    if not isinstance(targets_m, torch.Tensor):
+        raise KinpriorInputError(
+            f"targets_m must be a torch tensor (..., T, 2), got {type(targets_m).__name__}", "targets_m"
+        )
+    if targets_m.is_floating_point() and targets_m.dim() >= 2 and targets_m.shape[-1] == 2:
+        if not torch.isfinite(targets_m).all():
+            raise KinpriorInputError("targets_m contains NaN or inf", "targets_m")
+        if targets_m.shape[-2] < 3:
+            raise KinpriorInputError(f"targets_m must have T >= 3 points, got {targets_m.shape[-2]}", "targets_m")
+    if isinstance(pole, bool) or not isinstance(pole, (int, float)) or not 0.0 <= pole < 1.0:
+        raise KinpriorInputError(f"pole must be in [0, 1), got {pole!r}", "pole")
+    try:
+        dt, b, p, v, a, e = _prepare(targets_m, state, dt_s, limits, safety, feasible_set)
+    except KinpriorInputError as exc:
+        if exc.field == "controls":
+            raise KinpriorInputError(str(exc).replace("controls", "targets_m"), "targets_m") from None
+        raise
+    kp, kd = (1.0 - pole) ** 2, 1.0 - pole * pole
+    y = targets_m
+    back = 3.0 * y[..., 0, :] - 3.0 * y[..., 1, :] + y[..., 2, :]  # y_{-1}
+    ext = torch.cat([back[..., None, :], y], -2)  # y_{-1} .. y_{T-1}
+    ydot = (ext[..., 1:, :] - ext[..., :-1, :]) / dt  # entry k: the step into y_k, k = 0 .. T-1
+    yddot = torch.cat([torch.zeros_like(ydot[..., :1, :]), (ydot[..., 1:, :] - ydot[..., :-1, :]) / dt], -2)
+    want: dict[str, torch.Tensor] = {}
+
+    def clamp(k: int, which: int, lo: torch.Tensor, hi: torch.Tensor, ctx) -> torch.Tensor:
+        if which == 0:
+            px, py, vx, vy, ex, ey = ctx
+            # errors at k - 1: position against y_{k-1}, velocity against the step into y_{k-1}
+            if k == 0:
+                ey_p, ey_v, ff = back, ydot[..., 0, :] - yddot[..., 1, :] * dt, yddot[..., 1, :]
+            else:
+                ey_p, ey_v, ff = y[..., k - 1, :], ydot[..., k - 1, :], yddot[..., k, :]
+            gx = ff[..., 0] + kp * (ey_p[..., 0] - px) / (dt * dt) + kd * (ey_v[..., 0] - vx) / dt
+            gy = ff[..., 1] + kp * (ey_p[..., 1] - py) / (dt * dt) + kd * (ey_v[..., 1] - vy) / dt
+            alpha, beta = K.longitudinal_lateral_components(ex, ey, gx, gy, eps_mps=0.0)
+            want["beta"] = beta
+            return torch.minimum(torch.maximum(alpha, lo), hi)
+        return torch.minimum(torch.maximum(want["beta"], lo), hi)
+
+    return _integrate(targets_m.shape[-2], dt, b, p, v, a, e, clamp)
+
+
+def _integrate(T: int, dt: float, b: dict, p, v, a, e, pick) -> torch.Tensor:
+    """The rollout's loop (module docstring): per step the interval of ``alpha``, ``pick(k, 0,
+    lo, hi, (px, py, vx, vy, ex, ey))`` inside it, then the interval of ``beta`` that leaves and
+    ``pick(k, 1, blo, bhi, None)``; both intervals contain 0 and ``pick`` must stay inside them."""
     half = 0.5 * dt
     V, r = b["speed_mps"], b["jerk_step_mps2"]
     r2, V2 = r * r, V * V
@@ -378,7 +480,7 @@ def bounded_rollout(
     ex, ey = e[..., 0], e[..., 1]
     zero = torch.zeros_like(px)
     out = []
-    for k in range(controls.shape[-2]):
+    for k in range(T):
         s = K.speed_components(vx, vy)
         moving = s > STANDSTILL_MPS
         inv = 1.0 / torch.clamp(s, min=STANDSTILL_MPS)
@@ -391,8 +493,7 @@ def bounded_rollout(
         lo = torch.clamp(torch.maximum(torch.maximum(lo, alpha_p - q), -r), max=0.0)
         hi = torch.minimum(torch.minimum(acc, (V - s) / dt), alpha_p + q)
         hi = torch.clamp(torch.minimum(hi, r), min=0.0)
-        t = torch.tanh(controls[..., k, 0])
-        alpha = t * torch.where(t >= 0, hi, -lo)
+        alpha = pick(k, 0, lo, hi, (px, py, vx, vy, ex, ey))
         # 2. beta in [blo, bhi], both containing 0
         w = s + alpha * half
         vs = s + alpha * dt
@@ -404,8 +505,7 @@ def bounded_rollout(
         h = _sqrt(r2 - (alpha - alpha_p) ** 2)
         blo = torch.clamp(torch.maximum(beta_p - h, -M), max=0.0)
         bhi = torch.clamp(torch.minimum(beta_p + h, M), min=0.0)
-        tb = torch.tanh(controls[..., k, 1])
-        beta = tb * torch.where(tb >= 0, bhi, -blo)
+        beta = pick(k, 1, blo, bhi, None)
         # a_k = alpha e + beta n (n = (-e_y, e_x)); v_k = v_{k-1} + a_k dt; p_k = p_{k-1} + v_k dt
         ax, ay = alpha * ex - beta * ey, alpha * ey + beta * ex
         vx, vy = vx + ax * dt, vy + ay * dt

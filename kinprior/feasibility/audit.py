@@ -49,6 +49,7 @@ __all__ = [
     "TolerancePolicy",
     "STRICT",
     "MEASURED",
+    "AFTER_STATE",
     "audit",
     "audit_quantities",
     "is_feasible",
@@ -96,6 +97,12 @@ STRICT = TolerancePolicy("strict", 0.0)
 #: (``python -m validation.feasibility_heldout``, docs/validation.md); it was 2 cm and the
 #: class gate (0.6 m/s), which left 1.1 % of real vehicle windows infeasible.
 MEASURED = TolerancePolicy("position", 0.05, 1.5)
+#: For predictions judged after the state they start from (the prefix implied by the smoothed
+#: position, velocity and acceleration, :func:`kinprior.kinematics.state_prefix`): calibrated on
+#: real motion by ``python -m validation.after_state_verdict`` (docs/feasibility.md): 5 cm, and
+#: curvature and yaw rate judged above 3 m/s (at 1.5 m/s, 1.0 % of the smoothed real futures were
+#: flagged after their own state, all for curvature or yaw rate; at 3 m/s 0.4 %).
+AFTER_STATE = TolerancePolicy("position", 0.05, 3.0)
 
 
 def audit_quantities(

@@ -47,8 +47,10 @@ __all__ = [
     "FEASIBLE_SET",
     "FeasibleSet",
     "SolverRow",
+    "GUARANTEED",
     "gate_floor",
     "gate_of",
+    "guaranteed_limits",
     "solver_rows",
 ]
 
@@ -353,6 +355,43 @@ FEASIBLE_SET = FeasibleSet(
         Constraint("yaw_rate", "turning", 2, "max_yaw_rate_radps", speed_power=1, gated=True, loss_group="curvature"),
     )
 )
+
+
+#: What a feasible-by-construction consumer (:func:`kinprior.bounded_rollout`, the LQR tracker)
+#: knows how to keep: constraint name -> the keys of :func:`guaranteed_limits` its limit fields
+#: fill (upper side, then the lower side of an interval). A constraint of the set that is not
+#: listed here, or that differs from :data:`FEASIBLE_SET`'s constraint of that name, is refused.
+GUARANTEED: dict[str, tuple[str, ...]] = {
+    "speed": ("speed",),
+    "longitudinal_acceleration": ("longitudinal", "deceleration"),
+    "lateral_acceleration": ("lateral",),
+    "total_acceleration": ("total",),
+    "jerk": ("jerk",),
+    "curvature": ("curvature",),
+    "yaw_rate": ("yaw_rate",),
+}
+
+
+def guaranteed_limits(lim: AgentLimits, feasible_set: "FeasibleSet", consumer: str) -> dict[str, float]:
+    """The limits a feasible-by-construction consumer must keep, read from the feasible set.
+
+    Returns every key of :data:`GUARANTEED`'s values -> the class's limit from the constraint's
+    ``upper`` / ``lower`` field, ``inf`` where the set has no such constraint (removing a
+    constraint relaxes the consumer). Raises :class:`KinpriorInputError` naming ``consumer`` and
+    the constraint when the set holds one it cannot guarantee.
+    """
+    out = {key: math.inf for keys in GUARANTEED.values() for key in keys}
+    for c in feasible_set:
+        if c.name not in GUARANTEED or c != FEASIBLE_SET[c.name]:
+            raise KinpriorInputError(
+                f"{consumer} cannot guarantee the constraint {c.name!r} of this feasible set (it keeps "
+                f"{sorted(GUARANTEED)} as kinprior defines them); judge or project onto such a set instead",
+                "feasible_set",
+            )
+        fields_ = (c.upper,) if c.lower is None else (c.upper, c.lower)
+        for key, name in zip(GUARANTEED[c.name], fields_):
+            out[key] = float(getattr(lim, name))
+    return out
 
 
 def gate_of(d: Differences, lim: AgentLimits) -> Any:

@@ -55,6 +55,16 @@ class Backend:
             return torch.stack((x, y), dim=-1)
         return np.stack((x, y), axis=-1)
 
+    def stack_points(self, points: list[Any]) -> Any:
+        """n points (..., 2) -> (..., n, 2) (numpy / torch)."""
+        if self.name == "casadi":
+            raise TypeError("stack_points: numpy or torch only")
+        if self.name == "torch":
+            import torch
+
+            return torch.stack(points, dim=-2)
+        return np.stack(points, axis=-2)
+
     # --- time axis ----------------------------------------------------------------------------
     def tslice(self, x: Any, start: int | None, stop: int | None) -> Any:
         """``x[..., start:stop]`` along time."""

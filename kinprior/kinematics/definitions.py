@@ -43,6 +43,7 @@ __all__ = [
     "central_average",
     "speed",
     "speed_components",
+    "state_prefix",
     "curvature_components",
     "cross_components",
     "dot_components",
@@ -128,6 +129,22 @@ def curvature_components(
     xp = xp or backend_of(cx)
     cross, denom = curvature_terms(cx, cy, ax, ay, eps_mps)
     return cross / (denom * xp.sqrt(denom))
+
+
+def state_prefix(position_m: Any, velocity_mps: Any, acceleration_mps2: Any, dt_s: float) -> Any:
+    """(..., 3, 2) the three points whose differences (the conventions above) are a state's
+    velocity and acceleration, ending at its position: with ``p, v, a`` (..., 2)::
+
+        [p - v dt - (v - a dt) dt,  p - v dt,  p]
+
+    so ``v_{-1} = (p - (p - v dt)) / dt = v`` and ``a_{-1} = (v - (v - a dt)) / dt = a``. The
+    prefix a prediction is judged after when it starts from that state ("after the state"), and
+    the start of :func:`kinprior.bounded_rollout`. numpy or torch.
+    """
+    xp = backend_of(position_m)
+    p, v, a = position_m, velocity_mps, acceleration_mps2
+    p1 = p - v * dt_s
+    return xp.stack_points([p1 - (v - a * dt_s) * dt_s, p1, p])
 
 
 def speed(velocity_mps: Any) -> Any:

@@ -6,7 +6,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from kinprior.dynamics.rollout import bounded_rollout, rollout_bounds
+from kinprior.dynamics.rollout import bounded_rollout, rollout_bounds, track_rollout
+from kinprior.kinematics import state_prefix
 from kinprior.limits import AGENT_CLASSES
 from siptraj.config import SIPTrajConfig
 from siptraj.layers import MLP, AttentionBlock, DeformableBEVAttention, FeedForward, SinusoidalPositionEncoder
@@ -19,36 +20,41 @@ LOG_SCALE_RANGE = (-4.0, 5.0)
 class ControlIntegrator:
     """The ``bounded_rollout`` head's map from mode controls to positions, for one batch.
 
-    Each target starts from its smoothed current state: the last three smoothed history points
-    ``agent_hist[:, 0, -3:, :2]`` (the prefix the audit's "after the smoothed history" rate
-    uses), whose audit differences are the velocity and acceleration the rollout continues;
-    where one of them is unobserved, the three points implied by the current position, smoothed
-    velocity and acceleration (``p - v dt - (v - a dt) dt, p - v dt, p``). Controls are
-    integrated by :func:`kinprior.bounded_rollout` under the target class's limits, so every
-    mode passes the strict audit, alone and after that prefix.
+    Each target starts from its smoothed current state, the state the model was given: position
+    ``p`` (the target frame's origin), velocity ``v = agent_vel[:, 0]`` and acceleration ``a =
+    agent_hist[:, 0, -1, 4:6]``, as the three points whose audit differences are that velocity and
+    acceleration (:func:`kinprior.kinematics.state_prefix`; the prefix of the "after the state"
+    verdict, :func:`siptraj.evaluate.state_prefix_of`). Controls are integrated by
+    :func:`kinprior.bounded_rollout` under the target class's limits, so every mode passes the
+    strict audit on its own and after that prefix (when the state itself is inside the class's
+    limits and the rollout's invariant).
 
     Shapes: controls (B, K, T_f, 2) -> positions (B, K, T_f, 2), target frame.
     """
 
     def __init__(self, batch, config: SIPTrajConfig) -> None:
         dt = config.dt_s
-        hist = batch.agent_hist[:, 0, -3:, 0:2]
-        ok = batch.agent_mask[:, 0, -3:].all(-1)
         p, v = batch.agent_pos[:, 0], batch.agent_vel[:, 0]
         a = batch.agent_hist[:, 0, -1, 4:6]
-        implied = torch.stack([p - v * dt - (v - a * dt) * dt, p - v * dt, p], 1)
-        self.history = torch.where(ok[:, None, None], hist, implied)
+        self.history = state_prefix(p, v, a, dt)
         self.heading = batch.agent_heading[:, 0]
         self.dt_s = dt
         self.classes = batch.target_class
 
+    def _state(self, like: torch.Tensor) -> dict:
+        return {
+            "history_m": self.history[:, None].to(like.dtype),
+            "heading_rad": self.heading[:, None].to(like.dtype),
+        }
+
     def __call__(self, controls: torch.Tensor) -> torch.Tensor:
         """(B, K, T_f, 2) controls -> (B, K, T_f, 2) positions, one rollout call for the batch."""
-        state = {
-            "history_m": self.history[:, None].to(controls.dtype),
-            "heading_rad": self.heading[:, None].to(controls.dtype),
-        }
-        return bounded_rollout(controls, state, self.dt_s, self.classes)
+        return bounded_rollout(controls, self._state(controls), self.dt_s, self.classes)
+
+    def track(self, targets_m: torch.Tensor) -> torch.Tensor:
+        """(B, K, T_f, 2) target positions -> (B, K, T_f, 2) the feasible trajectories that
+        follow them (:func:`kinprior.track_rollout` from the same state)."""
+        return track_rollout(targets_m, self._state(targets_m), self.dt_s, self.classes)
 
 
 def control_scales(config: SIPTrajConfig) -> torch.Tensor:

@@ -142,7 +142,7 @@ def test_baselines_and_eval_json(tmp_path, capsys):
     import torch
 
     torch.manual_seed(0)
-    save_inference(SIPTraj(CFG), model_dir)
+    save_inference(SIPTraj(CFG), model_dir)  # the av1 preset: positions head, feasible_output "track"
     out = tmp_path / "m.json"
     code = main(
         [
@@ -157,16 +157,42 @@ def test_baselines_and_eval_json(tmp_path, capsys):
             "json",
             "--out",
             str(out),
+            "--project",
+            "20",
         ]
     )
     assert code == 0, capsys.readouterr().err
     res = json.loads(out.read_text())
-    assert set(res) == {"siptraj", "constant_velocity", "constant_velocity_kinprior", "nearest_neighbour"}
+    assert set(res) == {
+        "siptraj",
+        "siptraj_projected",
+        "ground_truth_smoothed",
+        "constant_velocity",
+        "constant_velocity_kinprior",
+        "nearest_neighbour",
+    }
+    verdicts = (
+        "infeasible_rate",
+        "strict_infeasible_rate_after_state",
+        "infeasible_rate_after_state",
+        "infeasible_rate_after_history",
+        "projection_distance_median_m",
+        "projection_distance_p90_m",
+    )
     for name, r in res.items():
         assert set(HEADLINE_KEYS) <= set(r) and all(np.isfinite(r[k]) for k in HEADLINE_KEYS), name
+        assert all(np.isfinite(r[k]) for k in verdicts), name
+        assert r["infeasible_rate_after_state"] <= r["strict_infeasible_rate_after_state"], name
         assert r["minADE6"] <= r["minADE1"] + 1e-9 and r["n"] == len(va)
         assert set(r["by_city"]) == {"PIT"}
     assert res["constant_velocity"]["minADE1"] == pytest.approx(res["constant_velocity"]["minADE6"])
+    # the untrained model's modes, tracked from the state: strictly feasible alone and after it
+    assert res["siptraj"]["infeasible_rate"] == 0.0
+    assert res["siptraj"]["strict_infeasible_rate_after_state"] == 0.0
+    assert res["siptraj"]["projection_distance_n"] == 0
+    assert res["siptraj_projected"]["projection"]["projected"] == 0  # nothing left to project
+    # the smoothed ground truth stays close to the raw one (the fixture's noise is a few cm)
+    assert 0 < res["ground_truth_smoothed"]["minADE1"] < 0.2
     # the report, with a variant whose name holds "=" (av1.sh's AV1_VARIANTS: "no_bev (use_bev=false)")
     rep = tmp_path / "report"
     args = ["av1-report", "--model", str(model_dir), "--data", str(data), "--split", "val", "--metrics", str(out)]

@@ -105,3 +105,102 @@ def test_zero_controls_at_the_head_give_the_rollout_of_the_refinement():
     with torch.no_grad():
         out = model(batch)
     torch.testing.assert_close(out.trajectories, out.refined[-1])
+
+
+def test_feasible_output_track_gives_strictly_feasible_modes_in_eval_mode_only():
+    from kinprior.feasibility.audit import audit
+    from siptraj.evaluate import state_prefix_of
+
+    cfg = dataclasses.replace(siptraj.SIPTrajConfig.preset("av1"), feasible_output="track")
+    torch.manual_seed(0)
+    model = siptraj.SIPTraj(cfg)
+    batch = siptraj.example_batch(cfg, batch_size=4, seed=2)
+    model.train()
+    out = model(batch)
+    torch.testing.assert_close(out.trajectories, out.gmm[-1][..., :2])  # training sees the raw means
+    model.eval()
+    with torch.no_grad():
+        out = model(batch)
+    raw = out.gmm[-1][..., :2].double().numpy()
+    traj = out.trajectories.double().numpy()
+
+    class _Split:  # the arrays state_prefix_of reads, from the batch
+        arrays = {
+            "agent_pos": batch.agent_pos.numpy(),
+            "agent_vel": batch.agent_vel.numpy(),
+            "agent_hist": batch.agent_hist.numpy(),
+        }
+
+    pre = state_prefix_of(_Split, np.arange(4), cfg.dt_s)
+    for b, cls in enumerate(batch.target_class):
+        assert audit(traj[b], cfg.dt_s, cls).strictly_feasible.all()
+        assert audit(traj[b], cfg.dt_s, cls, history_m=pre[b]).strictly_feasible.all()
+    # an untrained network's modes are not feasible after the state: the tracker changed them
+    raw_ok = [
+        audit(raw[b], cfg.dt_s, c, history_m=pre[b]).strictly_feasible.all() for b, c in enumerate(batch.target_class)
+    ]
+    assert not all(raw_ok)
+    with pytest.raises(ConfigError, match="feasible_output"):
+        dataclasses.replace(cfg, feasible_output="repair")
+
+
+class _StateSplit:
+    """The arrays feasible_after_state reads: straight drives at 10 m/s along +x, no acceleration."""
+
+    def __init__(self, n):
+        hist = np.zeros((n, 1, 20, 18), np.float32)
+        self.arrays = {
+            "agent_pos": np.zeros((n, 1, 2), np.float32),
+            "agent_vel": np.tile(np.array([[[10.0, 0.0]]], np.float32), (n, 1, 1)),
+            "agent_hist": hist,
+            "agent_heading": np.zeros((n, 1), np.float32),
+        }
+        self.info = [{"agent_class": "vehicle"} for _ in range(n)]
+
+
+def _modes(n, K=3, T=30):
+    t = np.arange(1, T + 1) * 0.1
+    pred = np.zeros((n, K, T, 2))
+    pred[..., 0] = 10.0 * t
+    pred[:, 1, 12, 1] += 0.3  # a 30 cm kink: infeasible (jerk) after the state
+    pred[:, 2, :, 0] += 0.4  # a jump at the junction: 4 m/s more than the state's velocity
+    return pred
+
+
+def test_feasible_after_state_projects_what_fails_and_keeps_the_rest():
+    from kinprior.feasibility.audit import audit
+    from siptraj.evaluate import feasible_after_state, state_prefix_of
+
+    sp = _StateSplit(4)
+    pred = _modes(4)
+    out, info = feasible_after_state(pred, sp, np.arange(4), 0.1, workers=1)
+    pre = state_prefix_of(sp, np.arange(4), 0.1)
+    for b in range(4):
+        assert audit(out[b], 0.1, "vehicle", history_m=pre[b]).strictly_feasible.all()
+    np.testing.assert_array_equal(out[:, 0], pred[:, 0])  # the feasible mode is untouched
+    assert info["modes"] == 12 and info["feasible_input"] == 4 and info["projected"] + info["tracked"] == 8
+    # the nearest feasible trajectory: the kink is flattened locally, not the whole mode moved
+    dev = np.linalg.norm(out[:, 1] - pred[:, 1], axis=-1)
+    assert dev.max() < 0.3 and dev[:, :5].max() < 0.05
+
+
+def test_feasible_after_state_tracks_what_the_solver_does_not_solve(monkeypatch):
+    import kinprior.feasibility.projection as projection
+    from kinprior.feasibility.audit import audit
+    from siptraj.evaluate import feasible_after_state, state_prefix_of
+
+    real = projection.project
+
+    def failing(*args, **kwargs):  # a solver that returns its input and reports no success
+        r = real(*args, **kwargs)
+        r.success[:] = False
+        return r
+
+    monkeypatch.setattr(projection, "project", failing)
+    sp = _StateSplit(2)
+    pred = _modes(2)
+    out, info = feasible_after_state(pred, sp, np.arange(2), 0.1, workers=1)
+    assert info["projected"] == 0 and info["tracked"] == 4
+    pre = state_prefix_of(sp, np.arange(2), 0.1)
+    for b in range(2):
+        assert audit(out[b], 0.1, "vehicle", history_m=pre[b]).strictly_feasible.all()

@@ -1,0 +1,267 @@
+"""A resumable campaign of time-budgeted training runs with seeds, filling a ledger.
+
+    python -m validation.campaign --data runs/select/data --out runs/heads --minutes 12 \
+        --seeds 0 1 2 --variants positions bounded
+
+Each job is one (variant, seed): ``siptraj train`` on the ``train`` split with the variant's config
+(a TOML of overrides on ``--preset``) for ``--minutes`` of wall time (the timed schedule, so a
+slower variant makes fewer steps, as it would for a user), then the evaluation of the saved model
+on ``--split`` (every key of ``siptraj eval --format json``, through :func:`evaluate_run`). A
+finished job appends one JSON line to ``OUT/ledger.jsonl`` (variant, seed, minutes, steps, epochs,
+training seconds, metrics); a rerun skips the jobs already in the ledger, resumes a killed
+training from its checkpoint and evaluates a trained model that has no ledger line yet. Training
+and evaluation run in child processes, so a campaign started before a code change evaluates with
+the code on disk when its job ends. ``--re-eval`` recomputes the metrics of every ledger line with
+today's code (the training stays as it was). ``--table`` prints the mean, the standard deviation
+over seeds and the count of every metric per variant from the ledger alone.
+
+Variants: :data:`VARIANTS` (name -> config overrides); ``--variant NAME:KEY=VALUE,...`` adds one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+#: name -> overrides of the preset (TOML values); the ablations of the paper and the output heads
+VARIANTS: dict[str, dict] = {
+    "positions": {"output_head": "positions", "feasible_output": "none"},
+    "positions_projected": {"output_head": "positions", "feasible_output": "project"},
+    "positions_tracked": {"output_head": "positions", "feasible_output": "track"},
+    "bounded": {"output_head": "bounded_rollout", "feasible_output": "none"},
+    "bounded_no_physics_losses": {"output_head": "bounded_rollout", "feasible_output": "none", "physics_losses": False},
+    "A1": {"s2a_rel": False, "gsf": False},
+    "A2": {"gsf": False},
+    "B3": {},
+    "B1": {"physics_query": False},
+    "B2": {"physics_losses": False},
+    "bev": {"use_bev": True},
+}
+
+#: variants evaluated from another variant's trained weights (same training, another output)
+SAME_WEIGHTS = {"positions_tracked": "positions", "positions_projected": "positions"}
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return json.dumps(v)
+    return repr(v)
+
+
+def parse_variant(spec: str) -> tuple[str, dict]:
+    """``NAME:KEY=VALUE,KEY=VALUE`` (VALUE a TOML scalar) -> (name, overrides)."""
+    import tomllib
+
+    name, sep, rest = spec.partition(":")
+    if not sep or not name:
+        raise SystemExit(f"--variant: expected NAME:KEY=VALUE,..., got {spec!r}")
+    over = {}
+    for item in filter(None, rest.split(",")):
+        key, eq, value = item.partition("=")
+        if not eq:
+            raise SystemExit(f"--variant {name}: expected KEY=VALUE, got {item!r}")
+        over[key.strip()] = tomllib.loads(f"v = {value}")["v"]
+    return name, over
+
+
+def read_ledger(path: Path) -> list[dict]:
+    """Every line of the ledger (a missing ledger is empty)."""
+    if not path.exists():
+        return []
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def _train_stats(run: Path) -> dict:
+    rows = list(csv.DictReader(open(run / "log.csv"))) if (run / "log.csv").exists() else []
+    last = rows[-1] if rows else {}
+    return {
+        "epochs": int(last.get("epoch", 0) or 0),
+        "steps": int(float(last["steps"])) if last.get("steps") else None,
+        "train_seconds": float(last.get("seconds", 0.0) or 0.0),
+    }
+
+
+def evaluate_run(model_dir: str | Path, data: str | Path, split: str, overrides: dict | None = None) -> dict:
+    """``siptraj eval --format json`` of a model folder, with optional config overrides applied
+    to the loaded model (e.g. its ``feasible_output``), in this process."""
+    import dataclasses
+
+    from siptraj.baselines import evaluate_with_baselines
+    from siptraj.dataset import load_split
+    from siptraj.evaluate import predict
+    from siptraj.train import load_inference
+
+    model = load_inference(model_dir)
+    if overrides:
+        model.config = dataclasses.replace(model.config, **overrides)
+    cfg = model.config
+    sp = load_split(data, split, cfg)
+    t0 = time.perf_counter()
+    info: dict = {}
+    pred, prob = predict(model, sp, info=info)
+    seconds = time.perf_counter() - t0
+    res = evaluate_with_baselines(pred, prob, sp, cfg, model_dir, data)
+    res["siptraj"]["predict_seconds_per_scenario"] = seconds / len(sp)
+    if info:
+        res["siptraj"]["feasible_output"] = info
+    return res
+
+
+def _eval_child(args) -> int:
+    over = json.loads(args.overrides) if args.overrides else None
+    res = evaluate_run(args.model, args.data, args.split, over)
+    Path(args.result).write_text(json.dumps(res, indent=1))
+    return 0
+
+
+def _run_job(name: str, over: dict, seed: int, args, out: Path) -> dict | None:
+    base = SAME_WEIGHTS.get(name, name)
+    run = out / base / f"seed{seed}"
+    py = sys.executable
+    if not (run / "model" / "model.safetensors").exists():
+        if base != name:
+            return None  # trained as its own variant's job
+        run.mkdir(parents=True, exist_ok=True)
+        toml = run / "variant.toml"
+        toml.write_text(f'preset = "{args.preset}"\n' + "".join(f"{k} = {_toml_value(v)}\n" for k, v in over.items()))
+        cmd = [py, "-m", "siptraj", "train", "--data", str(args.data), "--config", str(toml), "--out", str(run)]
+        cmd += ["--epochs", "1000", "--batch-size", str(args.batch_size), "--lr", str(args.lr)]
+        cmd += ["--max-minutes", str(args.minutes), "--timed-schedule", "--seed", str(seed)]
+        print(" ".join(cmd), flush=True)
+        with open(run / "train.log", "a") as log:
+            rc = subprocess.call(cmd, stdout=log, stderr=subprocess.STDOUT)
+        if rc != 0:
+            print(f"{name} seed {seed}: training failed (rc {rc}), see {run / 'train.log'}", flush=True)
+            return None
+    result = run / f"metrics_{name}_{args.split}.json"
+    cmd = [py, "-m", "validation.campaign", "--eval-child", "--model", str(run / "model"), "--data", str(args.data)]
+    cmd += ["--split", args.split, "--result", str(result), "--overrides", json.dumps(over)]
+    if subprocess.call(cmd) != 0:
+        print(f"{name} seed {seed}: evaluation failed", flush=True)
+        return None
+    return {
+        "variant": name,
+        "seed": seed,
+        "overrides": over,
+        "preset": args.preset,
+        "minutes": args.minutes,
+        "data": str(args.data),
+        "split": args.split,
+        "run": str(run),
+        **_train_stats(run),
+        "metrics": json.loads(result.read_text()),
+    }
+
+
+TABLE_KEYS = (
+    "minADE6",
+    "minFDE6",
+    "MR6",
+    "brier_minFDE6",
+    "minADE1",
+    "infeasible_rate",
+    "infeasible_rate_after_state",
+    "infeasible_rate_after_history",
+)
+
+
+def table(lines: list[dict], keys=TABLE_KEYS) -> str:
+    """Markdown: per variant the mean +- standard deviation over seeds (n), the steps, and the
+    standard error of each seed's figure over scenarios where the ledger has it."""
+    by: dict[str, list[dict]] = {}
+    for line in lines:
+        by.setdefault(line["variant"], []).append(line)
+    head = "| variant | seeds | steps | " + " | ".join(keys) + " |"
+    out = [head, "|" + "---|" * (3 + len(keys))]
+    for name, rows in by.items():
+        cells = []
+        for k in keys:
+            vals = [r["metrics"]["siptraj"].get(k) for r in rows]
+            vals = [v for v in vals if v is not None]
+            if not vals:
+                cells.append("-")
+                continue
+            pct = k.startswith("infeasible") or k.startswith("MR")
+            f = 100.0 if pct else 1.0
+            m, s = f * float(np.mean(vals)), f * (float(np.std(vals, ddof=1)) if len(vals) > 1 else 0.0)
+            cells.append(f"{m:.3f} ± {s:.3f}" if not pct else f"{m:.1f} ± {s:.1f} %")
+        steps = [r["steps"] for r in rows if r.get("steps")]
+        st = f"{int(np.mean(steps))}" if steps else "-"
+        out.append(f"| {name} | {len(rows)} | {st} | " + " | ".join(cells) + " |")
+    return "\n".join(out)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", default="runs/select/data")
+    ap.add_argument("--out", default="runs/heads")
+    ap.add_argument("--preset", default="av1")
+    ap.add_argument("--split", default="val")
+    ap.add_argument("--minutes", type=float, default=12.0, help="training budget per run (wall clock)")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--variants", nargs="+", default=["positions", "positions_tracked", "bounded"])
+    ap.add_argument("--variant", action="append", default=[], help="NAME:KEY=VALUE,... a variant of your own")
+    ap.add_argument("--batch-size", type=int, default=32)
+    ap.add_argument("--lr", type=float, default=1e-3)
+    ap.add_argument("--re-eval", action="store_true", help="recompute every ledger line's metrics")
+    ap.add_argument("--table", action="store_true", help="print the ledger's table and exit")
+    ap.add_argument("--eval-child", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--model", help=argparse.SUPPRESS)
+    ap.add_argument("--result", help=argparse.SUPPRESS)
+    ap.add_argument("--overrides", help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.eval_child:
+        return _eval_child(args)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    ledger = out / "ledger.jsonl"
+    if args.table:
+        print(table(read_ledger(ledger)))
+        return 0
+    variants = dict(VARIANTS)
+    for spec in args.variant:
+        name, over = parse_variant(spec)
+        variants[name] = over
+        args.variants.append(name)
+    if args.re_eval:
+        lines = read_ledger(ledger)
+        for line in lines:
+            run = Path(line["run"])
+            result = run / f"metrics_{line['variant']}_{line['split']}.json"
+            cmd = [sys.executable, "-m", "validation.campaign", "--eval-child", "--model", str(run / "model")]
+            cmd += ["--data", line["data"], "--split", line["split"], "--result", str(result)]
+            cmd += ["--overrides", json.dumps(line["overrides"])]
+            subprocess.check_call(cmd)
+            line["metrics"] = json.loads(result.read_text())
+        ledger.write_text("".join(json.dumps(x) + "\n" for x in lines))
+        print(table(lines))
+        return 0
+    unknown = [v for v in args.variants if v not in variants]
+    if unknown:
+        raise SystemExit(f"--variants: unknown {unknown}; known: {sorted(variants)}")
+    # seeds outermost: a campaign cut short has every variant at the same number of seeds
+    for seed in args.seeds:
+        for name in args.variants:
+            done = {(x["variant"], x["seed"]) for x in read_ledger(ledger)}
+            if (name, seed) in done:
+                continue
+            line = _run_job(name, variants[name], seed, args, out)
+            if line is not None:
+                with open(ledger, "a") as f:
+                    f.write(json.dumps(line) + "\n")
+                print(f"{name} seed {seed}: minADE6 {line['metrics']['siptraj']['minADE6']:.3f}", flush=True)
+    print(table(read_ledger(ledger)))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
