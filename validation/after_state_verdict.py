@@ -13,10 +13,11 @@ futures that are feasible by any reasonable standard, and of the same futures wi
 * faults injected into that smoothed future at its first point (the junction) and at 1 s and 2 s
   (:func:`fault`): a 3 m jump sideways, a brake at 15 m/s^2 from the speed there until standstill
   (above 6 m/s: a stop from below that, over less than 0.4 s, lies within the 5 cm tolerance of a
-  feasible stop at 11.5 m/s^2, so no position tolerance can tell them apart), a 15 m/s^2
-  lateral kick for 1 s on the constant-velocity continuation, a 90 degree kink (above 5 m/s), a
-  reversal (above 2 m/s). The brake and the kick replace the motion from that point, so the
-  trajectory really brakes (turns) at 15 m/s^2 whatever the vehicle was doing (adding 15 m/s^2 to a vehicle that was accelerating at 4 m/s^2 gives a feasible 11 m/s^2);
+  feasible stop at 11.5 m/s^2, so no position tolerance can tell them apart), a 15 m/s^2 lateral
+  kick for 1 s on the constant-velocity continuation, a 90 degree kink (above 5 m/s), a reversal
+  (above 2 m/s). The brake and the kick replace the motion from that point, so the trajectory
+  really brakes (turns) at 15 m/s^2 whatever the vehicle was doing (adding 15 m/s^2 to a vehicle
+  that was accelerating at 4 m/s^2 gives a feasible 11 m/s^2);
 * for contrast, the raw future after the same state, and the Argoverse constant velocity (mean
   velocity of the raw history, from the last raw position) after it.
 
