@@ -18,6 +18,14 @@ from siptraj.baselines import HEADLINE_KEYS
 __all__ = ["write_av1_report"]
 
 PAPER_KEYS = ("mADE5", "mADE10", "mFDE1", "mFDE10", "MR")
+VERDICT_KEYS = (
+    "infeasible_rate",
+    "strict_infeasible_rate_after_state",
+    "infeasible_rate_after_state",
+    "infeasible_rate_after_history",
+    "projection_distance_median_m",
+    "projection_distance_p90_m",
+)
 
 
 def _row(name: str, r: dict, keys) -> str:
@@ -78,6 +86,24 @@ def write_av1_report(
         "convention); MR6: that mode's final error > 2 m; brier-minFDE6 = minFDE6 + (1 - p)^2; "
         "infeasible_rate: share of modes kinprior's strict audit rejects on their own motion "
         "(`infeasible_rate_after_history`: after the target's last three smoothed positions).",
+        "",
+        "## Verdicts",
+        "",
+        _table(res, VERDICT_KEYS),
+        "",
+        "Strict alone; strictly and with kinprior's calibrated tolerance (`AFTER_STATE`) after the state the "
+        "modes start from (the prefix the target's smoothed position, velocity and acceleration imply; for "
+        "`ground_truth_smoothed` its own whole-track smoothed state); strict after the smoothed history's last "
+        "three points; the projection distance (median, p90, m) of the modes that fail after the state. "
+        f"`feasible_output` of this model: `{cfg.feasible_output}`"
+        + (
+            f" ({s['feasible_output'].get('projected', 0)} modes projected, {s['feasible_output'].get('tracked', 0)} "
+            f"tracked, of {s['feasible_output'].get('modes', 0)}; predict "
+            f"{1000 * s.get('predict_seconds_per_scenario', float('nan')):.1f} ms per scenario)"
+            if isinstance(s.get("feasible_output"), dict)
+            else ""
+        )
+        + ".",
         "",
         "## The paper's five metrics (over the K modes)",
         "",

@@ -151,6 +151,10 @@ def headline_metrics(
         **prediction_metrics(pred, prob, gt, mask),
     }
     out = summarise(per)
+    # the standard error over scenarios of each headline figure (std / sqrt(n))
+    for k in HEADLINE_KEYS:
+        if k in per and len(per[k]) > 1:
+            out[f"{k}_se"] = float(np.std(per[k], ddof=1) / np.sqrt(len(per[k])))
     info = [split.info[i] for i in rows]
     classes = [i["agent_class"] for i in info]
     hist = np.asarray(split.arrays["agent_hist"])[rows, 0, -3:, :2]

@@ -267,8 +267,8 @@ def _run(args) -> int:
                                 i,
                                 k,
                                 t,
-                                f"{pred[i, k, t, 0]:.4f}",
-                                f"{pred[i, k, t, 1]:.4f}",
+                                f"{pred[i, k, t, 0]:.6f}",
+                                f"{pred[i, k, t, 1]:.6f}",
                                 f"{prob[i, k]:.6f}",
                                 split.info[i]["agent_class"],
                             ]

@@ -68,11 +68,14 @@ def project_infeasible(
 
 
 def _table(results: dict[str, dict]) -> str:
-    """Metrics and both infeasibility definitions: the modes alone, and after the smoothed
-    history the model was given (its last three points)."""
+    """Metrics and three infeasibility definitions (strict): the modes alone, after the state the
+    model was given (the prefix its smoothed position, velocity and acceleration imply), and after
+    the smoothed history's last three points."""
     lines = [
-        "| model | " + " | ".join(METRICS) + " | minADE6 | infeasible modes | ... after the smoothed history |",
-        "|---" * (len(METRICS) + 4) + "|",
+        "| model | "
+        + " | ".join(METRICS)
+        + " | minADE6 | infeasible modes | ... after the state | ... after the smoothed history |",
+        "|---" * (len(METRICS) + 5) + "|",
     ]
     for name, r in results.items():
         lines.append(
@@ -80,6 +83,7 @@ def _table(results: dict[str, dict]) -> str:
             + " | ".join(f"{r['all'][m]:.3f}" for m in METRICS)
             + f" | {r.get('av2', {}).get('minADE', float('nan')):.3f}"
             + f" | {100 * r['feasibility']['infeasible_rate']:.1f} %"
+            + f" | {100 * r['verdicts']['strict_infeasible_rate_after_state']:.1f} %"
             + f" | {100 * r['feasibility_junction']['infeasible_rate']:.1f} % |"
         )
     return "\n".join(lines)
@@ -134,6 +138,7 @@ def run_demo(
         name: {
             **{m: r["all"][m] for m in METRICS},
             "infeasible_rate": r["feasibility"]["infeasible_rate"],
+            "infeasible_rate_after_state": r["verdicts"]["strict_infeasible_rate_after_state"],
             "infeasible_rate_after_history": r["feasibility_junction"]["infeasible_rate"],
         }
         for name, r in results.items()
@@ -194,9 +199,10 @@ modes, the first of them in test order, projected successfully in {proj_info["se
 {proj_info.get("infeasible", 0)} found infeasible by both solvers: no continuation of that
 history stays within the limits, so the mode is kept as predicted).
 Infeasible modes: share of predicted modes kinprior's strict audit rejects (hard class limits),
-on their own and after the target's last three smoothed history positions, the history the model
-was given (with the `bounded_rollout` head the same three points its rollout starts from, so its
-modes pass both by construction wherever that state is inside the rollout's invariant). For reference the
+on their own, after the state the model was given (the three points its smoothed position,
+velocity and acceleration imply, where the `bounded_rollout` head starts, so its modes pass both
+by construction wherever that state is inside the rollout's invariant), and after the target's
+last three smoothed history positions (which the smoother's velocity need not match). For reference the
 ground truth itself: {100 * gt_feas["feasibility"]["infeasible_rate"]:.1f} % alone,
 {100 * gt_feas["feasibility_junction"]["infeasible_rate"]:.1f} % after the observed history (the
 junction of a true future with a *measured* history carries the tracker's noise: at 5 Hz a 4 cm

@@ -135,7 +135,7 @@ def feasible_after_state(
     is tracked from the state by :func:`kinprior.track_rollout` (feasible by construction, when
     the state is inside the rollout's invariant).
 
-    Shapes: pred (n, K, T_f, 2) target frame -> the same, and counts
+    Shapes: pred (n, K, T_f, 2) target frame -> the same (float64), and counts
     ``{"modes", "feasible_input", "projected", "tracked", "seconds"}``.
     """
     import time
@@ -174,7 +174,9 @@ def feasible_after_state(
             out[bb, kk] = tracked.numpy()
             info["tracked"] += len(bb)
     info["seconds"] = time.perf_counter() - t0
-    return out.astype(np.asarray(pred).dtype), info
+    # float64: a projected mode lies within the solver's margin (1e-4 of each bound) of the
+    # limits, which float32 positions (~2e-6 m at 30 m: 0.02 m/s^3 of jerk at 10 Hz) can cross
+    return out, info
 
 
 @torch.inference_mode()
@@ -188,7 +190,7 @@ def predict(
 ):
     """(S, K, T_f, 2) trajectories and (S, K) probabilities, target frame. With the model's
     ``feasible_output = "project"`` (and ``feasible``), the modes after
-    :func:`feasible_after_state`; ``info`` (a dict) receives its counts."""
+    :func:`feasible_after_state` (float64); ``info`` (a dict) receives its counts."""
     model.eval()
     rows = np.arange(len(split)) if rows is None else np.asarray(rows)
     preds, probs = [], []

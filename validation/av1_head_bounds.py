@@ -11,8 +11,9 @@ on the frame clock) and the raw ground truth:
 (b) the expressivity bound of the ``bounded_rollout`` head: controls fitted to each raw future
     directly (Adam on the controls, ``--iterations``), the ADE of the best fit, from the state the
     head starts from (the smoothed history's state, :func:`siptraj.evaluate.state_prefix_of`) and
-    from the true state at frame 19 (the whole-track smoothing's); and the ADE of
-    :func:`kinprior.track_rollout` following the future from the head's state (no fitting);
+    from the true state at frame 19 (the whole-track smoothing's); the same bound for the feasible
+    set itself (the projection of the future after each state, :func:`kinprior.project`, vehicles);
+    and the ADE of :func:`kinprior.track_rollout` following the future from the head's state;
 (c) the same bound for the ``positions`` head: its modes lie in the span of the
     ``trajectory_basis`` cubic B-splines (the linear initialisation included), so the least-squares
     projection of each future onto that span is the best it can do.
@@ -32,6 +33,7 @@ import torch
 
 from kinprior.dynamics.rollout import bounded_rollout, rollout_bounds, track_rollout
 from kinprior.feasibility.audit import AFTER_STATE, QUANTITIES, audit
+from kinprior.feasibility.projection import project
 from siptraj.config import SIPTrajConfig
 from siptraj.dataset import load_split
 from siptraj.evaluate import smoothed_ground_truth, state_prefix_of
@@ -107,6 +109,17 @@ def main(argv=None) -> int:
             y = fit_controls(tgt, torch.tensor(pre), cls_list, dt, args.iterations).numpy()
             e = ade(y, future)
             print(f"  {name:<44} ADE mean {e.mean():.3f} m, median {np.median(e):.3f}, p90 {np.percentile(e, 90):.3f}")
+        for name, pre in (
+            ("the feasible set after the head's state", head),
+            ("the feasible set after the true state", own),
+        ):
+            res = project(future, dt, "vehicle", pre, workers=1) if set(classes) == {"vehicle"} else None
+            if res is not None:
+                e = ade(np.where(res.success[:, None, None], res.trajectories_m, future), future)
+                print(
+                    f"  {name + ' (projection)':<44} ADE mean {e.mean():.3f} m, median {np.median(e):.3f}, "
+                    f"p90 {np.percentile(e, 90):.3f} ({int(res.success.sum())} solved)"
+                )
         tr = track_rollout(tgt, {"history_m": torch.tensor(head)}, dt, cls_list, pole=0.6).numpy()
         e = ade(tr, future)
         print(

@@ -175,8 +175,9 @@ TABLE_KEYS = (
 
 
 def table(lines: list[dict], keys=TABLE_KEYS) -> str:
-    """Markdown: per variant the mean +- standard deviation over seeds (n), the steps, and the
-    standard error of each seed's figure over scenarios where the ledger has it."""
+    """Markdown: per variant the mean +- standard deviation over seeds, the number of seeds, the
+    mean steps, and (in brackets) the mean over seeds of each run's standard error over scenarios
+    where the ledger has it (``KEY_se``)."""
     by: dict[str, list[dict]] = {}
     for line in lines:
         by.setdefault(line["variant"], []).append(line)
@@ -193,7 +194,9 @@ def table(lines: list[dict], keys=TABLE_KEYS) -> str:
             pct = k.startswith("infeasible") or k.startswith("MR")
             f = 100.0 if pct else 1.0
             m, s = f * float(np.mean(vals)), f * (float(np.std(vals, ddof=1)) if len(vals) > 1 else 0.0)
-            cells.append(f"{m:.3f} ± {s:.3f}" if not pct else f"{m:.1f} ± {s:.1f} %")
+            ses = [r["metrics"]["siptraj"].get(f"{k}_se") for r in rows]
+            se = f" [{f * float(np.mean(ses)):.3f}]" if all(x is not None for x in ses) else ""
+            cells.append(f"{m:.3f} ± {s:.3f}{se}" if not pct else f"{m:.1f} ± {s:.1f}{se} %")
         steps = [r["steps"] for r in rows if r.get("steps")]
         st = f"{int(np.mean(steps))}" if steps else "-"
         out.append(f"| {name} | {len(rows)} | {st} | " + " | ".join(cells) + " |")
