@@ -161,7 +161,10 @@ class SIPTrajConfig:
             # 60 m across), but use_bev is off: a step costs 0.41 s without the BEV branch against
             # 0.67 s with it, and with the same 25-minute budget the BEV-free network reached
             # minADE6 1.255 / minFDE6 2.380 on the validation split against 1.390 / 2.780 with the
-            # BEV (docs/argoverse1.md, with its caveat on the machine's speed).
+            # BEV (docs/argoverse1.md, with its caveat on the machine's speed). feasible_output
+            # "project": every mode strictly feasible alone and after the target's state for
+            # +0.007 m of minADE6 (three seeds, paired; the bounded head is 0.09 m behind,
+            # docs/argoverse1.md, Physics on real motion).
             return cls(
                 name="av1",
                 dt_s=0.1,

@@ -41,7 +41,7 @@ def project_infeasible(
     from kinprior.feasibility.audit import is_feasible
     from kinprior.feasibility.projection import project
 
-    out = pred.copy()
+    out = np.array(pred, dtype=np.float64)  # projected modes sit within 1e-4 of a limit: no float32
     hist = smoothed_history_prefix(split, rows, dt_s) if prefix is None else prefix
     classes = [split.info[i]["agent_class"] for i in rows]
     todo = []

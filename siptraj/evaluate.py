@@ -132,11 +132,12 @@ def feasible_after_state(
     "project"``): a mode the strict audit rejects after :func:`state_prefix_of` is projected onto
     the class's feasible set after that prefix (:func:`kinprior.project`, the nearest feasible
     trajectory); one the solver does not bring back verified (or that the audit still rejects)
-    is tracked from the state by :func:`kinprior.track_rollout` (feasible by construction, when
-    the state is inside the rollout's invariant).
+    is tracked from the state by :func:`kinprior.track_rollout` (feasible by construction when
+    the state is inside the rollout's invariant; a tracked mode that still fails the strict check,
+    possible only from a state outside it, is counted in ``still_infeasible``).
 
     Shapes: pred (n, K, T_f, 2) target frame -> the same (float64), and counts
-    ``{"modes", "feasible_input", "projected", "tracked", "seconds"}``.
+    ``{"modes", "feasible_input", "projected", "tracked", "still_infeasible", "seconds"}``.
     """
     import time
 
@@ -150,7 +151,7 @@ def feasible_after_state(
     pre = state_prefix_of(split, rows, dt_s)
     classes = [split.info[i]["agent_class"] for i in rows]
     n, K = out.shape[:2]
-    info = {"modes": n * K, "feasible_input": 0, "projected": 0, "tracked": 0}
+    info = {"modes": n * K, "feasible_input": 0, "projected": 0, "tracked": 0, "still_infeasible": 0}
     for cls in sorted(set(classes)):
         idx = np.array([i for i, c in enumerate(classes) if c == cls])
         ok = is_feasible(out[idx], dt_s, cls, history_m=pre[idx][:, None], dtype=np.float64)
@@ -170,9 +171,12 @@ def feasible_after_state(
                 "history_m": torch.as_tensor(pre[bb]),
                 "heading_rad": torch.as_tensor(heading, dtype=torch.float64),
             }
-            tracked = track_rollout(torch.as_tensor(out[bb, kk]), state, dt_s, cls, pole=FALLBACK_POLE)
-            out[bb, kk] = tracked.numpy()
+            tracked = track_rollout(torch.as_tensor(out[bb, kk]), state, dt_s, cls, pole=FALLBACK_POLE).numpy()
+            out[bb, kk] = tracked
             info["tracked"] += len(bb)
+            # feasible by construction only from a state inside the rollout's invariant
+            left = ~is_feasible(tracked, dt_s, cls, history_m=pre[bb], dtype=np.float64)
+            info["still_infeasible"] += int(left.sum())
     info["seconds"] = time.perf_counter() - t0
     # float64: a projected mode lies within the solver's margin (1e-4 of each bound) of the
     # limits, which float32 positions (~2e-6 m at 30 m: 0.02 m/s^3 of jerk at 10 Hz) can cross

@@ -173,7 +173,8 @@ def verdict_metrics(
       history points), when given;
     * ``projection_distance_median_m`` / ``_p90_m``: of the modes strictly infeasible after the
       state, the largest displacement of their projection onto the feasible set after it (on an
-      evenly spaced sample of at most ``distance_sample`` of them, ``projection_distance_n``).
+      evenly spaced sample of at most ``distance_sample`` distinct modes, ``projection_distance_n``
+      solved, ``projection_distance_failed`` not).
 
     Args:
         pred: (B, K, T, 2). classes: B class names. state_prefix: (B, 3, 2). history_prefix:
@@ -210,15 +211,22 @@ def verdict_metrics(
     }
     if history_prefix is not None:
         out["infeasible_rate_after_history"] = float(after_hist.mean())
-    bad = np.argwhere(strict_state)
+    # a mode equal to an earlier mode of its sample (a single-mode baseline's copies) is one mode
+    same = np.zeros((B, K), bool)
+    for k in range(1, K):
+        same[:, k] = (np.abs(pred[:, :k] - pred[:, k : k + 1]).max(axis=(-1, -2)) == 0).any(1)
+    bad = np.argwhere(strict_state & ~same)
     dist: list[float] = []
+    failed = 0
     if len(bad) and distance_sample > 0:
         pick = bad[np.unique(np.linspace(0, len(bad) - 1, min(distance_sample, len(bad))).astype(int))]
         for cls in sorted({classes[b] for b, _ in pick}):
             sel = np.array([(b, k) for b, k in pick if classes[b] == cls])
             res = project(pred[sel[:, 0], sel[:, 1]], dt_s, cls, state_prefix[sel[:, 0]], workers=1)
             dist += [float(d) for d, ok in zip(res.max_change_m, res.success) if ok]
+            failed += int((~res.success).sum())
     out["projection_distance_median_m"] = float(np.median(dist)) if dist else 0.0
     out["projection_distance_p90_m"] = float(np.percentile(dist, 90)) if dist else 0.0
     out["projection_distance_n"] = len(dist)
+    out["projection_distance_failed"] = failed
     return out

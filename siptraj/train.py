@@ -237,7 +237,7 @@ def validate(model: SIPTraj, val_split: Split) -> dict[str, float]:
     from siptraj.evaluate import predict
     from siptraj.metrics import prediction_metrics, summarise
 
-    pred, prob = predict(model, val_split, batch_size=64, feasible=False)  # the network's own modes
+    pred, prob = predict(model, val_split, batch_size=64, feasible=False)  # no projection (cheap)
     fut, fut_mask = np.asarray(val_split.arrays["fut"]), np.asarray(val_split.arrays["fut_mask"])
     return summarise(prediction_metrics(pred, prob, fut, fut_mask))
 

@@ -216,6 +216,7 @@ def main(argv=None) -> int:
     ap.add_argument("--batch-size", type=int, default=32)
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--re-eval", action="store_true", help="recompute every ledger line's metrics")
+    ap.add_argument("--only", nargs="*", help="with --re-eval: these variants only")
     ap.add_argument("--table", action="store_true", help="print the ledger's table and exit")
     ap.add_argument("--eval-child", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--model", help=argparse.SUPPRESS)
@@ -238,6 +239,8 @@ def main(argv=None) -> int:
     if args.re_eval:
         lines = read_ledger(ledger)
         for line in lines:
+            if args.only and line["variant"] not in args.only:
+                continue
             run = Path(line["run"])
             result = run / f"metrics_{line['variant']}_{line['split']}.json"
             cmd = [sys.executable, "-m", "validation.campaign", "--eval-child", "--model", str(run / "model")]

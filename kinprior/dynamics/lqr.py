@@ -70,7 +70,7 @@ class LQRPathTracker:
         speed_gain_1ps: proportional speed gain (1/s).
         feasible_set: the constraints the commands are saturated by (default
             :data:`kinprior.feasibility.constraints.FEASIBLE_SET`; one the tracker cannot keep is
-            refused when tracking, one the set lacks is not applied).
+            refused here, one the set lacks is not applied).
     """
 
     def __init__(
@@ -136,6 +136,18 @@ class LQRPathTracker:
         g = guaranteed_limits(self.limits, self.feasible_set, "LQRPathTracker")
         g = {key: SATURATION_MARGIN * value for key, value in g.items()}
         dt = self.dt_s
+
+        def speed_room(v: np.ndarray) -> np.ndarray:
+            """The largest acceleration from which a ramp back to 0 at the jerk limit stays below
+            the speed limit: ``a dt + a^2 / (2 j) <= V - v`` (a ramp from ``a`` adds at most
+            ``a^2 / (2 j)``). If the previous step kept it, ``a_prev - j dt`` keeps it too, so the
+            jerk clip after it never has to break it."""
+            room = np.maximum(g["speed"] - v, 0.0)
+            if not np.isfinite(g["jerk"]):
+                return room / dt
+            j = g["jerk"]
+            return j * (np.sqrt(dt * dt + 2.0 * room / j) - dt)
+
         paths = np.asarray(paths_m, dtype=np.float64)
         N, M = paths.shape[:2]
         d = np.diff(paths, axis=1)
@@ -183,9 +195,9 @@ class LQRPathTracker:
             dk = g["jerk"] * dt / np.maximum(v_sq, 1.0)
             kappa = np.clip(np.clip(kappa, kappa_prev - dk, kappa_prev + dk), -kmax, kmax)
             a = self.speed_gain_1ps * (v_ref[rows, ahead] - v)
+            a = np.minimum(a, speed_room(v))  # the speed limit, before the jerk clip (which wins)
             a = np.clip(a, a_prev - g["jerk"] * dt, a_prev + g["jerk"] * dt)
             a = np.clip(a, -g["deceleration"], g["longitudinal"])
-            a = np.minimum(a, (g["speed"] - v) / dt)  # the speed limit
             a_lat = v_sq * np.abs(kappa)
             a_room = np.sqrt(np.maximum(g["total"] ** 2 - a_lat**2, 0.0))
             a = np.clip(a, -a_room, a_room)

@@ -408,9 +408,11 @@ def track_rollout(
     (``alpha`` first, then ``beta`` in the interval that ``alpha`` leaves). So the result passes the
     strict audit for the same reasons, alone and after the state's prefix. ``ydot``, ``yddot``: the
     differences of the targets, extended one point back by quadratic extrapolation (``y_{-1} =
-    3 y_0 - 3 y_1 + y_2``). Where the targets are inside those intervals after the state they are
-    reproduced exactly (up to rounding), whatever the pole. Differentiable in the targets wherever
-    no clamp is active.
+    3 y_0 - 3 y_1 + y_2``), so a mismatch between the targets' start and the state is corrected
+    gently too. With ``pole = 0``, targets inside those intervals after the state are reproduced
+    exactly (up to rounding); with ``pole > 0`` only once the state's mismatch with the
+    extrapolated start has decayed (as ``pole^k``). Differentiable in the targets wherever no clamp
+    is active.
 
     Args:
         targets_m: (..., T >= 3, 2) positions to follow (e.g. a positions head's modes), any values.

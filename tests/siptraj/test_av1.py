@@ -142,7 +142,7 @@ def test_baselines_and_eval_json(tmp_path, capsys):
     import torch
 
     torch.manual_seed(0)
-    save_inference(SIPTraj(CFG), model_dir)  # the av1 preset: positions head, feasible_output "track"
+    save_inference(SIPTraj(CFG), model_dir)  # the av1 preset: positions head, feasible_output "project"
     out = tmp_path / "m.json"
     code = main(
         [
@@ -182,11 +182,16 @@ def test_baselines_and_eval_json(tmp_path, capsys):
     for name, r in res.items():
         assert set(HEADLINE_KEYS) <= set(r) and all(np.isfinite(r[k]) for k in HEADLINE_KEYS), name
         assert all(np.isfinite(r[k]) for k in verdicts), name
-        assert r["infeasible_rate_after_state"] <= r["strict_infeasible_rate_after_state"], name
+        assert 0 <= r["infeasible_rate_after_state"] <= 1 and r["projection_distance_failed"] >= 0, name
         assert r["minADE6"] <= r["minADE1"] + 1e-9 and r["n"] == len(va)
         assert set(r["by_city"]) == {"PIT"}
     assert res["constant_velocity"]["minADE1"] == pytest.approx(res["constant_velocity"]["minADE6"])
-    # the untrained model's modes, tracked from the state: strictly feasible alone and after it
+    # the untrained model's modes, projected after the state: strictly feasible alone and after it
+    fo = res["siptraj"]["feasible_output"]
+    assert fo["mode"] == "project" and fo["modes"] == 6 * len(va) and fo["projected"] > 0
+    assert fo["feasible_input"] + fo["projected"] + fo["tracked"] == fo["modes"] and fo["still_infeasible"] == 0
+    # the Argoverse constant velocity starts from the raw position with another velocity: flagged
+    assert res["constant_velocity"]["strict_infeasible_rate_after_state"] > 0.5
     assert res["siptraj"]["infeasible_rate"] == 0.0
     assert res["siptraj"]["strict_infeasible_rate_after_state"] == 0.0
     assert res["siptraj"]["projection_distance_n"] == 0

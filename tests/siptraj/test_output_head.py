@@ -178,7 +178,7 @@ def test_feasible_after_state_projects_what_fails_and_keeps_the_rest():
     for b in range(4):
         assert audit(out[b], 0.1, "vehicle", history_m=pre[b]).strictly_feasible.all()
     np.testing.assert_array_equal(out[:, 0], pred[:, 0])  # the feasible mode is untouched
-    assert info["modes"] == 12 and info["feasible_input"] == 4 and info["projected"] + info["tracked"] == 8
+    assert info["modes"] == 12 and info["feasible_input"] == 4 and info["projected"] == 8 and info["tracked"] == 0
     # the nearest feasible trajectory: the kink is flattened locally, not the whole mode moved
     dev = np.linalg.norm(out[:, 1] - pred[:, 1], axis=-1)
     assert dev.max() < 0.3 and dev[:, :5].max() < 0.05
@@ -200,7 +200,7 @@ def test_feasible_after_state_tracks_what_the_solver_does_not_solve(monkeypatch)
     sp = _StateSplit(2)
     pred = _modes(2)
     out, info = feasible_after_state(pred, sp, np.arange(2), 0.1, workers=1)
-    assert info["projected"] == 0 and info["tracked"] == 4
+    assert info["projected"] == 0 and info["tracked"] == 4 and info["still_infeasible"] == 0
     pre = state_prefix_of(sp, np.arange(2), 0.1)
     for b in range(2):
         assert audit(out[b], 0.1, "vehicle", history_m=pre[b]).strictly_feasible.all()
