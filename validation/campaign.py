@@ -111,8 +111,7 @@ def evaluate_run(model_dir: str | Path, data: str | Path, split: str, overrides:
     seconds = time.perf_counter() - t0
     res = evaluate_with_baselines(pred, prob, sp, cfg, model_dir, data)
     res["siptraj"]["predict_seconds_per_scenario"] = seconds / len(sp)
-    if info:
-        res["siptraj"]["feasible_output"] = info
+    res["siptraj"]["feasible_output"] = {"mode": cfg.feasible_output, **info}
     return res
 
 
@@ -129,7 +128,8 @@ def _run_job(name: str, over: dict, seed: int, args, out: Path) -> dict | None:
     py = sys.executable
     if not (run / "model" / "model.safetensors").exists():
         if base != name:
-            return None  # trained as its own variant's job
+            print(f"{name} seed {seed}: waits for {base} seed {seed} to be trained (list {base} first)", flush=True)
+            return None
         run.mkdir(parents=True, exist_ok=True)
         toml = run / "variant.toml"
         toml.write_text(f'preset = "{args.preset}"\n' + "".join(f"{k} = {_toml_value(v)}\n" for k, v in over.items()))
