@@ -32,7 +32,7 @@ def _row(name: str, r: dict, keys) -> str:
     cells = []
     for k in keys:
         v = r.get(k, float("nan"))
-        cells.append(f"{100 * v:.1f} %" if k.startswith("infeasible") or k in ("MR6", "MR") else f"{v:.3f}")
+        cells.append(f"{100 * v:.1f} %" if "infeasible_rate" in k or k in ("MR6", "MR") else f"{v:.3f}")
     return f"| {name} | " + " | ".join(cells) + " |"
 
 
