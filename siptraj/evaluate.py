@@ -84,9 +84,10 @@ def smoothed_ground_truth(split: Split, dt_s: float, rows=None, noise=None) -> t
     from kinprior.kinematics import state_prefix
     from kinprior.smoothing import smooth_tracks
     from kinprior.tracks import Track
+    from siptraj.av1 import RAW_HISTORY_FILE
 
     rows = np.arange(len(split)) if rows is None else np.asarray(rows)
-    if noise is None and (Path(split.path) / "target_history_raw_m.npy").exists():
+    if noise is None and (Path(split.path) / RAW_HISTORY_FILE).exists():
         from kinprior.io.av1 import AV1_NOISE
 
         noise = AV1_NOISE
