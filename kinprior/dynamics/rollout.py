@@ -443,8 +443,12 @@ def track_rollout(
     y = targets_m
     back = 3.0 * y[..., 0, :] - 3.0 * y[..., 1, :] + y[..., 2, :]  # y_{-1}
     ext = torch.cat([back[..., None, :], y], -2)  # y_{-1} .. y_{T-1}
-    ydot = (ext[..., 1:, :] - ext[..., :-1, :]) / dt  # entry k: the step into y_k, k = 0 .. T-1
-    yddot = torch.cat([torch.zeros_like(ydot[..., :1, :]), (ydot[..., 1:, :] - ydot[..., :-1, :]) / dt], -2)
+    # the kinematics module's differences, per component: ydot entry k is the step into y_k
+    # (k = 0 .. T-1), yddot entry k >= 1 the acceleration ending at y_k (entry 0 unused)
+    vx, vy = K.difference(ext[..., 0], dt), K.difference(ext[..., 1], dt)
+    ydot = torch.stack((vx, vy), -1)
+    acc = torch.stack((K.difference(vx, dt), K.difference(vy, dt)), -1)
+    yddot = torch.cat([torch.zeros_like(ydot[..., :1, :]), acc], -2)
     want: dict[str, torch.Tensor] = {}
 
     def clamp(k: int, which: int, lo: torch.Tensor, hi: torch.Tensor, ctx) -> torch.Tensor:
