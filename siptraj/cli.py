@@ -75,6 +75,11 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="with --max-minutes: warm-up and cosine follow the elapsed share of the budget; stop at its end",
     )
+    t.add_argument(
+        "--compile-rollout",
+        action="store_true",
+        help="compile the bounded rollout's step (torch.compile; under a minute once, faster bounded_rollout steps)",
+    )
     t.add_argument("--init", help="model folder to start from (tensors of matching name and shape are copied)")
     t.add_argument(
         "--mirror-prob",
@@ -135,7 +140,7 @@ def main(argv: list[str] | None = None) -> int:
     d.add_argument("--out", default="out/demo")
     d.add_argument("--train", type=int, default=6000)
     d.add_argument("--epochs", type=int, default=30, help="upper bound; the time budget ends training")
-    d.add_argument("--max-minutes", type=float, default=11.0, help="training budget (timed schedule)")
+    d.add_argument("--max-minutes", type=float, default=7.0, help="training budget (timed schedule)")
     d.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
     from siptraj.config import ConfigError
@@ -194,6 +199,7 @@ def _run(args) -> int:
                 timed_schedule=args.timed_schedule,
                 mirror_prob=args.mirror_prob,
                 repeat=args.repeat,
+                compile_rollout=args.compile_rollout,
             ),
             tr,
             args.out,

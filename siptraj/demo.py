@@ -6,6 +6,7 @@ velocity, audit and project its predictions, and write a report (markdown + PNG)
 
 from __future__ import annotations
 
+import csv
 import json
 import time
 from pathlib import Path
@@ -95,7 +96,7 @@ def run_demo(
     n_val: int = 400,
     n_test: int = 1000,
     epochs: int = 30,
-    max_minutes: float = 11.0,
+    max_minutes: float = 7.0,
     seed: int = 0,
     workers: int = 2,
     progress: bool = True,
@@ -117,11 +118,14 @@ def run_demo(
     # a time budget: the learning rate warms up and follows its cosine over max_minutes (the
     # schedule completes on any machine; epochs is only an upper bound), so the demo's length is
     # bounded and its result is the end of a schedule, not a cut through one
-    tc = TrainConfig(epochs=epochs, seed=seed, max_minutes=max_minutes, timed_schedule=True)
+    # compile_rollout: the bounded rollout's step compiled once (under a minute, inside the budget),
+    # then each step takes about half of the eager one (validation/step_time.py)
+    tc = TrainConfig(epochs=epochs, seed=seed, max_minutes=max_minutes, timed_schedule=True, compile_rollout=True)
     t1 = time.time()
     model = train(cfg, tc, tr, out / "run", va, resume=True, progress=progress)
     timings["train_s"] = round(time.time() - t1, 1)
 
+    t2 = time.time()
     rows = np.arange(len(te))
     pred, prob = predict(model, te)
     cv_pred, cv_prob = constant_velocity(te, cfg.n_modes, cfg.dt_s, cfg.future_steps)
@@ -129,9 +133,12 @@ def run_demo(
         "siptraj": evaluate_predictions(pred, prob, te, cfg.dt_s),
         "constant_velocity": evaluate_predictions(cv_pred, cv_prob, te, cfg.dt_s),
     }
+    timings["evaluate_s"] = round(time.time() - t2, 1)
+    t3 = time.time()
     proj, proj_info = project_infeasible(pred, prob, te, rows, cfg.dt_s)
     results["siptraj_projected"] = evaluate_predictions(proj, prob, te, cfg.dt_s)
-    timings["total_s"] = round(time.time() - t0, 1)
+    timings["project_s"] = round(time.time() - t3, 1)
+    t4 = time.time()
 
     gt_feas = ground_truth_feasibility(te, cfg.dt_s)
     metrics = {
@@ -144,9 +151,6 @@ def run_demo(
         for name, r in results.items()
     }
     (out / "metrics.json").write_text(json.dumps(metrics, indent=1))
-    (out / "results_full.json").write_text(
-        json.dumps({"results": results, "projection": proj_info, "ground_truth": gt_feas, "timings": timings}, indent=1)
-    )
     plot_training(out / "training.png", out / "run" / "log.csv")
     from kinprior.feasibility.audit import is_feasible
 
@@ -170,6 +174,10 @@ def run_demo(
         )
         pics.append(name)
     epochs_run = sum(1 for _ in open(out / "run" / "log.csv")) - 1
+    with open(out / "run" / "log.csv") as f:
+        steps_run = int(list(csv.DictReader(f))[-1]["steps"])
+    timings["report_s"] = round(time.time() - t4, 1)
+    timings["total_s"] = round(time.time() - t0, 1)
     s, c = results["siptraj"]["all"]["mADE10"], results["constant_velocity"]["all"]["mADE10"]
     gain = 100 * (1 - s / c)
     by_scn = results["siptraj"]["by_scenario"]
@@ -180,8 +188,10 @@ def run_demo(
     report = (
         f"""# SIPTraj demo report
 
-Produced by `python -m siptraj demo --out {out}` (seed {seed}) in {timings["total_s"] / 60:.1f} min
-(generation {timings["generate_s"]:.0f} s, training {timings["train_s"]:.0f} s).
+Produced by `python -m siptraj demo --out {out}` (seed {seed}) in {timings["total_s"] / 60:.1f} min:
+generation {timings["generate_s"]:.0f} s, training {timings["train_s"]:.0f} s ({steps_run} steps, the
+first of them compiling the rollout step), evaluation {timings["evaluate_s"]:.0f} s, projection
+{timings["project_s"]:.0f} s, plots and report {timings["report_s"]:.0f} s.
 Benchmark: {len(tr)} train / {len(va)} val / {len(te)} test samples of the synthetic driving
 benchmark (map-free: the road is seen only through a sensor-like BEV), cpu preset
 (D={cfg.hidden_dim}, K={cfg.n_modes}, {cfg.future_steps} steps of {cfg.dt_s} s,
@@ -229,4 +239,7 @@ marks a mode whose own motion the audit rejects).
         + "\n"
     )
     (out / "report.md").write_text(report)
+    (out / "results_full.json").write_text(
+        json.dumps({"results": results, "projection": proj_info, "ground_truth": gt_feas, "timings": timings}, indent=1)
+    )
     return metrics

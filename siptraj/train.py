@@ -33,6 +33,7 @@ __all__ = [
     "init_from_model",
     "load_checkpoint",
     "lr_time_factor",
+    "retain_freed_memory",
     "load_inference",
     "save_inference",
     "train",
@@ -65,6 +66,12 @@ class TrainConfig:
     # "FIELD=VALUE:N": the training samples whose per-sample info has FIELD == VALUE appear N times
     # per epoch (e.g. "object_type=AGENT:2" on Argoverse 1); "" = every sample once
     repeat: str = ""
+    # keep freed memory in the process instead of returning it to the OS after each step
+    # (glibc's mallopt; see retain_freed_memory): large activations are not page-faulted anew
+    retain_memory: bool = True
+    # compile the bounded rollout's step with torch.compile (kinprior.dynamics.rollout.compile_rollout):
+    # under a minute of compilation on the first step, then faster steps with output_head="bounded_rollout"
+    compile_rollout: bool = False
 
     def __post_init__(self) -> None:
         for name in ("epochs", "batch_size", "threads"):
@@ -103,6 +110,27 @@ def epoch_rows(split: Split, repeat: str) -> np.ndarray:
     if not hit.any():
         raise ValueError(f"repeat: no training sample of {split.path} has {field} == {value!r}")
     return np.concatenate([rows, np.repeat(np.flatnonzero(hit), times - 1)])
+
+
+def retain_freed_memory() -> bool:
+    """Ask glibc's allocator to keep freed memory for reuse: no ``mmap`` for large blocks
+    (``M_MMAP_MAX = 0``) and no trimming of the heap below 1 GiB free (``M_TRIM_THRESHOLD``).
+
+    By default every block of 32 MiB or more (the cpu preset's BEV activations: 32 x 64 x 64 x 64
+    floats) is mapped on allocation and unmapped on release, so each training step page-faults
+    its largest tensors in again; kept, they are reused (``validation/step_time.py`` measures
+    the difference). Process-wide and permanent for the process; returns False (and changes
+    nothing) where the C library is not glibc.
+    """
+    import ctypes
+
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):
+        return False
+    M_TRIM_THRESHOLD, M_MMAP_MAX = -1, -4
+    return bool(mallopt(M_MMAP_MAX, 0)) and bool(mallopt(M_TRIM_THRESHOLD, 1 << 30))
 
 
 def _lr_factor(step: int, steps_per_epoch: int, tc: TrainConfig) -> float:
@@ -276,9 +304,35 @@ def train(
     ``stop_after_epochs`` ends the run early (as a kill would) after that many epochs in this
     call, leaving a resumable checkpoint.
     """
+    from kinprior.dynamics import rollout
+
+    was = rollout.bounded_rollout_is_compiled()
+    rollout.compile_rollout(tc.compile_rollout or was)
+    try:
+        return _train(config, tc, train_split, out_dir, val_split, resume, progress, stop_after_epochs, init_from)
+    finally:
+        rollout.compile_rollout(was)
+
+
+def _train(
+    config: SIPTrajConfig,
+    tc: TrainConfig,
+    train_split: Split,
+    out_dir: str | Path,
+    val_split: Split | None = None,
+    resume: bool = True,
+    progress: bool = True,
+    stop_after_epochs: int | None = None,
+    init_from: str | Path | None = None,
+) -> SIPTraj:
     rank, world = _dist()
     torch.set_num_threads(max(1, tc.threads // world))  # the processes share the cores
+    if tc.retain_memory:
+        retain_freed_memory()
     torch.use_deterministic_algorithms(True)
+    # ... without its NaN fill of every new tensor (a guard against reading uninitialised memory,
+    # which no op here does): the same results, 4-5 % of a step (validation/step_time.py)
+    torch.utils.deterministic.fill_uninitialized_memory = False
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(tc.seed)

@@ -15,9 +15,40 @@ never resampled per target.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+
+@dataclass
+class DeferredBEV:
+    """A BEV value map whose last, pointwise (1x1) layer is applied after sampling.
+
+    ``value = W x + b`` per cell, with ``x`` the map held here. Bilinear sampling with zero
+    padding is linear, so sampling ``value`` at a point equals ``W B(x) + b B(1)``, where
+    ``B(1)`` (the in-map share of the point's four bilinear weights) is 1 inside the map and
+    less near and beyond its edge. :class:`DeformableBEVAttention`
+    samples ``x`` and applies ``W``, ``b`` to its pooled samples, so the full-resolution
+    ``D``-channel product is never formed (on the cpu preset's 64 x 64 map with D = 64 it was
+    over half the adapter's multiply-adds, forward and backward).
+
+    Shapes: x (B, C_x, H, W), weight (C_v, C_x), bias (C_v,).
+    """
+
+    x: torch.Tensor
+    weight: torch.Tensor
+    bias: torch.Tensor
+
+    @property
+    def channels(self) -> int:
+        """C_v, the channels of the value the samples represent."""
+        return self.weight.shape[0]
+
+    def materialise(self) -> torch.Tensor:
+        """(B, C_v, H, W) the full value map ``W x + b`` (for inspection and tests)."""
+        return torch.einsum("vc,bchw->bvhw", self.weight, self.x) + self.bias[None, :, None, None]
 
 
 def target_to_grid(points_m: torch.Tensor, bev_from_target: torch.Tensor) -> torch.Tensor:
@@ -34,7 +65,8 @@ class DeformableBEVAttention(nn.Module):
     Shapes:
         query: (B, L_q, D).
         reference_m: (B, L_q, 2) reference points in target-frame metres.
-        bev_value: (B, C_v, H, W) the shared value map (``value_channels`` channels).
+        bev_value: (B, C_v, H, W) the shared value map (``value_channels`` channels), or a
+            :class:`DeferredBEV` whose pointwise layer is applied here.
         bev_from_target: (B, 3, 3).
         returns: (B, L_q, D) (no residual).
     """
@@ -60,7 +92,11 @@ class DeformableBEVAttention(nn.Module):
         nn.init.xavier_uniform_(self.value.view(n_heads * self.value_channels, self.head_dim))
 
     def forward(
-        self, query: torch.Tensor, reference_m: torch.Tensor, bev_value: torch.Tensor, bev_from_target: torch.Tensor
+        self,
+        query: torch.Tensor,
+        reference_m: torch.Tensor,
+        bev_value: torch.Tensor | DeferredBEV,
+        bev_from_target: torch.Tensor,
     ) -> torch.Tensor:
         """(B, L_q, D) queries sample the (B, C_v, H, W) BEV map around their reference points -> (B, L_q, D)."""
         B, Lq, D = query.shape
@@ -68,9 +104,17 @@ class DeformableBEVAttention(nn.Module):
         dp = self.offset_scale_m * torch.tanh(self.offsets(query)).view(B, Lq, h, s, 2)
         points = reference_m[:, :, None, None, :] + dp  # (B, Lq, h, s, 2)
         grid = target_to_grid(points, bev_from_target).view(B, Lq, h * s, 2)
-        sampled = F.grid_sample(bev_value, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
-        sampled = sampled.view(B, bev_value.shape[1], Lq, h, s)  # (B, C_v, Lq, h, s)
         a = torch.softmax(self.weights(query).view(B, Lq, h, s), dim=-1)
-        pooled = torch.einsum("bdqhs,bqhs->bqhd", sampled, a)  # (B, Lq, h, D)
+        if isinstance(bev_value, DeferredBEV):  # sample x, then W pooled + b B(1)
+            x = bev_value.x
+            sampled = F.grid_sample(x, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+            share = F.grid_sample(x.new_ones(B, 1, *x.shape[2:]), grid, padding_mode="zeros", align_corners=False)
+            pooled = torch.einsum("bdqhs,bqhs->bqhd", sampled.view(B, x.shape[1], Lq, h, s), a)
+            share = torch.einsum("bqhs,bqhs->bqh", share.view(B, Lq, h, s), a)[..., None]  # B(1) pooled
+            pooled = pooled @ bev_value.weight.t() + share * bev_value.bias  # (B, Lq, h, C_v)
+        else:
+            sampled = F.grid_sample(bev_value, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+            sampled = sampled.view(B, bev_value.shape[1], Lq, h, s)  # (B, C_v, Lq, h, s)
+            pooled = torch.einsum("bdqhs,bqhs->bqhd", sampled, a)  # (B, Lq, h, D)
         out = torch.einsum("bqhd,hde->bqhe", pooled, self.value)  # (B, Lq, h, D_h)
         return self.out_proj(out.reshape(B, Lq, D))

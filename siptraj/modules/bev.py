@@ -6,21 +6,26 @@ import torch
 from torch import nn
 
 from siptraj.config import SIPTrajConfig
+from siptraj.layers.deformable import DeferredBEV
 
 
 class BEVAdapter(nn.Module):
-    """(B, C_b, H, W) -> (B, C_v, H, W), computed once per forward and shared.
+    """(B, C_b, H, W) -> the (B, C_v, H, W) value map, computed once per forward and shared.
 
     ``linear`` (paper preset: the BEV already holds backbone features) passes the map through
     untouched; each deformable attention's per-head value projection then acts on the sampled
     ``C_b`` channels, which equals projecting the whole map first (sampling is linear) at a
     fraction of the cost. ``conv`` (cpu preset: a few raw sensor-like channels) runs a small
-    3x3 + 1x1 convolution to ``hidden_dim`` channels so the features can be nonlinear.
+    3x3 convolution, ReLU and 1x1 convolution to ``hidden_dim`` channels so the features can be
+    nonlinear; with ``defer_pointwise`` (the default) the 1x1 layer is returned unapplied, as a
+    :class:`DeferredBEV`, and applied to the samples instead (the same values up to float
+    rounding, tested; ``defer_pointwise = False`` is the former, full-map computation).
     """
 
     def __init__(self, config: SIPTrajConfig) -> None:
         super().__init__()
         self.kind = config.bev_adapter
+        self.defer_pointwise = True
         if self.kind == "conv":
             D = config.hidden_dim
             self.net = nn.Sequential(nn.Conv2d(config.bev_channels, D, 3, padding=1), nn.ReLU(), nn.Conv2d(D, D, 1))
@@ -29,6 +34,10 @@ class BEVAdapter(nn.Module):
             self.net = nn.Identity()
             self.out_channels = config.bev_channels
 
-    def forward(self, bev: torch.Tensor) -> torch.Tensor:
-        """(B, C_b, H, W) BEV features -> the encoded map; shapes in the class docstring."""
+    def forward(self, bev: torch.Tensor) -> torch.Tensor | DeferredBEV:
+        """(B, C_b, H, W) BEV features -> the encoded map (a :class:`DeferredBEV` for ``conv``
+        with ``defer_pointwise``); shapes in the class docstring."""
+        if self.kind == "conv" and self.defer_pointwise:
+            pointwise = self.net[2]
+            return DeferredBEV(self.net[1](self.net[0](bev)), pointwise.weight[:, :, 0, 0], pointwise.bias)
         return self.net(bev)

@@ -184,3 +184,36 @@ def test_bad_input_names_the_field():
         assert exc.value.field == name, (name, str(exc.value))
     with pytest.raises(KinpriorInputError):
         bounded_rollout(torch.zeros(3, 2), ok, 0.1, "spaceship")
+
+
+def test_compiled_rollout_step_equals_the_eager_step_values_and_gradients():
+    """compile_rollout (torch.compile of one step; used by the demo's training) against the eager
+    step: the same trajectories and gradients up to float rounding, every class, near the limits
+    (large controls saturate the squash) and from standstill; inference keeps the eager step."""
+    from kinprior.dynamics import rollout
+
+    g = torch.Generator().manual_seed(4)
+    classes = ["vehicle", "pedestrian", "cyclist", "vehicle"]
+    u = (4.0 * torch.randn(4, 3, 12, 2, generator=g)).requires_grad_(True)
+    hist = torch.cumsum(torch.randn(4, 1, 3, 2, generator=g), -2)
+    hist[3] = 0.0  # standstill
+    state = {"history_m": hist, "heading_rad": torch.zeros(4, 1)}
+    eager = bounded_rollout(u, state, 0.2, classes)
+    (g_eager,) = torch.autograd.grad(eager.square().sum(), u)
+    try:
+        assert rollout.compile_rollout(True) and rollout.bounded_rollout_is_compiled()
+        compiled = bounded_rollout(u, state, 0.2, classes)
+        (g_comp,) = torch.autograd.grad(compiled.square().sum(), u)
+        with torch.no_grad():  # inference: the eager step, bit for bit
+            assert torch.equal(bounded_rollout(u, state, 0.2, classes), eager.detach())
+    finally:
+        rollout.compile_rollout(False)
+    assert not rollout.bounded_rollout_is_compiled()
+    assert torch.allclose(compiled, eager, atol=1e-4, rtol=1e-5)
+    # float32 reassociation: relative to the gradient's scale (entries up to ~500 near saturation)
+    scale = g_eager.abs().max()
+    assert (g_comp - g_eager).abs().max() <= 1e-4 * scale, ((g_comp - g_eager).abs().max(), scale)
+    for b, cls in enumerate(classes):  # still inside the limits, alone and after the prefix
+        prefix = rollout_prefix(state, 0.2, classes, batch_shape=(4, 3))[b].detach().double().numpy()
+        traj = compiled[b].detach().double().numpy()
+        assert is_feasible(traj, 0.2, cls, history_m=prefix, dtype=np.float64).all(), cls

@@ -336,3 +336,60 @@ def test_packed_pre_encoder_equals_the_unpacked_computation_and_its_gradients(a2
         assert (a is None) == (b is None)
         if a is not None:
             assert torch.allclose(a, b, atol=1e-5, rtol=1e-4)
+
+
+def test_deferred_pointwise_bev_equals_the_full_map_near_and_beyond_its_edge():
+    """W B(x) + b B(1) == B(W x + b): sampling points inside, across and outside the map."""
+    from siptraj.layers.deformable import DeferredBEV
+
+    g = torch.Generator().manual_seed(3)
+    B, Cx, Cv, Hh, Ww = 2, 5, 8, 6, 7
+    x = torch.randn(B, Cx, Hh, Ww, generator=g, dtype=torch.float64)
+    W = torch.randn(Cv, Cx, generator=g, dtype=torch.float64)
+    b = torch.randn(Cv, generator=g, dtype=torch.float64) + 2.0  # a large bias: the edge share shows
+    layer = DeformableBEVAttention(8, 2, 3, offset_scale_m=6.0, value_channels=Cv).double()
+    with torch.no_grad():
+        layer.offsets.weight.normal_(0.0, 1.0, generator=g)
+    query = torch.randn(B, 5, 8, generator=g, dtype=torch.float64, requires_grad=True)
+    ref = torch.tensor([[-9.0, 0.0], [-3.2, 2.9], [0.0, 0.0], [3.4, -3.0], [8.0, 8.0]], dtype=torch.float64)
+    ref = ref.expand(B, 5, 2)
+    bev_from_target = torch.eye(3, dtype=torch.float64).expand(B, 3, 3).clone()
+    bev_from_target[:, 0, 0] = bev_from_target[:, 1, 1] = 1.0 / 3.5  # the map spans +-3.5 m
+    full = torch.nn.functional.conv2d(x, W[:, :, None, None], b)  # the oracle: the whole map, 1x1 conv
+    out_full = layer(query, ref, full, bev_from_target)
+    out_def = layer(query, ref, DeferredBEV(x, W, b), bev_from_target)
+    assert torch.allclose(out_def, out_full, atol=1e-12)
+    assert torch.allclose(DeferredBEV(x, W, b).materialise(), full, atol=1e-12)
+    g_full = torch.autograd.grad(out_full.square().sum(), [query, *layer.parameters()])
+    g_def = torch.autograd.grad(out_def.square().sum(), [query, *layer.parameters()])
+    for a, c in zip(g_full, g_def):
+        assert torch.allclose(a, c, atol=1e-10)
+    # the points straddle the edge: the in-map share B(1) is not 1 everywhere, so the bias term is tested
+    ones = torch.ones(B, 1, Hh, Ww, dtype=torch.float64)
+    share = torch.nn.functional.grid_sample(ones, ref[:, :, None] / 3.5, align_corners=False)
+    assert share.min() < 0.5 and share.max() == 1.0
+
+
+def test_cpu_preset_with_the_deferred_bev_gives_todays_outputs_and_gradients():
+    cfg = CPU
+    batch = siptraj.example_batch(cfg, 3, seed=11)
+    model = _model(cfg).double()
+    dbl = {
+        f.name: getattr(batch, f.name).double()
+        for f in dataclasses.fields(batch)
+        if isinstance(getattr(batch, f.name), torch.Tensor) and getattr(batch, f.name).is_floating_point()
+    }
+    batch = dataclasses.replace(batch, **dbl)
+    results = []
+    for defer in (False, True):
+        model.bev_adapter.defer_pointwise = defer
+        model.zero_grad(set_to_none=True)
+        out = model(batch)
+        siptraj_loss(out, batch, cfg).total.backward()
+        results.append((out.trajectories.detach(), {n: p.grad.clone() for n, p in model.named_parameters()}))
+    (y0, g0), (y1, g1) = results
+    assert torch.allclose(y0, y1, atol=1e-10)
+    scale = max(v.abs().max().item() for v in g0.values())
+    assert g0.keys() == g1.keys()
+    for n in g0:
+        assert torch.allclose(g0[n], g1[n], atol=1e-9 * scale, rtol=1e-7), n

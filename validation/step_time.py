@@ -1,0 +1,160 @@
+"""Time per training step, today's step against the new one, interleaved in one process.
+
+The variants (``--preset cpu`` on the synthetic benchmark, ``--preset av1`` on an imported
+Argoverse 1 split), both built from the same preset and seed, timed on the same batches of
+training samples in turn (A, B, A, B, ...), so a change of the machine's speed hits both alike:
+
+* ``today``: the step as of 2026-12-20 before this benchmark: deterministic algorithms with
+  their NaN fill of every new tensor, the BEV adapter's 1x1 layer on the full map
+  (``defer_pointwise = False``), the eager rollout step.
+* ``new``: no NaN fill (``torch.utils.deterministic.fill_uninitialized_memory = False``, as
+  ``siptraj.train`` sets it; exact), the 1x1 layer applied to the samples
+  (``siptraj.layers.deformable.DeferredBEV``, exact up to rounding) and, with
+  ``--compile-rollout`` (what the demo trains with), the bounded rollout's step compiled by
+  ``torch.compile`` (``kinprior.dynamics.rollout.compile_rollout``; its compilation is timed
+  apart and left out of the per-step figures).
+
+Both run with the allocator setting ``siptraj.train`` uses (``retain_freed_memory``), which
+cannot be switched back within a process; ``--allocator`` measures it alone, in alternating
+child processes (each times the ``new`` step), and prints that ratio too.
+
+Printed per variant: median, mean, p90 and max seconds per step, and the ratios new / today of
+the medians and of the means. Each step is a whole ``siptraj.train.train_step`` (forward, loss,
+backward, clipping, AdamW) at the training's thread count and batch size.
+
+Run::
+
+    .venv/bin/python -m validation.step_time --preset cpu --data out/demo/data --compile-rollout
+    .venv/bin/python -m validation.step_time --preset av1 --data runs/av1/data
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+
+import numpy as np
+import torch
+
+from kinprior.dynamics import rollout
+from siptraj.config import SIPTrajConfig
+from siptraj.dataset import load_split
+from siptraj.model import SIPTraj
+from siptraj.train import fit_model_anchors, retain_freed_memory, train_step
+
+
+def summary(t: list[float]) -> dict[str, float]:
+    """Median, mean, p90 and max of per-step seconds."""
+    a = np.asarray(t)
+    return {
+        "median": float(np.median(a)),
+        "mean": float(a.mean()),
+        "p90": float(np.percentile(a, 90)),
+        "max": float(a.max()),
+    }
+
+
+def build(cfg: SIPTrajConfig, split, today: bool):
+    """(model, optimiser) for one variant, the same weights for both (seed 0)."""
+    torch.manual_seed(0)
+    model = SIPTraj(cfg)
+    if model.bev_adapter is not None:
+        model.bev_adapter.defer_pointwise = not today
+    fit_model_anchors(model, split)
+    return model, torch.optim.AdamW(model.parameters(), lr=1e-4, fused=True)
+
+
+def run(args) -> dict:
+    torch.set_num_threads(args.threads)
+    torch.use_deterministic_algorithms(True)  # as siptraj.train
+    if not args.no_retain:
+        retain_freed_memory()
+    cfg = SIPTrajConfig.preset(args.preset)
+    split = load_split(args.data, "train", cfg, verify=False)
+    names = ("new",) if args.only_new else ("today", "new")
+    models = {name: build(cfg, split, name == "today") for name in names}
+    rng = np.random.default_rng(0)
+    batches = [np.sort(rng.choice(len(split), args.batch_size, replace=False)) for _ in range(args.steps + 2)]
+    compiled = args.compile_rollout and cfg.output_head == "bounded_rollout"
+    times: dict[str, list[float]] = {name: [] for name in models}
+    compile_s = 0.0
+    for i, rows in enumerate(batches):
+        batch = split.batch(rows)
+        for name, (model, opt) in models.items():
+            rollout.compile_rollout(compiled and name == "new")
+            torch.utils.deterministic.fill_uninitialized_memory = name == "today"
+            t0 = time.perf_counter()
+            train_step(model, model, opt, batch, cfg, 1.0)
+            dt = time.perf_counter() - t0
+            if i < 2:  # warm-up (the first holds the compilation)
+                compile_s += dt if (name == "new" and compiled and i == 0) else 0.0
+            else:
+                times[name].append(dt)
+    rollout.compile_rollout(False)
+    return {"times": {k: summary(v) for k, v in times.items()}, "compile_s": compile_s, "compiled": compiled}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--preset", choices=("cpu", "av1"), default="cpu")
+    parser.add_argument("--data", required=True, help="a folder with a train split for the preset")
+    parser.add_argument("--steps", type=int, default=10, help="timed steps per variant (after 2 warm-up steps)")
+    parser.add_argument("--threads", type=int, default=2, help="as siptraj.train's default")
+    parser.add_argument("--batch-size", type=int, default=32)
+    parser.add_argument("--compile-rollout", action="store_true", help="the new step compiles the rollout step")
+    parser.add_argument("--allocator", type=int, default=0, metavar="N", help="also N child processes per setting")
+    parser.add_argument("--only-new", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--no-retain", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--json", action="store_true", help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    res = run(args)
+    if args.json:
+        print(json.dumps(res))
+        return 0
+    print(
+        f"preset {args.preset}, batch {args.batch_size}, {args.threads} thread(s), {args.steps} steps per variant "
+        f"after 2 warm-up steps{'; new compiles the rollout step' if res['compiled'] else ''}"
+    )
+    for name, s in res["times"].items():
+        print(
+            f"  {name:6s} median {s['median']:.3f} s, mean {s['mean']:.3f} s, "
+            f"p90 {s['p90']:.3f} s, max {s['max']:.3f} s"
+        )
+    if res["compiled"]:
+        print(f"  first step of new (with the compilation): {res['compile_s']:.1f} s")
+    t, n = res["times"].get("today"), res["times"]["new"]
+    if t:
+        print(f"  new / today: median {n['median'] / t['median']:.2f}, mean {n['mean'] / t['mean']:.2f}")
+    if args.allocator:
+        per = {"default": [], "retained": []}
+        for _ in range(args.allocator):
+            for setting in per:
+                cmd = [sys.executable, "-m", "validation.step_time", "--preset", args.preset, "--data", args.data]
+                cmd += [
+                    "--steps",
+                    str(args.steps),
+                    "--threads",
+                    str(args.threads),
+                    "--batch-size",
+                    str(args.batch_size),
+                ]
+                cmd += ["--only-new", "--json"] + (["--compile-rollout"] if args.compile_rollout else [])
+                cmd += ["--no-retain"] if setting == "default" else []
+                out = subprocess.run(cmd, capture_output=True, text=True, check=True).stdout.strip().splitlines()[-1]
+                per[setting].append(json.loads(out)["times"]["new"])
+        for setting, rows in per.items():
+            med = [r["median"] for r in rows]
+            mean = [r["mean"] for r in rows]
+            print(
+                f"  allocator {setting:8s}: medians {np.round(med, 3).tolist()} s, means {np.round(mean, 3).tolist()} s"
+            )
+        r_med = np.median([r["median"] for r in per["retained"]]) / np.median([r["median"] for r in per["default"]])
+        print(f"  allocator retained / default (alternating processes, median of medians): {r_med:.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
