@@ -1,7 +1,10 @@
 """``kinprior`` command line: a thin layer over :mod:`kinprior.smoothing.summary` and the readers.
 
-Exit codes: 0 success, 2 bad input (one line on stderr naming the problem); ``project`` exits 1
-when some projection failed (the output still holds every trajectory with its status).
+Exit codes: 0 success, 2 bad input (one line on stderr naming the problem); ``audit`` exits 1
+when some trajectory (or judged track) is infeasible, as linters do (``--exit-zero``: 0 whenever
+the input was read); ``project`` exits 1 when some projection failed (the output still holds
+every trajectory with its status). Defaults the input did not settle (a class assumed, a ``--dt``
+the file's own step overrides) are said once each on stderr, prefixed ``note:``.
 """
 
 from __future__ import annotations
@@ -15,6 +18,9 @@ from kinprior.errors import KinpriorInputError
 __all__ = ["main"]
 
 
+COLUMNS_HELP = "a tracker table's own column names for the standard ones, e.g. track_id=ID,timestamp_ms=t,x_m=X,y_m=Y"
+
+
 def _build_parser() -> argparse.ArgumentParser:
     from kinprior.io.detect import INPUT_FORMATS
 
@@ -25,8 +31,8 @@ def _build_parser() -> argparse.ArgumentParser:
         "tracks",
         type=Path,
         help=(
-            "tracker table (.csv/.parquet/.feather), AV2 scenario parquet, AV2 sensor log folder "
-            "or KITTI label_02/<seq>.txt"
+            "tracker table (.csv/.parquet/.feather), AV2 scenario parquet, AV2 sensor log folder, "
+            "KITTI label .txt (any folder), ETH / UCY .txt (frame ped x y, or obsmat.txt) or INTERACTION track CSV"
         ),
     )
     d.add_argument("--format", choices=("table", "json", "csv"), default="table", help="output format (default: table)")
@@ -39,6 +45,7 @@ def _build_parser() -> argparse.ArgumentParser:
         "--sort", action="store_true", help="sort each track's rows by time instead of rejecting decreasing timestamps"
     )
     d.add_argument("--out", type=Path, default=None, help="write to this file instead of stdout")
+    d.add_argument("--columns", default=None, help=COLUMNS_HELP)
     d.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     d.add_argument(
         "--fit-noise",
@@ -65,6 +72,13 @@ def _build_parser() -> argparse.ArgumentParser:
         sp.add_argument(
             "--class", dest="default_class", default="vehicle", help="class of predictions without a history track"
         )
+        sp.add_argument(
+            "--input-format",
+            choices=INPUT_FORMATS,
+            default="auto",
+            help="reader of --history (and of --tracks) (default: by file name)",
+        )
+        sp.add_argument("--columns", default=None, help=COLUMNS_HELP + " (of --history or --tracks)")
 
     a = sub.add_parser(
         "audit", help="judge predicted trajectories (or smoothed tracks, --tracks) against the class limits"
@@ -78,9 +92,6 @@ def _build_parser() -> argparse.ArgumentParser:
         "and judged per track (a tracker QA check: an ID switch shows up as a teleport)",
     )
     a.add_argument(
-        "--input-format", choices=INPUT_FORMATS, default="auto", help="reader of --tracks (default: by file name)"
-    )
-    a.add_argument(
         "--tolerance",
         choices=("strict", "measured"),
         default=None,
@@ -90,6 +101,13 @@ def _build_parser() -> argparse.ArgumentParser:
         ),
     )
     a.add_argument("--format", choices=("table", "json", "csv"), default="table")
+    a.add_argument(
+        "--violations",
+        action="store_true",
+        help="list every violation (trajectory, limit, first and last step, worst value, limit, excess) "
+        "instead of one row per trajectory",
+    )
+    a.add_argument("--exit-zero", action="store_true", help="exit 0 even when trajectories are infeasible")
     a.add_argument("--plot", type=Path, default=None, help="write a PNG of the trajectories and profiles")
     a.add_argument("--out", type=Path, default=None, help="write to this file instead of stdout")
     pr = sub.add_parser("project", help="replace infeasible trajectories by the nearest feasible ones")
@@ -100,12 +118,23 @@ def _build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _read_tracks(args: argparse.Namespace, path: Path, sort: bool = False):
+    """Tracks from ``path`` with the command's --input-format, --class and --columns; the units
+    check (kinprior.io.table.unit_warnings) said on stderr."""
+    from kinprior.io.detect import read_tracks
+    from kinprior.io.table import parse_column_mapping, unit_warnings
+
+    columns = parse_column_mapping(args.columns) if args.columns else None
+    tracks = read_tracks(path, args.input_format, default_class=args.default_class, sort=sort, columns=columns)
+    for text in unit_warnings(tracks):
+        _note(f"{path}: {text}")
+    return tracks
+
+
 def _history_tracks(args: argparse.Namespace):
     if args.history is None:
         return None
-    from kinprior.io.detect import read_tracks
-
-    return read_tracks(args.history, default_class=args.default_class)
+    return _read_tracks(args, args.history)
 
 
 def _write_text(args: argparse.Namespace, text: str) -> None:
@@ -116,13 +145,63 @@ def _write_text(args: argparse.Namespace, text: str) -> None:
         sys.stdout.write(text)
 
 
+def _note(text: str) -> None:
+    """One line on stderr for a default the input did not settle."""
+    sys.stderr.write(f"note: {text}\n")
+
+
+def _verdict_code(args: argparse.Namespace, n_infeasible: int) -> int:
+    return 0 if args.exit_zero or n_infeasible == 0 else 1
+
+
+VIOLATION_COLUMNS = (
+    "quantity",
+    "limit",
+    "first_step",
+    "last_step",
+    "steps",
+    "worst_value",
+    "limit_value",
+    "excess",
+)
+
+
+def _violation_text(fmt: str, key_names: tuple[str, ...], rows: list[dict], by_limit: dict[str, int]) -> str:
+    """``--violations`` output: one row per violation, ``key_names`` first (e.g. track_id, mode)."""
+    import json
+
+    if fmt == "json":
+        return json.dumps({"violations": rows, "violations_by_limit": by_limit}, indent=1)
+    cols = key_names + VIOLATION_COLUMNS
+    if fmt == "csv":
+        fmt_v = {float: lambda v: f"{v:.6g}"}
+        lines = [",".join(cols)]
+        lines += [",".join(fmt_v.get(type(r[c]), str)(r[c]) for c in cols) for r in rows]
+        return "\n".join(lines) + "\n"
+    lines = [" ".join(f"{c:<14}" if i < len(key_names) else c for i, c in enumerate(cols))]
+    for r in rows:
+        keys = " ".join(f"{str(r[c]):<14}" for c in key_names)
+        lines.append(
+            f"{keys} {r['quantity']} {r['limit']} {r['first_step']} {r['last_step']} {r['steps']} "
+            f"{r['worst_value']:.4g} {r['limit_value']:.4g} {r['excess']:.4g}"
+        )
+    lines.append(f"{len(rows)} violations; by limit: " + (", ".join(f"{k} {n}" for k, n in by_limit.items()) or "none"))
+    return "\n".join(lines) + "\n"
+
+
+def _by_limit(rows: list[dict]) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for r in rows:
+        out[r["limit"]] = out.get(r["limit"], 0) + 1
+    return out
+
+
 def _audit_tracks(args: argparse.Namespace) -> int:
     import json
 
     import numpy as np
 
     from kinprior.feasibility.review import audit_tracks
-    from kinprior.io.detect import read_tracks
 
     for flag, value in (
         ("predictions", args.predictions),
@@ -132,7 +211,13 @@ def _audit_tracks(args: argparse.Namespace) -> int:
     ):
         if value is not None:
             raise KinpriorInputError(f"--tracks audits tracks alone; drop {flag}", flag.lstrip("-"))
-    tracks = read_tracks(args.tracks, args.input_format, default_class=args.default_class)
+    if args.violations:
+        raise KinpriorInputError(
+            "--violations lists the violations of predictions; with --tracks the 'violated' column "
+            "(csv, json) names the quantities each track exceeds",
+            "violations",
+        )
+    tracks = _read_tracks(args, args.tracks)
     res = audit_tracks(tracks, args.tolerance or "measured")
     rows = [
         {
@@ -182,7 +267,7 @@ def _audit_tracks(args: argparse.Namespace) -> int:
         )
         text = "\n".join(lines) + "\n"
     _write_text(args, text)
-    return 0
+    return _verdict_code(args, int(res.summary["infeasible"]))
 
 
 def _audit(args: argparse.Namespace) -> int:
@@ -196,7 +281,26 @@ def _audit(args: argparse.Namespace) -> int:
     if args.predictions is None:
         raise KinpriorInputError("audit needs PREDICTIONS (a file) or --tracks FILE", "predictions")
     preds = read_predictions(args.predictions, args.dt)
+    if args.dt is not None and abs(args.dt - preds.dt_s) > 1e-12:
+        _note(f"--dt {args.dt:g} ignored: {args.predictions} carries its own step ({preds.dt_s:g} s)")
     res = audit_predictions(preds, _history_tracks(args), args.default_class, tolerance=args.tolerance or "strict")
+    n_assumed = sum(h is None for h in res.history)
+    if n_assumed:
+        why = "no --history" if args.history is None else "no history track of the same track_id"
+        _note(
+            f"{n_assumed} of {len(res.history)} trajectories judged as class {res.object_class[0]!r} "
+            f"({why}; --class sets it) and without a history prefix"
+        )
+    n_bad = int((~res.feasible).sum())
+    if args.violations:
+        vrows = []
+        for idx, rep in res.reports:
+            for v in rep.violations():
+                m = int(idx[v.pop("index")])
+                vrows.append({"track_id": preds.track_id[m], "mode": int(preds.mode[m]), **v})
+        vrows.sort(key=lambda r: (r["track_id"], r["mode"]))
+        _write_text(args, _violation_text(args.format, ("track_id", "mode"), vrows, _by_limit(vrows)))
+        return _verdict_code(args, n_bad)
     rows = [
         {
             "track_id": preds.track_id[m],
@@ -231,7 +335,8 @@ def _audit(args: argparse.Namespace) -> int:
         sm = res.summary
         lines.append(
             f"{sm['trajectories']} trajectories, {sm['infeasible']} infeasible ({100 * sm['infeasible_rate']:.1f} %); "
-            + ", ".join(f"{q} {n}" for q, n in sm["violations_by_quantity"].items() if n)
+            + "trajectories exceeding each limit: "
+            + (", ".join(f"{q} {n}" for q, n in sm["violations_by_limit"].items() if n) or "none")
         )
         text = "\n".join(lines) + "\n"
     if args.plot is not None:
@@ -239,7 +344,7 @@ def _audit(args: argparse.Namespace) -> int:
 
         plot_audit(args.plot, preds.trajectories_m, res.reports, preds.dt_s)
     _write_text(args, text)
-    return 0
+    return _verdict_code(args, n_bad)
 
 
 def _project(args: argparse.Namespace) -> int:
@@ -262,10 +367,9 @@ def _project(args: argparse.Namespace) -> int:
 
 
 def _describe(args: argparse.Namespace) -> int:
-    from kinprior.io.detect import read_tracks
     from kinprior.smoothing.summary import describe_tracks, to_csv, to_json, to_table
 
-    tracks = read_tracks(args.tracks, args.input_format, default_class=args.default_class, sort=args.sort)
+    tracks = _read_tracks(args, args.tracks, sort=args.sort)
     progress = not args.no_progress and len(tracks) > 2000
     noise = None
     if args.fit_noise:

@@ -5,4 +5,6 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
+# the compiled rollout step's kernels, made by setup.sh (siptraj warm-compile)
+export TORCHINDUCTOR_CACHE_DIR=${TORCHINDUCTOR_CACHE_DIR:-$PWD/.venv/torchinductor}
 exec .venv/bin/python -m siptraj demo --out "${1:-out/demo}"

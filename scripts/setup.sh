@@ -12,3 +12,14 @@ if ! .venv/bin/python -c "import torch" >/dev/null 2>&1; then
   .venv/bin/python -m pip install --quiet --disable-pip-version-check "$TORCH_SPEC"
 fi
 .venv/bin/python -m pip install --quiet --disable-pip-version-check -e ".[test]"
+# The demo trains with the bounded rollout's step compiled (torch.compile): compile it once here into
+# a cache inside .venv, keyed by torch's version and the sources the compiled step is made of, so a
+# demo run reads the kernels instead of spending about a minute of its training budget compiling.
+export TORCHINDUCTOR_CACHE_DIR=${TORCHINDUCTOR_CACHE_DIR:-$PWD/.venv/torchinductor}
+KEY=$(cat kinprior/dynamics/rollout.py kinprior/kinematics/definitions.py siptraj/config.py | sha1sum | cut -c1-16)
+KEY="$KEY-$(.venv/bin/python -c 'import torch; print(torch.__version__)')"
+if [ ! -f "$TORCHINDUCTOR_CACHE_DIR/.warm-$KEY" ]; then
+  mkdir -p "$TORCHINDUCTOR_CACHE_DIR"
+  .venv/bin/python -m siptraj warm-compile --preset cpu --batch-size 32
+  touch "$TORCHINDUCTOR_CACHE_DIR/.warm-$KEY"
+fi

@@ -136,6 +136,12 @@ def main(argv: list[str] | None = None) -> int:
         help="another run's eval JSON to tabulate (its siptraj entry); split at the last =",
     )
     r.add_argument("--command", default="", help="the command to quote in the report")
+    wc = sub.add_parser(
+        "warm-compile",
+        help="compile the bounded rollout's step for a preset into inductor's cache (TORCHINDUCTOR_CACHE_DIR)",
+    )
+    wc.add_argument("--preset", default="cpu")
+    wc.add_argument("--batch-size", type=int, default=32)
     d = sub.add_parser("demo", help="the README's main job")
     d.add_argument("--out", default="out/demo")
     d.add_argument("--train", type=int, default=6000)
@@ -295,6 +301,13 @@ def _run(args) -> int:
                 args.out, args.model, args.data, args.split, args.metrics, args.log, extra, command=args.command
             )
         )
+        return 0
+    if args.cmd == "warm-compile":
+        from siptraj.config import SIPTrajConfig
+        from siptraj.train import warm_compile
+
+        seconds = warm_compile(SIPTrajConfig.preset(args.preset), args.batch_size)
+        print(f"compiled the rollout step of the {args.preset} preset (batch {args.batch_size}) in {seconds:.0f} s")
         return 0
     if args.cmd == "demo":
         from siptraj.demo import run_demo

@@ -34,6 +34,7 @@ __all__ = [
     "load_checkpoint",
     "lr_time_factor",
     "retain_freed_memory",
+    "warm_compile",
     "load_inference",
     "save_inference",
     "train",
@@ -131,6 +132,30 @@ def retain_freed_memory() -> bool:
         return False
     M_TRIM_THRESHOLD, M_MMAP_MAX = -1, -4
     return bool(mallopt(M_MMAP_MAX, 0)) and bool(mallopt(M_TRIM_THRESHOLD, 1 << 30))
+
+
+def warm_compile(config: SIPTrajConfig, batch_size: int = 32) -> float:
+    """Compile the bounded rollout's step for ``config`` at ``batch_size`` (one training step on
+    an example batch, with :func:`kinprior.dynamics.rollout.compile_rollout`), so that inductor's
+    on-disk cache (``TORCHINDUCTOR_CACHE_DIR``) holds the kernels a training run with
+    ``compile_rollout`` needs; a later run finds them there instead of compiling (about a minute
+    on 2 cores). Returns the seconds it took. ``scripts/setup.sh`` runs it for the demo."""
+    from kinprior.dynamics import rollout
+    from siptraj.batch import example_batch
+
+    t0 = time.time()
+    torch.use_deterministic_algorithms(True)  # as _train
+    torch.utils.deterministic.fill_uninitialized_memory = False
+    was = rollout.bounded_rollout_is_compiled()
+    rollout.compile_rollout(True)
+    try:
+        torch.manual_seed(0)
+        model = SIPTraj(config)
+        opt = torch.optim.AdamW(model.parameters(), lr=1e-4, fused=True)
+        train_step(model, model, opt, example_batch(config, batch_size, seed=0), config, 1.0)
+    finally:
+        rollout.compile_rollout(was)
+    return time.time() - t0
 
 
 def _lr_factor(step: int, steps_per_epoch: int, tc: TrainConfig) -> float:

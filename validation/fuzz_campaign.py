@@ -386,12 +386,13 @@ def check_audit_cli(folder: Path, case, tolerance: str, fmt: str, with_history: 
     if with_history:
         argv += ["--history", str(history_file(folder, traj, dt))]
     code, out, err = run_cli(argv)
-    check_exit("audit", code, err, (0, 2))
-    if code == 0:
+    check_exit("audit", code, err, (0, 1, 2))
+    if code in (0, 1):  # 1: some trajectory infeasible (the linters' convention)
         if fmt == "json":
             data = strict_json(out)
             for r in data["trajectories"]:
                 assert math.isfinite(r["worst"]["value"]) and math.isfinite(r["worst"]["limit"])
+            assert (code == 1) == any(not r["feasible"] for r in data["trajectories"]), code
         else:
             assert "nan" not in out.lower(), out[:300]
 
@@ -400,11 +401,13 @@ def check_audit_tracks_cli(folder: Path, text: str) -> None:
     path = folder / "tracks.csv"
     path.write_text(text)
     code, out, err = run_cli(["audit", "--tracks", str(path), "--format", "json"])
-    check_exit("audit", code, err, (0, 2))
-    if code == 0:
-        for r in strict_json(out)["tracks"]:
+    check_exit("audit", code, err, (0, 1, 2))
+    if code in (0, 1):
+        rows = strict_json(out)["tracks"]
+        for r in rows:
             if r["judged"]:
                 assert math.isfinite(r["worst"]["value"]) and isinstance(r["feasible"], bool)
+        assert (code == 1) == any(r["judged"] and not r["feasible"] for r in rows), code
 
 
 def history_file(folder: Path, traj: np.ndarray, dt: float) -> Path:

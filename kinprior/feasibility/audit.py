@@ -150,6 +150,9 @@ class AuditReport:
         projection_change_m: (...) max displacement of the projection where it was run (NaN
             elsewhere), with the ``"position"`` policy.
         quantities: the names judged, in order (the feasible set's; :data:`QUANTITIES` by default).
+        n_points: T, the predicted points per trajectory (0 where unknown).
+        limit_fields: quantity -> the :class:`AgentLimits` fields of its upper and lower bound
+            (the lower None but for the longitudinal acceleration's deceleration side).
     """
 
     values: dict[str, np.ndarray]
@@ -165,6 +168,53 @@ class AuditReport:
     projection_change_m: np.ndarray | None = None
     extra: dict = field(default_factory=dict)
     quantities: tuple[str, ...] = QUANTITIES
+    n_points: int = 0
+    limit_fields: dict[str, tuple[str, str | None]] = field(default_factory=dict)
+
+    def violations(self) -> list[dict]:
+        """Every violation: one row per trajectory, quantity and side of its limit that is exceeded.
+
+        Row: ``index`` (the trajectory's flat index in the batch), ``quantity``, ``limit`` (the
+        :class:`AgentLimits` field exceeded, e.g. ``max_longitudinal_deceleration_mps2`` for a
+        braking excess), ``first_step`` and ``last_step`` (the predicted points where the first and
+        last exceeding entries end: entry k of a quantity with n entries ends at point
+        ``k + T - n``), ``steps`` (how many entries exceed), ``worst_value`` (signed, at the
+        largest excess), ``limit_value`` and ``excess`` there. Sorted by index, then quantity order.
+        """
+        rows = []
+        for qi, q in enumerate(self.quantities):
+            ex = self.excess[q].reshape(-1, self.excess[q].shape[-1]) if self.excess[q].size else None
+            if ex is None:
+                continue
+            val = np.broadcast_to(self.values[q], self.excess[q].shape).reshape(ex.shape)
+            lim = np.broadcast_to(self.limit[q], self.excess[q].shape).reshape(ex.shape)
+            upper, lower = self.limit_fields.get(q, (q, None))
+            offset = self.n_points - ex.shape[-1] if self.n_points else 0
+            for i in np.flatnonzero((ex > 0).any(axis=-1)):
+                sides = [(upper, ex[i] > 0)] if lower is None else [(upper, (ex[i] > 0) & (val[i] >= 0))]
+                if lower is not None:
+                    sides.append((lower, (ex[i] > 0) & (val[i] < 0)))
+                for name, hit in sides:
+                    k = np.flatnonzero(hit)
+                    if not k.size:
+                        continue
+                    w = k[np.argmax(ex[i, k])]
+                    rows.append(
+                        {
+                            "index": int(i),
+                            "quantity": q,
+                            "limit": name,
+                            "first_step": int(k[0] + offset),
+                            "last_step": int(k[-1] + offset),
+                            "steps": int(k.size),
+                            "worst_value": float(val[i, w]),
+                            "limit_value": float(lim[i, w]),
+                            "excess": float(ex[i, w]),
+                            "_order": qi,
+                        }
+                    )
+        rows.sort(key=lambda r: (r["index"], r.pop("_order")))
+        return rows
 
     def violated(self, quantity: str) -> np.ndarray:
         """(...) bool: the quantity is exceeded at some step."""
@@ -316,4 +366,6 @@ def audit(
         tolerance,
         change,
         quantities=feasible_set.names,
+        n_points=p.shape[-2],
+        limit_fields={c.name: (c.upper, c.lower) for c in feasible_set},
     )

@@ -125,12 +125,12 @@ _VARIANTS = {
 
 
 @lru_cache(maxsize=32)
-def _solver(
+def ipopt_solver(
     T: int, H: int, dt_s: float, lim: AgentLimits, variant: str = "monotone", feasible_set: FeasibleSet = FEASIBLE_SET
 ):
-    """IPOPT on the whole trajectory's symbols: the feasible set's rows (IPOPT scaling), the
-    history and the input's ``D^(3/2)`` (the turning rows' scale) as parameters. Returns the
-    solver and the rows (for their bounds)."""
+    """The CasADi IPOPT solver of one problem shape (cached), on the whole trajectory's symbols:
+    the feasible set's rows (IPOPT scaling), the history and the input's ``D^(3/2)`` (the turning
+    rows' scale) as parameters. Returns the solver and the rows (for their bounds)."""
     import casadi as ca
 
     P = ca.SX.sym("p", T, 2)
@@ -189,7 +189,7 @@ def curvature_gate(y: np.ndarray, h: np.ndarray | None, dt_s: float, lim: AgentL
 def _solve(y, h, dt_s, lim, w, variant, x0=None, feasible_set: FeasibleSet = FEASIBLE_SET):
     T = y.shape[0]
     H = 0 if h is None else h.shape[0]
-    solver, rows, sizes = _solver(T, H, float(dt_s), lim, variant, feasible_set)
+    solver, rows, sizes = ipopt_solver(T, H, float(dt_s), lim, variant, feasible_set)
     lb, ub = _bounds(rows, sizes, curvature_gate(y, h, dt_s, lim))
     from kinprior.feasibility.ipm import curvature_reference
 

@@ -184,15 +184,20 @@ def audit_predictions(
                 "limit": float(rep.worst_limit[j]),
             }
     per_q = {q: 0 for q in QUANTITIES}
+    per_limit: dict[str, int] = {}
     for _, rep in reports:
         for q in QUANTITIES:
             per_q[q] += int(rep.violated(q).sum())
+        for v in rep.violations():
+            per_limit[v["limit"]] = per_limit.get(v["limit"], 0) + 1
     summary = {
         "trajectories": M,
         "infeasible": int((~feasible).sum()),
         "infeasible_rate": float((~feasible).mean()) if M else 0.0,
         "strictly_infeasible": int(sum(int((~rep.strictly_feasible).sum()) for _, rep in reports)),
         "violations_by_quantity": per_q,
+        # trajectories exceeding each AgentLimits field (a braking excess counts under the deceleration)
+        "violations_by_limit": dict(sorted(per_limit.items())),
         "dt_s": preds.dt_s,
         "tolerance": tolerance_name(policy),
     }

@@ -5,11 +5,15 @@ Columns (one row per track and time):
 | column | unit | required |
 | --- | --- | --- |
 | ``track_id`` | any (read as text) | yes |
-| ``timestamp_s`` or ``timestamp_ns`` | s or ns | yes (one of them) |
+| ``timestamp_s``, ``timestamp_ms``, ``timestamp_us`` or ``timestamp_ns`` | s, ms, us or ns | yes (one of them) |
 | ``x_m``, ``y_m`` | m, any metric world frame | yes; empty / NaN = missed observation |
 | ``yaw_rad`` | rad, same frame | no |
 | ``object_class`` | AV2 / nuScenes / Waymo / KITTI / canonical name | no (``default_class``) |
 | ``length_m``, ``width_m`` | m | no |
+
+Other column names are mapped onto these with ``columns`` (``{"track_id": "ID", "x_m": "X"}``;
+on the command line ``--columns track_id=ID,x_m=X``). :func:`unit_warnings` says when the steps
+or speeds are implausible for the units given (seconds read as milliseconds, feet as metres).
 """
 
 from __future__ import annotations
@@ -28,11 +32,21 @@ from kinprior.tracks import Track
 #: not seconds, and squared steps would overflow in the smoother.
 MAX_TIMESTAMP_S = 1e11
 
-__all__ = ["read_tracks_table", "TABLE_COLUMNS"]
+__all__ = ["TABLE_COLUMNS", "TIME_COLUMNS", "parse_column_mapping", "read_tracks_table", "unit_warnings"]
+
+#: The time columns and their factor to seconds, in the order they are looked for.
+TIME_COLUMNS = {"timestamp_ns": 1e-9, "timestamp_us": 1e-6, "timestamp_ms": 1e-3, "timestamp_s": 1.0}
+
+#: :func:`unit_warnings` thresholds: a median time step above this is likely milliseconds read as
+#: seconds (or a frame index); a speed above this, for most of a track, is not a road user in metres.
+IMPLAUSIBLE_STEP_S = 10.0
+IMPLAUSIBLE_SPEED_MPS = 100.0
 
 TABLE_COLUMNS = (
     "track_id",
     "timestamp_s",
+    "timestamp_ms",
+    "timestamp_us",
     "timestamp_ns",
     "x_m",
     "y_m",
@@ -43,11 +57,78 @@ TABLE_COLUMNS = (
 )
 
 
-def read_tracks_table(path: str | Path, default_class: str = "vehicle", sort: bool = False) -> list[Track]:
+def parse_column_mapping(spec: str) -> dict[str, str]:
+    """``"track_id=ID,x_m=X"`` -> ``{"track_id": "ID", "x_m": "X"}`` (the table's columns named
+    by the standard names they stand for); an unknown standard name or a malformed pair is an error."""
+    out: dict[str, str] = {}
+    for item in (s.strip() for s in spec.split(",")):
+        if not item:
+            continue
+        std, eq, own = (x.strip() for x in item.partition("="))
+        if not eq or not std or not own:
+            raise KinpriorInputError(
+                f"--columns: expected STANDARD=COLUMN pairs separated by commas, got {item!r}", "columns"
+            )
+        if std not in TABLE_COLUMNS:
+            raise KinpriorInputError(
+                f"--columns: {std!r} is not a table column; expected one of {', '.join(TABLE_COLUMNS)}", "columns"
+            )
+        if std in out:
+            raise KinpriorInputError(f"--columns: {std!r} is mapped twice", "columns")
+        out[std] = own
+    return out
+
+
+def _apply_mapping(table, path: Path, columns: dict[str, str]):
+    names = list(table.column_names)
+    for std, own in columns.items():
+        if own not in names:
+            raise KinpriorInputError(
+                f"{path}: --columns maps {std} to {own!r}, which is not a column; found {', '.join(names)}", std
+            )
+        if std in names and std != own:
+            raise KinpriorInputError(
+                f"{path}: --columns maps {std} to {own!r}, but the table has a column {std} too", std
+            )
+    rename = {own: std for std, own in columns.items()}
+    return table.rename_columns([rename.get(n, n) for n in names])
+
+
+def unit_warnings(tracks: list[Track]) -> list[str]:
+    """Sentences for steps or speeds implausible for seconds and metres (empty when plausible):
+    a median time step over :data:`IMPLAUSIBLE_STEP_S`, or a median speed over
+    :data:`IMPLAUSIBLE_SPEED_MPS` on the tracks that move (raw differences of observed points)."""
+    steps, speeds = [], []
+    for t in tracks:
+        ok = ~np.isnan(t.positions_m[:, 0])
+        tt, pp = t.timestamps_s[ok], t.positions_m[ok]
+        if len(tt) >= 2:
+            dt = np.diff(tt)
+            steps.append(np.median(dt))
+            speeds.append(np.median(np.linalg.norm(np.diff(pp, axis=0), axis=1) / dt))
+    out = []
+    if steps and np.median(steps) > IMPLAUSIBLE_STEP_S:
+        out.append(
+            f"the median time step is {np.median(steps):.3g} s (over {IMPLAUSIBLE_STEP_S:g} s): are the times "
+            "milliseconds or frame numbers? use timestamp_ms / timestamp_us / timestamp_ns, or --columns"
+        )
+    if speeds and np.median(speeds) > IMPLAUSIBLE_SPEED_MPS:
+        out.append(
+            f"the median speed is {np.median(speeds):.3g} m/s (over {IMPLAUSIBLE_SPEED_MPS:g} m/s): are the "
+            "positions in metres and the times in seconds?"
+        )
+    return out
+
+
+def read_tracks_table(
+    path: str | Path, default_class: str = "vehicle", sort: bool = False, columns: dict[str, str] | None = None
+) -> list[Track]:
     """Read a tracker table into tracks.
 
     Args:
         path: ``.csv``, ``.parquet`` or ``.feather`` file.
+        columns: the table's own names of standard columns (``{"x_m": "X", ...}``, see
+            :func:`parse_column_mapping`).
         default_class: class of every track when the table has no ``object_class`` column.
         sort: sort each track's rows by time (otherwise rows must already be in time order;
             a decrease is an error, not silently reordered).
@@ -63,18 +144,20 @@ def read_tracks_table(path: str | Path, default_class: str = "vehicle", sort: bo
     """
     path = Path(path)
     table = read_table(path)
-    require_columns(table, path, ["track_id", ("timestamp_s", "timestamp_ns"), "x_m", "y_m"])
+    if columns:
+        table = _apply_mapping(table, path, columns)
+    require_columns(table, path, ["track_id", tuple(TIME_COLUMNS), "x_m", "y_m"])
     if table.num_rows == 0:
         raise KinpriorInputError(f"{path}: the table has no rows", str(path))
     ids = string_column(table, "track_id")
     if (ids == "").any():
         row = int(np.flatnonzero(ids == "")[0]) + 1
         raise KinpriorInputError(f"{path}: column track_id, row {row}: empty value", "track_id")
-    if "timestamp_ns" in table.column_names:
-        t_ns = numeric_column(table, "timestamp_ns", path, allow_null=False, dtype=np.int64)
-        t = t_ns / 1e9
+    time_col = next(c for c in TIME_COLUMNS if c in table.column_names)
+    if time_col == "timestamp_ns":  # integers: float64 would round Unix nanoseconds
+        t = numeric_column(table, time_col, path, allow_null=False, dtype=np.int64) / 1e9
     else:
-        t = numeric_column(table, "timestamp_s", path, allow_null=False)
+        t = numeric_column(table, time_col, path, allow_null=False) * TIME_COLUMNS[time_col]
     x = numeric_column(table, "x_m", path, allow_null=True)
     y = numeric_column(table, "y_m", path, allow_null=True)
     half = np.isnan(x) != np.isnan(y)
@@ -86,7 +169,7 @@ def read_tracks_table(path: str | Path, default_class: str = "vehicle", sort: bo
         row = int(np.flatnonzero(far_t)[0]) + 1
         raise KinpriorInputError(
             f"{path}: row {row}: timestamp {t[row - 1]:.3g} s is beyond {MAX_TIMESTAMP_S:.0e} s; "
-            "expected seconds (timestamp_s) or nanoseconds (timestamp_ns)",
+            "expected seconds (timestamp_s), or timestamp_ms / timestamp_us / timestamp_ns",
             "timestamp",
         )
     for name, values in (("x_m", x), ("y_m", y)):

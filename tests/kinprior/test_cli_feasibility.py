@@ -37,7 +37,7 @@ def write_history(tmp_path, offset=0.0):
 def test_audit_json_finds_the_teleport(tmp_path, capsys):
     code = main(["audit", str(write_predictions(tmp_path)), "--dt", "0.1", "--format", "json"])
     out = json.loads(capsys.readouterr().out)
-    assert code == 0
+    assert code == 1  # some trajectory is infeasible
     bad = [(r["track_id"], r["mode"]) for r in out["trajectories"] if not r["feasible"]]
     assert bad == [("b", 1)]
     r = out["trajectories"][3]
@@ -59,7 +59,7 @@ def test_audit_plot_and_csv(tmp_path, capsys):
     png = tmp_path / "a.png"
     code = main(["audit", str(write_predictions(tmp_path)), "--dt", "0.1", "--format", "csv", "--plot", str(png)])
     out = capsys.readouterr().out.strip().splitlines()
-    assert code == 0 and png.stat().st_size > 10_000
+    assert code == 1 and png.stat().st_size > 10_000
     assert out[0].startswith("track_id,mode") and len(out) == 5
 
 
@@ -271,9 +271,12 @@ def test_fixture_prediction_files_flag_the_teleport(capsys):
     """The three formats from tests/fixtures/predictions: mode 1 has a 3 m lateral teleport."""
     folder = Path(__file__).resolve().parents[1] / "fixtures" / "predictions"
     for name, dt in (("av2_submission.parquet", 0.1), ("nuscenes.json", 0.5), ("table.csv", 0.1)):
-        assert main(["audit", str(folder / name), "--dt", "0.1", "--format", "json"]) == 0
-        out = json.loads(capsys.readouterr().out)
+        assert main(["audit", str(folder / name), "--dt", "0.1", "--format", "json"]) == 1
+        captured = capsys.readouterr()
+        out = json.loads(captured.out)
         assert [r["feasible"] for r in out["trajectories"]] == [True, False], name
+        # a format with its own step: --dt is ignored, and said once
+        assert ("--dt 0.1 ignored" in captured.err) == (dt != 0.1), (name, captured.err)
         assert out["summary"]["dt_s"] == dt
 
 
@@ -295,7 +298,8 @@ def test_tolerance_strict_is_the_default_and_measured_forgives_jitter(tmp_path, 
     f = write_jittery(tmp_path)
     results = {}
     for extra in ([], ["--tolerance", "strict"], ["--tolerance", "measured"]):
-        assert main(["audit", str(f), "--dt", "0.1", "--format", "json"] + extra) == 0
+        expected = 0 if "measured" in extra else 1  # strictly infeasible, feasible within the tolerance
+        assert main(["audit", str(f), "--dt", "0.1", "--format", "json"] + extra) == expected
         results[tuple(extra)] = json.loads(capsys.readouterr().out)
     assert results[()]["trajectories"][0]["feasible"] is False
     assert results[()]["summary"]["tolerance"] == "strict"
@@ -306,7 +310,7 @@ def test_tolerance_strict_is_the_default_and_measured_forgives_jitter(tmp_path, 
     # a real fault stays infeasible with the tolerance
     assert (
         main(["audit", str(write_predictions(tmp_path)), "--dt", "0.1", "--format", "json", "--tolerance", "measured"])
-        == 0
+        == 1
     )
     bad = [(r["track_id"], r["mode"]) for r in json.loads(capsys.readouterr().out)["trajectories"] if not r["feasible"]]
     assert bad == [("b", 1)]
@@ -333,7 +337,7 @@ def write_tracks_with_id_switch(tmp_path):
 def test_audit_tracks_finds_an_id_switch(tmp_path, capsys, fmt):
     code = main(["audit", "--tracks", str(write_tracks_with_id_switch(tmp_path)), "--format", fmt])
     out = capsys.readouterr().out
-    assert code == 0
+    assert code == 1  # the switched track is infeasible
     if fmt == "json":
         data = json.loads(out)
         r = {t["track_id"]: t for t in data["tracks"]}
@@ -500,3 +504,85 @@ def test_audit_tracks_a_track_resampled_below_four_points_is_not_judged(tmp_path
     assert r["irregular"]["judged"] is False and r["irregular"]["feasible"] is None
     assert "too_short" in r["irregular"]["flags"] and r["irregular"]["worst"] == {}
     assert r["steady"]["judged"] is True and r["steady"]["worst"]["quantity"]
+
+
+# --- exit codes and --violations ----------------------------------------------------------------
+
+
+def write_brake_and_cruise(tmp_path):
+    """Two vehicles at dt 0.1 s: ``brake`` stops from 20 m/s at 20 m/s^2 (x = 20 t - 10 t^2 until
+    t = 1 s, then held), ``cruise`` holds 10 m/s. Points at t = 0.1 .. 3.0 s (steps 0 .. 29)."""
+    t = np.arange(1, 31) * 0.1
+    x_brake = np.where(t < 1.0, 20 * t - 10 * t**2, 10.0)
+    rows = ["track_id,mode,step,x_m,y_m"]
+    rows += [f"brake,0,{k},{x_brake[k]:.9f},0" for k in range(30)]
+    rows += [f"cruise,0,{k},{10 * t[k]:.9f},0" for k in range(30)]
+    f = tmp_path / "brake.csv"
+    f.write_text("\n".join(rows) + "\n")
+    return f
+
+
+def test_audit_exit_codes_are_0_1_2_and_exit_zero_opts_out(tmp_path, capsys):
+    f = write_brake_and_cruise(tmp_path)
+    assert main(["audit", str(f), "--dt", "0.1"]) == 1
+    assert main(["audit", str(f), "--dt", "0.1", "--exit-zero"]) == 0
+    feasible_only = tmp_path / "cruise.csv"
+    feasible_only.write_text("\n".join(line for line in f.read_text().splitlines() if not line.startswith("brake")))
+    assert main(["audit", str(feasible_only), "--dt", "0.1"]) == 0
+    assert main(["audit", str(tmp_path / "missing.csv"), "--dt", "0.1", "--exit-zero"]) == 2
+    err = capsys.readouterr().err
+    assert "missing.csv" in err
+    # the class assumed without a history is said on stderr, once per call
+    assert err.count("judged as class 'vehicle'") == 3
+
+
+@pytest.mark.parametrize("fmt", ["json", "csv", "table"])
+def test_violations_name_the_braking_limit_with_its_steps(tmp_path, capsys, fmt):
+    """Hand-computed: positions x_k = 20 t - 10 t^2 at t = 0.1 (k + 1) until t = 1 s. The audit's
+    acceleration entries (second differences) ending at points 2 .. 9 are exactly -20 m/s^2
+    (the vehicle's braking limit is 11.5), the one ending at point 10 mixes the stop
+    ((10 - 2 * 10 + 9.9) / 0.01 = -10, within), the next is 0; so the jerk entries ending at
+    points 10 and 11 are (-10 + 20) / 0.1 = (0 + 10) / 0.1 = 100 m/s^3 (limit 50)."""
+    code = main(["audit", str(write_brake_and_cruise(tmp_path)), "--dt", "0.1", "--violations", "--format", fmt])
+    out = capsys.readouterr().out
+    assert code == 1
+    if fmt == "json":
+        data = json.loads(out)
+        rows = data["violations"]
+        by_limit = data["violations_by_limit"]
+    elif fmt == "csv":
+        lines = out.strip().splitlines()
+        header = lines[0].split(",")
+        rows = [dict(zip(header, ln.split(","))) for ln in lines[1:]]
+        for r in rows:
+            for k in ("first_step", "last_step", "steps", "mode"):
+                r[k] = int(r[k])
+            for k in ("worst_value", "limit_value", "excess"):
+                r[k] = float(r[k])
+        by_limit = None
+    else:
+        assert "max_longitudinal_deceleration_mps2" in out and "3 violations" in out
+        return
+    assert {r["track_id"] for r in rows} == {"brake"}
+    dec = [r for r in rows if r["limit"] == "max_longitudinal_deceleration_mps2"]
+    assert len(dec) == 1
+    d = dec[0]
+    assert d["quantity"] == "longitudinal_acceleration"
+    assert (d["first_step"], d["last_step"], d["steps"]) == (2, 9, 8)
+    assert d["worst_value"] == pytest.approx(-20.0, abs=1e-5)
+    assert d["limit_value"] == pytest.approx(11.5) and d["excess"] == pytest.approx(8.5, abs=1e-5)
+    # never filed under the speeding-up limit
+    assert not [r for r in rows if r["limit"] == "max_longitudinal_acceleration_mps2"]
+    jerk = [r for r in rows if r["limit"] == "max_jerk_mps3"]
+    assert len(jerk) == 1 and jerk[0]["worst_value"] == pytest.approx(100.0, abs=1e-3)
+    if by_limit is not None:
+        assert by_limit == {
+            "max_longitudinal_deceleration_mps2": 1,
+            "max_total_acceleration_mps2": 1,
+            "max_jerk_mps3": 1,
+        }
+
+
+def test_violations_with_tracks_is_refused_with_a_reason(tmp_path, capsys):
+    assert main(["audit", "--tracks", str(write_tracks_with_id_switch(tmp_path)), "--violations"]) == 2
+    assert "--violations" in capsys.readouterr().err

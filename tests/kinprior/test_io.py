@@ -65,7 +65,7 @@ def test_rows_in_any_track_order(tmp_path):
     "text,match",
     [
         ("track_id,timestamp_s,x_m\na,0,1\n", "missing column.*y_m"),
-        ("track_id,x_m,y_m\na,0,1\n", "missing column.*timestamp_s or timestamp_ns"),
+        ("track_id,x_m,y_m\na,0,1\n", "missing column.*timestamp_ns or timestamp_us or timestamp_ms or timestamp_s"),
         (HEADER + "a,0.0,0,0,car\na,0.0,1,0,car\n", "duplicated timestamp"),
         (HEADER + "a,0.2,0,0,car\na,0.1,1,0,car\n", "timestamp decreases"),
         (HEADER + "a,0.0,zero,0,car\n", "column x_m, row 1: 'zero' is not a number"),

@@ -1,0 +1,120 @@
+"""How the training step's time and memory grow with the batch, the agents per scene and the horizon.
+
+Each row is one configuration of a preset (``av1`` or ``cpu``) with one size changed, run in its
+own child process (so its peak resident memory, ``ru_maxrss`` from ``os.wait4``, is its own): the
+model built from the preset with the change, ``example_batch`` batches (random, physically valid
+scenes with a varying number of agents), ``siptraj.train.train_step`` as training runs it (threads,
+deterministic algorithms, the allocator setting), one warm-up step, then ``--steps`` timed steps.
+Printed as a markdown table: median and p90 seconds per step, peak memory (MiB, the whole
+process: Python, torch and the model included), and the ratio to the preset's own row.
+
+Run::
+
+    .venv/bin/python -m validation.cost_scaling --preset av1
+    .venv/bin/python -m validation.cost_scaling --preset cpu --steps 3
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+#: (label, field, values) per axis; the preset's own value is added to each axis
+AXES = (
+    ("batch", "batch_size", (8, 16, 32, 64)),
+    ("agents per scene", "max_agents", (8, 16, 32)),
+    ("future steps", "future_steps", (15, 30, 60)),
+)
+
+
+def child(preset: str, field: str, value: int, steps: int, threads: int) -> dict:
+    """One configuration, timed in this process."""
+    import torch
+
+    from siptraj.batch import example_batch
+    from siptraj.config import SIPTrajConfig
+    from siptraj.model import SIPTraj
+    from siptraj.train import retain_freed_memory, train_step
+
+    torch.set_num_threads(threads)
+    torch.use_deterministic_algorithms(True)
+    torch.utils.deterministic.fill_uninitialized_memory = False
+    retain_freed_memory()
+    cfg = SIPTrajConfig.preset(preset)
+    batch_size = 32
+    if field == "batch_size":
+        batch_size = value
+    else:
+        cfg = dataclasses.replace(cfg, **{field: value})
+    torch.manual_seed(0)
+    model = SIPTraj(cfg)
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-4, fused=True)
+    batches = [example_batch(cfg, batch_size, seed=s) for s in range(steps + 1)]
+    times = []
+    for i, b in enumerate(batches):
+        t0 = time.perf_counter()
+        train_step(model, model, opt, b, cfg, 1.0)
+        if i:
+            times.append(time.perf_counter() - t0)
+    return {"median_s": float(np.median(times)), "p90_s": float(np.percentile(times, 90))}
+
+
+def run_child(preset: str, field: str, value: int, steps: int, threads: int) -> dict:
+    cmd = [sys.executable, "-m", "validation.cost_scaling", "--child", preset, field, str(value)]
+    cmd += ["--steps", str(steps), "--threads", str(threads)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
+    out = proc.stdout.read()
+    _, status, usage = os.wait4(proc.pid, 0)
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    if proc.returncode:
+        raise RuntimeError(f"{field}={value}: the child exited with {proc.returncode}")
+    res = json.loads(out.strip().splitlines()[-1])
+    res["peak_mib"] = usage.ru_maxrss / 1024  # kilobytes on Linux
+    return res
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--preset", choices=("av1", "cpu"), default="av1")
+    parser.add_argument("--steps", type=int, default=4)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--child", nargs=3, metavar=("PRESET", "FIELD", "VALUE"), help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if args.child:
+        preset, field, value = args.child
+        print(json.dumps(child(preset, field, int(value), args.steps, args.threads)))
+        return 0
+    from siptraj.config import SIPTrajConfig
+
+    cfg = SIPTrajConfig.preset(args.preset)
+    own = {"batch_size": 32, "max_agents": cfg.max_agents, "future_steps": cfg.future_steps}
+    base = run_child(args.preset, "batch_size", 32, args.steps, args.threads)
+    print(
+        f"preset {args.preset} (batch 32, {cfg.max_agents} agents, {cfg.future_steps} future steps), "
+        f"{args.threads} thread(s), {args.steps} timed steps per row, each row its own process\n"
+    )
+    print("| axis | value | median s / step | p90 s / step | x the preset's step | peak memory MiB |")
+    print("|---|---|---|---|---|---|")
+    print(f"| (the preset) | | {base['median_s']:.3f} | {base['p90_s']:.3f} | 1.00 | {base['peak_mib']:.0f} |")
+    for label, field, values in AXES:
+        for value in values:
+            if value == own[field]:
+                continue
+            r = run_child(args.preset, field, value, args.steps, args.threads)
+            print(
+                f"| {label} | {value} | {r['median_s']:.3f} | {r['p90_s']:.3f} | "
+                f"{r['median_s'] / base['median_s']:.2f} | {r['peak_mib']:.0f} |",
+                flush=True,
+            )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
