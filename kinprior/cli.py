@@ -250,19 +250,20 @@ def _audit_tracks(args: argparse.Namespace) -> int:
             )
         text = "\n".join(lines) + "\n"
     else:
-        lines = [f"{'track_id':<24} {'class':<13} {'feasible':<8} worst (quantity time_s value/limit)"]
+        # full ids; times relative to the earliest timestamp of the file (Unix seconds are unreadable)
+        t0 = min((float(t.timestamps_s[0]) for t in tracks if len(t.timestamps_s)), default=0.0)
+        w_id = max([8] + [len(r["track_id"]) for r in rows])
+        lines = [f"{'track_id':<{w_id}} {'class':<13} {'feasible':<8} worst (quantity t_rel_s value/limit)"]
         for r in rows:
             w = r["worst"]
             verdict = "-" if r["feasible"] is None else str(r["feasible"])
-            worst = f"{w['quantity']} {w['time_s']:.2f} {w['value']:.3g}/{w['limit']:.3g}" if w else "-"
-            lines.append(
-                f"{r['track_id'][:24]:<24} {r['object_class']:<13} {verdict:<8} {worst} {','.join(r['flags'])}"
-            )
+            worst = f"{w['quantity']} {w['time_s'] - t0:.2f} {w['value']:.3g}/{w['limit']:.3g}" if w else "-"
+            lines.append(f"{r['track_id']:<{w_id}} {r['object_class']:<13} {verdict:<8} {worst} {','.join(r['flags'])}")
         sm = res.summary
         lines.append(
             f"{sm['tracks']} tracks, {sm['judged']} judged, "
             f"{sm['infeasible']} infeasible with tolerance {sm['tolerance']} "
-            f"({sm['strictly_infeasible']} strictly); "
+            f"({sm['strictly_infeasible']} strictly); t_rel_s from {t0:.3f} s; "
             + ", ".join(f"{q} {n}" for q, n in sm["violations_by_quantity"].items() if n)
         )
         text = "\n".join(lines) + "\n"

@@ -7,7 +7,7 @@ Each job is one (variant, seed): ``siptraj train`` on the ``train`` split with t
 (a TOML of overrides on ``--preset``) for ``--minutes`` of wall time (the timed schedule, so a
 slower variant makes fewer steps, as it would for a user), then the evaluation of the saved model
 on ``--split`` (every key of ``siptraj eval --format json``, through :func:`evaluate_run`). A
-finished job appends one JSON line to ``OUT/ledger.jsonl`` (variant, seed, minutes, steps, epochs,
+finished job appends one JSON line to ``OUT/ledger.jsonl`` or ``--ledger`` (variant, seed, minutes, steps, epochs,
 training seconds, metrics); a rerun skips the jobs already in the ledger, resumes a killed
 training from its checkpoint and evaluates a trained model that has no ledger line yet. Training
 and evaluation run in child processes, so a campaign started before a code change evaluates with
@@ -218,6 +218,12 @@ def main(argv=None) -> int:
     ap.add_argument("--re-eval", action="store_true", help="recompute every ledger line's metrics")
     ap.add_argument("--only", nargs="*", help="with --re-eval: these variants only")
     ap.add_argument("--table", action="store_true", help="print the ledger's table and exit")
+    ap.add_argument(
+        "--ledger",
+        default=None,
+        help="the ledger file (default OUT/ledger.jsonl); a tracked path, e.g. docs/ledgers/*.jsonl, carries a "
+        "campaign across sittings on fresh checkouts",
+    )
     ap.add_argument("--eval-child", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--model", help=argparse.SUPPRESS)
     ap.add_argument("--result", help=argparse.SUPPRESS)
@@ -227,7 +233,8 @@ def main(argv=None) -> int:
         return _eval_child(args)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    ledger = out / "ledger.jsonl"
+    ledger = Path(args.ledger) if args.ledger else out / "ledger.jsonl"
+    ledger.parent.mkdir(parents=True, exist_ok=True)
     if args.table:
         print(table(read_ledger(ledger)))
         return 0

@@ -11,6 +11,7 @@ process: Python, torch and the model included), and the ratio to the preset's ow
 Run::
 
     .venv/bin/python -m validation.cost_scaling --preset av1
+    .venv/bin/python -m validation.cost_scaling --preset av1 --data runs/av1/data   # real batches
     .venv/bin/python -m validation.cost_scaling --preset cpu --steps 3
 """
 
@@ -34,8 +35,9 @@ AXES = (
 )
 
 
-def child(preset: str, field: str, value: int, steps: int, threads: int) -> dict:
-    """One configuration, timed in this process."""
+def child(preset: str, field: str, value: int, steps: int, threads: int, data: str | None = None) -> dict:
+    """One configuration, timed in this process (batches of the ``data`` split's train samples
+    when given, else ``example_batch``)."""
     import torch
 
     from siptraj.batch import example_batch
@@ -56,7 +58,16 @@ def child(preset: str, field: str, value: int, steps: int, threads: int) -> dict
     torch.manual_seed(0)
     model = SIPTraj(cfg)
     opt = torch.optim.AdamW(model.parameters(), lr=1e-4, fused=True)
-    batches = [example_batch(cfg, batch_size, seed=s) for s in range(steps + 1)]
+    if data:
+        from siptraj.dataset import load_split
+        from siptraj.train import fit_model_anchors
+
+        split = load_split(data, "train", cfg, verify=False)
+        fit_model_anchors(model, split)
+        rng = np.random.default_rng(0)
+        batches = [split.batch(np.sort(rng.choice(len(split), batch_size, replace=False))) for _ in range(steps + 1)]
+    else:
+        batches = [example_batch(cfg, batch_size, seed=s) for s in range(steps + 1)]
     times = []
     for i, b in enumerate(batches):
         t0 = time.perf_counter()
@@ -66,9 +77,9 @@ def child(preset: str, field: str, value: int, steps: int, threads: int) -> dict
     return {"median_s": float(np.median(times)), "p90_s": float(np.percentile(times, 90))}
 
 
-def run_child(preset: str, field: str, value: int, steps: int, threads: int) -> dict:
+def run_child(preset: str, field: str, value: int, steps: int, threads: int, data: str | None = None) -> dict:
     cmd = [sys.executable, "-m", "validation.cost_scaling", "--child", preset, field, str(value)]
-    cmd += ["--steps", str(steps), "--threads", str(threads)]
+    cmd += ["--steps", str(steps), "--threads", str(threads)] + (["--data", data] if data else [])
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
     out = proc.stdout.read()
     _, status, usage = os.wait4(proc.pid, 0)
@@ -85,32 +96,42 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--preset", choices=("av1", "cpu"), default="av1")
     parser.add_argument("--steps", type=int, default=4)
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument(
+        "--data",
+        default=None,
+        help="time batches of this split's train samples (the batch axis only; a split's agents and horizon are fixed)",
+    )
     parser.add_argument("--child", nargs=3, metavar=("PRESET", "FIELD", "VALUE"), help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.child:
         preset, field, value = args.child
-        print(json.dumps(child(preset, field, int(value), args.steps, args.threads)))
+        print(json.dumps(child(preset, field, int(value), args.steps, args.threads, args.data)))
         return 0
     from siptraj.config import SIPTrajConfig
 
     cfg = SIPTrajConfig.preset(args.preset)
     own = {"batch_size": 32, "max_agents": cfg.max_agents, "future_steps": cfg.future_steps}
-    base = run_child(args.preset, "batch_size", 32, args.steps, args.threads)
+    base = run_child(args.preset, "batch_size", 32, args.steps, args.threads, args.data)
+    source = f"batches of {args.data}" if args.data else "example_batch scenes"
     print(
-        f"preset {args.preset} (batch 32, {cfg.max_agents} agents, {cfg.future_steps} future steps), "
+        f"preset {args.preset} (batch 32, {cfg.max_agents} agents, {cfg.future_steps} future steps), {source}, "
         f"{args.threads} thread(s), {args.steps} timed steps per row, each row its own process\n"
     )
-    print("| axis | value | median s / step | p90 s / step | x the preset's step | peak memory MiB |")
-    print("|---|---|---|---|---|---|")
-    print(f"| (the preset) | | {base['median_s']:.3f} | {base['p90_s']:.3f} | 1.00 | {base['peak_mib']:.0f} |")
-    for label, field, values in AXES:
+    print("| axis | value | median s / step | p90 s / step | x the preset's step | samples / s | peak memory MiB |")
+    print("|---|---|---|---|---|---|---|")
+    print(
+        f"| (the preset) | | {base['median_s']:.3f} | {base['p90_s']:.3f} | 1.00 | {32 / base['median_s']:.0f} | "
+        f"{base['peak_mib']:.0f} |"
+    )
+    for label, field, values in AXES[:1] if args.data else AXES:
         for value in values:
             if value == own[field]:
                 continue
-            r = run_child(args.preset, field, value, args.steps, args.threads)
+            r = run_child(args.preset, field, value, args.steps, args.threads, args.data)
+            per_step = value if field == "batch_size" else 32
             print(
                 f"| {label} | {value} | {r['median_s']:.3f} | {r['p90_s']:.3f} | "
-                f"{r['median_s'] / base['median_s']:.2f} | {r['peak_mib']:.0f} |",
+                f"{r['median_s'] / base['median_s']:.2f} | {per_step / r['median_s']:.0f} | {r['peak_mib']:.0f} |",
                 flush=True,
             )
     return 0

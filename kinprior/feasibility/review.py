@@ -17,6 +17,7 @@ import numpy as np
 
 from kinprior.errors import KinpriorInputError
 from kinprior.feasibility.audit import MEASURED, QUANTITIES, STRICT, TolerancePolicy, audit
+from kinprior.feasibility.inputs import resolve_limits
 from kinprior.io.predictions import PredictionSet
 from kinprior.limits import canonical_class
 from kinprior.tracks import Track
@@ -86,6 +87,53 @@ def residual_jump(
     step = np.where(full, np.linalg.norm(after - before, axis=-1), 0.0)
     i = int(np.argmax(step))
     return float(step[i]), int(k[i])
+
+
+#: The measurement noise :func:`raw_jump` allows on top of the class's total acceleration: the
+#: raw second difference of three tracked points carries about 2.5 times the position noise
+#: (0.12-0.25 m for 5-10 cm), with heavier tails on real trackers.
+RAW_JUMP_MARGIN_M = 1.0
+#: The classes :func:`audit_tracks` applies :func:`raw_jump` to. Pedestrians: their smoother's
+#: loose motion model follows an identity swap (a 3.2 m swap of two ETH walkers left a residual
+#: step of 0.2 m), and no curvature limit catches it. Not vehicles: their raw points at 10 Hz
+#: cross the threshold in 13 % of Argoverse 1's tracks (noise and tracker faults), where the
+#: residual test (:func:`residual_jump`) already catches swaps (``validation/raw_jump_rates.py``).
+RAW_JUMP_CLASSES = ("pedestrian",)
+
+
+def raw_jump(
+    timestamps_s: np.ndarray, positions_m: np.ndarray, observed: np.ndarray, max_acceleration_mps2: float
+) -> tuple[float, float, int]:
+    """A position jump in the raw observations, independent of the smoother and of any gate.
+
+    For each three consecutive observations the second difference in metres, ``d_i = a_i h^2``
+    with ``a_i = 2 ((p_{i+1} - p_i) / h_2 - (p_i - p_{i-1}) / h_1) / (h_1 + h_2)`` and ``h = (h_1 +
+    h_2) / 2``. A jump of J metres between two observations shows as ``d_i ~ J`` followed by ``d_{i+1} ~ -J``:
+    two consecutive second differences in opposite directions (``d_i . d_{i+1} < 0``), each
+    larger than any motion within the class's total acceleration allows, ``A h^2``, plus
+    :data:`RAW_JUMP_MARGIN_M` of measurement noise. Returns (the jump's size ``min(|d_i|,
+    |d_{i+1}|)`` in metres, its threshold, the observation index after the jump) for the
+    largest size over threshold ratio, or (0, threshold, -1) when no pair exists. ``timestamps_s``
+    (T,), ``positions_m`` (T, 2), ``observed`` (T,) bool; missed observations are skipped.
+    """
+    idx = np.flatnonzero(observed)
+    if idx.size < 4 or not np.isfinite(max_acceleration_mps2):
+        return 0.0, np.inf, -1
+    t, p = timestamps_s[idx], positions_m[idx]
+    h1, h2 = np.diff(t)[:-1], np.diff(t)[1:]
+    u1 = (p[1:-1] - p[:-2]) / h1[:, None]
+    u2 = (p[2:] - p[1:-1]) / h2[:, None]
+    h = 0.5 * (h1 + h2)
+    d = (u2 - u1) / h[:, None] * (h * h)[:, None]  # (T - 2, 2) metres
+    thr = max_acceleration_mps2 * h * h + RAW_JUMP_MARGIN_M
+    opposite = (d[:-1] * d[1:]).sum(-1) < 0
+    size = np.minimum(np.linalg.norm(d[:-1], axis=-1), np.linalg.norm(d[1:], axis=-1))
+    pair_thr = np.maximum(thr[:-1], thr[1:])
+    ratio = np.where(opposite, size / pair_thr, 0.0)
+    if not ratio.size or ratio.max() <= 0:
+        return 0.0, float(thr.max(initial=RAW_JUMP_MARGIN_M)), -1
+    i = int(np.argmax(ratio))
+    return float(size[i]), float(pair_thr[i]), int(idx[i + 2])
 
 
 def tolerance_name(policy: TolerancePolicy) -> str:
@@ -368,7 +416,9 @@ def audit_tracks(
 
     A QA check of a tracker's output. The smoother spreads a teleport (an ID switch) over about
     2 s, often within every limit, so each track's residuals are checked too: a jump of the
-    residual above :data:`JUMP_LIMIT_M` (:func:`residual_jump`) makes the track infeasible with
+    residual above :data:`JUMP_LIMIT_M` (:func:`residual_jump`), or a jump of the raw points
+    beyond what the class's total acceleration allows (:func:`raw_jump`: pedestrians, whose
+    loose motion model lets the smoother follow a swap), makes the track infeasible with
     quantity ``position_jump`` at the time of the jump. Runs of equal length, class and
     (3-digit) dt are audited as one batch.
     """
@@ -441,6 +491,19 @@ def audit_tracks(
     jump = np.zeros(N)
     for n, (tr, st) in enumerate(zip(usable, smoothed)):
         jump[n], k = residual_jump(tr.positions_m, st.position_m, st.observed)
+        size, limit, k_raw = 0.0, np.inf, -1
+        if st.object_class in RAW_JUMP_CLASSES:
+            amax = resolve_limits(st.object_class).max_total_acceleration_mps2
+            size, limit, k_raw = raw_jump(st.timestamps_s, tr.positions_m, st.observed, amax)
+        if judged[n] and jump[n] <= JUMP_LIMIT_M and size > limit:  # the smoother followed it; the raw points did not
+            feasible[n] = strict[n] = False
+            violated[n].insert(0, "position_jump")
+            best[n] = (
+                np.inf,
+                True,
+                {"quantity": "position_jump", "time_s": float(st.timestamps_s[k_raw]), "value": size, "limit": limit},
+            )
+            continue
         if judged[n] and jump[n] > JUMP_LIMIT_M:
             feasible[n] = strict[n] = False
             violated[n].insert(0, "position_jump")

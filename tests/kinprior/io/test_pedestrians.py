@@ -135,3 +135,43 @@ def test_kitti_labels_in_a_folder_not_named_label_02_are_recognised(tmp_path):
     assert detect_format(other) == "kitti"
     with pytest.raises(KinpriorInputError, match="calib"):  # then it asks for the calibration beside it
         read_tracks(other)
+
+
+def test_audit_tracks_finds_a_pedestrian_identity_swap(tmp_path, capsys):
+    """Two ETH walkers 3.2 m apart exchange ids for good at frame 880 (0.4 s steps): no smoothed
+    limit catches it (the pedestrian's smoother follows), the raw jump test does; the same walkers
+    without the swap pass. Found by the raw points' second differences: +3.2 m then -3.2 m, each
+    beyond 9 m/s^2 * 0.16 s^2 + 1 m."""
+    rng = np.random.default_rng(0)
+    rows, swapped = [], []
+    for k in range(20):
+        f = 780 + 10 * k
+        t = f / 25.0
+        a = (1.3 * t + rng.normal(0, 0.03), rng.normal(0, 0.03))
+        b = (1.3 * t + rng.normal(0, 0.03), 3.2 + rng.normal(0, 0.03))
+        rows += [(f, 1, *a), (f, 2, *b)]
+        swapped += [(f, 1, *(b if k >= 10 else a)), (f, 2, *(a if k >= 10 else b))]
+    clean = write_eth(tmp_path / "clean.txt", rows)
+    assert main(["audit", "--tracks", str(clean), "--format", "json"]) == 0
+    capsys.readouterr()
+    bad = write_eth(tmp_path / "swap.txt", swapped)
+    assert main(["audit", "--tracks", str(bad), "--format", "json"]) == 1
+    import json
+
+    data = json.loads(capsys.readouterr().out)
+    for r in data["tracks"]:
+        assert r["feasible"] is False and r["violated"][0] == "position_jump", r
+        assert r["worst"]["value"] == pytest.approx(3.2, abs=0.3)
+        assert r["worst"]["time_s"] == pytest.approx(880 / 25.0)
+
+
+def test_audit_tracks_table_keeps_full_ids_and_relative_time(tmp_path, capsys):
+    long_id = "pedestrian-0123456789-abcdefghij-0123456789"
+    rows = ["track_id,timestamp_s,x_m,y_m,object_class"]
+    rows += [f"{long_id},{1_700_000_000 + 0.1 * k:.3f},{1.2 * 0.1 * k:.4f},0,pedestrian" for k in range(30)]
+    f = tmp_path / "t.csv"
+    f.write_text("\n".join(rows) + "\n")
+    assert main(["audit", "--tracks", str(f)]) == 0
+    out = capsys.readouterr().out
+    assert long_id in out and "t_rel_s" in out
+    assert "1700000000" not in out.splitlines()[1]  # the row's time is relative
