@@ -287,11 +287,21 @@ def _audit(args: argparse.Namespace) -> int:
     res = audit_predictions(preds, _history_tracks(args), args.default_class, tolerance=args.tolerance or "strict")
     n_assumed = sum(h is None for h in res.history)
     if n_assumed:
-        why = "no --history" if args.history is None else "no history track of the same track_id"
-        _note(
-            f"{n_assumed} of {len(res.history)} trajectories judged as class {res.object_class[0]!r} "
-            f"({why}; --class sets it) and without a history prefix"
-        )
+        if args.history is None:
+            why = f"no --history; judged as class {res.object_class[0]!r}, which --class sets"
+        else:
+            reasons = {
+                "no_history": "no track of that id",
+                "history_too_short": "fewer than 3 observed points",
+                "history_dt_mismatch": "its last steps differ from dt by over 1 %",
+            }
+            counts = {}
+            for fl in res.flags:
+                for key in reasons:
+                    if key in fl:
+                        counts[key] = counts.get(key, 0) + 1
+            why = "; ".join(f"{n}: {reasons[k]}" for k, n in counts.items())
+        _note(f"{n_assumed} of {len(res.history)} trajectories judged without a history prefix ({why})")
     n_bad = int((~res.feasible).sum())
     if args.violations:
         vrows = []

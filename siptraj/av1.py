@@ -297,6 +297,10 @@ def scenario_samples(
             "agent_class": sc.object_class(a),
             "scenario": "agent" if a == sc.agent_index else "moving_other",
             "frame_times_s": [round(float(t - sc.frame_times_s[F - 1]), 4) for t in sc.frame_times_s],
+            # the target frame in the source's world frame (x m, y m, heading rad) and the current
+            # frame's time: siptraj predict writes world coordinates and timestamps from them
+            "world_from_target": [float(p0[0]), float(p0[1]), yaw0],
+            "timestamp_s": float(sc.frame_times_s[F - 1]),
         }
         out.append((sample, np.round(np.clip(bev, 0, 1) * 255).astype(np.uint8), info, raw))
     return out

@@ -121,6 +121,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--data", required=True)
     p.add_argument("--split", default="test")
     p.add_argument("--out", required=True, help="CSV path")
+    p.add_argument(
+        "--history-out", default=None, help="also write the targets' observed histories here (kinprior audit --history)"
+    )
     r = sub.add_parser("av1-report", help="write the Argoverse 1 report (tables, per city, plots of real scenes)")
     r.add_argument("--model", required=True)
     r.add_argument("--data", required=True)
@@ -266,26 +269,14 @@ def _run(args) -> int:
                 Path(args.out).write_text(text)
             print(text)
             return 0
-        import csv
+        from siptraj.evaluate import write_predictions
 
-        with open(args.out, "w", newline="") as f:
-            w = csv.writer(f)
-            w.writerow(["track_id", "mode", "step", "x_m", "y_m", "probability", "object_class"])
-            for i in range(len(pred)):
-                for k in range(pred.shape[1]):
-                    for t in range(pred.shape[2]):
-                        w.writerow(
-                            [
-                                i,
-                                k,
-                                t,
-                                f"{pred[i, k, t, 0]:.6f}",
-                                f"{pred[i, k, t, 1]:.6f}",
-                                f"{prob[i, k]:.6f}",
-                                split.info[i]["agent_class"],
-                            ]
-                        )
-        print(args.out)
+        written = write_predictions(args.out, pred, prob, split, cfg.dt_s, args.history_out)
+        print(f"{args.out}: {written['rows']} rows, frame {'/'.join(written['frame'])}")
+        if args.history_out:
+            print(
+                f"{args.history_out}: the targets' histories (kinprior audit {args.out} --history {args.history_out})"
+            )
         return 0
     if args.cmd == "av1-report":
         from siptraj.av1_report import write_av1_report

@@ -253,3 +253,95 @@ def evaluate_predictions(pred: np.ndarray, prob: np.ndarray, split: Split, dt_s:
             for g in groups
         }
     return out
+
+
+def _pose(info: dict) -> tuple[float, float, float] | None:
+    pose = info.get("world_from_target")
+    return None if pose is None else (float(pose[0]), float(pose[1]), float(pose[2]))
+
+
+def write_predictions(
+    path: str | Path, pred: np.ndarray, prob: np.ndarray, split: Split, dt_s: float, history_path=None
+) -> dict:
+    """The modes as a long table kinprior reads (``kinprior audit``, ``kinprior project``).
+
+    Columns: ``scenario_id, track_id, mode, step, timestamp_s, x_m, y_m, probability,
+    object_class, dt_s, frame``. ``track_id`` is ``<scenario_id>/<target track id>`` where the
+    split records them (the Argoverse 1 import does), else the sample's index; ``frame`` is
+    ``world`` where the split records each target's pose (``world_from_target`` = x, y, heading
+    in its info; coordinates then in the source's own world frame, timestamps absolute from the
+    sample's ``timestamp_s``), else ``target`` (the target frame, time 0 = now). With
+    ``history_path`` the targets' observed histories go there as a tracker table (``track_id,
+    timestamp_s, x_m, y_m, object_class``, the same ids and frame, on the frame grid the model saw:
+    a real tracker's jittered clock, e.g. Argoverse 1's 0.1 s +- 5 %, would not pass kinprior's
+    1 % check of a history's spacing), so that ``kinprior audit PRED --history HIST`` judges every
+    mode after the history it was predicted from.
+
+    Shapes: pred (S, K, T, 2), prob (S, K). Returns {"frame": ..., "rows": ...}.
+    """
+    import csv
+
+    S, K, T, _ = pred.shape
+    hist = raw_target_history(split)  # (S, T_h, 2) target frame
+    T_h = hist.shape[1]
+    frames = []
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(
+            [
+                "scenario_id",
+                "track_id",
+                "mode",
+                "step",
+                "timestamp_s",
+                "x_m",
+                "y_m",
+                "probability",
+                "object_class",
+                "dt_s",
+                "frame",
+            ]
+        )
+        hist_rows = []
+        for i in range(S):
+            info = split.info[i]
+            sid = str(info.get("scenario_id", ""))
+            tid = f"{sid}/{info['track_id']}" if sid and "track_id" in info else str(i)
+            pose = _pose(info)
+            t0 = float(info.get("timestamp_s", 0.0)) if pose is not None else 0.0
+            xy = pred[i].astype(np.float64)
+            h = hist[i]
+            frame = "target"
+            if pose is not None:
+                c, s_ = np.cos(pose[2]), np.sin(pose[2])
+                R = np.array([[c, -s_], [s_, c]])
+                xy = xy @ R.T + np.array(pose[:2])
+                h = h @ R.T + np.array(pose[:2])
+                frame = "world"
+            frames.append(frame)
+            cls = info["agent_class"]
+            for k in range(K):
+                for t in range(T):
+                    w.writerow(
+                        [
+                            sid,
+                            tid,
+                            k,
+                            t,
+                            f"{t0 + (t + 1) * dt_s:.6f}",
+                            f"{xy[k, t, 0]:.6f}",
+                            f"{xy[k, t, 1]:.6f}",
+                            f"{prob[i, k]:.6f}",
+                            cls,
+                            dt_s,
+                            frame,
+                        ]
+                    )
+            for j in range(T_h):  # on the frame grid the model saw (frame j at -(T_h - 1 - j) dt)
+                hist_rows.append([tid, f"{t0 - (T_h - 1 - j) * dt_s:.6f}", f"{h[j, 0]:.6f}", f"{h[j, 1]:.6f}", cls])
+    if history_path is not None:
+        with open(history_path, "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(["track_id", "timestamp_s", "x_m", "y_m", "object_class"])
+            w.writerows(hist_rows)
+    return {"frame": sorted(set(frames)), "rows": S * K * T}

@@ -93,8 +93,24 @@ def run(args) -> dict:
                 compile_s += dt if (name == "new" and compiled and i == 0) else 0.0
             else:
                 times[name].append(dt)
+    profile_table = ""
+    if args.profile:  # where the new step goes: 2 more steps of it under torch.profiler, by self time
+        from torch.profiler import ProfilerActivity, profile
+
+        rollout.compile_rollout(compiled)
+        torch.utils.deterministic.fill_uninitialized_memory = False
+        model, opt = models["new"]
+        with profile(activities=[ProfilerActivity.CPU]) as prof:
+            for rows in batches[:2]:
+                train_step(model, model, opt, split.batch(rows), cfg, 1.0)
+        profile_table = prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=15, max_name_column_width=45)
     rollout.compile_rollout(False)
-    return {"times": {k: summary(v) for k, v in times.items()}, "compile_s": compile_s, "compiled": compiled}
+    return {
+        "times": {k: summary(v) for k, v in times.items()},
+        "compile_s": compile_s,
+        "compiled": compiled,
+        "profile": profile_table,
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -106,6 +122,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--batch-size", type=int, default=32)
     parser.add_argument("--compile-rollout", action="store_true", help="the new step compiles the rollout step")
     parser.add_argument("--allocator", type=int, default=0, metavar="N", help="also N child processes per setting")
+    parser.add_argument("--profile", action="store_true", help="then profile 2 steps of new (torch.profiler)")
     parser.add_argument("--only-new", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--no-retain", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--json", action="store_true", help=argparse.SUPPRESS)
@@ -128,6 +145,8 @@ def main(argv: list[str] | None = None) -> int:
     t, n = res["times"].get("today"), res["times"]["new"]
     if t:
         print(f"  new / today: median {n['median'] / t['median']:.2f}, mean {n['mean'] / t['mean']:.2f}")
+    if res["profile"]:
+        print(res["profile"])
     if args.allocator:
         per = {"default": [], "retained": []}
         for _ in range(args.allocator):

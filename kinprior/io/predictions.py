@@ -86,12 +86,23 @@ class PredictionSet:
 
 
 def read_prediction_table(path: str | Path, dt_s: float | None) -> PredictionSet:
-    """Long table (CSV / parquet / feather): ``track_id, mode, step, x_m, y_m`` (+ ``probability``).
+    """Long table (CSV / parquet / feather): ``track_id, mode, step, x_m, y_m`` (+ ``probability``,
+    ``scenario_id``, ``dt_s``).
 
-    Every (track, mode) must have the same integer steps 0..T-1 (any row order)."""
+    Every (track, mode) must have the same integer steps 0..T-1 (any row order). A ``dt_s`` column
+    (one value throughout, as ``siptraj predict`` writes) is the step and wins over ``dt_s``."""
     path = Path(path)
-    dt_s = check_dt(dt_s, path)
     table = read_table(path)
+    if "dt_s" in table.column_names:
+        values = np.unique(numeric_column(table, "dt_s", path, allow_null=False))
+        if values.size != 1:
+            raise KinpriorInputError(
+                f"{path}: column dt_s holds {values.size} different steps ({', '.join(f'{v:g}' for v in values[:4])}); "
+                "expected one",
+                "dt_s",
+            )
+        dt_s = float(values[0])
+    dt_s = check_dt(dt_s, path)
     require_columns(table, path, ["track_id", "mode", "step", "x_m", "y_m"])
     if table.num_rows == 0:
         raise KinpriorInputError(f"{path}: the table has no rows", str(path))
@@ -139,7 +150,11 @@ def read_prediction_table(path: str | Path, dt_s: float | None) -> PredictionSet
         raise KinpriorInputError(f"{path}: track {key[0]!r} mode {key[1]} lacks steps (expected 0..{T - 1})", "step")
     names = list(keys)
     check_coordinates(traj, path, lambda m: f"track {names[m][0]!r} mode {names[m][1]}")
-    return PredictionSet([k[0] for k in keys], np.array([k[1] for k in keys]), traj, probs, dt_s, [""] * len(keys))
+    scen = [""] * len(keys)
+    if "scenario_id" in table.column_names:
+        sid = string_column(table, "scenario_id")
+        scen = [str(sid[rows[0]]) for rows in keys.values()]
+    return PredictionSet([k[0] for k in keys], np.array([k[1] for k in keys]), traj, probs, dt_s, scen)
 
 
 def integer_values(values: np.ndarray, name: str, path: Path) -> np.ndarray:

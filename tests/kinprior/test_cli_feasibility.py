@@ -533,7 +533,7 @@ def test_audit_exit_codes_are_0_1_2_and_exit_zero_opts_out(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "missing.csv" in err
     # the class assumed without a history is said on stderr, once per call
-    assert err.count("judged as class 'vehicle'") == 3
+    assert err.count("judged as class 'vehicle'") == 3 and err.count("without a history prefix") == 3
 
 
 @pytest.mark.parametrize("fmt", ["json", "csv", "table"])

@@ -274,3 +274,55 @@ def test_repeat_draws_the_chosen_samples_n_times_per_epoch(tmp_path):
         epoch_rows(tr, "colour=red:2")
     with pytest.raises(ValueError, match="object_type == 'BUS'"):
         epoch_rows(tr, "object_type=BUS:2")
+
+
+def test_predict_writes_world_coordinates_ids_and_history_that_kinprior_reads(tmp_path, capsys):
+    """siptraj predict -> kinprior audit --history -> kinprior project, no conversion: the modes
+    come back in the source's world frame with scenario / track ids, timestamps and dt; the
+    ground truth written as "predictions" lands on the world-frame future the CSVs hold."""
+    import csv
+
+    import torch
+
+    from kinprior.cli import main as kinprior_main
+    from kinprior.io.predictions import read_predictions
+    from siptraj.evaluate import write_predictions
+    from siptraj.model import SIPTraj
+    from siptraj.train import save_inference
+
+    src = make_folder(tmp_path / "csv", 4)
+    data = tmp_path / "data"
+    import_av1(src, data, {"val": 1.0}, CFG, seed=1, workers=1, progress=False)
+    va = load_split(data, "val", CFG)
+    # the ground truth as one mode: back in the world frame it equals the CSV's AGENT future
+    gt = np.asarray(va.arrays["fut"], np.float64)[:, None]
+    written = write_predictions(tmp_path / "gt.csv", gt, np.ones((len(va), 1)), va, 0.1, tmp_path / "hist.csv")
+    assert written["frame"] == ["world"]
+    ps = read_predictions(tmp_path / "gt.csv")  # no --dt: the file's dt_s column
+    assert ps.dt_s == 0.1 and ps.scenario_id[0] == va.info[0]["scenario_id"]
+    assert ps.track_id[0] == f"{va.info[0]['scenario_id']}/{va.info[0]['track_id']}"
+    scen = read_av1_scenarios(src / f"{va.info[0]['scenario_id']}.csv")[0]
+    world_future = scen.positions_m[scen.agent_index, 20:50]
+    np.testing.assert_allclose(ps.trajectories_m[0], world_future, atol=1e-3)
+    with open(tmp_path / "hist.csv") as f:
+        hist = list(csv.DictReader(f))
+    assert {h["track_id"] for h in hist} == set(ps.track_id) and len(hist) == 20 * len(va)
+    # the model's modes through the CLI, then both kinprior commands, with nothing converted
+    torch.manual_seed(0)
+    save_inference(SIPTraj(CFG), tmp_path / "model")
+    pred, hist_path = tmp_path / "pred.csv", tmp_path / "pred_hist.csv"
+    argv = ["predict", "--model", str(tmp_path / "model"), "--data", str(data), "--split", "val"]
+    assert main(argv + ["--out", str(pred), "--history-out", str(hist_path)]) == 0
+    capsys.readouterr()
+    code = kinprior_main(["audit", str(pred), "--history", str(hist_path), "--format", "json"])
+    captured = capsys.readouterr()
+    out = json.loads(captured.out)
+    assert code in (0, 1) and out["summary"]["trajectories"] == 6 * len(va)
+    assert out["summary"]["dt_s"] == 0.1
+    # every mode was judged after its own history: no class assumed, no --dt needed, no note
+    assert "note:" not in captured.err, captured.err
+    assert (code == 1) == (out["summary"]["infeasible"] > 0)
+    assert kinprior_main(
+        ["project", str(pred), "--history", str(hist_path), "--out", str(tmp_path / "p.csv"), "--no-progress"]
+    ) in (0, 1)
+    assert (tmp_path / "p.csv").stat().st_size > 0
