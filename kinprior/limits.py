@@ -319,8 +319,8 @@ _register(
     }
 )
 _register(
-    {  # Argoverse 2 sensor dataset (3D annotation categories)
-        "vehicle": ("regular_vehicle", "railed_vehicle"),
+    {  # Argoverse 2 sensor dataset (3D annotation categories; EGO_VEHICLE in annotations_with_ego.feather)
+        "vehicle": ("regular_vehicle", "railed_vehicle", "ego_vehicle"),
         "large_vehicle": (
             "large_vehicle",
             "box_truck",

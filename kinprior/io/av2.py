@@ -85,6 +85,11 @@ def read_av2_scenario(path: str | Path) -> list[Track]:
     return tracks
 
 
+#: The annotation file of AV2 logs whose annotations include the ego vehicle's box (category
+#: ``EGO_VEHICLE``), read when ``annotations.feather`` is absent.
+ANNOTATIONS_WITH_EGO = "annotations_with_ego.feather"
+
+
 def _log_file(log_dir: Path, name: str) -> Path:
     path = log_dir / name
     if not path.exists():
@@ -96,14 +101,19 @@ def read_av2_sensor_log(log_dir: str | Path, include_ego: bool = True) -> list[T
     """AV2 sensor-dataset log -> tracks of annotated boxes in the city frame.
 
     Args:
-        log_dir: folder holding ``annotations.feather`` and ``city_SE3_egovehicle.feather``.
-        include_ego: add the ego vehicle as track ``"ego"``.
+        log_dir: folder holding ``annotations.feather`` (or ``annotations_with_ego.feather``) and
+            ``city_SE3_egovehicle.feather``.
+        include_ego: add the ego vehicle as track ``"ego"`` (from its poses), unless the
+            annotations hold its box already (category ``EGO_VEHICLE``, a ``vehicle``).
 
     Returns:
         One track per ``track_uuid`` (class from ``category``), with box yaw and size.
     """
     log_dir = Path(log_dir)
-    ann_path = _log_file(log_dir, "annotations.feather")
+    if not (log_dir / "annotations.feather").exists() and (log_dir / ANNOTATIONS_WITH_EGO).exists():
+        ann_path = log_dir / ANNOTATIONS_WITH_EGO  # the ego's own box is one of the tracks there
+    else:
+        ann_path = _log_file(log_dir, "annotations.feather")
     pose_path = _log_file(log_dir, "city_SE3_egovehicle.feather")
     ann = read_table(ann_path)
     require_columns(
@@ -154,7 +164,7 @@ def read_av2_sensor_log(log_dir: str | Path, include_ego: bool = True) -> list[T
                 extras={"category": np.array([cats[rows[0]]] * len(rows), dtype=object)},
             )
         )
-    if include_ego:
+    if include_ego and not any(c.strip().lower() == "ego_vehicle" for c in set(cats.tolist())):
         stamps = np.unique(ts)
         idx = np.array([pose_index[int(v)] for v in stamps])
         tracks.append(

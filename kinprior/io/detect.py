@@ -30,12 +30,13 @@ def detect_format(path: Path) -> str:
     from kinprior.io.pedestrians import INTERACTION_COLUMNS, sniff_text_format
 
     if path.is_dir():
-        if (path / "annotations.feather").exists():
+        if (path / "annotations.feather").exists() or (path / "annotations_with_ego.feather").exists():
             return "av2-sensor"
         if is_av1_path(path):
             return "av1"
         raise KinpriorInputError(
-            f"{path}: a folder is read as an AV2 sensor log (needs annotations.feather) "
+            f"{path}: a folder is read as an AV2 sensor log (needs annotations.feather or "
+            "annotations_with_ego.feather) "
             "or as Argoverse 1 CSV files (*.csv with TIMESTAMP, TRACK_ID, OBJECT_TYPE, X, Y, CITY_NAME)",
             str(path),
         )

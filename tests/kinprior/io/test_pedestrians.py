@@ -175,3 +175,50 @@ def test_audit_tracks_table_keeps_full_ids_and_relative_time(tmp_path, capsys):
     out = capsys.readouterr().out
     assert long_id in out and "t_rel_s" in out
     assert "1700000000" not in out.splitlines()[1]  # the row's time is relative
+
+
+def test_av2_log_with_the_ego_in_its_annotations(tmp_path, shared_data):
+    """An AV2 log whose annotations are ``annotations_with_ego.feather`` with an EGO_VEHICLE
+    category (made here from a shared log: its ego poses as one more annotated box at the ego
+    frame's origin) reads whole: the ego is a vehicle track, not an unknown class, and not twice."""
+    pa = pytest.importorskip("pyarrow")
+    import shutil
+
+    import pyarrow.feather as feather
+
+    logs = sorted((shared_data / "av2" / "sensor").iterdir()) if (shared_data / "av2" / "sensor").is_dir() else []
+    if not logs:
+        pytest.skip("no AV2 sensor log under ../shared/data")
+    log = tmp_path / "log"
+    log.mkdir()
+    shutil.copy(logs[0] / "city_SE3_egovehicle.feather", log)
+    ann = feather.read_table(logs[0] / "annotations.feather")
+    stamps = sorted(set(ann.column("timestamp_ns").to_pylist()))
+    ego = {name: [] for name in ann.column_names}
+    for t in stamps:
+        row = {
+            "timestamp_ns": t,
+            "track_uuid": "ego-uuid",
+            "category": "EGO_VEHICLE",
+            "length_m": 4.9,
+            "width_m": 1.9,
+            "height_m": 1.6,
+            "qw": 1.0,
+            "qx": 0.0,
+            "qy": 0.0,
+            "qz": 0.0,
+            "tx_m": 0.0,
+            "ty_m": 0.0,
+            "tz_m": 0.0,
+            "num_interior_pts": 0,
+        }
+        for name in ann.column_names:
+            ego[name].append(row.get(name, ann.column(name)[0].as_py()))
+    both = pa.concat_tables([ann, pa.table(ego, schema=ann.schema)])
+    feather.write_feather(both, log / "annotations_with_ego.feather")
+    assert detect_format(log) == "av2-sensor"
+    tracks = read_tracks(log)
+    ids = [t.track_id for t in tracks]
+    assert "ego-uuid" in ids and "ego" not in ids
+    (ego_track,) = [t for t in tracks if t.track_id == "ego-uuid"]
+    assert ego_track.object_class == "vehicle" and len(ego_track.timestamps_s) == len(stamps)
