@@ -21,6 +21,11 @@ __all__ = ["main"]
 COLUMNS_HELP = "a tracker table's own column names for the standard ones, e.g. track_id=ID,timestamp_ms=t,x_m=X,y_m=Y"
 
 
+#: ``kinprior project`` notes trajectories moved more than this: the miss-rate threshold of the
+#: benchmarks (2 m), the distance at which a projected mode stops being the prediction it was.
+PROJECT_WARN_CHANGE_M = 2.0
+
+
 def _build_parser() -> argparse.ArgumentParser:
     from kinprior.io.detect import INPUT_FORMATS
 
@@ -114,6 +119,12 @@ def _build_parser() -> argparse.ArgumentParser:
     common(pr)
     pr.add_argument("--out", type=Path, required=True, help="output long table (.csv or .parquet)")
     pr.add_argument("--workers", type=int, default=1, help="processes (2 uses both cores)")
+    pr.add_argument(
+        "--warn-change-m",
+        type=float,
+        default=PROJECT_WARN_CHANGE_M,
+        help=f"note on stderr when a trajectory moves more than this (default {PROJECT_WARN_CHANGE_M:g} m)",
+    )
     pr.add_argument("--no-progress", action="store_true")
     return parser
 
@@ -359,6 +370,8 @@ def _audit(args: argparse.Namespace) -> int:
 
 
 def _project(args: argparse.Namespace) -> int:
+    import numpy as np
+
     from kinprior.feasibility.review import project_predictions
     from kinprior.io.predictions import read_predictions, write_prediction_table
 
@@ -374,6 +387,14 @@ def _project(args: argparse.Namespace) -> int:
     print(
         f"{len(preds.track_id)} trajectories: {n_changed} projected, {n_fail} failed; wrote {args.out}", file=sys.stderr
     )
+    far = np.flatnonzero(cols["max_change_m"] > args.warn_change_m)
+    if far.size:
+        m = int(far[np.argmax(cols["max_change_m"][far])])
+        _note(
+            f"{far.size} trajectories moved more than {args.warn_change_m:g} m (the most: track {preds.track_id[m]!r} "
+            f"mode {int(preds.mode[m])}, {cols['max_change_m'][m]:.2f} m): the nearest feasible trajectory is far "
+            "from the prediction; the max_change_m column has each"
+        )
     return 1 if n_fail else 0
 
 

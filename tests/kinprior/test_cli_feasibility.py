@@ -586,3 +586,16 @@ def test_violations_name_the_braking_limit_with_its_steps(tmp_path, capsys, fmt)
 def test_violations_with_tracks_is_refused_with_a_reason(tmp_path, capsys):
     assert main(["audit", "--tracks", str(write_tracks_with_id_switch(tmp_path)), "--violations"]) == 2
     assert "--violations" in capsys.readouterr().err
+
+
+def test_project_notes_trajectories_moved_beyond_the_threshold(tmp_path, capsys):
+    """The teleporting mode (3 m sideways) is moved about 1.5 m by its projection: a note with
+    a 1 m threshold, none with the default 2 m."""
+    f = write_predictions(tmp_path)
+    assert main(["project", str(f), "--dt", "0.1", "--out", str(tmp_path / "a.csv"), "--no-progress"]) == 0
+    assert "moved more than" not in capsys.readouterr().err
+    code = main(
+        ["project", str(f), "--dt", "0.1", "--out", str(tmp_path / "b.csv"), "--no-progress", "--warn-change-m", "0.5"]
+    )
+    err = capsys.readouterr().err
+    assert code == 0 and "1 trajectories moved more than 0.5 m" in err and "track 'b' mode 1" in err
