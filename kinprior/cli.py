@@ -156,9 +156,13 @@ def _write_text(args: argparse.Namespace, text: str) -> None:
         sys.stdout.write(text)
 
 
+_NOTES: list[str] = []
+
+
 def _note(text: str) -> None:
-    """One line on stderr for a default the input did not settle."""
-    sys.stderr.write(f"note: {text}\n")
+    """One line on stderr for a default the input did not settle, said when the command ends
+    well (a command that fails on bad input says its one error line and nothing else)."""
+    _NOTES.append(text)
 
 
 def _verdict_code(args: argparse.Namespace, n_infeasible: int) -> int:
@@ -429,13 +433,14 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point. Returns the exit code (also used by ``python -m kinprior``)."""
     parser = _build_parser()
     args = parser.parse_args(argv)
+    _NOTES.clear()
     try:
-        if args.command == "describe":
-            return _describe(args)
-        if args.command == "audit":
-            return _audit(args)
-        if args.command == "project":
-            return _project(args)
+        run = {"describe": _describe, "audit": _audit, "project": _project}.get(args.command)
+        if run is not None:
+            code = run(args)
+            for text in dict.fromkeys(_NOTES):  # each once, in order
+                sys.stderr.write(f"note: {text}\n")
+            return code
     except KinpriorInputError as exc:
         print(f"kinprior: error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2

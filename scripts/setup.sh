@@ -20,6 +20,9 @@ KEY=$(cat kinprior/dynamics/rollout.py kinprior/kinematics/definitions.py siptra
 KEY="$KEY-$(.venv/bin/python -c 'import torch; print(torch.__version__)')"
 if [ ! -f "$TORCHINDUCTOR_CACHE_DIR/.warm-$KEY" ]; then
   mkdir -p "$TORCHINDUCTOR_CACHE_DIR"
-  .venv/bin/python -m siptraj warm-compile --preset cpu --batch-size 32
-  touch "$TORCHINDUCTOR_CACHE_DIR/.warm-$KEY"
+  if .venv/bin/python -m siptraj warm-compile --preset cpu --batch-size 32; then
+    touch "$TORCHINDUCTOR_CACHE_DIR/.warm-$KEY"
+  else  # e.g. no C++ compiler: the demo then trains with the eager step (compile_rollout falls back)
+    echo "setup: siptraj warm-compile failed; the demo will train without the compiled rollout step" >&2
+  fi
 fi

@@ -416,7 +416,8 @@ def history_file(folder: Path, traj: np.ndarray, dt: float) -> Path:
     v = (p[1] - p[0]) / dt if p.shape[0] > 1 else np.zeros(2)
     rows = ["track_id,timestamp_s,x_m,y_m,object_class"]
     rows += [
-        f"t,{k * dt:.6f},{p[0, 0] - v[0] * dt * (5 - k)!r},{p[0, 1] - v[1] * dt * (5 - k)!r},car" for k in range(5)
+        f"t,{k * dt:.6f},{float(p[0, 0] - v[0] * dt * (5 - k))!r},{float(p[0, 1] - v[1] * dt * (5 - k))!r},car"
+        for k in range(5)
     ]
     path = folder / "history.csv"
     path.write_text("\n".join(rows) + "\n")

@@ -587,7 +587,23 @@ def _integrate_squash(u: torch.Tensor, dt: float, b: dict, p, v, a, e) -> torch.
         c = tuple(x.expand(batch).contiguous() if isinstance(x, torch.Tensor) else x for x in c)
     out = []
     for k in range(u.shape[-2]):
-        st = step(u[..., k, 0], u[..., k, 1], *st, dt, c)
+        if k == 0 and step is not _squash_step:
+            try:  # the first call compiles; where that fails (no C++ compiler, ...) the eager step runs
+                nxt = step(u[..., k, 0], u[..., k, 1], *st, dt, c)
+            except Exception as exc:  # noqa: BLE001 - any compiler failure is handled the same way
+                import warnings
+
+                warnings.warn(
+                    f"compile_rollout: compiling the rollout step failed ({type(exc).__name__}: {exc}); "
+                    "using the eager step",
+                    stacklevel=2,
+                )
+                compile_rollout(False)
+                step, c = _squash_step, _constants(b)
+                nxt = step(u[..., k, 0], u[..., k, 1], *st, dt, c)
+            st = nxt
+        else:
+            st = step(u[..., k, 0], u[..., k, 1], *st, dt, c)
         out.append(torch.stack(st[:2], -1))
     return torch.stack(out, -2)
 

@@ -217,3 +217,24 @@ def test_compiled_rollout_step_equals_the_eager_step_values_and_gradients():
         prefix = rollout_prefix(state, 0.2, classes, batch_shape=(4, 3))[b].detach().double().numpy()
         traj = compiled[b].detach().double().numpy()
         assert is_feasible(traj, 0.2, cls, history_m=prefix, dtype=np.float64).all(), cls
+
+
+def test_a_failing_compilation_falls_back_to_the_eager_step(monkeypatch):
+    """Where torch.compile cannot build the step (e.g. no C++ compiler), training goes on with
+    the eager step, bit for bit, with a warning, and compile_rollout is off afterwards."""
+    from kinprior.dynamics import rollout
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("no C++ compiler")
+
+    u = torch.randn(3, 2, 8, 2, requires_grad=True)
+    state = {"history_m": torch.cumsum(torch.randn(3, 1, 3, 2), -2), "heading_rad": torch.zeros(3, 1)}
+    eager = bounded_rollout(u, state, 0.2, "vehicle")
+    rollout.compile_rollout(True)
+    monkeypatch.setattr(rollout, "_COMPILED_STEP", broken)
+    try:
+        with pytest.warns(UserWarning, match="no C\\+\\+ compiler"):
+            got = bounded_rollout(u, state, 0.2, "vehicle")
+    finally:
+        rollout.compile_rollout(False)
+    assert torch.equal(got, eager) and not rollout.bounded_rollout_is_compiled()
