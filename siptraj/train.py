@@ -144,17 +144,13 @@ def warm_compile(config: SIPTrajConfig, batch_size: int = 32) -> float:
     from siptraj.batch import example_batch
 
     t0 = time.time()
-    torch.use_deterministic_algorithms(True)  # as _train
+    torch.use_deterministic_algorithms(True)  # as train()
     torch.utils.deterministic.fill_uninitialized_memory = False
-    was = rollout.bounded_rollout_is_compiled()
-    rollout.compile_rollout(True)
-    try:
+    with rollout.compiled_rollout(True):
         torch.manual_seed(0)
         model = SIPTraj(config)
         opt = torch.optim.AdamW(model.parameters(), lr=1e-4, fused=True)
         train_step(model, model, opt, example_batch(config, batch_size, seed=0), config, 1.0)
-    finally:
-        rollout.compile_rollout(was)
     return time.time() - t0
 
 
@@ -329,163 +325,147 @@ def train(
     ``stop_after_epochs`` ends the run early (as a kill would) after that many epochs in this
     call, leaving a resumable checkpoint.
     """
-    from kinprior.dynamics import rollout
+    from kinprior.dynamics.rollout import compiled_rollout
 
-    was = rollout.bounded_rollout_is_compiled()
-    rollout.compile_rollout(tc.compile_rollout or was)
-    try:
-        return _train(config, tc, train_split, out_dir, val_split, resume, progress, stop_after_epochs, init_from)
-    finally:
-        rollout.compile_rollout(was)
-
-
-def _train(
-    config: SIPTrajConfig,
-    tc: TrainConfig,
-    train_split: Split,
-    out_dir: str | Path,
-    val_split: Split | None = None,
-    resume: bool = True,
-    progress: bool = True,
-    stop_after_epochs: int | None = None,
-    init_from: str | Path | None = None,
-) -> SIPTraj:
-    rank, world = _dist()
-    torch.set_num_threads(max(1, tc.threads // world))  # the processes share the cores
-    if tc.retain_memory:
-        retain_freed_memory()
-    torch.use_deterministic_algorithms(True)
-    # ... without its NaN fill of every new tensor (a guard against reading uninitialised memory,
-    # which no op here does): the same results, 4-5 % of a step (validation/step_time.py)
-    torch.utils.deterministic.fill_uninitialized_memory = False
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    torch.manual_seed(tc.seed)
-    model = SIPTraj(config)
-    if init_from is not None:
-        copied, total = init_from_model(model, init_from)
-        if rank == 0 and progress:
-            print(f"initialised {copied} of {total} tensors from {init_from}")
-    fit_model_anchors(model, train_split, mirrored=tc.mirror_prob > 0)
-    mirror_names = train_split.bev_channel_names if config.use_bev else None
-    if tc.mirror_prob > 0 and config.use_bev and mirror_names is None:
-        raise ValueError(
-            f"mirror_prob: {train_split.path} has no bev_channel_names in its manifest, so its direction-coded "
-            "BEV channels cannot be mirrored; re-import the data or train with use_bev=false"
-        )
-    decay = [p for n, p in model.named_parameters() if p.dim() > 1]
-    no_decay = [p for n, p in model.named_parameters() if p.dim() <= 1]
-    opt = torch.optim.AdamW(
-        [{"params": decay, "weight_decay": tc.weight_decay}, {"params": no_decay, "weight_decay": 0.0}],
-        lr=tc.lr,
-        fused=True,  # the same update in one kernel over all tensors (validation.av1_step_time --compare packing)
-    )
-    pool = epoch_rows(train_split, tc.repeat)
-    n = len(pool)
-    per_rank = tc.batch_size // world if world > 1 else tc.batch_size
-    steps_per_epoch = max(1, n // tc.batch_size)
-    # timed_schedule (a time budget): the learning rate follows the elapsed share u = t / max_minutes of
-    # the budget instead of the step, lr = lr0 u / 0.05 while u < 0.05, then
-    # lr0 (r + (1 - r) (1 + cos(pi (u - 0.05) / 0.95)) / 2); training stops at u = 1 (or after
-    # ``epochs``). Whatever the machine's speed, the schedule completes; the number of steps (and so
-    # the result) depends on the machine. Elapsed time is kept in the checkpoint for resuming.
-    timed = bool(tc.timed_schedule and tc.max_minutes)
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: _lr_factor(s, steps_per_epoch, tc))
-    start_epoch = 0
-    elapsed_before_s = 0.0
-    ck_path = out / "checkpoint.pt"
-    if resume and ck_path.exists():
-        ck = load_checkpoint(ck_path, config)
-        # a setting the checkpoint predates (e.g. mirror_prob) counts as its default
-        saved = asdict(TrainConfig()) | ck["train_config"]
-        if saved != asdict(tc) | {"max_minutes": saved["max_minutes"]}:
-            raise CheckpointError(f"{ck_path}: made with other training settings {ck['train_config']}")
-        model.load_state_dict(ck["model"])
-        opt.load_state_dict(ck["optimizer"])
-        sched.load_state_dict(ck["scheduler"])
-        torch.set_rng_state(ck["torch_rng"])
-        start_epoch = ck["epoch"] + 1
-        elapsed_before_s = float(ck.get("elapsed_s", 0.0))
-    net = model
-    if world > 1:
-        net = torch.nn.parallel.DistributedDataParallel(model)
-    writer = None
-    if tc.tensorboard and rank == 0:
-        from torch.utils.tensorboard import SummaryWriter
-
-        writer = SummaryWriter(str(out / "tensorboard"))
-    log_path = out / "log.csv"
-    t_start = time.time() - (elapsed_before_s if start_epoch else 0.0)
-    done_here = 0
-    epoch = start_epoch
-    global_step = start_epoch * steps_per_epoch
-    while global_step < tc.epochs * steps_per_epoch:
-        net.train()
-        order = pool[np.random.default_rng([tc.seed, epoch]).permutation(n)]
-        sums: dict[str, float] = {}
-        bar = range(steps_per_epoch)
-        if progress and rank == 0:
-            from tqdm import tqdm
-
-            bar = tqdm(bar, desc=f"epoch {epoch + 1}", leave=False, dynamic_ncols=True)
-        out_of_time = False
-        for step in bar:
-            if timed and (time.time() - t_start) / 60 > tc.max_minutes:
-                out_of_time = True
-                break
-            if timed:
-                for g in opt.param_groups:
-                    g["lr"] = tc.lr * lr_time_factor((time.time() - t_start) / (60 * tc.max_minutes), tc.min_lr_ratio)
-            rows = order[step * tc.batch_size : (step + 1) * tc.batch_size]
-            rows = rows[rank * per_rank : (rank + 1) * per_rank] if world > 1 else rows
-            batch = train_split.batch(np.sort(rows))
-            if tc.mirror_prob > 0:
-                flip = np.random.default_rng([tc.seed, epoch, step, 1]).random(len(rows)) < tc.mirror_prob
-                batch = mirror_batch(batch, torch.from_numpy(flip), mirror_names)
-            terms = train_step(net, model, opt, batch, config, tc.grad_clip)
-            if not timed:
-                sched.step()
-            global_step += 1
-            for k, v in terms.items():
-                sums[k] = sums.get(k, 0.0) + v
-        if out_of_time and not sums:
-            break
-        row = {
-            "epoch": epoch + 1,
-            "lr": opt.param_groups[0]["lr"],
-            "seconds": round(time.time() - t_start, 1),
-            "steps": global_step,
-            **{f"train_{k}": v / max(1, step + (not out_of_time)) for k, v in sums.items()},
-        }
-        if val_split is not None and rank == 0:
-            row.update({f"val_{k}": v for k, v in validate(model, val_split).items()})
-        if rank == 0:
-            log_epoch(log_path, row, first=epoch == 0, writer=writer)
-            _atomic_save(
-                {
-                    "complete": True,
-                    "epoch": epoch,
-                    "model": model.state_dict(),
-                    "optimizer": opt.state_dict(),
-                    "scheduler": sched.state_dict(),
-                    "torch_rng": torch.get_rng_state(),
-                    "config": config.to_dict(),
-                    "train_config": asdict(tc),
-                    "elapsed_s": time.time() - t_start,
-                },
-                ck_path,
+    with compiled_rollout(tc.compile_rollout):
+        rank, world = _dist()
+        torch.set_num_threads(max(1, tc.threads // world))  # the processes share the cores
+        if tc.retain_memory:
+            retain_freed_memory()
+        torch.use_deterministic_algorithms(True)
+        # ... without its NaN fill of every new tensor (a guard against reading uninitialised memory,
+        # which no op here does): the same results, 4-5 % of a step (validation/step_time.py)
+        torch.utils.deterministic.fill_uninitialized_memory = False
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        torch.manual_seed(tc.seed)
+        model = SIPTraj(config)
+        if init_from is not None:
+            copied, total = init_from_model(model, init_from)
+            if rank == 0 and progress:
+                print(f"initialised {copied} of {total} tensors from {init_from}")
+        fit_model_anchors(model, train_split, mirrored=tc.mirror_prob > 0)
+        mirror_names = train_split.bev_channel_names if config.use_bev else None
+        if tc.mirror_prob > 0 and config.use_bev and mirror_names is None:
+            raise ValueError(
+                f"mirror_prob: {train_split.path} has no bev_channel_names in its manifest, so its direction-coded "
+                "BEV channels cannot be mirrored; re-import the data or train with use_bev=false"
             )
-        done_here += 1
-        epoch += 1
-        if stop_after_epochs is not None and done_here >= stop_after_epochs:
-            return model
-        if out_of_time or (tc.max_minutes and (time.time() - t_start) / 60 > tc.max_minutes):
-            break
-    if rank == 0:
-        save_inference(model, out / "model")
-    if world > 1:
-        import torch.distributed as dist
+        decay = [p for n, p in model.named_parameters() if p.dim() > 1]
+        no_decay = [p for n, p in model.named_parameters() if p.dim() <= 1]
+        opt = torch.optim.AdamW(
+            [{"params": decay, "weight_decay": tc.weight_decay}, {"params": no_decay, "weight_decay": 0.0}],
+            lr=tc.lr,
+            fused=True,  # the same update in one kernel over all tensors (validation.av1_step_time --compare packing)
+        )
+        pool = epoch_rows(train_split, tc.repeat)
+        n = len(pool)
+        per_rank = tc.batch_size // world if world > 1 else tc.batch_size
+        steps_per_epoch = max(1, n // tc.batch_size)
+        # timed_schedule (a time budget): the learning rate follows the elapsed share u = t / max_minutes of
+        # the budget instead of the step, lr = lr0 u / 0.05 while u < 0.05, then
+        # lr0 (r + (1 - r) (1 + cos(pi (u - 0.05) / 0.95)) / 2); training stops at u = 1 (or after
+        # ``epochs``). Whatever the machine's speed, the schedule completes; the number of steps (and so
+        # the result) depends on the machine. Elapsed time is kept in the checkpoint for resuming.
+        timed = bool(tc.timed_schedule and tc.max_minutes)
+        sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: _lr_factor(s, steps_per_epoch, tc))
+        start_epoch = 0
+        elapsed_before_s = 0.0
+        ck_path = out / "checkpoint.pt"
+        if resume and ck_path.exists():
+            ck = load_checkpoint(ck_path, config)
+            # a setting the checkpoint predates (e.g. mirror_prob) counts as its default
+            saved = asdict(TrainConfig()) | ck["train_config"]
+            if saved != asdict(tc) | {"max_minutes": saved["max_minutes"]}:
+                raise CheckpointError(f"{ck_path}: made with other training settings {ck['train_config']}")
+            model.load_state_dict(ck["model"])
+            opt.load_state_dict(ck["optimizer"])
+            sched.load_state_dict(ck["scheduler"])
+            torch.set_rng_state(ck["torch_rng"])
+            start_epoch = ck["epoch"] + 1
+            elapsed_before_s = float(ck.get("elapsed_s", 0.0))
+        net = model
+        if world > 1:
+            net = torch.nn.parallel.DistributedDataParallel(model)
+        writer = None
+        if tc.tensorboard and rank == 0:
+            from torch.utils.tensorboard import SummaryWriter
 
-        dist.barrier()
-        dist.destroy_process_group()
-    return model
+            writer = SummaryWriter(str(out / "tensorboard"))
+        log_path = out / "log.csv"
+        t_start = time.time() - (elapsed_before_s if start_epoch else 0.0)
+        done_here = 0
+        epoch = start_epoch
+        global_step = start_epoch * steps_per_epoch
+        while global_step < tc.epochs * steps_per_epoch:
+            net.train()
+            order = pool[np.random.default_rng([tc.seed, epoch]).permutation(n)]
+            sums: dict[str, float] = {}
+            bar = range(steps_per_epoch)
+            if progress and rank == 0:
+                from tqdm import tqdm
+
+                bar = tqdm(bar, desc=f"epoch {epoch + 1}", leave=False, dynamic_ncols=True)
+            out_of_time = False
+            for step in bar:
+                if timed and (time.time() - t_start) / 60 > tc.max_minutes:
+                    out_of_time = True
+                    break
+                if timed:
+                    for g in opt.param_groups:
+                        g["lr"] = tc.lr * lr_time_factor(
+                            (time.time() - t_start) / (60 * tc.max_minutes), tc.min_lr_ratio
+                        )
+                rows = order[step * tc.batch_size : (step + 1) * tc.batch_size]
+                rows = rows[rank * per_rank : (rank + 1) * per_rank] if world > 1 else rows
+                batch = train_split.batch(np.sort(rows))
+                if tc.mirror_prob > 0:
+                    flip = np.random.default_rng([tc.seed, epoch, step, 1]).random(len(rows)) < tc.mirror_prob
+                    batch = mirror_batch(batch, torch.from_numpy(flip), mirror_names)
+                terms = train_step(net, model, opt, batch, config, tc.grad_clip)
+                if not timed:
+                    sched.step()
+                global_step += 1
+                for k, v in terms.items():
+                    sums[k] = sums.get(k, 0.0) + v
+            if out_of_time and not sums:
+                break
+            row = {
+                "epoch": epoch + 1,
+                "lr": opt.param_groups[0]["lr"],
+                "seconds": round(time.time() - t_start, 1),
+                "steps": global_step,
+                **{f"train_{k}": v / max(1, step + (not out_of_time)) for k, v in sums.items()},
+            }
+            if val_split is not None and rank == 0:
+                row.update({f"val_{k}": v for k, v in validate(model, val_split).items()})
+            if rank == 0:
+                log_epoch(log_path, row, first=epoch == 0, writer=writer)
+                _atomic_save(
+                    {
+                        "complete": True,
+                        "epoch": epoch,
+                        "model": model.state_dict(),
+                        "optimizer": opt.state_dict(),
+                        "scheduler": sched.state_dict(),
+                        "torch_rng": torch.get_rng_state(),
+                        "config": config.to_dict(),
+                        "train_config": asdict(tc),
+                        "elapsed_s": time.time() - t_start,
+                    },
+                    ck_path,
+                )
+            done_here += 1
+            epoch += 1
+            if stop_after_epochs is not None and done_here >= stop_after_epochs:
+                return model
+            if out_of_time or (tc.max_minutes and (time.time() - t_start) / 60 > tc.max_minutes):
+                break
+        if rank == 0:
+            save_inference(model, out / "model")
+        if world > 1:
+            import torch.distributed as dist
+
+            dist.barrier()
+            dist.destroy_process_group()
+        return model

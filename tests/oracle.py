@@ -47,19 +47,26 @@ def _over(value: float, limit: float) -> float:
     return 0.0 if limit == INF else max(value - limit, 0.0)
 
 
-def excess(points, dt: float, cls: str, history=()) -> dict[str, list[float]]:
-    """Per quantity, the excess of every kept entry over the class's limit (0 where within or not
-    judged). ``points``, ``history``: sequences of (x, y)."""
-    lim = LIMITS[cls]
-    q = [(float(x), float(y)) for x, y in list(history) + list(points)]
-    H = len(history)
+def _differences(points, dt: float):
+    """Velocities, accelerations and jerks (lists of (x, y)) of the points, in order."""
+    q = [(float(x), float(y)) for x, y in points]
     v = [((q[k + 1][0] - q[k][0]) / dt, (q[k + 1][1] - q[k][1]) / dt) for k in range(len(q) - 1)]
     a = [((v[k + 1][0] - v[k][0]) / dt, (v[k + 1][1] - v[k][1]) / dt) for k in range(len(v) - 1)]
     j = [((a[k + 1][0] - a[k][0]) / dt, (a[k + 1][1] - a[k][1]) / dt) for k in range(len(a) - 1)]
+    return v, a, j
+
+
+def entries(points, dt: float, cls: str, history=()) -> dict[str, list[tuple[float, float, bool]]]:
+    """Per quantity, every kept entry as (value, the limit that applies to it, judged?): the
+    magnitude for norms and ``abs`` quantities, the longitudinal acceleration's magnitude with
+    its side's limit."""
+    lim = LIMITS[cls]
+    H = len(history)
+    v, a, j = _differences(list(history) + list(points), dt)
     out = {name: [] for name in QUANTITIES}
     for k, (vx, vy) in enumerate(v):
         if k + 1 >= H:  # touches predicted point k + 1 - H
-            out["speed"].append(_over(math.hypot(vx, vy), lim["speed"]))
+            out["speed"].append((math.hypot(vx, vy), lim["speed"], True))
     for k, (ax, ay) in enumerate(a):
         if k + 2 < H:
             continue
@@ -67,17 +74,26 @@ def excess(points, dt: float, cls: str, history=()) -> dict[str, list[float]]:
         c2 = cx * cx + cy * cy
         dot, cross = ax * cx + ay * cy, cx * ay - cy * ax
         lon, lat = dot / math.sqrt(c2 + 1e-12), cross / math.sqrt(c2 + 1e-12)
-        out["longitudinal_acceleration"].append(_over(lon, lim["acc"]) if lon >= 0 else _over(-lon, lim["dec"]))
-        out["lateral_acceleration"].append(_over(abs(lat), lim["lat"]))
-        out["total_acceleration"].append(_over(math.hypot(ax, ay), lim["tot"]))
+        out["longitudinal_acceleration"].append((abs(lon), lim["acc"] if lon >= 0 else lim["dec"], True))
+        out["lateral_acceleration"].append((abs(lat), lim["lat"], True))
+        out["total_acceleration"].append((math.hypot(ax, ay), lim["tot"], True))
         judged = math.sqrt(c2) >= GATE_MPS
-        kappa = cross / (c2 + 1e-6) ** 1.5
-        out["curvature"].append(_over(abs(kappa), lim["kappa"]) if judged else 0.0)
-        out["yaw_rate"].append(_over(abs(kappa) * math.sqrt(c2), lim["yaw"]) if judged else 0.0)
+        kappa = abs(cross) / (c2 + 1e-6) ** 1.5
+        out["curvature"].append((kappa, lim["kappa"], judged))
+        out["yaw_rate"].append((kappa * math.sqrt(c2), lim["yaw"], judged))
     for k, (jx, jy) in enumerate(j):
         if k + 3 >= H:
-            out["jerk"].append(_over(math.hypot(jx, jy), lim["jerk"]))
+            out["jerk"].append((math.hypot(jx, jy), lim["jerk"], True))
     return out
+
+
+def excess(points, dt: float, cls: str, history=()) -> dict[str, list[float]]:
+    """Per quantity, the excess of every kept entry over the class's limit (0 where within or not
+    judged). ``points``, ``history``: sequences of (x, y)."""
+    return {
+        q: [_over(value, limit) if judged else 0.0 for value, limit, judged in rows]
+        for q, rows in entries(points, dt, cls, history).items()
+    }
 
 
 def feasible(points, dt: float, cls: str, history=()) -> bool:
@@ -86,38 +102,12 @@ def feasible(points, dt: float, cls: str, history=()) -> bool:
 
 
 def margin(points, dt: float, cls: str, history=()) -> float:
-    """The smallest distance of any judged value from its limit, relative to the limit (so a
-    comparison of verdicts can skip the cases that rounding could flip)."""
-    lim = LIMITS[cls]
-    q = [(float(x), float(y)) for x, y in list(history) + list(points)]
-    H = len(history)
-    v = [((q[k + 1][0] - q[k][0]) / dt, (q[k + 1][1] - q[k][1]) / dt) for k in range(len(q) - 1)]
-    a = [((v[k + 1][0] - v[k][0]) / dt, (v[k + 1][1] - v[k][1]) / dt) for k in range(len(v) - 1)]
-    j = [((a[k + 1][0] - a[k][0]) / dt, (a[k + 1][1] - a[k][1]) / dt) for k in range(len(a) - 1)]
-    gaps = []
-
-    def gap(value: float, limit: float) -> None:
-        if limit != INF:
-            gaps.append(abs(value - limit) / limit)
-
-    for k, (vx, vy) in enumerate(v):
-        if k + 1 >= H:
-            gap(math.hypot(vx, vy), lim["speed"])
-    for k, (ax, ay) in enumerate(a):
-        if k + 2 < H:
-            continue
-        cx, cy = (v[k][0] + v[k + 1][0]) / 2, (v[k][1] + v[k + 1][1]) / 2
-        c2 = cx * cx + cy * cy
-        dot, cross = ax * cx + ay * cy, cx * ay - cy * ax
-        lon = dot / math.sqrt(c2 + 1e-12)
-        gap(abs(lon), lim["acc"] if lon >= 0 else lim["dec"])
-        gap(abs(cross / math.sqrt(c2 + 1e-12)), lim["lat"])
-        gap(math.hypot(ax, ay), lim["tot"])
-        gaps.append(abs(math.sqrt(c2) - GATE_MPS) / GATE_MPS)
-        kappa = abs(cross) / (c2 + 1e-6) ** 1.5
-        gap(kappa, lim["kappa"])
-        gap(kappa * math.sqrt(c2), lim["yaw"])
-    for k, (jx, jy) in enumerate(j):
-        if k + 3 >= H:
-            gap(math.hypot(jx, jy), lim["jerk"])
+    """The smallest distance of any value from its limit (and of the central speed from the
+    curvature gate), relative to it: a comparison of verdicts skips what rounding could flip."""
+    rows = entries(points, dt, cls, history)
+    gaps = [abs(value - limit) / limit for r in rows.values() for value, limit, _ in r if limit != INF]
+    v, _, _ = _differences(list(history) + list(points), dt)
+    for k in range(len(v) - 1):
+        c = math.hypot((v[k][0] + v[k + 1][0]) / 2, (v[k][1] + v[k + 1][1]) / 2)
+        gaps.append(abs(c - GATE_MPS) / GATE_MPS)
     return min(gaps) if gaps else INF

@@ -78,6 +78,7 @@ of classes, one per entry of the first batch axis, rolls a mixed batch out in on
 
 from __future__ import annotations
 
+import contextlib
 import math
 from dataclasses import dataclass
 from typing import Any, Mapping
@@ -573,6 +574,17 @@ def compile_rollout(enabled: bool = True) -> bool:
 def bounded_rollout_is_compiled() -> bool:
     """Whether :func:`compile_rollout` is on."""
     return _USE_COMPILED
+
+
+@contextlib.contextmanager
+def compiled_rollout(enabled: bool = True):
+    """:func:`compile_rollout` for a ``with`` block (on if ``enabled`` or already on), restored after it."""
+    was = _USE_COMPILED
+    compile_rollout(enabled or was)
+    try:
+        yield
+    finally:
+        compile_rollout(was)
 
 
 def _integrate_squash(u: torch.Tensor, dt: float, b: dict, p, v, a, e) -> torch.Tensor:
