@@ -281,6 +281,8 @@ def write_predictions(
     """
     import csv
 
+    from siptraj.sample import rotate
+
     S, K, T, _ = pred.shape
     hist = raw_target_history(split)  # (S, T_h, 2) target frame
     T_h = hist.shape[1]
@@ -312,11 +314,9 @@ def write_predictions(
             xy = pred[i].astype(np.float64)
             h = hist[i]
             frame = "target"
-            if pose is not None:
-                c, s_ = np.cos(pose[2]), np.sin(pose[2])
-                R = np.array([[c, -s_], [s_, c]])
-                xy = xy @ R.T + np.array(pose[:2])
-                h = h @ R.T + np.array(pose[:2])
+            if pose is not None:  # world = R(yaw) target + p (siptraj.sample's frame convention)
+                xy = rotate(xy, pose[2]) + np.array(pose[:2])
+                h = rotate(h, pose[2]) + np.array(pose[:2])
                 frame = "world"
             frames.append(frame)
             cls = info["agent_class"]
