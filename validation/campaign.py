@@ -122,6 +122,15 @@ def _eval_child(args) -> int:
     return 0
 
 
+def _commit() -> str | None:
+    """The git commit of the code that ran the job (None outside a git checkout)."""
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True)
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    return out.stdout.strip()
+
+
 def _run_job(name: str, over: dict, seed: int, args, out: Path) -> dict | None:
     base = SAME_WEIGHTS.get(name, name)
     run = out / base / f"seed{seed}"
@@ -157,6 +166,7 @@ def _run_job(name: str, over: dict, seed: int, args, out: Path) -> dict | None:
         "data": str(args.data),
         "split": args.split,
         "run": str(run),
+        "commit": _commit(),
         **_train_stats(run),
         "metrics": json.loads(result.read_text()),
     }
@@ -219,6 +229,11 @@ def main(argv=None) -> int:
     ap.add_argument("--only", nargs="*", help="with --re-eval: these variants only")
     ap.add_argument("--table", action="store_true", help="print the ledger's table and exit")
     ap.add_argument(
+        "--stop-file",
+        help="stop before the next job while this file exists (a finished job is never cut short: "
+        "touch it to free the CPU at the next job boundary)",
+    )
+    ap.add_argument(
         "--ledger",
         default=None,
         help="the ledger file (default OUT/ledger.jsonl); a tracked path, e.g. docs/ledgers/*.jsonl, carries a "
@@ -267,6 +282,10 @@ def main(argv=None) -> int:
             done = {(x["variant"], x["seed"]) for x in read_ledger(ledger)}
             if (name, seed) in done:
                 continue
+            if args.stop_file and Path(args.stop_file).exists():
+                print(f"{args.stop_file} exists: stopping before {name} seed {seed}", flush=True)
+                print(table(read_ledger(ledger)))
+                return 0
             line = _run_job(name, variants[name], seed, args, out)
             if line is not None:
                 with open(ledger, "a") as f:
