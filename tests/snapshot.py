@@ -266,7 +266,8 @@ def compute_snapshot(tmp: str | Path, parts: tuple[str, ...] = tuple(PARTS)) -> 
     out: dict[str, np.ndarray] = {}
     for name in parts:
         PARTS[name](out, tmp)
-    return out
+    # durations differ from run to run
+    return {k: v for k, v in out.items() if not any(w in k.rsplit(".", 1)[-1] for w in ("time_s", "seconds"))}
 
 
 def fingerprint(a: np.ndarray) -> dict:
