@@ -19,10 +19,8 @@ Importing kinprior does not import torch or CasADi: :func:`project` (CasADi) and
 :func:`physics_losses` and :func:`bounded_rollout` (torch) are loaded on first use.
 """
 
-from kinprior.errors import KinpriorInputError
-from kinprior.feasibility.audit import AuditReport, audit, is_feasible
-from kinprior.kinematics import TrajectoryKinematics, trajectory_kinematics
-from kinprior.limits import (
+from kinprior.core.errors import KinpriorInputError
+from kinprior.core.limits import (
     AGENT_CLASSES,
     AgentLimits,
     canonical_class,
@@ -30,16 +28,18 @@ from kinprior.limits import (
     default_limits,
     load_limits_toml,
 )
+from kinprior.core.tracks import Track
+from kinprior.feasibility.audit import AuditReport, audit, is_feasible
+from kinprior.kinematics import TrajectoryKinematics, trajectory_kinematics
 from kinprior.smoothing import DEFAULT_NOISE, SmoothedTrack, SmootherNoise, fit_noise, smooth_tracks
 from kinprior.smoothing.descriptor import PhysicsDescriptor, physics_descriptor
-from kinprior.tracks import Track
 
 __version__ = "0.1.0"
 
 #: Public names loaded on first use (their modules import CasADi or torch): name -> module.
 _LAZY = {
-    "project": "kinprior.feasibility.projection",
-    "ProjectionResult": "kinprior.feasibility.projection",
+    "project": "kinprior.projection.project",
+    "ProjectionResult": "kinprior.projection.project",
     "physics_losses": "kinprior.losses",
     "PhysicsLosses": "kinprior.losses",
     "bounded_rollout": "kinprior.dynamics.rollout",

@@ -1,4 +1,4 @@
-"""``kinprior`` command line: a thin layer over :mod:`kinprior.smoothing.summary` and the readers.
+"""``kinprior`` command line: a thin layer over :mod:`kinprior.workflows.describe` and the readers.
 
 Exit codes: 0 success, 2 bad input (one line on stderr naming the problem); ``audit`` exits 1
 when some trajectory (or judged track) is infeasible, as linters do (``--exit-zero``: 0 whenever
@@ -13,7 +13,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from kinprior.errors import KinpriorInputError
+from kinprior.core.errors import KinpriorInputError
 
 __all__ = ["main"]
 
@@ -216,7 +216,7 @@ def _audit_tracks(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from kinprior.feasibility.review import audit_tracks
+    from kinprior.workflows.review import audit_tracks
 
     for flag, value in (
         ("predictions", args.predictions),
@@ -289,8 +289,8 @@ def _audit_tracks(args: argparse.Namespace) -> int:
 def _audit(args: argparse.Namespace) -> int:
     import json
 
-    from kinprior.feasibility.review import audit_predictions
     from kinprior.io.predictions import read_predictions
+    from kinprior.workflows.review import audit_predictions
 
     if args.tracks is not None:
         return _audit_tracks(args)
@@ -376,8 +376,8 @@ def _audit(args: argparse.Namespace) -> int:
 def _project(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from kinprior.feasibility.review import project_predictions
     from kinprior.io.predictions import read_predictions, write_prediction_table
+    from kinprior.workflows.review import project_predictions
 
     if args.out.suffix.lower() not in (".csv", ".parquet"):
         raise KinpriorInputError(f"--out must end in .csv or .parquet, got {args.out.name}", "out")
@@ -403,7 +403,7 @@ def _project(args: argparse.Namespace) -> int:
 
 
 def _describe(args: argparse.Namespace) -> int:
-    from kinprior.smoothing.summary import describe_tracks, to_csv, to_json, to_table
+    from kinprior.workflows.describe import describe_tracks, to_csv, to_json, to_table
 
     tracks = _read_tracks(args, args.tracks, sort=args.sort)
     progress = not args.no_progress and len(tracks) > 2000

@@ -8,7 +8,7 @@ For each of acceleration, jerk and curvature there are two terms:
 * **consistency**: the predicted trajectory's quantity against the ground truth's, Huber
   (``delta = 1`` in the quantity's unit) per entry;
 * **feasibility**: the excess over the class limits, exactly the audit's excess: every
-  constraint of the feasible set (:data:`kinprior.feasibility.constraints.FEASIBLE_SET`) feeds
+  constraint of the feasible set (:data:`kinprior.constraints.feasible_set.FEASIBLE_SET`) feeds
   the term of its ``loss_group`` with :meth:`Constraint.excess`, so the hinge is > 0 exactly where
   the audit reports an excess. By default: velocity ``relu(|v| - v_max)``; acceleration
   ``relu(|a| - a_max)`` plus the longitudinal (``relu(a_lon - accel_max) + relu(-a_lon -
@@ -37,9 +37,8 @@ import torch
 import torch.nn.functional as F
 
 from kinprior import kinematics as K
-from kinprior.feasibility.constraints import FEASIBLE_SET, FeasibleSet, gate_of
-from kinprior.feasibility.inputs import resolve_limits
-from kinprior.limits import AgentLimits
+from kinprior.constraints.feasible_set import FEASIBLE_SET, FeasibleSet, gate_of
+from kinprior.core.limits import AgentLimits, resolve_limits
 
 __all__ = [
     "HUBER_DELTA",

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from kinprior.limits import AGENT_CLASSES
+from kinprior.core.limits import AGENT_CLASSES
 
 __all__ = ["fit_anchors", "fit_class_anchors", "kmeans"]
 

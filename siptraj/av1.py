@@ -41,10 +41,10 @@ from pathlib import Path
 
 import numpy as np
 
-from kinprior.errors import KinpriorInputError
+from kinprior.core.errors import KinpriorInputError
+from kinprior.core.tracks import Track
 from kinprior.io.av1 import AV1_FRAMES, AV1_HISTORY_FRAMES, AV1_NOISE, AV1Scenario, read_av1_scenarios
 from kinprior.smoothing import smooth_tracks
-from kinprior.tracks import Track
 from siptraj.batch import bev_from_frame
 from siptraj.config import SIPTrajConfig
 from siptraj.dataset import SPLITS, DatasetError, write_split

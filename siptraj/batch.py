@@ -31,7 +31,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 import torch
 
-from kinprior.limits import AGENT_CLASSES
+from kinprior.core.limits import AGENT_CLASSES
 from siptraj.config import N_AGENT_FEATURES, SIPTrajConfig
 from siptraj.sample import SceneAgents, se2, target_centric_sample
 

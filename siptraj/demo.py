@@ -40,7 +40,7 @@ def project_infeasible(
     """Project the (first ``max_trajectories``) modes infeasible after ``prefix`` (n, H, 2) onto
     the class limits after it with kinprior (default prefix: the smoothed history's last points)."""
     from kinprior.feasibility.audit import is_feasible
-    from kinprior.feasibility.projection import project
+    from kinprior.projection.project import project
 
     out = np.array(pred, dtype=np.float64)  # projected modes sit within 1e-4 of a limit: no float32
     hist = smoothed_history_prefix(split, rows, dt_s) if prefix is None else prefix

@@ -81,9 +81,9 @@ def smoothed_ground_truth(split: Split, dt_s: float, rows=None, noise=None) -> t
     then :data:`kinprior.io.av1.AV1_NOISE` unless ``noise`` is given), else the stored history;
     unobserved steps are missed observations.
     """
+    from kinprior.core.tracks import Track
     from kinprior.kinematics import state_prefix
     from kinprior.smoothing import smooth_tracks
-    from kinprior.tracks import Track
     from siptraj.av1 import RAW_HISTORY_FILE
 
     rows = np.arange(len(split)) if rows is None else np.asarray(rows)
@@ -144,7 +144,7 @@ def feasible_after_state(
 
     from kinprior.dynamics.rollout import track_rollout
     from kinprior.feasibility.audit import is_feasible
-    from kinprior.feasibility.projection import project
+    from kinprior.projection.project import project
 
     t0 = time.perf_counter()
     rows = np.asarray(rows)

@@ -181,7 +181,7 @@ def verdict_metrics(
         (B, H, 2) or None.
     """
     from kinprior.feasibility.audit import AFTER_STATE, audit
-    from kinprior.feasibility.projection import project
+    from kinprior.projection.project import project
 
     pred = np.asarray(pred, np.float64)
     B, K = pred.shape[:2]

@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from kinprior.core.tracks import Track
 from kinprior.smoothing import smooth_tracks
-from kinprior.tracks import Track
 from siptraj.batch import bev_from_frame
 from siptraj.bench.bev import BEV_CHANNELS, boxes_mask, cell_centres
 from siptraj.config import SIPTrajConfig

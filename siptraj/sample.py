@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from kinprior.limits import AGENT_CLASSES, canonical_class
+from kinprior.core.limits import AGENT_CLASSES, canonical_class
 from kinprior.smoothing.descriptor import descriptor_scales, physics_descriptor
 from siptraj.config import N_AGENT_FEATURES
 

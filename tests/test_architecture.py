@@ -132,8 +132,8 @@ def test_no_private_name_crosses_a_module_boundary():
     "source, flagged",
     [
         ("from kinprior.feasibility.audit import _x\n", True),
-        ("from kinprior.feasibility import ipm\nipm._x\n", True),
-        ("import kinprior.feasibility.ipm as m\nm._x\n", True),
+        ("from kinprior.projection import ipm\nipm._x\n", True),
+        ("import kinprior.projection.ipm as m\nm._x\n", True),
         ("from kinprior.feasibility.audit import audit\nfrom numpy import _NoValue\n", False),
         ("class A:\n    def f(self):\n        return self._x\n", False),
     ],

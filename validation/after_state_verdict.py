@@ -55,9 +55,9 @@ def smoothed_agents(scenarios) -> dict[str, np.ndarray]:
     frame 19, ``smoothed_future`` / ``raw_future`` (S, 30, 2), ``raw_history`` (S, 20, 2),
     ``speed`` (S,) the smoothed speed at frame 19 (city frame, metres).
     """
+    from kinprior.core.tracks import Track
     from kinprior.io.av1 import AV1_NOISE
     from kinprior.smoothing import smooth_tracks
-    from kinprior.tracks import Track
 
     tracks, keep = [], []
     for i, sc in enumerate(scenarios):

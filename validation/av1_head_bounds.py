@@ -33,7 +33,7 @@ import torch
 
 from kinprior.dynamics.rollout import bounded_rollout, rollout_bounds, track_rollout
 from kinprior.feasibility.audit import AFTER_STATE, QUANTITIES, audit
-from kinprior.feasibility.projection import project
+from kinprior.projection.project import project
 from siptraj.config import SIPTrajConfig
 from siptraj.dataset import load_split
 from siptraj.evaluate import smoothed_ground_truth, state_prefix_of

@@ -13,9 +13,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from kinprior.core.tracks import Track
 from kinprior.io.av1 import AV1_HISTORY_FRAMES, read_av1_scenarios
 from kinprior.smoothing.kalman import fit_noise
-from kinprior.tracks import Track
 
 SRC = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "argoverse1" / "forecasting_3000.parquet"
 

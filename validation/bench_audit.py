@@ -17,9 +17,9 @@ import time
 import numpy as np
 
 from kinprior import kinematics as K
+from kinprior.constraints.feasible_set import FEASIBLE_SET, gate_of
+from kinprior.core.limits import default_limits
 from kinprior.feasibility.audit import audit, is_feasible
-from kinprior.feasibility.constraints import FEASIBLE_SET, gate_of
-from kinprior.limits import default_limits
 
 
 def make(n: int, seed: int = 0) -> np.ndarray:

@@ -4,7 +4,7 @@ Trajectories: 60 steps at 10 Hz, a straight drive with a sinusoidal weave and a 
 drawn so that most exceed the vehicle limits (lateral / total acceleration, jerk, curvature).
 
 Compared on the infeasible ones:
-* ``kinprior ipm``: :func:`kinprior.feasibility.projection.project` with the default solver, the batched
+* ``kinprior ipm``: :func:`kinprior.projection.project.project` with the default solver, the batched
   interior point (whatever it leaves goes to IPOPT), with 1 and with 2 worker processes; a
   trajectory's time is the wall time of the interior-point phase over the number of
   trajectories, plus its IPOPT time if it was handed on (``ProjectionResult.solve_time_s``; with
@@ -39,9 +39,9 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 
 from kinprior import kinematics as K
+from kinprior.core.limits import default_limits
 from kinprior.feasibility.audit import AUDIT_CURVATURE_EPS_MPS, is_feasible
-from kinprior.feasibility.projection import BOUND_MARGIN, project
-from kinprior.limits import default_limits
+from kinprior.projection.project import BOUND_MARGIN, project
 
 DT, T = 0.1, 60
 
@@ -277,8 +277,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     print(f"kinprior ipopt: IPOPT iterations median {int(np.median(runs[2][4].iterations))}")
     # the hand-off: IPOPT on what the interior point leaves, from its last iterate or from the input
-    from kinprior.feasibility import ipm
-    from kinprior.feasibility.projection import BOUND_MARGIN, curvature_gate, project_with_ipopt
+    from kinprior.projection import ipm
+    from kinprior.projection.project import BOUND_MARGIN, curvature_gate, project_with_ipopt
 
     gate = curvature_gate(Y, None, DT, lim)
     t0 = time.perf_counter()

@@ -13,8 +13,8 @@ import time
 
 import numpy as np
 
+from kinprior.core.tracks import Track
 from kinprior.smoothing import smooth_tracks
-from kinprior.tracks import Track
 
 
 def make_tracks(n_tracks: int, n_steps: int, seed: int = 0) -> list[Track]:

@@ -33,9 +33,9 @@ import math
 
 import numpy as np
 
+from kinprior.core.limits import AgentLimits
 from kinprior.dynamics.models import rollout_bicycle
 from kinprior.feasibility.audit import audit
-from kinprior.limits import AgentLimits
 
 DT, T = 0.1, 30
 B_M = 1.50876  # centre of gravity to rear axle (Ford Escort)

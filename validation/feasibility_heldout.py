@@ -5,7 +5,7 @@
 (``--noise default``: kinprior's class defaults, what ``kinprior audit --tracks`` uses;
 ``--noise av1``: :data:`kinprior.io.av1.AV1_NOISE`, fitted on these tracks by the Argoverse 1
 reader's author), resampled from Argoverse 1's jittering clock (+-6 % around 0.1 s) to a uniform
-0.1 s grid (:func:`kinprior.feasibility.review.resample_smoothed`, quintic Hermite on the
+0.1 s grid (:func:`kinprior.workflows.review.resample_smoothed`, quintic Hermite on the
 smoothed position, velocity and acceleration), and each whole track (a window of about 5 s) is
 audited with the vehicle limits: strictly, and with the ``MEASURED`` tolerance. The scenarios
 are split in two by number (even: ``calibration``, odd: ``held-out``): a tolerance change may be
@@ -17,7 +17,7 @@ middle), a 15 m/s^2 lateral push for 1 s, a reversal (above 2 m/s). A fault is f
 window is infeasible with the ``MEASURED`` tolerance.
 
 With ``--qa``, instead: what ``kinprior audit --tracks`` reports on the raw tracks
-(:func:`kinprior.feasibility.review.audit_tracks`, default noise, ``MEASURED``): the share of
+(:func:`kinprior.workflows.review.audit_tracks`, default noise, ``MEASURED``): the share of
 real vehicle tracks called infeasible, and of the same tracks with an ID switch (every
 observation from the middle on moved 3 m sideways, before smoothing) called infeasible.
 
@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from kinprior.feasibility.audit import MEASURED, QUANTITIES, TolerancePolicy, audit
-from kinprior.feasibility.review import resample_smoothed, sampling_runs
+from kinprior.workflows.review import resample_smoothed, sampling_runs
 from validation.feasibility_real import inject
 
 AV1 = Path(__file__).resolve().parents[2] / "shared" / "data" / "argoverse1" / "forecasting_3000.parquet"
@@ -149,7 +149,7 @@ def qa(tracks, noise, t0: float) -> int:
     """audit_tracks on the raw vehicle tracks, and on them with a 3 m ID switch at the middle."""
     import dataclasses
 
-    from kinprior.feasibility.review import audit_tracks
+    from kinprior.workflows.review import audit_tracks
 
     switched = []
     for tr in tracks:

@@ -8,7 +8,7 @@ Entry points and what each case must satisfy:
   non-numeric value, dropped / repeated / ragged row, fractional / negative / huge step, empty
   file, header only, truncated bytes) -> :func:`kinprior.io.predictions.read_predictions` /
   :func:`kinprior.io.table.read_tracks_table` return finite positions of consistent shapes, or
-  raise :class:`~kinprior.errors.KinpriorInputError`; nothing else.
+  raise :class:`~kinprior.core.errors.KinpriorInputError`; nothing else.
 * ``describe``, ``audit``, ``project``: the same files through ``kinprior describe / audit /
   project`` (``main()`` in-process, random ``--tolerance``, ``--history``, ``--format``):
   exit 0 (audit, describe), 0 or 1 (project), or 2 with exactly one line on stderr; no other
@@ -48,7 +48,7 @@ import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from kinprior.errors import KinpriorInputError
+from kinprior.core.errors import KinpriorInputError
 
 MAX_COORD_M = 1e7
 CLASSES = ("vehicle", "pedestrian", "cyclist", "large_vehicle", "other")

@@ -1,4 +1,4 @@
-"""How often ``kinprior.feasibility.review.raw_jump`` flags real tracks, and how often it finds an
+"""How often ``kinprior.workflows.review.raw_jump`` flags real tracks, and how often it finds an
 injected identity swap.
 
 Real tracks: the KITTI tracking sequences, the AV2 sensor logs and the AV2 scenario under
@@ -18,9 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-from kinprior.feasibility.inputs import resolve_limits
-from kinprior.feasibility.review import raw_jump
+from kinprior.core.limits import resolve_limits
 from kinprior.io.detect import read_tracks
+from kinprior.workflows.review import raw_jump
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 

@@ -51,9 +51,9 @@ from typing import Callable
 
 import numpy as np
 
-from kinprior.limits import default_limits
+from kinprior.core.limits import default_limits
+from kinprior.core.tracks import Track
 from kinprior.smoothing import DEFAULT_NOISE, SmootherNoise, fit_noise, smooth_tracks
-from kinprior.tracks import Track
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
 FORMER_VEHICLE = SmootherNoise(0.1, 2.0, 15.0, 4.0)

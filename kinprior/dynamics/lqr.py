@@ -22,10 +22,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from kinprior.constraints.feasible_set import FEASIBLE_SET, FeasibleSet, guaranteed_limits
+from kinprior.core.geometry import wrap_angle
+from kinprior.core.limits import AgentLimits
 from kinprior.dynamics.models import State, rollout_bicycle
-from kinprior.feasibility.constraints import FEASIBLE_SET, FeasibleSet, guaranteed_limits
-from kinprior.geometry import wrap_angle
-from kinprior.limits import AgentLimits
 
 __all__ = ["LQRPathTracker", "SATURATION_MARGIN", "TrackingResult", "resample_path"]
 
@@ -69,7 +69,7 @@ class LQRPathTracker:
             ``e_yaw`` (1/rad^2), ``e_kappa`` (m^2) and the curvature rate (m^2 s^2).
         speed_gain_1ps: proportional speed gain (1/s).
         feasible_set: the constraints the commands are saturated by (default
-            :data:`kinprior.feasibility.constraints.FEASIBLE_SET`; one the tracker cannot keep is
+            :data:`kinprior.constraints.feasible_set.FEASIBLE_SET`; one the tracker cannot keep is
             refused here, one the set lacks is not applied).
     """
 

@@ -26,7 +26,7 @@ from __future__ import annotations
 import numpy as np
 
 from kinprior import kinematics as K
-from kinprior.geometry import wrap_angle
+from kinprior.core.geometry import wrap_angle
 
 __all__ = [
     "State",

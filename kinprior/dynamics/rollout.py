@@ -86,10 +86,9 @@ from typing import Any, Mapping
 import torch
 
 from kinprior import kinematics as K
-from kinprior.errors import KinpriorInputError
-from kinprior.feasibility.constraints import FEASIBLE_SET, FeasibleSet, guaranteed_limits
-from kinprior.feasibility.inputs import resolve_limits
-from kinprior.limits import AgentLimits
+from kinprior.constraints.feasible_set import FEASIBLE_SET, FeasibleSet, guaranteed_limits
+from kinprior.core.errors import KinpriorInputError
+from kinprior.core.limits import AgentLimits, resolve_limits
 
 __all__ = [
     "SAFETY_FACTOR",
@@ -138,7 +137,7 @@ def rollout_bounds(
     feasible_set: FeasibleSet = FEASIBLE_SET,
 ) -> RolloutBounds:
     """:class:`RolloutBounds` from a class's limits (or name) and the step, for the constraints
-    of ``feasible_set`` (:func:`kinprior.feasibility.constraints.guaranteed_limits`: a constraint
+    of ``feasible_set`` (:func:`kinprior.constraints.feasible_set.guaranteed_limits`: a constraint
     the rollout cannot keep is refused; one the set lacks is not applied)."""
     lim = resolve_limits(limits)
     if not (isinstance(safety, (int, float)) and 0 < safety <= 1):
@@ -365,7 +364,7 @@ def bounded_rollout(
             the first batch axis (a batch of mixed classes in one call).
         safety: fraction of every limit applied.
         feasible_set: the constraints kept (default :data:`FEASIBLE_SET`); one the rollout cannot
-            guarantee is refused (:func:`kinprior.feasibility.constraints.guaranteed_limits`), one
+            guarantee is refused (:func:`kinprior.constraints.feasible_set.guaranteed_limits`), one
             it lacks is not applied.
 
     Returns:

@@ -3,9 +3,9 @@
 Notation:
     ``...``: any batch shape (e.g. agents x modes), T: steps, H: history points.
 
-Each quantity is a constraint of the feasible set (:data:`kinprior.feasibility.constraints.
+Each quantity is a constraint of the feasible set (:data:`kinprior.constraints.feasible_set.
 FEASIBLE_SET`, the one list the torch losses and both projection solvers read too), computed with
-:mod:`kinprior.kinematics` and compared with the class's :class:`kinprior.limits.AgentLimits`:
+:mod:`kinprior.kinematics` and compared with the class's :class:`kinprior.core.limits.AgentLimits`:
 
 | quantity | value | limit | indices |
 | --- | --- | --- | --- |
@@ -36,11 +36,11 @@ from typing import Any
 import numpy as np
 
 from kinprior import kinematics as K
-from kinprior.errors import KinpriorInputError
-from kinprior.feasibility.constraints import AUDIT_CURVATURE_EPS_MPS, FEASIBLE_SET, FeasibleSet
-from kinprior.feasibility.inputs import check_trajectory_inputs, resolve_limits
+from kinprior.constraints.feasible_set import AUDIT_CURVATURE_EPS_MPS, FEASIBLE_SET, FeasibleSet
+from kinprior.core.errors import KinpriorInputError
+from kinprior.core.inputs import check_trajectory_inputs
+from kinprior.core.limits import AgentLimits, resolve_limits
 from kinprior.feasibility.strict import is_feasible
-from kinprior.limits import AgentLimits
 
 __all__ = [
     "AUDIT_CURVATURE_EPS_MPS",
@@ -274,7 +274,7 @@ def audit(
         limits: :class:`AgentLimits` or a class name.
         history_m: optional (..., H, 2) observed points before the trajectories (broadcast).
         tolerance: :data:`STRICT` (predictions) or a position policy such as :data:`MEASURED`.
-        feasible_set: the constraints judged (:data:`kinprior.feasibility.constraints.FEASIBLE_SET`).
+        feasible_set: the constraints judged (:data:`kinprior.constraints.feasible_set.FEASIBLE_SET`).
 
     Returns:
         An :class:`AuditReport`.
@@ -319,7 +319,7 @@ def audit(
     feasible = strict.copy()
     change = None
     if tolerance.name == "position" and not strict.all():
-        from kinprior.feasibility.projection import project
+        from kinprior.projection.project import project
 
         flat = p.reshape(-1, p.shape[-2], 2)
         hist_flat = None if h is None else np.broadcast_to(h, batch + h.shape[-2:]).reshape(-1, h.shape[-2], 2)

@@ -1,7 +1,7 @@
 """The strict feasibility check: (...) bool, no constraint of the feasible set exceeded anywhere.
 
 The fast path for large batches (the audit's verdict without its per-step report), on the same
-definitions (:mod:`kinprior.feasibility.constraints`).
+definitions (:mod:`kinprior.constraints.feasible_set`).
 """
 
 from __future__ import annotations
@@ -11,9 +11,9 @@ from typing import Any
 import numpy as np
 
 from kinprior import kinematics as K
-from kinprior.feasibility.constraints import FEASIBLE_SET, FeasibleSet
-from kinprior.feasibility.inputs import check_extent, check_trajectory_inputs, resolve_limits
-from kinprior.limits import AgentLimits
+from kinprior.constraints.feasible_set import FEASIBLE_SET, FeasibleSet
+from kinprior.core.inputs import check_extent, check_trajectory_inputs
+from kinprior.core.limits import AgentLimits, resolve_limits
 
 __all__ = ["PAD", "is_feasible", "strict_check"]
 

@@ -1,7 +1,7 @@
-"""Readers: tracker tables, Argoverse 1 and 2, and KITTI to :class:`kinprior.tracks.Track` lists.
+"""Readers: tracker tables, Argoverse 1 and 2, and KITTI to :class:`kinprior.core.tracks.Track` lists.
 
 Every reader converts units and frames explicitly (documented per function) and raises
-:class:`kinprior.errors.KinpriorInputError` naming the file and field on bad input.
+:class:`kinprior.core.errors.KinpriorInputError` naming the file and field on bad input.
 """
 
 from kinprior.io.av1 import read_av1, read_av1_scenarios

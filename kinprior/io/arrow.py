@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from kinprior.errors import KinpriorInputError
+from kinprior.core.errors import KinpriorInputError
 
 
 def read_table(path: Path, columns: list[str] | None = None):

@@ -36,10 +36,10 @@ from pathlib import Path
 
 import numpy as np
 
-from kinprior.errors import KinpriorInputError
+from kinprior.core.errors import KinpriorInputError
+from kinprior.core.tracks import Track
 from kinprior.io.arrow import numeric_column, read_table, require_columns
 from kinprior.smoothing.kalman import SmootherNoise
-from kinprior.tracks import Track
 
 __all__ = [
     "AV1_CLASS",

@@ -16,11 +16,11 @@ from pathlib import Path
 
 import numpy as np
 
-from kinprior.errors import KinpriorInputError
-from kinprior.geometry import quat_to_rotation, yaw_of_rotation
+from kinprior.core.errors import KinpriorInputError
+from kinprior.core.geometry import quat_to_rotation, yaw_of_rotation
+from kinprior.core.limits import canonical_class
+from kinprior.core.tracks import Track
 from kinprior.io.arrow import group_rows, numeric_column, read_table, require_columns, string_column
-from kinprior.limits import canonical_class
-from kinprior.tracks import Track
 
 __all__ = ["read_av2_scenario", "read_av2_sensor_log", "AV2_SCENARIO_COLUMNS"]
 

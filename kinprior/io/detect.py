@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from kinprior.errors import KinpriorInputError
-from kinprior.tracks import Track
+from kinprior.core.errors import KinpriorInputError
+from kinprior.core.tracks import Track
 
 __all__ = ["INPUT_FORMATS", "detect_format", "read_tracks"]
 

@@ -19,10 +19,10 @@ from pathlib import Path
 
 import numpy as np
 
-from kinprior.errors import KinpriorInputError
-from kinprior.geometry import se3
-from kinprior.limits import canonical_class
-from kinprior.tracks import Track
+from kinprior.core.errors import KinpriorInputError
+from kinprior.core.geometry import se3
+from kinprior.core.limits import canonical_class
+from kinprior.core.tracks import Track
 
 __all__ = ["read_kitti_tracking", "oxts_poses", "KITTI_DT_S"]
 

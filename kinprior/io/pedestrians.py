@@ -18,10 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
-from kinprior.errors import KinpriorInputError
+from kinprior.core.errors import KinpriorInputError
+from kinprior.core.limits import canonical_class
+from kinprior.core.tracks import Track
 from kinprior.io.arrow import numeric_column, read_table, require_columns, string_column
-from kinprior.limits import canonical_class
-from kinprior.tracks import Track
 
 __all__ = ["ETH_FPS", "INTERACTION_COLUMNS", "read_eth_ucy", "read_interaction", "sniff_text_format"]
 

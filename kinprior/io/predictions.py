@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from kinprior.errors import KinpriorInputError
+from kinprior.core.errors import KinpriorInputError
 from kinprior.io.arrow import numeric_column, read_table, require_columns, string_column
 
 __all__ = [

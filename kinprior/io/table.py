@@ -22,11 +22,11 @@ from pathlib import Path
 
 import numpy as np
 
-from kinprior.errors import KinpriorInputError
+from kinprior.core.errors import KinpriorInputError
+from kinprior.core.limits import canonical_class
+from kinprior.core.tracks import Track
 from kinprior.io.arrow import group_rows, numeric_column, read_table, require_columns, string_column
 from kinprior.io.predictions import MAX_COORDINATE_M
-from kinprior.limits import canonical_class
-from kinprior.tracks import Track
 
 #: Largest accepted |timestamp| (about 3,000 years; Unix time is 1.8e9 s): beyond it the column is
 #: not seconds, and squared steps would overflow in the smoother.

@@ -7,7 +7,7 @@
   :mod:`kinprior.smoothing.imm`: an IMM filter over CA modes on filterpy's ``IMMEstimator``
   (alternatives, measured in validation/smoothing_real.py; not the default).
 * :mod:`kinprior.smoothing.descriptor`: the SIPTraj physics descriptor of smoothed states.
-* :mod:`kinprior.smoothing.summary`: ``kinprior describe``'s per-track summary (table, CSV, JSON).
+* :mod:`kinprior.workflows.describe`: ``kinprior describe``'s per-track summary (table, CSV, JSON).
 """
 
 from kinprior.smoothing.kalman import (

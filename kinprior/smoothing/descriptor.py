@@ -30,8 +30,8 @@ from typing import Sequence
 import numpy as np
 
 from kinprior import kinematics as K
-from kinprior.errors import KinpriorInputError
-from kinprior.limits import default_limits
+from kinprior.core.errors import KinpriorInputError
+from kinprior.core.limits import default_limits
 
 __all__ = [
     "DESCRIPTOR_CLIP",

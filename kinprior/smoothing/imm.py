@@ -26,9 +26,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from kinprior.errors import KinpriorInputError
+from kinprior.core.errors import KinpriorInputError
+from kinprior.core.tracks import Track
 from kinprior.smoothing.kalman import process_noise, transition_matrix
-from kinprior.tracks import Track
 
 __all__ = ["IMMNoise", "IMMStates", "filter_track_imm"]
 

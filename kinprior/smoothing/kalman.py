@@ -38,9 +38,9 @@ from typing import Sequence
 import numpy as np
 
 from kinprior import kinematics as K
-from kinprior.errors import KinpriorInputError
-from kinprior.limits import AGENT_CLASSES, default_limits
-from kinprior.tracks import Track
+from kinprior.core.errors import KinpriorInputError
+from kinprior.core.limits import AGENT_CLASSES, default_limits
+from kinprior.core.tracks import Track
 
 __all__ = [
     "DEFAULT_NOISE",
@@ -766,7 +766,7 @@ def smooth_tracks(
         noises = [table[tr.object_class] for tr in tracks]
     if not tracks:
         return []
-    from kinprior.progress import progress_bar
+    from kinprior.core.progress import progress_bar
 
     if method == "filterpy":
         return [

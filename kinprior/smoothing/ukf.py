@@ -41,8 +41,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from kinprior.errors import KinpriorInputError
-from kinprior.tracks import Track
+from kinprior.core.errors import KinpriorInputError
+from kinprior.core.tracks import Track
 
 __all__ = [
     "CTRANoise",

@@ -14,11 +14,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from kinprior.core.limits import comfort_limits, default_limits
+from kinprior.core.tracks import Track
 from kinprior.dynamics.lqr import LQRPathTracker
 from kinprior.feasibility.audit import audit
-from kinprior.limits import comfort_limits, default_limits
 from kinprior.smoothing import smooth_tracks
-from kinprior.tracks import Track
 from siptraj.batch import bev_from_frame
 from siptraj.bench.bev import SIZES, render_bev
 from siptraj.bench.roads import Layout, make_layout, path_curvature

@@ -6,9 +6,9 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from kinprior.core.limits import AGENT_CLASSES
 from kinprior.dynamics.rollout import bounded_rollout, rollout_bounds, track_rollout
 from kinprior.kinematics import state_prefix
-from kinprior.limits import AGENT_CLASSES
 from siptraj.config import SIPTrajConfig
 from siptraj.layers import MLP, AttentionBlock, DeformableBEVAttention, FeedForward, SinusoidalPositionEncoder
 from siptraj.layers.basis import spline_projection

@@ -8,7 +8,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from kinprior.limits import AGENT_CLASSES
+from kinprior.core.limits import AGENT_CLASSES
 from siptraj.config import SIPTrajConfig
 from siptraj.layers import MLP, AttentionBlock, DeformableBEVAttention, FeedForward, SinusoidalPositionEncoder
 
@@ -147,8 +147,8 @@ class ModeInitialisation(nn.Module):
         current speed) along a quadratic Bezier to each intention point, with the constant
         acceleration that covers the path in the horizon (clipped to the class limits).
         (B, K, 2), (B,), B class names -> (B, K, T_f, 2) rear-axle positions (no gradient)."""
+        from kinprior.core.limits import default_limits
         from kinprior.dynamics.lqr import LQRPathTracker, resample_path
-        from kinprior.limits import default_limits
 
         cfg = self.config
         T, dt = cfg.future_steps, cfg.dt_s

@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
-from kinprior.errors import KinpriorInputError
+from kinprior.core.errors import KinpriorInputError
+from kinprior.core.limits import default_limits
 from kinprior.feasibility.audit import QUANTITIES, audit, is_feasible
-from kinprior.limits import default_limits
 from tests.helpers import circle
 
 DT = 0.1

@@ -13,12 +13,12 @@ import numpy as np
 import pytest
 import torch
 
+from kinprior.core.limits import resolve_limits
 from kinprior.dynamics.rollout import bounded_rollout
 from kinprior.feasibility.audit import audit
-from kinprior.feasibility.inputs import resolve_limits
-from kinprior.feasibility.projection import project
 from kinprior.feasibility.strict import is_feasible
 from kinprior.losses import feasibility_hinge
+from kinprior.projection.project import project
 
 DT = 0.1
 #: class -> (speeding up, braking, lateral, total) in m/s^2, max speed m/s: docs/limits.md

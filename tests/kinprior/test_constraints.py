@@ -6,13 +6,13 @@ import numpy as np
 import pytest
 import torch
 
-from kinprior.errors import KinpriorInputError
+from kinprior.constraints.feasible_set import FEASIBLE_SET, Constraint, FeasibleSet
+from kinprior.core.errors import KinpriorInputError
+from kinprior.core.limits import default_limits
 from kinprior.feasibility.audit import audit
-from kinprior.feasibility.constraints import FEASIBLE_SET, Constraint, FeasibleSet
-from kinprior.feasibility.projection import project
 from kinprior.feasibility.strict import is_feasible
-from kinprior.limits import default_limits
 from kinprior.losses import physics_losses
+from kinprior.projection.project import project
 from tests.helpers import circle
 
 DT = 0.1

@@ -3,10 +3,10 @@ import math
 import numpy as np
 import pytest
 
-from kinprior.errors import KinpriorInputError
+from kinprior.core.errors import KinpriorInputError
+from kinprior.core.tracks import Track
 from kinprior.smoothing import SmootherNoise, smooth_tracks
 from kinprior.smoothing.descriptor import DESCRIPTOR_CLIP, describe_smoothed, descriptor_scales, physics_descriptor
-from kinprior.tracks import Track
 from tests.helpers import circle
 
 #: lidar-grade noise (the vehicle default before it was tuned on Argoverse 1's box-centre tracker)

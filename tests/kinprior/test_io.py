@@ -3,7 +3,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from kinprior.errors import KinpriorInputError
+from kinprior.core.errors import KinpriorInputError
 from kinprior.io import read_av2_scenario, read_av2_sensor_log, read_kitti_tracking, read_tracks, read_tracks_table
 from kinprior.io.kitti import oxts_poses
 

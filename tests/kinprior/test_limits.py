@@ -3,8 +3,8 @@ from dataclasses import fields
 
 import pytest
 
-from kinprior.errors import KinpriorInputError
-from kinprior.limits import (
+from kinprior.core.errors import KinpriorInputError
+from kinprior.core.limits import (
     AGENT_CLASSES,
     LIMIT_SOURCES,
     AgentLimits,
@@ -108,7 +108,7 @@ def test_missing_toml_file(tmp_path):
 def test_docs_table_is_in_sync():
     from pathlib import Path
 
-    from kinprior.limits import limits_markdown
+    from kinprior.core.limits import limits_markdown
 
     doc = (Path(__file__).resolve().parents[2] / "docs" / "limits.md").read_text()
-    assert limits_markdown() in doc, "regenerate docs/limits.md from kinprior.limits.limits_markdown()"
+    assert limits_markdown() in doc, "regenerate docs/limits.md from kinprior.core.limits.limits_markdown()"

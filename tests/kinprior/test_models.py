@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 
+from kinprior.core.limits import comfort_limits, default_limits
 from kinprior.dynamics.lqr import LQRPathTracker, resample_path
 from kinprior.dynamics.models import (
     State,
@@ -14,7 +15,6 @@ from kinprior.dynamics.models import (
     rollout_unicycle,
 )
 from kinprior.feasibility.audit import audit
-from kinprior.limits import comfort_limits, default_limits
 
 DT = 0.1
 

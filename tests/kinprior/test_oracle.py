@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 import torch
 
+from kinprior.core.limits import resolve_limits
 from kinprior.dynamics.rollout import bounded_rollout, rollout_prefix
 from kinprior.feasibility.audit import audit
-from kinprior.feasibility.inputs import resolve_limits
 from kinprior.feasibility.strict import is_feasible
 from kinprior.losses import feasibility_hinge
 from tests import oracle

@@ -3,9 +3,9 @@ import pytest
 
 pytest.importorskip("casadi")
 
-from kinprior.errors import KinpriorInputError
+from kinprior.core.errors import KinpriorInputError
 from kinprior.feasibility.audit import MEASURED, audit
-from kinprior.feasibility.projection import ProjectionStatus, project
+from kinprior.projection.project import ProjectionStatus, project
 from tests.helpers import circle
 
 DT = 0.1
@@ -68,8 +68,8 @@ def _weave(rng, n=40):
 
 def test_interior_point_constraints_are_the_audits_quantities(rng):
     """The batched solver's stencil functions give the audit's values (one set of definitions)."""
-    from kinprior.feasibility import ipm
-    from kinprior.limits import default_limits
+    from kinprior.core.limits import default_limits
+    from kinprior.projection import ipm
 
     lim = default_limits("vehicle")
     for H in (0, 1, 2, 5):
@@ -115,7 +115,7 @@ def test_unknown_solver_is_refused():
 def test_vectorised_sx_matches_casadi_and_names_unsupported_operations(rng):
     import casadi as ca
 
-    from kinprior.feasibility.sxvec import VectorisedSX
+    from kinprior.projection.sxvec import VectorisedSX
 
     u = ca.SX.sym("u", 3)
     f = ca.Function("f", [u], [ca.vertcat(ca.sqrt(u[0] ** 2 + u[1] ** 2) / u[2] - 2.0 * u[0], u[1] * u[1])])
@@ -142,7 +142,7 @@ def test_interior_point_handles_disabled_limits_and_short_horizons(rng):
 
 
 def test_large_inputs_are_solved_batch_by_batch_with_the_same_result(rng, monkeypatch):
-    import kinprior.feasibility.projection as P
+    import kinprior.projection.project as P
 
     ys = np.stack([_weave(rng) for _ in range(7)])
     whole = project(ys, DT, "vehicle")
@@ -158,7 +158,7 @@ def test_band_assembly_matches_dense_assembly_and_inertia_correction_regularises
     stencil blocks (C summed over the padded positions' differences, D the difference operator,
     history and padding points dropped), with nothing above the matrix (so trajectories stack);
     an indefinite one gets delta > 0 and the returned step solves (A + delta I) dx = b."""
-    from kinprior.feasibility import ipm
+    from kinprior.projection import ipm
 
     for T, H in ((6, 0), (6, 2), (7, 5)):
         L = ipm.BandLayout(T, H)
@@ -268,9 +268,9 @@ def test_a_stalled_interior_point_is_restarted_before_ipopt():
     shrink to 0 at the boundary): the restart from its own iterate converges, so nothing goes to
     IPOPT, and the result is the nearest point IPOPT finds from the stalled iterate, as the hand-off
     did (within 0.5 % in squared distance; IPOPT from the input exceeds its iterations on one)."""
-    from kinprior.feasibility import ipm
-    from kinprior.feasibility.projection import BOUND_MARGIN, curvature_gate, project_with_ipopt
-    from kinprior.limits import default_limits
+    from kinprior.core.limits import default_limits
+    from kinprior.projection import ipm
+    from kinprior.projection.project import BOUND_MARGIN, curvature_gate, project_with_ipopt
     from validation.families import make_families
 
     lim = default_limits("vehicle")

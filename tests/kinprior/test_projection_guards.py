@@ -11,10 +11,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import kinprior.feasibility.ipm as ipm
-import kinprior.feasibility.projection as proj
-from kinprior.feasibility.projection import ProjectionStatus, project
+import kinprior.projection.ipm as ipm
+import kinprior.projection.project as proj
 from kinprior.feasibility.strict import is_feasible
+from kinprior.projection.project import ProjectionStatus, project
 
 DT = 0.1
 

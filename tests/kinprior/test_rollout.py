@@ -11,8 +11,8 @@ import pytest
 import torch
 
 import kinprior
+from kinprior.core.errors import KinpriorInputError
 from kinprior.dynamics.rollout import bounded_rollout, rollout_bounds, rollout_prefix
-from kinprior.errors import KinpriorInputError
 from kinprior.feasibility.audit import audit, is_feasible
 from validation.bounded_rollout import CLASSES, check_cases
 

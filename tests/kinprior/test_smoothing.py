@@ -2,7 +2,8 @@ import numpy as np
 import pytest
 
 from kinprior import kinematics as K
-from kinprior.errors import KinpriorInputError
+from kinprior.core.errors import KinpriorInputError
+from kinprior.core.tracks import Track
 from kinprior.smoothing import (
     DEFAULT_NOISE,
     SmootherNoise,
@@ -12,7 +13,6 @@ from kinprior.smoothing import (
     smooth_tracks,
 )
 from kinprior.smoothing.kalman import pack_tracks
-from kinprior.tracks import Track
 from tests.helpers import circle
 
 STATE_FIELDS = [

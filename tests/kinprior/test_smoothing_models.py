@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from kinprior.cli import main as cli_main
-from kinprior.limits import default_limits
+from kinprior.core.limits import default_limits
+from kinprior.core.tracks import Track
 from kinprior.smoothing import DEFAULT_NOISE, SmootherNoise, fit_noise_by_class, gate_curvature, smooth_tracks
 from kinprior.smoothing.kalman import stationary_batch
-from kinprior.tracks import Track
 
 STATE_FIELDS = [
     "position_m",
@@ -214,7 +214,7 @@ def test_ctrv_ukf_recovers_a_circle_and_follows_a_noisy_one(rng):
 
 
 def test_ctrv_needs_two_observations():
-    from kinprior.errors import KinpriorInputError
+    from kinprior.core.errors import KinpriorInputError
     from kinprior.smoothing.ukf import smooth_track_ctrv
 
     with pytest.raises(KinpriorInputError, match="needs >= 2 observed positions"):
@@ -262,7 +262,7 @@ def test_ctra_ukf_recovers_an_accelerating_arc(rng):
 
 
 def test_ctra_noise_is_validated():
-    from kinprior.errors import KinpriorInputError
+    from kinprior.core.errors import KinpriorInputError
     from kinprior.smoothing.ukf import CTRANoise
 
     with pytest.raises(KinpriorInputError, match="sigma_jerk_mps3"):
@@ -321,7 +321,7 @@ def test_imm_switches_to_the_manoeuvring_mode_when_braking(rng):
 
 
 def test_imm_bad_noise_and_empty_track():
-    from kinprior.errors import KinpriorInputError
+    from kinprior.core.errors import KinpriorInputError
     from kinprior.smoothing.imm import IMMNoise, filter_track_imm
 
     with pytest.raises(KinpriorInputError, match="sigma_jerks_mps3"):

@@ -2,7 +2,7 @@
 
 import pytest
 
-from kinprior.errors import KinpriorInputError
+from kinprior.core.errors import KinpriorInputError
 from kinprior.feasibility.audit import MEASURED, STRICT, TolerancePolicy, audit
 from tests.helpers import circle
 

@@ -7,13 +7,13 @@ import pytest
 import torch
 
 import kinprior
+from kinprior.constraints.feasible_set import FEASIBLE_SET, Constraint, velocity_vector
+from kinprior.core.errors import KinpriorInputError
+from kinprior.core.limits import AGENT_CLASSES, default_limits
 from kinprior.dynamics.lqr import LQRPathTracker
 from kinprior.dynamics.rollout import bounded_rollout, rollout_bounds, track_rollout
-from kinprior.errors import KinpriorInputError
 from kinprior.feasibility.audit import audit
-from kinprior.feasibility.constraints import FEASIBLE_SET, Constraint, velocity_vector
 from kinprior.kinematics import state_prefix
-from kinprior.limits import AGENT_CLASSES, default_limits
 
 DT = 0.1
 

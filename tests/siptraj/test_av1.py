@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from kinprior.errors import KinpriorInputError
+from kinprior.core.errors import KinpriorInputError
 from kinprior.io.av1 import read_av1_scenarios
 from siptraj.av1 import AV1_BEV_CHANNELS, assign_splits, import_av1, parse_splits, scenario_samples
 from siptraj.baselines import (

@@ -185,7 +185,7 @@ def test_feasible_after_state_projects_what_fails_and_keeps_the_rest():
 
 
 def test_feasible_after_state_tracks_what_the_solver_does_not_solve(monkeypatch):
-    import kinprior.feasibility.projection as projection
+    import kinprior.projection.project as projection
     from kinprior.feasibility.audit import audit
     from siptraj.evaluate import feasible_after_state, state_prefix_of
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from kinprior.tracks import Track
+from kinprior.core.tracks import Track
 from siptraj.batch import collate
 from siptraj.config import SIPTrajConfig
 from siptraj.real import ego_pose_se2, lidar_bev, read_av2_sweep, samples_at, scene_at

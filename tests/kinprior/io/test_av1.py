@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from kinprior.cli import main
-from kinprior.errors import KinpriorInputError
+from kinprior.core.errors import KinpriorInputError
 from kinprior.io.av1 import AV1_FRAMES, read_av1, read_av1_scenarios, scenario_tracks
 from kinprior.io.detect import detect_format
 from tests.helpers import av1_csv_text, av1_scenario_rows

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from kinprior.cli import main
-from kinprior.errors import KinpriorInputError
+from kinprior.core.errors import KinpriorInputError
 from kinprior.io.detect import detect_format, read_tracks
 from kinprior.io.pedestrians import read_eth_ucy, read_interaction
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from kinprior.cli import main
-from kinprior.errors import KinpriorInputError
+from kinprior.core.errors import KinpriorInputError
 from kinprior.io.table import parse_column_mapping, read_tracks_table, unit_warnings
 
 

@@ -1,6 +1,6 @@
 """Batched primal-dual interior-point solver of the projection problem (the fast path).
 
-The problem of :mod:`kinprior.feasibility.projection`, for a batch of N trajectories at once::
+The problem of :mod:`kinprior.projection.project`, for a batch of N trajectories at once::
 
     min_x  sum_t w_t |x_t - y_t|^2      s.t.  l_o <= g_o(q_k .. q_{k+3}) <= u_o   for every stencil k, quantity o
 
@@ -9,10 +9,10 @@ velocity, acceleration (with its longitudinal / lateral parts, curvature and yaw
 of the window, built by :func:`kinprior.kinematics.trajectory_kinematics` on CasADi symbols of
 the stencil's 3 differences ``d_a = q_{a+1} - q_a`` (every quantity is translation invariant).
 Curvature and yaw rate are bounded without their division by ``D^(3/2)``
-(the ``turning`` rows of :func:`kinprior.feasibility.constraints.solver_rows`). CasADi differentiates
+(the ``turning`` rows of :func:`kinprior.constraints.feasible_set.solver_rows`). CasADi differentiates
 the stencil function and forms its 6 x 6 block
 of the Newton matrix; the instruction list is run over all stencils of all trajectories at once
-(:mod:`kinprior.feasibility.sxvec`).
+(:mod:`kinprior.projection.sxvec`).
 
 Structure: the blocks are summed into a band matrix C over the differences and lifted to the
 positions, ``A = D^T C D`` (D the difference operator); A couples only points within 3 steps
@@ -61,14 +61,14 @@ from functools import lru_cache
 import numpy as np
 
 from kinprior import kinematics as K
-from kinprior.feasibility.constraints import (
+from kinprior.constraints.feasible_set import (
     AUDIT_CURVATURE_EPS_MPS,
     FEASIBLE_SET,
     FeasibleSet,
     gate_floor,
     solver_rows,
 )
-from kinprior.limits import AgentLimits
+from kinprior.core.limits import AgentLimits
 
 _W = 4  # points per stencil
 _ND = _W - 1  # differences per stencil: the stencil functions' variables are d_a = q_{a+1} - q_a
@@ -77,7 +77,7 @@ _ND = _W - 1  # differences per stencil: the stencil functions' variables are d_
 @dataclass(frozen=True)
 class _Stencil:
     """The stencil functions of one (dt, limits, margin, feasible set): Q rows, one per
-    :class:`kinprior.feasibility.constraints.SolverRow` (a turning constraint gives two)."""
+    :class:`kinprior.constraints.feasible_set.SolverRow` (a turning constraint gives two)."""
 
     value: object  # VectorisedSX: d (6, P) differences, R (1, P) -> g (Q, P)
     # VectorisedSX: d (6, P), R (1, P), lam (Q, P), sig (Q, P) -> g (Q, P), G (6Q, P), lower triangle of B (21, P)
@@ -100,7 +100,7 @@ class _Stencil:
 def _stencil(dt_s: float, lim: AgentLimits, margin: float, feasible_set: FeasibleSet = FEASIBLE_SET) -> _Stencil:
     import casadi as ca
 
-    from kinprior.feasibility.sxvec import VectorisedSX
+    from kinprior.projection.sxvec import VectorisedSX
 
     # every quantity is translation invariant, so a function of the stencil's 3 differences
     # d_a = q_{a+1} - q_a: 6 variables instead of 8 (a third fewer instructions for the Newton
@@ -774,7 +774,7 @@ def solve(
             kinematics module with this history).
         margin: relative tightening of every bound.
         options: :class:`IPMOptions` (defaults when None).
-        feasible_set: the constraints (:data:`kinprior.feasibility.constraints.FEASIBLE_SET`).
+        feasible_set: the constraints (:data:`kinprior.constraints.feasible_set.FEASIBLE_SET`).
         x0_m: (N, T, 2) the primal start (None: the input); slacks, elastics and multipliers
             start as at the input (``_start``), so a restart from a stalled iterate begins on
             a fresh central path.

@@ -15,12 +15,11 @@ from typing import Sequence
 
 import numpy as np
 
-from kinprior.errors import KinpriorInputError
+from kinprior.core.errors import KinpriorInputError
+from kinprior.core.limits import canonical_class, resolve_limits
+from kinprior.core.tracks import Track
 from kinprior.feasibility.audit import MEASURED, QUANTITIES, STRICT, TolerancePolicy, audit
-from kinprior.feasibility.inputs import resolve_limits
 from kinprior.io.predictions import PredictionSet
-from kinprior.limits import canonical_class
-from kinprior.tracks import Track
 
 __all__ = [
     "HISTORY_POINTS",
@@ -261,7 +260,7 @@ def project_predictions(
 ):
     """Project every trajectory (history held fixed); returns (trajectories (M, T, 2), the
     per-trajectory columns success / status / message / iterations / max_change_m / object_class)."""
-    from kinprior.feasibility.projection import project
+    from kinprior.projection.project import project
 
     classes, hist, flags = _histories(preds, tracks, default_class)
     M = len(preds.track_id)

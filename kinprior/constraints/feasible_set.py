@@ -2,7 +2,7 @@
 
 Every consumer reads :data:`FEASIBLE_SET`: the audit's report and its strict check
 (:mod:`kinprior.feasibility.audit`), both projection solvers' constraint rows
-(:mod:`kinprior.feasibility.projection`, :mod:`kinprior.feasibility.ipm`) and the torch
+(:mod:`kinprior.projection.project`, :mod:`kinprior.projection.ipm`) and the torch
 feasibility hinges (:mod:`kinprior.losses`). A limit added here (or removed) is judged, projected
 onto and penalised everywhere; nothing else lists the limits.
 
@@ -20,7 +20,7 @@ with :mod:`kinprior.kinematics` (numpy, torch or CasADi alike) and one of four f
 | ``"interval"`` | ``-l <= x <= u`` | a signed scalar | ``-l m / s <= x / s <= u m / s`` |
 | ``"turning"`` | ``|x| <= u`` gated | ``cross(c, a) |c|^p / D^(3/2)`` | ``+-cross <= u m D_f^((3 - p)/2)``, 2 rows |
 
-with ``u``, ``l`` fields of :class:`kinprior.limits.AgentLimits`, ``m = 1 - margin`` the solvers'
+with ``u``, ``l`` fields of :class:`kinprior.core.limits.AgentLimits`, ``m = 1 - margin`` the solvers'
 tightening, ``s`` the row's scale (see :func:`solver_rows`) and ``D = |c|^2 + eps^2`` with the
 audit's regulariser :data:`AUDIT_CURVATURE_EPS_MPS`. A gated constraint is judged only where the
 central speed ``|c_k|`` is at least ``min_speed_for_curvature_mps``; the solvers' ``turning`` rows are
@@ -37,9 +37,9 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, Iterator
 
 from kinprior import kinematics as K
-from kinprior.errors import KinpriorInputError
+from kinprior.core.errors import KinpriorInputError
+from kinprior.core.limits import AgentLimits
 from kinprior.kinematics import Differences
-from kinprior.limits import AgentLimits
 
 __all__ = [
     "AUDIT_CURVATURE_EPS_MPS",
@@ -327,7 +327,7 @@ class FeasibleSet:
         return any(c.gated for c in self.constraints)
 
 
-#: The class limits of :class:`kinprior.limits.AgentLimits`, as the audit, the projection and the
+#: The class limits of :class:`kinprior.core.limits.AgentLimits`, as the audit, the projection and the
 #: losses judge them (``docs/feasibility.md``).
 FEASIBLE_SET = FeasibleSet(
     (
@@ -411,7 +411,7 @@ class SolverRow:
         lower, upper: bounds (``-inf`` / ``inf``: none), already tightened by the margin.
         scale: the row's scale: ``expr * scale`` is the quantity in its own unit (``|e|^2`` for
             norms, the value of a scalar); a ratio row's ``s``; a turning row's bound ``u``
-            (:func:`kinprior.feasibility.ipm.stencil_quantities` reads the values back).
+            (:func:`kinprior.projection.ipm.stencil_quantities` reads the values back).
         gated: switched off where the input's central speed is below the gate.
         side: ``+1`` left / upper side, ``-1`` right (``turning`` rows come in pairs).
     """
@@ -466,7 +466,7 @@ def solver_rows(
     Args:
         d: differences of CasADi symbols (``d.xp`` the CasADi backend).
         R: CasADi symbol(s) of the input's ``D^(3/2)`` at the acceleration entries (the scale of
-            the division-free turning rows, see :func:`kinprior.feasibility.ipm.curvature_reference`).
+            the division-free turning rows, see :func:`kinprior.projection.ipm.curvature_reference`).
         lim: the class limits.
         margin: relative tightening of every bound (``m = 1 - margin``).
         style: ``"ipm"`` scales every row to O(1) (``|e|^2 / u^2 <= m^2``, ``x / max(l, u)``);

@@ -7,7 +7,7 @@ For a trajectory ``y`` (T, 2) and optional history ``h`` (H, 2) (held fixed), so
            -decel_max <= a_lon,k <= accel_max,  |a_lat,k| <= a_lat_max,
            |kappa_k| <= kappa_max and |omega_k| <= omega_max where the input moves at >= v_min
            (as +-cross(c_k, a_k) <= kappa_max D_k^(3/2) and +-cross(c_k, a_k) |c_k| <= omega_max D_k^(3/2),
-           D = |c|^2 + eps^2: the same sets without the division, see kinprior.feasibility.constraints)
+           D = |c|^2 + eps^2: the same sets without the division, see kinprior.constraints.feasible_set)
 
 with every quantity built by :func:`kinprior.kinematics.trajectory_kinematics` on CasADi
 symbols (the same definitions the audit and the losses use; the audit's curvature
@@ -18,7 +18,7 @@ passes the strict audit.
 
 Two solvers of that one problem:
 
-* ``"ipm"`` (default): :mod:`kinprior.feasibility.ipm`, a primal-dual interior-point method that works on the
+* ``"ipm"`` (default): :mod:`kinprior.projection.ipm`, a primal-dual interior-point method that works on the
   whole batch at once (the constraints as CasADi stencil functions evaluated over every stencil of
   every trajectory, the banded Newton matrices factorised together). Whatever it does not
   solve, or whose result fails the strict audit, goes on to IPOPT.
@@ -45,10 +45,10 @@ from typing import Any
 import numpy as np
 
 from kinprior import kinematics as K
-from kinprior.feasibility.constraints import FEASIBLE_SET, FeasibleSet, solver_rows
-from kinprior.feasibility.inputs import check_trajectory_inputs, resolve_limits
+from kinprior.constraints.feasible_set import FEASIBLE_SET, FeasibleSet, solver_rows
+from kinprior.core.inputs import check_trajectory_inputs
+from kinprior.core.limits import AgentLimits, resolve_limits
 from kinprior.feasibility.strict import is_feasible
-from kinprior.limits import AgentLimits
 
 __all__ = ["BOUND_MARGIN", "ProjectionResult", "ProjectionStatus", "project"]
 
@@ -191,7 +191,7 @@ def _solve(y, h, dt_s, lim, w, variant, x0=None, feasible_set: FeasibleSet = FEA
     H = 0 if h is None else h.shape[0]
     solver, rows, sizes = ipopt_solver(T, H, float(dt_s), lim, variant, feasible_set)
     lb, ub = _bounds(rows, sizes, curvature_gate(y, h, dt_s, lim))
-    from kinprior.feasibility.ipm import curvature_reference
+    from kinprior.projection.ipm import curvature_reference
 
     R = curvature_reference(K.trajectory_kinematics(y, dt_s, history_m=h).central_velocity_mps, lim)
     p = np.concatenate([y.T.ravel(), h.T.ravel() if H else np.zeros(0), w, R])
@@ -277,7 +277,7 @@ def _ipm_batch(
     path at ``mu = RESTART_MU``; only what the restart leaves too goes to IPOPT. On the unseen
     families every such trajectory converged on the restart, in 0.1-0.3 s against IPOPT's
     0.4-2.4 s (``docs/feasibility.md``)."""
-    from kinprior.feasibility import ipm
+    from kinprior.projection import ipm
 
     gate = curvature_gate(y, h, dt_s, lim)
 
@@ -321,7 +321,7 @@ def _project_ipm(
     trajectory's time is the interior-point phase's wall time over the number of trajectories
     in it (with two workers, half of what each process spends per trajectory), plus its own IPOPT
     time where it was handed on."""
-    from kinprior.progress import progress_bar
+    from kinprior.core.progress import progress_bar
 
     N = len(p)
     n_parts = max(-(-N // IPM_BATCH), min(workers, N))
@@ -394,7 +394,7 @@ def project(
             :data:`IPM_BATCH` for ``"ipm"``).
         solver: ``"ipm"`` (batched interior point, IPOPT for what it leaves) or ``"ipopt"``.
         feasible_set: the constraints projected onto
-            (:data:`kinprior.feasibility.constraints.FEASIBLE_SET`).
+            (:data:`kinprior.constraints.feasible_set.FEASIBLE_SET`).
 
     Returns:
         A :class:`ProjectionResult` (batch axis first, N = 1 for a single trajectory).
@@ -435,7 +435,7 @@ def project(
             results = list(pool.map(_worker, chunks))
         pairs = [(i, r) for idx, res in zip(order, results) for i, r in zip(idx, res)]
     else:
-        from kinprior.progress import progress_bar
+        from kinprior.core.progress import progress_bar
 
         pairs = [
             (i, project_with_ipopt(*job)) for i, job in progress_bar(list(zip(todo, jobs)), "projecting", progress)

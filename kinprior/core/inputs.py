@@ -1,5 +1,5 @@
-"""Validation of the feasibility entry points' inputs (shared by the audit, the strict check and
-the projection)."""
+"""Validation of trajectory inputs (shared by the audit, the strict check, the projection, the
+losses and the rollout): shapes, a positive step, finite coordinates within range."""
 
 from __future__ import annotations
 
@@ -8,23 +8,13 @@ from typing import Any
 
 import numpy as np
 
-from kinprior.errors import KinpriorInputError
-from kinprior.limits import AgentLimits, canonical_class, default_limits
+from kinprior.core.errors import KinpriorInputError
 
-__all__ = ["MAX_COORDINATE_M", "check_trajectory_inputs", "resolve_limits"]
+__all__ = ["MAX_COORDINATE_M", "check_extent", "check_trajectory_inputs"]
 
 #: Largest coordinate accepted (the readers' bound too): beyond it, third differences over 0.1 s
 #: steps would overflow float64 long before any physics is judged.
 MAX_COORDINATE_M = 1e9
-
-
-def resolve_limits(limits: AgentLimits | str) -> AgentLimits:
-    """An :class:`AgentLimits` or a (dataset or canonical) class name."""
-    if isinstance(limits, AgentLimits):
-        return limits
-    if isinstance(limits, str):
-        return default_limits(canonical_class(limits))
-    raise KinpriorInputError(f"limits must be AgentLimits or a class name, got {type(limits).__name__}", "limits")
 
 
 def check_extent(a: np.ndarray, field: str) -> None:

@@ -6,8 +6,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from kinprior.errors import KinpriorInputError
-from kinprior.limits import canonical_class
+from kinprior.core.errors import KinpriorInputError
+from kinprior.core.limits import canonical_class
 
 __all__ = ["Track"]
 
@@ -23,7 +23,7 @@ class Track:
         timestamps_s: (T,) strictly increasing times in seconds (any origin).
         positions_m: (T, 2) x, y in metres; a row of NaN is a missed observation at that time
             (skipped by the filter, never interpolated).
-        object_class: canonical class (see :data:`kinprior.limits.AGENT_CLASSES`).
+        object_class: canonical class (see :data:`kinprior.core.limits.AGENT_CLASSES`).
         yaw_rad: optional (T,) box yaw in the same frame (used for heading at standstill).
         length_m, width_m: optional box size.
         flags: notes about what was repaired or could not be estimated, for the user.

@@ -10,23 +10,38 @@ from __future__ import annotations
 import math
 import tomllib
 from dataclasses import dataclass, fields, replace
+from enum import StrEnum
 from pathlib import Path
 from typing import Mapping
 
-from kinprior.errors import KinpriorInputError
+from kinprior.core.errors import KinpriorInputError
 
 __all__ = [
     "AGENT_CLASSES",
+    "AgentClass",
     "AgentLimits",
     "LIMIT_SOURCES",
     "canonical_class",
     "comfort_limits",
     "default_limits",
     "load_limits_toml",
+    "resolve_limits",
 ]
 
-#: Canonical agent classes, in the order used by one-hot encodings.
-AGENT_CLASSES: tuple[str, ...] = ("vehicle", "large_vehicle", "cyclist", "pedestrian", "other")
+
+class AgentClass(StrEnum):
+    """The canonical agent classes (a ``str`` enum: each member equals its name as a string, so
+    ``AgentClass.PEDESTRIAN == "pedestrian"``), in the order used by one-hot encodings."""
+
+    VEHICLE = "vehicle"
+    LARGE_VEHICLE = "large_vehicle"
+    CYCLIST = "cyclist"
+    PEDESTRIAN = "pedestrian"
+    OTHER = "other"
+
+
+#: Canonical agent classes as plain strings, in :class:`AgentClass` order.
+AGENT_CLASSES: tuple[str, ...] = tuple(c.value for c in AgentClass)
 
 
 @dataclass(frozen=True)
@@ -244,7 +259,7 @@ def _check_class(agent_class: str) -> str:
     if agent_class not in _HARD:
         raise KinpriorInputError(
             f"unknown agent class {agent_class!r}; expected one of {', '.join(AGENT_CLASSES)} "
-            "(map dataset names with kinprior.limits.canonical_class)",
+            "(map dataset names with kinprior.core.limits.canonical_class)",
             field="object_class",
         )
     return agent_class
@@ -437,3 +452,12 @@ def limits_markdown() -> str:
         lines.append("")
     lines += ["### comfort tier (vehicle)", "", COMFORT_SOURCE + "; other classes use their hard limits.", ""]
     return "\n".join(lines)
+
+
+def resolve_limits(limits: AgentLimits | str) -> AgentLimits:
+    """An :class:`AgentLimits` or a (dataset or canonical) class name."""
+    if isinstance(limits, AgentLimits):
+        return limits
+    if isinstance(limits, str):
+        return default_limits(canonical_class(limits))
+    raise KinpriorInputError(f"limits must be AgentLimits or a class name, got {type(limits).__name__}", "limits")

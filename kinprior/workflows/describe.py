@@ -1,6 +1,6 @@
 """Tracks in, smoothed states and descriptors out: what ``kinprior describe`` prints.
 
-Pure functions over :class:`kinprior.tracks.Track` lists; the CLI only formats their output.
+Pure functions over :class:`kinprior.core.tracks.Track` lists; the CLI only formats their output.
 """
 
 from __future__ import annotations
@@ -14,9 +14,9 @@ from typing import Sequence
 
 import numpy as np
 
+from kinprior.core.tracks import Track
 from kinprior.smoothing.descriptor import DESCRIPTOR_FIELDS, describe_smoothed
 from kinprior.smoothing.kalman import SmoothedTrack, SmootherNoise, smooth_tracks
-from kinprior.tracks import Track
 
 __all__ = ["TrackDescription", "describe_tracks", "to_json", "to_csv", "to_table"]
 
