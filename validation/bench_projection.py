@@ -24,7 +24,7 @@ audit, and the distance to the input relative to the baseline's optimum (median,
 share within 1 %, over the trajectories both solved). The problem is not convex: two local
 solvers can stop at different local optima, either way.
 
-With ``--families N``: N trajectories of each family of :mod:`validation.families` (the
+With ``--families N``: N trajectories of each family of :mod:`tests.families` (the
 hard corners the solvers were not tuned on), projected in one call each with two workers.
 
 Run: ``.venv/bin/python -m validation.bench_projection [--n 100] [--repeat 3]`` or ``--families 100``
@@ -106,7 +106,7 @@ def opti_anew(y: np.ndarray, lim) -> tuple[np.ndarray, bool]:
 def families(n: int, lim) -> int:
     """Per family: share feasible after, hand-offs, per-trajectory time (median, mean, p90, max of
     ``solve_time_s``) and the whole call's wall time per trajectory, solvers built beforehand."""
-    from validation.families import make_families
+    from tests.families import make_families
 
     fams = make_families(n, seed=1)
     for y in fams.values():  # build and cache each (T, limits) solver, as a user's first call does
@@ -205,7 +205,7 @@ def main(argv: list[str] | None = None) -> int:
         type=int,
         default=0,
         metavar="N",
-        help="instead: N trajectories of each family of validation.families, projected with 2 workers",
+        help="instead: N trajectories of each family of tests.families, projected with 2 workers",
     )
     args = parser.parse_args(argv)
     lim = default_limits("vehicle")

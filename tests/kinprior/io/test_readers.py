@@ -8,7 +8,7 @@ from kinprior.io import read_av2_scenario, read_av2_sensor_log, read_kitti_track
 from kinprior.io.kitti import oxts_poses
 
 HEADER = "track_id,timestamp_s,x_m,y_m,object_class\n"
-FIXTURES = Path(__file__).resolve().parents[1] / "fixtures"  # written by tests/fixtures/make_fixtures.py
+FIXTURES = Path(__file__).resolve().parents[2] / "fixtures"  # written by tests/fixtures/make_fixtures.py
 
 
 def write(tmp_path, text, name="tracks.csv"):

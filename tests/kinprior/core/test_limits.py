@@ -110,5 +110,5 @@ def test_docs_table_is_in_sync():
 
     from kinprior.core.limits import limits_markdown
 
-    doc = (Path(__file__).resolve().parents[2] / "docs" / "limits.md").read_text()
+    doc = (Path(__file__).resolve().parents[3] / "docs" / "limits.md").read_text()
     assert limits_markdown() in doc, "regenerate docs/limits.md from kinprior.core.limits.limits_markdown()"

@@ -11,7 +11,7 @@ import pytest
 pytest.importorskip("hypothesis")
 from hypothesis import HealthCheck, settings  # noqa: E402
 
-from validation.fuzz_campaign import TALLY, build  # noqa: E402
+from tests.fuzz import TALLY, build  # noqa: E402
 
 QUICK = {"readers": 40, "describe": 20, "audit": 15, "project": 8, "audit_api": 60, "kinematics": 20, "losses": 10}
 

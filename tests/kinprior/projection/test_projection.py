@@ -242,7 +242,7 @@ def test_a_parked_cars_jitter_is_projected_by_the_interior_point():
     """A parked car's 2-15 cm jitter (speeds of ~1 m/s by differences, curvature everywhere):
     the turning rows on the gate floor leave standstill inside a slab, not a cusp, so the
     interior point solves it (it stalled before, and IPOPT took 300 iterations three times)."""
-    from validation.families import parked_jitter
+    from tests.families import parked_jitter
 
     y = parked_jitter(np.random.default_rng(5), 6, 60, DT)
     r = project(y, DT, "vehicle")
@@ -251,7 +251,7 @@ def test_a_parked_cars_jitter_is_projected_by_the_interior_point():
 
 
 def test_braking_to_a_standstill_gives_no_nan_in_either_solver():
-    from validation.families import brake_to_stop
+    from tests.families import brake_to_stop
 
     y = brake_to_stop(np.random.default_rng(2), 4, 40, DT)
     r = project(y, DT, "vehicle")
@@ -271,7 +271,7 @@ def test_a_stalled_interior_point_is_restarted_before_ipopt():
     from kinprior.core.limits import default_limits
     from kinprior.projection import ipm
     from kinprior.projection.project import BOUND_MARGIN, curvature_gate, project_with_ipopt
-    from validation.families import make_families
+    from tests.families import make_families
 
     lim = default_limits("vehicle")
     y = make_families(100, seed=1)["brake_to_stop"][[81, 98]]

@@ -14,7 +14,7 @@ import kinprior
 from kinprior.core.errors import KinpriorInputError
 from kinprior.dynamics.rollout import bounded_rollout, rollout_bounds, rollout_prefix
 from kinprior.feasibility.audit import audit, is_feasible
-from validation.bounded_rollout import CLASSES, check_cases
+from tests.rollout_cases import CLASSES, check_cases
 
 
 @pytest.mark.parametrize("agent_class", CLASSES)
