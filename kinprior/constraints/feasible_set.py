@@ -50,6 +50,7 @@ __all__ = [
     "GUARANTEED",
     "gate_floor",
     "gate_of",
+    "gate_speed_mps",
     "guaranteed_limits",
     "solver_rows",
 ]
@@ -394,8 +395,14 @@ def guaranteed_limits(lim: AgentLimits, feasible_set: "FeasibleSet", consumer: s
     return out
 
 
+def gate_speed_mps(lim: AgentLimits) -> float:
+    """The class's gate speed v_min: gated constraints (curvature, yaw rate) are judged only where
+    the central speed ``|c_k| >= v_min``."""
+    return float(lim.min_speed_for_curvature_mps)
+
+
 def gate_of(d: Differences, lim: AgentLimits) -> Any:
-    """(..., n_a) bool: where gated constraints are judged, ``|c_k| >= min_speed_for_curvature_mps``."""
+    """(..., n_a) bool: where gated constraints are judged, ``|c_k| >= v_min`` (:func:`gate_speed_mps`)."""
     return d.central_speed >= lim.min_speed_for_curvature_mps
 
 
