@@ -9,7 +9,7 @@
 # 31-61 s idle, 261 s on a loaded machine), AV1_NO_BEV=1 also trains
 # the use_bev=false variant with the same budget and tabulates it; AV1_VARIANTS="NAME:KEY=VALUE ..."
 # any others (e.g. 'bounded:output_head="bounded_rollout"'); each adds one budget. AV1_MIRROR: the
-# share of training samples mirrored per step (siptraj.augment); AV1_MIN_HISTORY: training targets
+# share of training samples mirrored per step (siptraj.data.augment); AV1_MIN_HISTORY: training targets
 # other than the AGENT need this many of the 20 history frames (default 20: present in all 50);
 # AV1_REPEAT: FIELD=VALUE:N, training samples repeated per epoch (e.g. object_type=AGENT:2; default none).
 set -euo pipefail

@@ -9,11 +9,12 @@ Entry points::
     out.trajectories  # (B, K, T_f, 2)     out.probabilities  # (B, K)
 """
 
-from siptraj import losses, metrics  # noqa: E402  (submodules users reach as siptraj.losses, siptraj.metrics)
-from siptraj.batch import Batch, BatchError, collate, example_batch
 from siptraj.config import AGENT_FEATURES, ConfigError, SIPTrajConfig
-from siptraj.losses import siptraj_loss
-from siptraj.model import SIPTraj, SIPTrajOutput
+from siptraj.data.batch import Batch, BatchError, collate, example_batch
+from siptraj.evaluation import metrics  # siptraj.metrics: the metrics module
+from siptraj.model.network import SIPTraj, SIPTrajOutput
+from siptraj.training import losses  # siptraj.losses: the training objective's module
+from siptraj.training.losses import siptraj_loss
 
 __all__ = [
     "AGENT_FEATURES",

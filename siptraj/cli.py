@@ -85,7 +85,7 @@ def main(argv: list[str] | None = None) -> int:
         "--mirror-prob",
         type=float,
         default=0.0,
-        help="share of training samples mirrored across the target's heading axis per step (siptraj.augment; 0: off)",
+        help="share of training samples mirrored across the target's heading axis per step (0: off)",
     )
     t.add_argument(
         "--repeat",
@@ -153,8 +153,8 @@ def main(argv: list[str] | None = None) -> int:
     d.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
     from siptraj.config import ConfigError
-    from siptraj.dataset import DatasetError
-    from siptraj.train import CheckpointError
+    from siptraj.data.dataset import DatasetError
+    from siptraj.training.train import CheckpointError
 
     try:
         return _run(args)
@@ -165,7 +165,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def _run(args) -> int:
     if args.cmd == "generate":
-        from siptraj.bench.generate import generate_split
+        from siptraj.data.bench.generate import generate_split
 
         cfg = _cfg(args)
         for split in ("train", "val", "test"):
@@ -174,7 +174,7 @@ def _run(args) -> int:
                 print(generate_split(args.out, split, n, cfg, seed=args.seed, workers=args.workers))
         return 0
     if args.cmd == "import":
-        from siptraj.av1 import import_av1, parse_splits
+        from siptraj.data.av1 import import_av1, parse_splits
 
         cfg = _cfg(args)
         import_av1(
@@ -189,8 +189,8 @@ def _run(args) -> int:
         )
         return 0
     if args.cmd == "train":
-        from siptraj.dataset import load_split
-        from siptraj.train import TrainConfig, train
+        from siptraj.data.dataset import load_split
+        from siptraj.training.train import TrainConfig, train
 
         cfg = _cfg(args)
         tr = load_split(args.data, "train", cfg)
@@ -215,15 +215,15 @@ def _run(args) -> int:
             va,
             init_from=args.init,
         )
-        from siptraj.baselines import write_nn_bank
+        from siptraj.evaluation.baselines import write_nn_bank
 
         write_nn_bank(tr, Path(args.out) / "model" / "nearest_neighbour.npz")
         print(Path(args.out) / "model")
         return 0
     if args.cmd in ("eval", "predict"):
-        from siptraj.dataset import load_split
-        from siptraj.evaluate import evaluate_predictions, predict
-        from siptraj.train import load_inference
+        from siptraj.data.dataset import load_split
+        from siptraj.evaluation.evaluate import evaluate_predictions, predict
+        from siptraj.training.train import load_inference
 
         model = load_inference(args.model)
         cfg = model.config
@@ -235,15 +235,15 @@ def _run(args) -> int:
         pred, prob = predict(model, split, info=fo_info)
         predict_s = time.perf_counter() - t0
         if args.cmd == "eval" and args.format == "json":
-            from siptraj.baselines import evaluate_with_baselines
+            from siptraj.evaluation.baselines import evaluate_with_baselines
 
             res = evaluate_with_baselines(pred, prob, split, cfg, args.model, args.data, args.nn_bank)
             res["siptraj"]["feasible_output"] = {"mode": cfg.feasible_output, **fo_info}
             res["siptraj"]["predict_seconds_per_scenario"] = predict_s / max(len(split), 1)
             if args.project > 0:
-                from siptraj.baselines import headline_metrics
                 from siptraj.demo import project_infeasible
-                from siptraj.evaluate import state_prefix_of
+                from siptraj.evaluation.baselines import headline_metrics
+                from siptraj.evaluation.evaluate import state_prefix_of
 
                 rows = np.arange(len(split))
                 t0 = time.perf_counter()
@@ -269,7 +269,7 @@ def _run(args) -> int:
                 Path(args.out).write_text(text)
             print(text)
             return 0
-        from siptraj.evaluate import write_predictions
+        from siptraj.evaluation.evaluate import write_predictions
 
         written = write_predictions(args.out, pred, prob, split, cfg.dt_s, args.history_out)
         print(f"{args.out}: {written['rows']} rows, frame {'/'.join(written['frame'])}")
@@ -279,7 +279,7 @@ def _run(args) -> int:
             )
         return 0
     if args.cmd == "av1-report":
-        from siptraj.av1_report import write_av1_report
+        from siptraj.evaluation.av1_report import write_av1_report
 
         extra = {}
         for item in args.extra:
@@ -295,7 +295,7 @@ def _run(args) -> int:
         return 0
     if args.cmd == "warm-compile":
         from siptraj.config import SIPTrajConfig
-        from siptraj.train import warm_compile
+        from siptraj.training.train import warm_compile
 
         seconds = warm_compile(SIPTrajConfig.preset(args.preset), args.batch_size)
         print(f"compiled the rollout step of the {args.preset} preset (batch {args.batch_size}) in {seconds:.0f} s")

@@ -13,17 +13,17 @@ from pathlib import Path
 
 import numpy as np
 
-from siptraj.bench.generate import generate_split
 from siptraj.config import SIPTrajConfig
-from siptraj.dataset import load_split
-from siptraj.evaluate import (
+from siptraj.data.bench.generate import generate_split
+from siptraj.data.dataset import load_split
+from siptraj.evaluation.evaluate import (
     constant_velocity,
     evaluate_predictions,
     ground_truth_feasibility,
     predict,
     smoothed_history_prefix,
 )
-from siptraj.train import TrainConfig, train
+from siptraj.training.train import TrainConfig, train
 
 METRICS = ("mADE5", "mADE10", "mFDE1", "mFDE10", "MR")
 
@@ -102,7 +102,7 @@ def run_demo(
     progress: bool = True,
 ) -> dict:
     """Generate, train, evaluate, audit and project, write the report to ``out_dir``; the metrics."""
-    from siptraj.plots import plot_scene, plot_training
+    from siptraj.evaluation.plots import plot_scene, plot_training
 
     t0 = time.time()
     out = Path(out_dir)

@@ -24,11 +24,11 @@ from pathlib import Path
 
 import numpy as np
 
-from siptraj.bench.generate import generate_split
 from siptraj.config import SIPTrajConfig
-from siptraj.dataset import load_split
-from siptraj.evaluate import constant_velocity, evaluate_predictions, predict
-from siptraj.train import TrainConfig, train
+from siptraj.data.bench.generate import generate_split
+from siptraj.data.dataset import load_split
+from siptraj.evaluation.evaluate import constant_velocity, evaluate_predictions, predict
+from siptraj.training.train import TrainConfig, train
 
 POS = {"output_head": "positions"}
 VARIANTS = {

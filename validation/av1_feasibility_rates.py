@@ -1,9 +1,9 @@
 """Infeasible modes on Argoverse 1 by the three definitions: alone, after the smoothed history
 (the prefix the model was given), after the measured (raw tracker) history.
 
-For each model directory: its modes on a split (``siptraj.evaluate.predict``), judged by
+For each model directory: its modes on a split (``siptraj.evaluation.evaluate.predict``), judged by
 kinprior's strict audit (:func:`kinprior.feasibility.strict.is_feasible`, float64, the target's
-class) on their own, after :func:`siptraj.evaluate.smoothed_history_prefix`, and after the
+class) on their own, after :func:`siptraj.evaluation.evaluate.smoothed_history_prefix`, and after the
 target's last three raw positions (``target_history_raw_m.npy`` of the AV1 import); constant
 velocity (the Argoverse definition) beside them.
 
@@ -17,10 +17,10 @@ import argparse
 import numpy as np
 
 from kinprior.feasibility.strict import is_feasible
-from siptraj.baselines import constant_velocity_mean, raw_target_history
-from siptraj.dataset import load_split
-from siptraj.evaluate import predict, smoothed_history_prefix
-from siptraj.train import load_inference
+from siptraj.data.dataset import load_split
+from siptraj.evaluation.baselines import constant_velocity_mean, raw_target_history
+from siptraj.evaluation.evaluate import predict, smoothed_history_prefix
+from siptraj.training.train import load_inference
 
 
 def rates(pred: np.ndarray, split, dt_s: float) -> tuple[float, float, float]:

@@ -1,7 +1,7 @@
 """Why the bounded head loses on real motion: what each output parametrisation can express.
 
 On an imported Argoverse 1 split (the AGENTs of ``val``; ``siptraj import av1``), with the smoothed
-ground truth of :func:`siptraj.evaluate.smoothed_ground_truth` (each target's whole track smoothed
+ground truth of :func:`siptraj.evaluation.evaluate.smoothed_ground_truth` (each target's whole track smoothed
 on the frame clock) and the raw ground truth:
 
 (a) the share of smoothed futures the feasible set admits after their own state, strictly and with
@@ -10,7 +10,7 @@ on the frame clock) and the raw ground truth:
     (``r = 0.98 j_max dt``, 4.9 m/s^2 for a vehicle at 10 Hz), the only ones it can reproduce;
 (b) the expressivity bound of the ``bounded_rollout`` head: controls fitted to each raw future
     directly (Adam on the controls, ``--iterations``), the ADE of the best fit, from the state the
-    head starts from (the smoothed history's state, :func:`siptraj.evaluate.state_prefix_of`) and
+    head starts from (the smoothed history's state, :func:`siptraj.evaluation.evaluate.state_prefix_of`) and
     from the true state at frame 19 (the whole-track smoothing's); the same bound for the feasible
     set itself (the projection of the future after each state, :func:`kinprior.project`, vehicles);
     and the ADE of :func:`kinprior.track_rollout` following the future from the head's state;
@@ -35,9 +35,9 @@ from kinprior.dynamics.rollout import bounded_rollout, rollout_bounds, track_rol
 from kinprior.feasibility.audit import AFTER_STATE, QUANTITIES, audit
 from kinprior.projection.project import project
 from siptraj.config import SIPTrajConfig
-from siptraj.dataset import load_split
-from siptraj.evaluate import smoothed_ground_truth, state_prefix_of
-from siptraj.layers.basis import spline_projection
+from siptraj.data.dataset import load_split
+from siptraj.evaluation.evaluate import smoothed_ground_truth, state_prefix_of
+from siptraj.model.layers.basis import spline_projection
 
 
 def ade(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -4,7 +4,7 @@
     .venv/bin/python validation/av1_reference_metrics.py --av2-site /tmp/refvenv/lib/python3.11/site-packages
 
 Draws B random samples of K = 10 modes (T_f = 30 steps, random probabilities, so the top-6 choice
-matters), computes :func:`siptraj.baselines.headline_metrics` (the function behind the JSON) and
+matters), computes :func:`siptraj.evaluation.baselines.headline_metrics` (the function behind the JSON) and
 the same quantities from ``av2.datasets.motion_forecasting.eval.metrics``: the k most probable
 modes (k = 1, 6), ``compute_ade`` / ``compute_fde`` / ``compute_is_missed_prediction`` of the
 FDE-best of them, ``compute_brier_fde`` with the top-6 probabilities normalised. Prints the
@@ -31,8 +31,8 @@ def main() -> int:
         sys.path.append(args.av2_site)
     from av2.datasets.motion_forecasting.eval import metrics as av2m
 
-    from siptraj.baselines import headline_metrics
-    from siptraj.dataset import Split
+    from siptraj.data.dataset import Split
+    from siptraj.evaluation.baselines import headline_metrics
 
     rng = np.random.default_rng(0)
     B, K, T = args.n, 10, 30

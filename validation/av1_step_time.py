@@ -3,7 +3,7 @@
 ``--compare bev`` (the default): with and without the BEV branch (``use_bev`` on / off).
 ``--compare packing``: the pre-encoder on the valid agent slots only (``packed``, the default)
 against every slot (``packed = False``, the former layout), with fused AdamW against the plain
-loop (the rest of the train step as in ``siptraj.train``).
+loop (the rest of the train step as in ``siptraj.training.train``).
 
 Both models are built from the same preset and seed, warmed up by one step, then timed on the
 same batches of training samples, interleaved (A, B, A, B, ...), so that a change of the
@@ -25,9 +25,9 @@ import numpy as np
 import torch
 
 from siptraj.config import SIPTrajConfig
-from siptraj.dataset import load_split
-from siptraj.model import SIPTraj
-from siptraj.train import fit_model_anchors, train_step
+from siptraj.data.dataset import load_split
+from siptraj.model.network import SIPTraj
+from siptraj.training.train import fit_model_anchors, train_step
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -39,7 +39,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--batch-size", type=int, default=32)
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
-    torch.use_deterministic_algorithms(True)  # as siptraj.train
+    torch.use_deterministic_algorithms(True)  # as siptraj.training.train
     base = SIPTrajConfig.preset("av1")
     if args.compare == "bev":
         variants = {

@@ -1,7 +1,7 @@
 """How hard the Argoverse 1 training targets are, by object type.
 
 Per ``object_type`` of an imported training split (AGENT, AV, OTHERS): the number of targets,
-the ADE of the Argoverse constant-velocity baseline (:func:`siptraj.baselines.constant_velocity_mean`,
+the ADE of the Argoverse constant-velocity baseline (:func:`siptraj.evaluation.baselines.constant_velocity_mean`,
 the whole-history mean velocity), and the share whose last future position lies more than 2 m to
 the side of the target's heading (``|y| > 2 m`` in the target frame: turns and lane changes).
 The evaluation splits score the AGENT only; this says how it differs from the other targets.
@@ -16,9 +16,9 @@ import argparse
 
 import numpy as np
 
-from siptraj.baselines import constant_velocity_mean
 from siptraj.config import SIPTrajConfig
-from siptraj.dataset import load_split
+from siptraj.data.dataset import load_split
+from siptraj.evaluation.baselines import constant_velocity_mean
 
 
 def main(argv: list[str] | None = None) -> int:

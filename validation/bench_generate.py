@@ -10,8 +10,8 @@ import shutil
 import tempfile
 import time
 
-from siptraj.bench.generate import generate_split
 from siptraj.config import SIPTrajConfig
+from siptraj.data.bench.generate import generate_split
 
 
 def main(argv=None) -> None:

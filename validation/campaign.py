@@ -95,10 +95,10 @@ def evaluate_run(model_dir: str | Path, data: str | Path, split: str, overrides:
     to the loaded model (e.g. its ``feasible_output``), in this process."""
     import dataclasses
 
-    from siptraj.baselines import evaluate_with_baselines
-    from siptraj.dataset import load_split
-    from siptraj.evaluate import predict
-    from siptraj.train import load_inference
+    from siptraj.data.dataset import load_split
+    from siptraj.evaluation.baselines import evaluate_with_baselines
+    from siptraj.evaluation.evaluate import predict
+    from siptraj.training.train import load_inference
 
     model = load_inference(model_dir)
     if overrides:

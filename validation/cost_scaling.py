@@ -3,7 +3,7 @@
 Each row is one configuration of a preset (``av1`` or ``cpu``) with one size changed, run in its
 own child process (so its peak resident memory, ``ru_maxrss`` from ``os.wait4``, is its own): the
 model built from the preset with the change, ``example_batch`` batches (random, physically valid
-scenes with a varying number of agents), ``siptraj.train.train_step`` as training runs it (threads,
+scenes with a varying number of agents), ``siptraj.training.train.train_step`` as training runs it (threads,
 deterministic algorithms, the allocator setting), one warm-up step, then ``--steps`` timed steps.
 Printed as a markdown table: median and p90 seconds per step, peak memory (MiB, the whole
 process: Python, torch and the model included), and the ratio to the preset's own row.
@@ -40,10 +40,10 @@ def child(preset: str, field: str, value: int, steps: int, threads: int, data: s
     when given, else ``example_batch``)."""
     import torch
 
-    from siptraj.batch import example_batch
     from siptraj.config import SIPTrajConfig
-    from siptraj.model import SIPTraj
-    from siptraj.train import retain_freed_memory, train_step
+    from siptraj.data.batch import example_batch
+    from siptraj.model.network import SIPTraj
+    from siptraj.training.train import retain_freed_memory, train_step
 
     torch.set_num_threads(threads)
     torch.use_deterministic_algorithms(True)
@@ -59,8 +59,8 @@ def child(preset: str, field: str, value: int, steps: int, threads: int, data: s
     model = SIPTraj(cfg)
     opt = torch.optim.AdamW(model.parameters(), lr=1e-4, fused=True)
     if data:
-        from siptraj.dataset import load_split
-        from siptraj.train import fit_model_anchors
+        from siptraj.data.dataset import load_split
+        from siptraj.training.train import fit_model_anchors
 
         split = load_split(data, "train", cfg, verify=False)
         fit_model_anchors(model, split)

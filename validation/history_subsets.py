@@ -1,7 +1,7 @@
 """The "after the smoothed history" infeasible rate split by whether the target's last three
 history steps are observed.
 
-The audit's second rate (``siptraj.evaluate``) prefixes every mode with the target's last three
+The audit's second rate (``siptraj.evaluation.evaluate``) prefixes every mode with the target's last three
 ``agent_hist`` points whatever their mask; where a step is unobserved that point is not a smoothed
 position, so the junction is infeasible for every model (constant velocity included). This splits
 the rate into the samples whose three points are observed and the rest.
@@ -16,10 +16,10 @@ import argparse
 import numpy as np
 
 from siptraj.config import SIPTrajConfig
-from siptraj.dataset import load_split
-from siptraj.evaluate import constant_velocity, predict
-from siptraj.metrics import feasibility_metrics
-from siptraj.train import load_inference
+from siptraj.data.dataset import load_split
+from siptraj.evaluation.evaluate import constant_velocity, predict
+from siptraj.evaluation.metrics import feasibility_metrics
+from siptraj.training.train import load_inference
 
 
 def main(argv=None) -> None:

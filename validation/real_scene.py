@@ -20,19 +20,19 @@ import torch
 from kinprior.feasibility.audit import audit
 from kinprior.io.av2 import read_av2_sensor_log
 from kinprior.io.kitti import oxts_poses, read_kitti_tracking
-from siptraj.batch import collate
 from siptraj.config import SIPTrajConfig
-from siptraj.metrics import prediction_metrics, summarise
-from siptraj.model import SIPTraj
-from siptraj.real import ego_pose_se2, lidar_bev, read_av2_sweep, samples_at
-from siptraj.sample import se2
+from siptraj.data.batch import collate
+from siptraj.data.real import ego_pose_se2, lidar_bev, read_av2_sweep, samples_at
+from siptraj.data.sample import se2
+from siptraj.evaluation.metrics import prediction_metrics, summarise
+from siptraj.model.network import SIPTraj
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
 
 
 def _model(path: str | None) -> SIPTraj:
     if path:
-        from siptraj.train import load_inference
+        from siptraj.training.train import load_inference
 
         return load_inference(path)
     torch.manual_seed(0)
@@ -61,7 +61,7 @@ def _run(model, samples, classes, label, out_dir: Path | None = None):
         f"({100 * after.mean():.1f} % after the observed history)"
     )
     if out_dir is not None:
-        from siptraj.plots import plot_scene
+        from siptraj.evaluation.plots import plot_scene
 
         out_dir.mkdir(parents=True, exist_ok=True)
         for i in range(min(3, len(samples))):

@@ -5,7 +5,7 @@ Needs av2 and/or nuscenes-devkit installed (not project dependencies; use a sepa
     python -m venv /tmp/refvenv && /tmp/refvenv/bin/pip install numpy av2 nuscenes-devkit
     PYTHONPATH=. /tmp/refvenv/bin/python validation/reference_metrics.py
 
-Loads ``siptraj/metrics.py`` by path (it needs only numpy), draws random trajectories and
+Loads ``siptraj/evaluation/metrics.py`` by path (it needs only numpy), draws random trajectories and
 probabilities, and prints the largest difference per metric. Skips a reference that does not import.
 """
 

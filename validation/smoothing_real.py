@@ -696,12 +696,12 @@ def linear_bound(held: Windows, train: Windows) -> None:
 
 def siptraj_bench(n_scenes: int, seed: int = 0) -> None:
     """What the new default changes for SIPTraj's synthetic benchmark (the demo): its observation
-    model (siptraj.bench.scene.observe: white noise 0.10 m for vehicles, 5 % missed rows, the cpu
+    model (siptraj.data.bench.scene.observe: white noise 0.10 m for vehicles, 5 % missed rows, the cpu
     preset's 0.2 s steps) smoothed with each estimator; the last history state of every vehicle
     against the simulated truth, and the descriptor entries that change."""
     from kinprior.smoothing.descriptor import describe_smoothed
-    from siptraj.bench.scene import MISS_PROB, NOISE_M, SIM_DT_S, WARMUP_STEPS, simulate
     from siptraj.config import SIPTrajConfig
+    from siptraj.data.bench.scene import MISS_PROB, NOISE_M, SIM_DT_S, WARMUP_STEPS, simulate
 
     cfg = SIPTrajConfig.preset("cpu")
     rng = np.random.default_rng(seed)

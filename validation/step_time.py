@@ -8,18 +8,18 @@ training samples in turn (A, B, A, B, ...), so a change of the machine's speed h
   their NaN fill of every new tensor, the BEV adapter's 1x1 layer on the full map
   (``defer_pointwise = False``), the eager rollout step.
 * ``new``: no NaN fill (``torch.utils.deterministic.fill_uninitialized_memory = False``, as
-  ``siptraj.train`` sets it; exact), the 1x1 layer applied to the samples
-  (``siptraj.layers.deformable.DeferredBEV``, exact up to rounding) and, with
+  ``siptraj.training.train`` sets it; exact), the 1x1 layer applied to the samples
+  (``siptraj.model.layers.deformable.DeferredBEV``, exact up to rounding) and, with
   ``--compile-rollout`` (what the demo trains with), the bounded rollout's step compiled by
   ``torch.compile`` (``kinprior.dynamics.rollout.compile_rollout``; its compilation is timed
   apart and left out of the per-step figures).
 
-Both run with the allocator setting ``siptraj.train`` uses (``retain_freed_memory``), which
+Both run with the allocator setting ``siptraj.training.train`` uses (``retain_freed_memory``), which
 cannot be switched back within a process; ``--allocator`` measures it alone, in alternating
 child processes (each times the ``new`` step), and prints that ratio too.
 
 Printed per variant: median, mean, p90 and max seconds per step, and the ratios new / today of
-the medians and of the means. Each step is a whole ``siptraj.train.train_step`` (forward, loss,
+the medians and of the means. Each step is a whole ``siptraj.training.train.train_step`` (forward, loss,
 backward, clipping, AdamW) at the training's thread count and batch size.
 
 Run::
@@ -41,9 +41,9 @@ import torch
 
 from kinprior.dynamics import rollout
 from siptraj.config import SIPTrajConfig
-from siptraj.dataset import load_split
-from siptraj.model import SIPTraj
-from siptraj.train import fit_model_anchors, retain_freed_memory, train_step
+from siptraj.data.dataset import load_split
+from siptraj.model.network import SIPTraj
+from siptraj.training.train import fit_model_anchors, retain_freed_memory, train_step
 
 
 def summary(t: list[float]) -> dict[str, float]:
@@ -69,7 +69,7 @@ def build(cfg: SIPTrajConfig, split, today: bool):
 
 def run(args) -> dict:
     torch.set_num_threads(args.threads)
-    torch.use_deterministic_algorithms(True)  # as siptraj.train
+    torch.use_deterministic_algorithms(True)  # as siptraj.training.train
     if not args.no_retain:
         retain_freed_memory()
     cfg = SIPTrajConfig.preset(args.preset)
@@ -118,7 +118,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--preset", choices=("cpu", "av1"), default="cpu")
     parser.add_argument("--data", required=True, help="a folder with a train split for the preset")
     parser.add_argument("--steps", type=int, default=10, help="timed steps per variant (after 2 warm-up steps)")
-    parser.add_argument("--threads", type=int, default=2, help="as siptraj.train's default")
+    parser.add_argument("--threads", type=int, default=2, help="as siptraj.training.train's default")
     parser.add_argument("--batch-size", type=int, default=32)
     parser.add_argument("--compile-rollout", action="store_true", help="the new step compiles the rollout step")
     parser.add_argument("--allocator", type=int, default=0, metavar="N", help="also N child processes per setting")

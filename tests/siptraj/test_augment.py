@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 import torch
 
-from siptraj.augment import mirror_batch
-from siptraj.batch import collate, random_scene
 from siptraj.config import SIPTrajConfig
-from siptraj.sample import SceneAgents, target_centric_sample
+from siptraj.data.augment import mirror_batch
+from siptraj.data.batch import collate, random_scene
+from siptraj.data.sample import SceneAgents, target_centric_sample
 
 CFG = SIPTrajConfig.preset("cpu")
 Y = np.array([1.0, -1.0])
@@ -96,7 +96,7 @@ def test_bad_which_is_named():
 
 
 def test_train_config_rejects_a_share_outside_0_1():
-    from siptraj.train import TrainConfig
+    from siptraj.training.train import TrainConfig
 
     with pytest.raises(ValueError, match="mirror_prob"):
         TrainConfig(mirror_prob=1.5)

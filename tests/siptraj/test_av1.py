@@ -7,17 +7,17 @@ import pytest
 
 from kinprior.core.errors import KinpriorInputError
 from kinprior.io.av1 import read_av1_scenarios
-from siptraj.av1 import AV1_BEV_CHANNELS, assign_splits, import_av1, parse_splits, scenario_samples
-from siptraj.baselines import (
+from siptraj.cli import main
+from siptraj.config import SIPTrajConfig
+from siptraj.data.av1 import AV1_BEV_CHANNELS, assign_splits, import_av1, parse_splits, scenario_samples
+from siptraj.data.dataset import load_split
+from siptraj.evaluation.baselines import (
     HEADLINE_KEYS,
     NearestNeighbour,
     constant_velocity_kinprior,
     constant_velocity_mean,
     headline_metrics,
 )
-from siptraj.cli import main
-from siptraj.config import SIPTrajConfig
-from siptraj.dataset import load_split
 from tests.helpers import av1_csv_text, av1_scenario_rows
 
 CFG = SIPTrajConfig.preset("av1")
@@ -113,8 +113,8 @@ def test_import_cli_bad_input_exit_2(tmp_path, capsys):
 
 
 def test_baselines_and_eval_json(tmp_path, capsys):
-    from siptraj.model import SIPTraj
-    from siptraj.train import save_inference
+    from siptraj.model.network import SIPTraj
+    from siptraj.training.train import save_inference
 
     src = make_folder(tmp_path / "csv", 6)
     data = tmp_path / "data"
@@ -208,8 +208,8 @@ def test_baselines_and_eval_json(tmp_path, capsys):
 
 
 def test_timed_schedule_and_init(tmp_path):
-    from siptraj.model import SIPTraj
-    from siptraj.train import TrainConfig, init_from_model, lr_time_factor, save_inference, train
+    from siptraj.model.network import SIPTraj
+    from siptraj.training.train import TrainConfig, init_from_model, lr_time_factor, save_inference, train
 
     assert lr_time_factor(0.0, 0.02) == pytest.approx(1e-3 / 0.05)
     assert lr_time_factor(0.05, 0.02) == pytest.approx(1.0)
@@ -251,7 +251,7 @@ def test_partial_history_targets(tmp_path):
 
 
 def test_repeat_draws_the_chosen_samples_n_times_per_epoch(tmp_path):
-    from siptraj.train import TrainConfig, epoch_rows
+    from siptraj.training.train import TrainConfig, epoch_rows
 
     src = make_folder(tmp_path / "csv", 3)
     import_av1(src, tmp_path / "d", {"train": 1.0}, CFG, seed=0, workers=1, progress=False)
@@ -286,9 +286,9 @@ def test_predict_writes_world_coordinates_ids_and_history_that_kinprior_reads(tm
 
     from kinprior.cli import main as kinprior_main
     from kinprior.io.predictions import read_predictions
-    from siptraj.evaluate import write_predictions
-    from siptraj.model import SIPTraj
-    from siptraj.train import save_inference
+    from siptraj.evaluation.evaluate import write_predictions
+    from siptraj.model.network import SIPTraj
+    from siptraj.training.train import save_inference
 
     src = make_folder(tmp_path / "csv", 4)
     data = tmp_path / "data"

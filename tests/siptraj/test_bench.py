@@ -9,12 +9,12 @@ import pytest
 import torch
 
 from kinprior.feasibility.audit import audit
-from siptraj.bench.generate import generate_split
-from siptraj.bench.scene import generate_scene
 from siptraj.cli import main as cli_main
 from siptraj.config import SIPTrajConfig
-from siptraj.dataset import DatasetError, load_split
-from siptraj.train import CheckpointError, TrainConfig, load_checkpoint, load_inference, train
+from siptraj.data.bench.generate import generate_split
+from siptraj.data.bench.scene import generate_scene
+from siptraj.data.dataset import DatasetError, load_split
+from siptraj.training.train import CheckpointError, TrainConfig, load_checkpoint, load_inference, train
 
 TINY = SIPTrajConfig(
     name="tiny",

@@ -4,8 +4,8 @@ from pathlib import Path
 
 import numpy as np
 
-from siptraj.dataset import Split
-from siptraj.evaluate import smoothed_history_prefix
+from siptraj.data.dataset import Split
+from siptraj.evaluation.evaluate import smoothed_history_prefix
 
 DT = 0.1
 

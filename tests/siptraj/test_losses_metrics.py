@@ -9,9 +9,9 @@ import pytest
 import torch
 
 import siptraj
-from siptraj.anchors import fit_class_anchors, kmeans
-from siptraj.losses import gaussian_nll, last_valid, positive_mode
-from siptraj.metrics import av2_metrics, feasibility_metrics, nuscenes_metrics, prediction_metrics, summarise
+from siptraj.evaluation.metrics import av2_metrics, feasibility_metrics, nuscenes_metrics, prediction_metrics, summarise
+from siptraj.model.anchors import fit_class_anchors, kmeans
+from siptraj.training.losses import gaussian_nll, last_valid, positive_mode
 
 
 def test_gaussian_nll_hand_values():
@@ -169,7 +169,7 @@ def test_kmeans_recovers_clusters_and_class_anchors():
 
 
 def test_spline_projection_keeps_smooth_curves_and_drops_wiggle():
-    from siptraj.layers.basis import spline_projection
+    from siptraj.model.layers.basis import spline_projection
 
     S = spline_projection(20, 8)
     assert torch.allclose(S @ S, S, atol=1e-5) and torch.allclose(S, S.T, atol=1e-6)

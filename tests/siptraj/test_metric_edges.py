@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from siptraj.metrics import av2_metrics, nuscenes_metrics, prediction_metrics
+from siptraj.evaluation.metrics import av2_metrics, nuscenes_metrics, prediction_metrics
 
 
 def _offset_modes(offsets_m: np.ndarray, T: int = 4) -> tuple[np.ndarray, np.ndarray]:
@@ -101,7 +101,7 @@ def test_argoverse_constant_velocity_baseline_by_hand(monkeypatch):
     """Argoverse's baseline: the mean velocity over the observed window, (p_last - p_first) /
     (T_h - 1) per step, continued from the last point. History x = 0, 1, 4, 9 (accelerating):
     mean step 3 m, so the future is 12, 15, 18 (not the last step's 5 m: 14, 19, 24)."""
-    import siptraj.baselines as bl
+    import siptraj.evaluation.baselines as bl
 
     hist = np.zeros((1, 4, 2))
     hist[0, :, 0] = [0.0, 1.0, 4.0, 9.0]

@@ -9,11 +9,11 @@ import pytest
 import torch
 
 import siptraj
-from siptraj.batch import bev_from_frame, collate
-from siptraj.layers import DeformableBEVAttention, MultiHeadAttention, target_to_grid
-from siptraj.losses import siptraj_loss
-from siptraj.modules.s2a import SceneToAgent
-from siptraj.sample import SceneAgents, se2, target_centric_sample
+from siptraj.data.batch import bev_from_frame, collate
+from siptraj.data.sample import SceneAgents, se2, target_centric_sample
+from siptraj.model.layers import DeformableBEVAttention, MultiHeadAttention, target_to_grid
+from siptraj.model.modules.s2a import SceneToAgent
+from siptraj.training.losses import siptraj_loss
 
 CPU = siptraj.SIPTrajConfig.preset("cpu")
 
@@ -302,8 +302,8 @@ def test_batch_validation_names_the_field():
 
 
 def test_the_readme_entry_points_exist():
-    assert siptraj.losses.siptraj_loss is siptraj.siptraj_loss
-    assert callable(siptraj.metrics.prediction_metrics)
+    assert siptraj.training.losses.siptraj_loss is siptraj.siptraj_loss
+    assert callable(siptraj.evaluation.metrics.prediction_metrics)
     cfg = dataclasses.replace(siptraj.SIPTrajConfig.preset("cpu"), physics_query=False)
     out = siptraj.SIPTraj(cfg)(siptraj.example_batch(cfg, batch_size=2, seed=0))
     assert out.trajectories.shape == (2, cfg.n_modes, cfg.future_steps, 2) and out.probabilities.shape == (
@@ -340,7 +340,7 @@ def test_packed_pre_encoder_equals_the_unpacked_computation_and_its_gradients(a2
 
 def test_deferred_pointwise_bev_equals_the_full_map_near_and_beyond_its_edge():
     """W B(x) + b B(1) == B(W x + b): sampling points inside, across and outside the map."""
-    from siptraj.layers.deformable import DeferredBEV
+    from siptraj.model.layers.deformable import DeferredBEV
 
     g = torch.Generator().manual_seed(3)
     B, Cx, Cv, Hh, Ww = 2, 5, 8, 6, 7

@@ -11,7 +11,7 @@ import torch
 import siptraj
 from kinprior.feasibility.audit import is_feasible
 from siptraj.config import ConfigError
-from siptraj.losses import siptraj_loss
+from siptraj.training.losses import siptraj_loss
 
 CPU = dataclasses.replace(siptraj.SIPTrajConfig.preset("cpu"), output_head="positions")
 BOUNDED = dataclasses.replace(CPU, output_head="bounded_rollout")
@@ -109,7 +109,7 @@ def test_zero_controls_at_the_head_give_the_rollout_of_the_refinement():
 
 def test_feasible_output_track_gives_strictly_feasible_modes_in_eval_mode_only():
     from kinprior.feasibility.audit import audit
-    from siptraj.evaluate import state_prefix_of
+    from siptraj.evaluation.evaluate import state_prefix_of
 
     cfg = dataclasses.replace(siptraj.SIPTrajConfig.preset("av1"), feasible_output="track")
     torch.manual_seed(0)
@@ -169,7 +169,7 @@ def _modes(n, K=3, T=30):
 
 def test_feasible_after_state_projects_what_fails_and_keeps_the_rest():
     from kinprior.feasibility.audit import audit
-    from siptraj.evaluate import feasible_after_state, state_prefix_of
+    from siptraj.evaluation.evaluate import feasible_after_state, state_prefix_of
 
     sp = _StateSplit(4)
     pred = _modes(4)
@@ -187,7 +187,7 @@ def test_feasible_after_state_projects_what_fails_and_keeps_the_rest():
 def test_feasible_after_state_tracks_what_the_solver_does_not_solve(monkeypatch):
     import kinprior.projection.project as projection
     from kinprior.feasibility.audit import audit
-    from siptraj.evaluate import feasible_after_state, state_prefix_of
+    from siptraj.evaluation.evaluate import feasible_after_state, state_prefix_of
 
     real = projection.project
 

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from kinprior.core.tracks import Track
-from siptraj.batch import collate
 from siptraj.config import SIPTrajConfig
-from siptraj.real import ego_pose_se2, lidar_bev, read_av2_sweep, samples_at, scene_at
-from siptraj.sample import se2
+from siptraj.data.batch import collate
+from siptraj.data.real import ego_pose_se2, lidar_bev, read_av2_sweep, samples_at, scene_at
+from siptraj.data.sample import se2
 
 CPU = SIPTrajConfig.preset("cpu")
 

@@ -6,7 +6,7 @@ import torch
 from torch import nn
 
 from siptraj.config import SIPTrajConfig
-from siptraj.layers import (
+from siptraj.model.layers import (
     AttentionBlock,
     DeformableBEVAttention,
     FeedForward,
@@ -14,7 +14,7 @@ from siptraj.layers import (
     GatedFusion,
     SinusoidalPositionEncoder,
 )
-from siptraj.layers.attention import RelationCrossAttention
+from siptraj.model.layers.attention import RelationCrossAttention
 
 N_REF_AGENT_FEATURES = 7
 
@@ -81,7 +81,7 @@ class AgentToScene(nn.Module):
     """A2S: agent-conditioned scene queries, then the scene-update layers -> scene memory Z.
 
     ``e_m = phi_p(PE(p_m))``; ``c_m = CrossAttn(e_m, h_i + phi_ra(r_mi))`` over valid agents
-    (:class:`~siptraj.layers.attention.RelationCrossAttention`: ``phi_ra``'s output layer folded
+    (:class:`~siptraj.model.layers.attention.RelationCrossAttention`: ``phi_ra``'s output layer folded
     into the key and value projections, never materialised at width D);
     ``q_m = GateFuse(FiLM(q0_m, c_m), c_m, e_m)``. With ``a2s`` off the queries are not
     conditioned on agents: ``q_m = LN(q0_m + e_m)``.

@@ -1,6 +1,6 @@
 """A sensor-like BEV: what a lidar + detector stack could provide, never a clean map raster.
 
-Channels (ego frame, rows grow with y, see :mod:`siptraj.batch`), values in [0, 1]:
+Channels (ego frame, rows grow with y, see :mod:`siptraj.data.batch`), values in [0, 1]:
 
 0. ``road_returns``: lidar returns from the road surface; a cell returns with probability
    ``p(r) = clip(1 - r / (1.3 r_max), 0.1, 1)`` (range dropout), intensity ~ N(0.5, 0.1);

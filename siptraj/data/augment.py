@@ -14,7 +14,7 @@ track sweep). A channel that encodes a direction relative to the BEV's x axis as
 too: ``theta -> -theta``, so ``v -> 1 - v`` where ``v > 0``.
 
 The mirror is a bijection on the data (applying it twice gives the sample back, tested) and
-makes left- and right-hand traffic equally likely: :class:`siptraj.train.TrainConfig`'s
+makes left- and right-hand traffic equally likely: :class:`siptraj.training.train.TrainConfig`'s
 ``mirror_prob`` sets the share of training samples mirrored per step (0 = off, the default).
 """
 
@@ -26,7 +26,7 @@ from typing import Sequence
 import torch
 
 from kinprior.smoothing.descriptor import DESCRIPTOR_FIELDS
-from siptraj.batch import Batch
+from siptraj.data.batch import Batch
 from siptraj.config import AGENT_FEATURES
 
 __all__ = ["SIN_CODED_BEV_CHANNELS", "mirror_batch"]

@@ -39,9 +39,9 @@ import torch
 import torch.nn.functional as F
 
 from kinprior.losses import physics_losses
-from siptraj.batch import Batch
 from siptraj.config import SIPTrajConfig
-from siptraj.model import SIPTrajOutput
+from siptraj.data.batch import Batch
+from siptraj.model.network import SIPTrajOutput
 
 __all__ = ["LossTerms", "gaussian_nll", "positive_mode", "siptraj_loss", "last_valid"]
 

@@ -10,8 +10,8 @@ from kinprior.core.limits import AGENT_CLASSES
 from kinprior.dynamics.rollout import bounded_rollout, rollout_bounds, track_rollout
 from kinprior.kinematics import state_prefix
 from siptraj.config import SIPTrajConfig
-from siptraj.layers import MLP, AttentionBlock, DeformableBEVAttention, FeedForward, SinusoidalPositionEncoder
-from siptraj.layers.basis import spline_projection
+from siptraj.model.layers import MLP, AttentionBlock, DeformableBEVAttention, FeedForward, SinusoidalPositionEncoder
+from siptraj.model.layers.basis import spline_projection
 
 #: log-scales of the GMM are clamped to this range (metres: 1.8 cm .. 148 m).
 LOG_SCALE_RANGE = (-4.0, 5.0)
@@ -24,7 +24,7 @@ class ControlIntegrator:
     ``p`` (the target frame's origin), velocity ``v = agent_vel[:, 0]`` and acceleration ``a =
     agent_hist[:, 0, -1, 4:6]``, as the three points whose audit differences are that velocity and
     acceleration (:func:`kinprior.kinematics.state_prefix`; the prefix of the "after the state"
-    verdict, :func:`siptraj.evaluate.state_prefix_of`). Controls are integrated by
+    verdict, :func:`siptraj.evaluation.evaluate.state_prefix_of`). Controls are integrated by
     :func:`kinprior.bounded_rollout` under the target class's limits, so every mode passes the
     strict audit on its own and after that prefix (when the state itself is inside the class's
     limits and the rollout's invariant).

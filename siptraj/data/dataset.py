@@ -3,8 +3,8 @@
 A split is a folder of ``.npy`` arrays (one per sample field, stacked; BEVs once per scene,
 indexed by ``scene_index``) plus ``manifest.json`` with the contract (dt, T_h, T_f, N, BEV size),
 the seed, the counts and the SHA-256 of every file, and ``info.json`` (one dict per sample).
-Writers: the synthetic benchmark (:func:`siptraj.bench.generate.generate_split`) and the
-Argoverse 1 import (:mod:`siptraj.av1`). Loading checks the manifest, the hashes and the contract
+Writers: the synthetic benchmark (:func:`siptraj.data.bench.generate.generate_split`) and the
+Argoverse 1 import (:mod:`siptraj.data.av1`). Loading checks the manifest, the hashes and the contract
 and names the file or field that is wrong.
 """
 
@@ -20,7 +20,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from siptraj.batch import Batch
+from siptraj.data.batch import Batch
 from siptraj.config import SIPTrajConfig
 
 __all__ = ["CONTRACT", "DatasetError", "FIELDS", "SPLITS", "Split", "load_split", "sha256_of", "write_split"]

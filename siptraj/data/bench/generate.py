@@ -1,4 +1,4 @@
-"""Generate the synthetic benchmark's splits into the sample cache (:mod:`siptraj.dataset`).
+"""Generate the synthetic benchmark's splits into the sample cache (:mod:`siptraj.data.dataset`).
 
 The same seed gives identical files, bit for bit (scene k of split s is drawn from
 ``SeedSequence([seed, s, k])`` whatever the number of workers).
@@ -11,10 +11,10 @@ from pathlib import Path
 
 import numpy as np
 
-from siptraj.bench.bev import BEV_CHANNELS
-from siptraj.bench.scene import generate_scene
+from siptraj.data.bench.bev import BEV_CHANNELS
+from siptraj.data.bench.scene import generate_scene
 from siptraj.config import SIPTrajConfig
-from siptraj.dataset import SPLITS, DatasetError, write_split
+from siptraj.data.dataset import SPLITS, DatasetError, write_split
 
 __all__ = ["generate_split"]
 

@@ -6,7 +6,7 @@ import torch
 from torch import nn
 
 from siptraj.config import SIPTrajConfig
-from siptraj.layers.deformable import DeferredBEV
+from siptraj.model.layers.deformable import DeferredBEV
 
 
 class BEVAdapter(nn.Module):

@@ -24,9 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
-from siptraj.dataset import Split, load_split
-from siptraj.evaluate import raw_target_history, smoothed_ground_truth, state_prefix_of
-from siptraj.metrics import av2_metrics, prediction_metrics, summarise, verdict_metrics
+from siptraj.data.dataset import Split, load_split
+from siptraj.evaluation.evaluate import raw_target_history, smoothed_ground_truth, state_prefix_of
+from siptraj.evaluation.metrics import av2_metrics, prediction_metrics, summarise, verdict_metrics
 
 __all__ = [
     "HEADLINE_KEYS",
@@ -125,15 +125,15 @@ def headline_metrics(
     pred: np.ndarray, prob: np.ndarray, split: Split, dt_s: float, rows=None, state=None, distance_sample: int = 200
 ) -> dict:
     """The keys of :data:`HEADLINE_KEYS` plus the paper's five metrics, the verdicts of
-    :func:`siptraj.metrics.verdict_metrics` (strict alone, after the state, after the smoothed
+    :func:`siptraj.evaluation.metrics.verdict_metrics` (strict alone, after the state, after the smoothed
     history; the projection distance of the modes that fail after the state), ``n`` and a per-city
     breakdown (``by_city``, when the info has ``city``). ``state``: (S, 3, 2) the prefix of the
     state the modes start from (default: the target's smoothed state,
-    :func:`siptraj.evaluate.state_prefix_of`).
+    :func:`siptraj.evaluation.evaluate.state_prefix_of`).
 
     minADE_k / minFDE_k: the k most probable modes, the FDE-best of them (the Argoverse convention:
     its ADE is minADE); MR6: that mode's FDE > 2 m; brier_minFDE6 = minFDE6 + (1 - p_best)^2 with the
-    probabilities renormalised over the 6 (see :func:`siptraj.metrics.av2_metrics`).
+    probabilities renormalised over the 6 (see :func:`siptraj.evaluation.metrics.av2_metrics`).
     """
     rows = np.arange(len(split)) if rows is None else np.asarray(rows)
     gt = np.asarray(split.arrays["fut"])[rows].astype(np.float64)

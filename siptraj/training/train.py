@@ -20,12 +20,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from siptraj.anchors import fit_class_anchors
-from siptraj.augment import mirror_batch
 from siptraj.config import SIPTrajConfig
-from siptraj.dataset import Split
-from siptraj.losses import last_valid, siptraj_loss
-from siptraj.model import SIPTraj
+from siptraj.data.augment import mirror_batch
+from siptraj.data.dataset import Split
+from siptraj.model.anchors import fit_class_anchors
+from siptraj.model.network import SIPTraj
+from siptraj.training.losses import last_valid, siptraj_loss
 
 __all__ = [
     "CheckpointError",
@@ -63,7 +63,7 @@ class TrainConfig:
     timed_schedule: bool = (
         False  # with max_minutes: the schedule runs on elapsed time, ending at max_minutes (see train())
     )
-    mirror_prob: float = 0.0  # share of training samples mirrored per step (siptraj.augment.mirror_batch)
+    mirror_prob: float = 0.0  # share of training samples mirrored per step (siptraj.data.augment.mirror_batch)
     # "FIELD=VALUE:N": the training samples whose per-sample info has FIELD == VALUE appear N times
     # per epoch (e.g. "object_type=AGENT:2" on Argoverse 1); "" = every sample once
     repeat: str = ""
@@ -141,7 +141,7 @@ def warm_compile(config: SIPTrajConfig, batch_size: int = 32) -> float:
     ``compile_rollout`` needs; a later run finds them there instead of compiling (about a minute
     on 2 cores). Returns the seconds it took. ``scripts/setup.sh`` runs it for the demo."""
     from kinprior.dynamics import rollout
-    from siptraj.batch import example_batch
+    from siptraj.data.batch import example_batch
 
     t0 = time.time()
     torch.use_deterministic_algorithms(True)  # as train()
@@ -271,7 +271,7 @@ def train_step(
     net, model: SIPTraj, opt: torch.optim.Optimizer, batch, config: SIPTrajConfig, grad_clip: float
 ) -> dict[str, float]:
     """One optimiser step on ``batch``: forward through ``net`` (the model, or its DDP wrapper),
-    :func:`siptraj.losses.siptraj_loss`, backward, gradient clipping at ``grad_clip`` (norm over
+    :func:`siptraj.training.losses.siptraj_loss`, backward, gradient clipping at ``grad_clip`` (norm over
     ``model``'s parameters), AdamW step. Returns the loss terms as floats."""
     loss = siptraj_loss(net(batch), batch, config)
     opt.zero_grad(set_to_none=True)
@@ -282,9 +282,9 @@ def train_step(
 
 
 def validate(model: SIPTraj, val_split: Split) -> dict[str, float]:
-    """The prediction metrics (``siptraj.metrics``) of ``model`` on a split, averaged."""
-    from siptraj.evaluate import predict
-    from siptraj.metrics import prediction_metrics, summarise
+    """The prediction metrics (``siptraj.evaluation.metrics``) of ``model`` on a split, averaged."""
+    from siptraj.evaluation.evaluate import predict
+    from siptraj.evaluation.metrics import prediction_metrics, summarise
 
     pred, prob = predict(model, val_split, batch_size=64, feasible=False)  # no projection (cheap)
     fut, fut_mask = np.asarray(val_split.arrays["fut"]), np.asarray(val_split.arrays["fut_mask"])

@@ -6,8 +6,8 @@ import torch
 from torch import nn
 
 from siptraj.config import SIPTrajConfig
-from siptraj.layers import MLP, AttentionBlock, sinusoidal_encoding
-from siptraj.layers.basis import spline_projection
+from siptraj.model.layers import MLP, AttentionBlock, sinusoidal_encoding
+from siptraj.model.layers.basis import spline_projection
 
 
 class PCAR(nn.Module):

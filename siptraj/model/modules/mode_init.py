@@ -10,7 +10,7 @@ from torch import nn
 
 from kinprior.core.limits import AGENT_CLASSES
 from siptraj.config import SIPTrajConfig
-from siptraj.layers import MLP, AttentionBlock, DeformableBEVAttention, FeedForward, SinusoidalPositionEncoder
+from siptraj.model.layers import MLP, AttentionBlock, DeformableBEVAttention, FeedForward, SinusoidalPositionEncoder
 
 
 def default_anchors(config: SIPTrajConfig) -> torch.Tensor:
@@ -72,13 +72,13 @@ class ModeInitialisation(nn.Module):
         self.ffn = FeedForward(D)
         self._trackers: dict = {}
         if config.output_head == "bounded_rollout":
-            from siptraj.modules.decoder import control_scales
+            from siptraj.model.modules.decoder import control_scales
 
             self.register_buffer("control_scale", control_scales(config), persistent=False)
 
     def set_anchors(self, anchors_m: torch.Tensor) -> None:
         """Replace the goal anchors, (P, 2) for all classes or (n_classes, P, 2) per kinprior class
-        (target-frame metres), e.g. from :func:`siptraj.anchors.fit_class_anchors`."""
+        (target-frame metres), e.g. from :func:`siptraj.model.anchors.fit_class_anchors`."""
         anchors_m = torch.as_tensor(anchors_m, dtype=self.anchors.dtype)
         if anchors_m.dim() == 2:
             anchors_m = anchors_m[None].repeat(self.anchors.shape[0], 1, 1)

@@ -8,7 +8,7 @@ where ``dp_qhs = offset_scale_m * tanh(W_P q)`` are learned offsets in metres, `
 target-frame metres to the BEV's normalised grid (``bev_from_target``), and ``B(.)`` samples
 the shared BEV value map bilinearly (zeros outside the map). Because bilinear sampling is
 linear, projecting after sampling equals projecting the map first: the map is projected to
-``D`` channels once per forward (:class:`~siptraj.modules.bev.BEVAdapter`), every deformable
+``D`` channels once per forward (:class:`~siptraj.model.modules.bev.BEVAdapter`), every deformable
 attention samples that shared map, and its per-head ``W_V^h`` acts on the samples. The map is
 never resampled per target.
 """

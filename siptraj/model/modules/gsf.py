@@ -6,7 +6,7 @@ import torch
 from torch import nn
 
 from siptraj.config import SIPTrajConfig
-from siptraj.layers import MLP, AttentionBlock, FeedForward, SinusoidalPositionEncoder
+from siptraj.model.layers import MLP, AttentionBlock, FeedForward, SinusoidalPositionEncoder
 
 
 class GlobalSceneFusion(nn.Module):

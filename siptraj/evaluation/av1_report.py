@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from siptraj.baselines import HEADLINE_KEYS
+from siptraj.evaluation.baselines import HEADLINE_KEYS
 
 __all__ = ["write_av1_report"]
 
@@ -53,10 +53,10 @@ def write_av1_report(
     command: str = "",
 ) -> Path:
     """Write ``out_dir/report.md`` and its PNGs; returns the report's path."""
-    from siptraj.dataset import load_split
-    from siptraj.evaluate import predict
-    from siptraj.plots import plot_scene, plot_training
-    from siptraj.train import load_inference
+    from siptraj.data.dataset import load_split
+    from siptraj.evaluation.evaluate import predict
+    from siptraj.evaluation.plots import plot_scene, plot_training
+    from siptraj.training.train import load_inference
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

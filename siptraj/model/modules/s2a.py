@@ -6,8 +6,8 @@ import torch
 from torch import nn
 
 from siptraj.config import SIPTrajConfig
-from siptraj.layers import MLP, GatedResidual, SinusoidalPositionEncoder
-from siptraj.layers.attention import MultiHeadAttention, gather_neighbours, nearest
+from siptraj.model.layers import MLP, GatedResidual, SinusoidalPositionEncoder
+from siptraj.model.layers.attention import MultiHeadAttention, gather_neighbours, nearest
 
 N_PAIR_FEATURES = 8
 

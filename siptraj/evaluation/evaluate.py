@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from siptraj.dataset import Split
-from siptraj.metrics import (
+from siptraj.data.dataset import Split
+from siptraj.evaluation.metrics import (
     av2_metrics,
     feasibility_metrics,
     nuscenes_metrics,
@@ -16,7 +16,7 @@ from siptraj.metrics import (
     summarise,
     verdict_metrics,
 )
-from siptraj.model import SIPTraj
+from siptraj.model.network import SIPTraj
 
 __all__ = [
     "constant_velocity",
@@ -35,7 +35,7 @@ def smoothed_history_prefix(split: Split, rows, dt_s: float) -> np.ndarray:
     smoothed history" rates judge the modes after: where one of those steps is unobserved (its
     stored point is padding, not a position), the three points implied by the current position,
     smoothed velocity and acceleration, ``p - v dt - (v - a dt) dt, p - v dt, p`` (the start the
-    ``bounded_rollout`` head's :class:`siptraj.modules.decoder.ControlIntegrator` uses)."""
+    ``bounded_rollout`` head's :class:`siptraj.model.modules.decoder.ControlIntegrator` uses)."""
     h = np.asarray(split.arrays["agent_hist"])[rows, 0]
     ok = np.asarray(split.arrays["agent_mask"])[rows, 0, -3:].all(-1)
     p = np.asarray(split.arrays["agent_pos"])[rows, 0]
@@ -48,7 +48,7 @@ def smoothed_history_prefix(split: Split, rows, dt_s: float) -> np.ndarray:
 def raw_target_history(split: Split) -> np.ndarray:
     """(S, T_h, 2) the target's raw observed positions (``target_history_raw_m.npy`` written by
     the Argoverse 1 import), else its smoothed history from ``agent_hist``."""
-    from siptraj.av1 import RAW_HISTORY_FILE
+    from siptraj.data.av1 import RAW_HISTORY_FILE
 
     path = Path(split.path) / RAW_HISTORY_FILE
     if path.exists():
@@ -84,7 +84,7 @@ def smoothed_ground_truth(split: Split, dt_s: float, rows=None, noise=None) -> t
     from kinprior.core.tracks import Track
     from kinprior.kinematics import state_prefix
     from kinprior.smoothing import smooth_tracks
-    from siptraj.av1 import RAW_HISTORY_FILE
+    from siptraj.data.av1 import RAW_HISTORY_FILE
 
     rows = np.arange(len(split)) if rows is None else np.asarray(rows)
     if noise is None and (Path(split.path) / RAW_HISTORY_FILE).exists():
@@ -281,7 +281,7 @@ def write_predictions(
     """
     import csv
 
-    from siptraj.sample import rotate
+    from siptraj.data.sample import rotate
 
     S, K, T, _ = pred.shape
     hist = raw_target_history(split)  # (S, T_h, 2) target frame
@@ -314,7 +314,7 @@ def write_predictions(
             xy = pred[i].astype(np.float64)
             h = hist[i]
             frame = "target"
-            if pose is not None:  # world = R(yaw) target + p (siptraj.sample's frame convention)
+            if pose is not None:  # world = R(yaw) target + p (siptraj.data.sample's frame convention)
                 xy = rotate(xy, pose[2]) + np.array(pose[:2])
                 h = rotate(h, pose[2]) + np.array(pose[:2])
                 frame = "world"

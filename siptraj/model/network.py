@@ -7,16 +7,16 @@ from dataclasses import dataclass, field
 import torch
 from torch import nn
 
-from siptraj.batch import Batch
 from siptraj.config import SIPTrajConfig
-from siptraj.modules.a2s import AgentToScene
-from siptraj.modules.bev import BEVAdapter
-from siptraj.modules.decoder import ControlIntegrator, DecoderLayer
-from siptraj.modules.gsf import DenseFuture, GlobalSceneFusion
-from siptraj.modules.mode_init import ModeInitialisation
-from siptraj.modules.pcar import PCAR
-from siptraj.modules.pre_encoder import PreEncoder
-from siptraj.modules.s2a import SceneToAgent
+from siptraj.data.batch import Batch
+from siptraj.model.modules.a2s import AgentToScene
+from siptraj.model.modules.bev import BEVAdapter
+from siptraj.model.modules.decoder import ControlIntegrator, DecoderLayer
+from siptraj.model.modules.gsf import DenseFuture, GlobalSceneFusion
+from siptraj.model.modules.mode_init import ModeInitialisation
+from siptraj.model.modules.pcar import PCAR
+from siptraj.model.modules.pre_encoder import PreEncoder
+from siptraj.model.modules.s2a import SceneToAgent
 
 __all__ = ["SIPTraj", "SIPTrajOutput"]
 
@@ -70,7 +70,7 @@ class SIPTraj(nn.Module):
 
     With ``output_head="bounded_rollout"`` every trajectory (Y^0, each Y^j_p and each GMM mean)
     is the integration of controls by :func:`kinprior.bounded_rollout` from the target's smoothed
-    state (:class:`siptraj.modules.decoder.ControlIntegrator`); PCAR and the GMM head refine
+    state (:class:`siptraj.model.modules.decoder.ControlIntegrator`); PCAR and the GMM head refine
     controls instead of positions.
     """
 

@@ -33,7 +33,7 @@ import torch
 
 from kinprior.core.limits import AGENT_CLASSES
 from siptraj.config import N_AGENT_FEATURES, SIPTrajConfig
-from siptraj.sample import SceneAgents, se2, target_centric_sample
+from siptraj.data.sample import SceneAgents, se2, target_centric_sample
 
 __all__ = ["Batch", "BatchError", "bev_from_frame", "collate", "example_batch", "random_scene"]
 
@@ -139,7 +139,7 @@ class Batch:
 
 
 def collate(samples: list[dict[str, np.ndarray]]) -> Batch:
-    """Stack sample dicts (from :func:`siptraj.sample.target_centric_sample`) into a :class:`Batch`."""
+    """Stack sample dicts (from :func:`siptraj.data.sample.target_centric_sample`) into a :class:`Batch`."""
     if not samples:
         raise BatchError("samples: expected at least one sample, got an empty list")
     names = [f.name for f in fields(Batch)]
@@ -165,7 +165,7 @@ def random_scene(cfg: SIPTrajConfig, rng: np.random.Generator) -> tuple[SceneAge
     """A random scene for ``cfg``: agents on constant-turn, constant-acceleration arcs within
     vehicle limits (the target, a vehicle, at index 0; the ego at 1), late-appearing agents, and a
     smooth random BEV. Returns (scene, BEV (C_b, H, W), bev_from_world (3, 3)): the inputs of
-    :func:`siptraj.sample.target_centric_sample`."""
+    :func:`siptraj.data.sample.target_centric_sample`."""
     n = int(rng.integers(2, cfg.max_agents + 1))
     T_h, T_f, dt = cfg.history_steps, cfg.future_steps, cfg.dt_s
     T = T_h + T_f

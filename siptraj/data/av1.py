@@ -1,4 +1,4 @@
-"""Argoverse 1 forecasting -> the sample cache (:mod:`siptraj.dataset`) that ``train`` / ``eval`` read.
+"""Argoverse 1 forecasting -> the sample cache (:mod:`siptraj.data.dataset`) that ``train`` / ``eval`` read.
 
     siptraj import av1 SRC --out DIR --splits train=0.9,val=0.1 [--seed S] [--targets agent|moving]
 
@@ -45,10 +45,10 @@ from kinprior.core.errors import KinpriorInputError
 from kinprior.core.tracks import Track
 from kinprior.io.av1 import AV1_FRAMES, AV1_HISTORY_FRAMES, AV1_NOISE, AV1Scenario, read_av1_scenarios
 from kinprior.smoothing import smooth_tracks
-from siptraj.batch import bev_from_frame
+from siptraj.data.batch import bev_from_frame
 from siptraj.config import SIPTrajConfig
-from siptraj.dataset import SPLITS, DatasetError, write_split
-from siptraj.sample import SceneAgents, rotate, se2, target_centric_sample
+from siptraj.data.dataset import SPLITS, DatasetError, write_split
+from siptraj.data.sample import SceneAgents, rotate, se2, target_centric_sample
 
 __all__ = [
     "AV1_BEV_CHANNELS",

@@ -19,11 +19,11 @@ from kinprior.core.tracks import Track
 from kinprior.dynamics.lqr import LQRPathTracker
 from kinprior.feasibility.audit import audit
 from kinprior.smoothing import smooth_tracks
-from siptraj.batch import bev_from_frame
-from siptraj.bench.bev import SIZES, render_bev
-from siptraj.bench.roads import Layout, make_layout, path_curvature
+from siptraj.data.batch import bev_from_frame
+from siptraj.data.bench.bev import SIZES, render_bev
+from siptraj.data.bench.roads import Layout, make_layout, path_curvature
 from siptraj.config import SIPTrajConfig
-from siptraj.sample import SceneAgents, se2, target_centric_sample
+from siptraj.data.sample import SceneAgents, se2, target_centric_sample
 
 SIM_DT_S = 0.1
 WARMUP_STEPS = 10

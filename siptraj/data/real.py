@@ -3,7 +3,7 @@ a BEV raster from a real lidar sweep.
 
 Histories are smoothed by kinprior using only the observations up to the sample time (the RTS
 pass would otherwise leak the future into the inputs); futures are the tracks' own positions.
-The BEV has the benchmark's six channels (:data:`siptraj.bench.bev.BEV_CHANNELS`): from a lidar
+The BEV has the benchmark's six channels (:data:`siptraj.data.bench.bev.BEV_CHANNELS`): from a lidar
 sweep the static channels are real returns (ground points, elevated points near the ground such
 as curbs, bright ground points such as paint), otherwise zero; the occupancy channels are the
 tracked boxes now, 0.5 s and 1 s ago. These samples show the pipeline runs on real data; they are
@@ -18,10 +18,10 @@ import numpy as np
 
 from kinprior.core.tracks import Track
 from kinprior.smoothing import smooth_tracks
-from siptraj.batch import bev_from_frame
-from siptraj.bench.bev import BEV_CHANNELS, boxes_mask, cell_centres
+from siptraj.data.batch import bev_from_frame
+from siptraj.data.bench.bev import BEV_CHANNELS, boxes_mask, cell_centres
 from siptraj.config import SIPTrajConfig
-from siptraj.sample import SceneAgents, se2, target_centric_sample
+from siptraj.data.sample import SceneAgents, se2, target_centric_sample
 
 __all__ = ["lidar_bev", "read_av2_sweep", "scene_at", "samples_at"]
 
