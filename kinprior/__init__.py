@@ -39,7 +39,7 @@ __version__ = "0.1.0"
 #: Public names loaded on first use (their modules import CasADi or torch): name -> module.
 _LAZY = {
     "project": "kinprior.projection.project",
-    "ProjectionResult": "kinprior.projection.project",
+    "ProjectionResult": "kinprior.projection.result",
     "physics_losses": "kinprior.losses",
     "PhysicsLosses": "kinprior.losses",
     "bounded_rollout": "kinprior.dynamics.rollout",

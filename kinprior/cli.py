@@ -31,6 +31,14 @@ def _build_parser() -> argparse.ArgumentParser:
 
     parser = argparse.ArgumentParser(prog="kinprior", description="Kinematics from tracked positions.")
     sub = parser.add_subparsers(dest="command", required=True)
+    _add_describe(sub, INPUT_FORMATS)
+    _add_audit(sub, INPUT_FORMATS)
+    _add_project(sub, INPUT_FORMATS)
+    return parser
+
+
+def _add_describe(sub, input_formats) -> None:
+    """``kinprior describe TRACKS``: smoothed states and the descriptor."""
     d = sub.add_parser("describe", help="smoothed states and the physics descriptor of every track")
     d.add_argument(
         "tracks",
@@ -42,7 +50,7 @@ def _build_parser() -> argparse.ArgumentParser:
     )
     d.add_argument("--format", choices=("table", "json", "csv"), default="table", help="output format (default: table)")
     d.add_argument("--frame", choices=("world", "agent"), default="world", help="frame of the descriptor's vectors")
-    d.add_argument("--input-format", choices=INPUT_FORMATS, default="auto", help="reader (default: by file name)")
+    d.add_argument("--input-format", choices=input_formats, default="auto", help="reader (default: by file name)")
     d.add_argument(
         "--class", dest="default_class", default="vehicle", help="class of tracks in a table without object_class"
     )
@@ -59,36 +67,41 @@ def _build_parser() -> argparse.ArgumentParser:
         "(maximum likelihood, kinprior.smoothing.fit_noise_by_class; printed on stderr) instead of the defaults",
     )
 
-    def common(sp, optional=False):
-        sp.add_argument(
-            "predictions",
-            type=Path,
-            nargs="?" if optional else None,
-            help="AV2 submission parquet, nuScenes prediction JSON, or a long table "
-            "(track_id, mode, step, x_m, y_m[, probability]) as .csv/.parquet",
-        )
-        sp.add_argument("--dt", type=float, default=None, help="seconds per step (needed for a long table)")
-        sp.add_argument(
-            "--history",
-            type=Path,
-            default=None,
-            help="tracks (any describe input): their last points prefix the predictions of the same track_id",
-        )
-        sp.add_argument(
-            "--class", dest="default_class", default="vehicle", help="class of predictions without a history track"
-        )
-        sp.add_argument(
-            "--input-format",
-            choices=INPUT_FORMATS,
-            default="auto",
-            help="reader of --history (and of --tracks) (default: by file name)",
-        )
-        sp.add_argument("--columns", default=None, help=COLUMNS_HELP + " (of --history or --tracks)")
 
+def _add_common(sp, input_formats, optional: bool = False) -> None:
+    """The arguments ``audit`` and ``project`` share: the predictions, their step and history."""
+    sp.add_argument(
+        "predictions",
+        type=Path,
+        nargs="?" if optional else None,
+        help="AV2 submission parquet, nuScenes prediction JSON, or a long table "
+        "(track_id, mode, step, x_m, y_m[, probability]) as .csv/.parquet",
+    )
+    sp.add_argument("--dt", type=float, default=None, help="seconds per step (needed for a long table)")
+    sp.add_argument(
+        "--history",
+        type=Path,
+        default=None,
+        help="tracks (any describe input): their last points prefix the predictions of the same track_id",
+    )
+    sp.add_argument(
+        "--class", dest="default_class", default="vehicle", help="class of predictions without a history track"
+    )
+    sp.add_argument(
+        "--input-format",
+        choices=input_formats,
+        default="auto",
+        help="reader of --history (and of --tracks) (default: by file name)",
+    )
+    sp.add_argument("--columns", default=None, help=COLUMNS_HELP + " (of --history or --tracks)")
+
+
+def _add_audit(sub, input_formats) -> None:
+    """``kinprior audit [PREDICTIONS | --tracks TRACKS]``."""
     a = sub.add_parser(
         "audit", help="judge predicted trajectories (or smoothed tracks, --tracks) against the class limits"
     )
-    common(a, optional=True)
+    _add_common(a, input_formats, optional=True)
     a.add_argument(
         "--tracks",
         type=Path,
@@ -115,8 +128,12 @@ def _build_parser() -> argparse.ArgumentParser:
     a.add_argument("--exit-zero", action="store_true", help="exit 0 even when trajectories are infeasible")
     a.add_argument("--plot", type=Path, default=None, help="write a PNG of the trajectories and profiles")
     a.add_argument("--out", type=Path, default=None, help="write to this file instead of stdout")
+
+
+def _add_project(sub, input_formats) -> None:
+    """``kinprior project PREDICTIONS --out FILE``."""
     pr = sub.add_parser("project", help="replace infeasible trajectories by the nearest feasible ones")
-    common(pr)
+    _add_common(pr, input_formats)
     pr.add_argument("--out", type=Path, required=True, help="output long table (.csv or .parquet)")
     pr.add_argument("--workers", type=int, default=1, help="processes (2 uses both cores)")
     pr.add_argument(
@@ -126,7 +143,6 @@ def _build_parser() -> argparse.ArgumentParser:
         help=f"note on stderr when a trajectory moves more than this (default {PROJECT_WARN_CHANGE_M:g} m)",
     )
     pr.add_argument("--no-progress", action="store_true")
-    return parser
 
 
 def _read_tracks(args: argparse.Namespace, path: Path, sort: bool = False):
@@ -216,7 +232,7 @@ def _audit_tracks(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from kinprior.workflows.review import audit_tracks
+    from kinprior.workflows.track_review import audit_tracks
 
     for flag, value in (
         ("predictions", args.predictions),
@@ -287,8 +303,6 @@ def _audit_tracks(args: argparse.Namespace) -> int:
 
 
 def _audit(args: argparse.Namespace) -> int:
-    import json
-
     from kinprior.io.predictions import read_predictions
     from kinprior.workflows.review import audit_predictions
 
@@ -300,6 +314,28 @@ def _audit(args: argparse.Namespace) -> int:
     if args.dt is not None and abs(args.dt - preds.dt_s) > 1e-12:
         _note(f"--dt {args.dt:g} ignored: {args.predictions} carries its own step ({preds.dt_s:g} s)")
     res = audit_predictions(preds, _history_tracks(args), args.default_class, tolerance=args.tolerance or "strict")
+    _note_assumed_histories(args, res)
+    n_bad = int((~res.feasible).sum())
+    if args.violations:
+        vrows = []
+        for idx, rep in res.reports:
+            for v in rep.violations():
+                m = int(idx[v.pop("index")])
+                vrows.append({"track_id": preds.track_id[m], "mode": int(preds.mode[m]), **v})
+        vrows.sort(key=lambda r: (r["track_id"], r["mode"]))
+        _write_text(args, _violation_text(args.format, ("track_id", "mode"), vrows, _by_limit(vrows)))
+        return _verdict_code(args, n_bad)
+    text = _audit_text(args.format, preds, res)
+    if args.plot is not None:
+        from kinprior.plots import plot_audit
+
+        plot_audit(args.plot, preds.trajectories_m, res.reports, preds.dt_s)
+    _write_text(args, text)
+    return _verdict_code(args, n_bad)
+
+
+def _note_assumed_histories(args: argparse.Namespace, res) -> None:
+    """The note for trajectories judged without a history prefix, and why (no --history, or per reason)."""
     n_assumed = sum(h is None for h in res.history)
     if n_assumed:
         if args.history is None:
@@ -317,16 +353,12 @@ def _audit(args: argparse.Namespace) -> int:
                         counts[key] = counts.get(key, 0) + 1
             why = "; ".join(f"{n}: {reasons[k]}" for k, n in counts.items())
         _note(f"{n_assumed} of {len(res.history)} trajectories judged without a history prefix ({why})")
-    n_bad = int((~res.feasible).sum())
-    if args.violations:
-        vrows = []
-        for idx, rep in res.reports:
-            for v in rep.violations():
-                m = int(idx[v.pop("index")])
-                vrows.append({"track_id": preds.track_id[m], "mode": int(preds.mode[m]), **v})
-        vrows.sort(key=lambda r: (r["track_id"], r["mode"]))
-        _write_text(args, _violation_text(args.format, ("track_id", "mode"), vrows, _by_limit(vrows)))
-        return _verdict_code(args, n_bad)
+
+
+def _audit_text(fmt: str, preds, res) -> str:
+    """``audit``'s output, one row per trajectory, as json, csv or a table with a summary line."""
+    import json
+
     rows = [
         {
             "track_id": preds.track_id[m],
@@ -339,9 +371,9 @@ def _audit(args: argparse.Namespace) -> int:
         }
         for m in range(len(preds.track_id))
     ]
-    if args.format == "json":
-        text = json.dumps({"trajectories": rows, "summary": res.summary}, indent=1)
-    elif args.format == "csv":
+    if fmt == "json":
+        return json.dumps({"trajectories": rows, "summary": res.summary}, indent=1)
+    if fmt == "csv":
         lines = ["track_id,mode,object_class,feasible,worst_quantity,worst_step,worst_value,worst_limit,flags"]
         for r in rows:
             w = r["worst"]
@@ -349,28 +381,21 @@ def _audit(args: argparse.Namespace) -> int:
                 f"{r['track_id']},{r['mode']},{r['object_class']},{int(r['feasible'])},{w['quantity']},{w['step']},"
                 f"{w['value']:.6g},{w['limit']:.6g},{';'.join(r['flags'])}"
             )
-        text = "\n".join(lines) + "\n"
-    else:
-        lines = [f"{'track_id':<24} {'mode':>4} {'class':<13} {'feasible':<8} worst (quantity step value/limit)"]
-        for r in rows:
-            w = r["worst"]
-            lines.append(
-                f"{r['track_id'][:24]:<24} {r['mode']:>4} {r['object_class']:<13} {str(r['feasible']):<8} "
-                f"{w['quantity']} {w['step']} {w['value']:.3g}/{w['limit']:.3g} {','.join(r['flags'])}"
-            )
-        sm = res.summary
+        return "\n".join(lines) + "\n"
+    lines = [f"{'track_id':<24} {'mode':>4} {'class':<13} {'feasible':<8} worst (quantity step value/limit)"]
+    for r in rows:
+        w = r["worst"]
         lines.append(
-            f"{sm['trajectories']} trajectories, {sm['infeasible']} infeasible ({100 * sm['infeasible_rate']:.1f} %); "
-            + "trajectories exceeding each limit: "
-            + (", ".join(f"{q} {n}" for q, n in sm["violations_by_limit"].items() if n) or "none")
+            f"{r['track_id'][:24]:<24} {r['mode']:>4} {r['object_class']:<13} {str(r['feasible']):<8} "
+            f"{w['quantity']} {w['step']} {w['value']:.3g}/{w['limit']:.3g} {','.join(r['flags'])}"
         )
-        text = "\n".join(lines) + "\n"
-    if args.plot is not None:
-        from kinprior.plots import plot_audit
-
-        plot_audit(args.plot, preds.trajectories_m, res.reports, preds.dt_s)
-    _write_text(args, text)
-    return _verdict_code(args, n_bad)
+    sm = res.summary
+    lines.append(
+        f"{sm['trajectories']} trajectories, {sm['infeasible']} infeasible ({100 * sm['infeasible_rate']:.1f} %); "
+        + "trajectories exceeding each limit: "
+        + (", ".join(f"{q} {n}" for q, n in sm["violations_by_limit"].items() if n) or "none")
+    )
+    return "\n".join(lines) + "\n"
 
 
 def _project(args: argparse.Namespace) -> int:
@@ -409,7 +434,7 @@ def _describe(args: argparse.Namespace) -> int:
     progress = not args.no_progress and len(tracks) > 2000
     noise = None
     if args.fit_noise:
-        from kinprior.smoothing.kalman import fit_noise_by_class
+        from kinprior.smoothing.fitting import fit_noise_by_class
 
         fitted = fit_noise_by_class(tracks)
         for cls, (nz, n) in fitted.items():

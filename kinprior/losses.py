@@ -8,7 +8,7 @@ For each of acceleration, jerk and curvature there are two terms:
 * **consistency**: the predicted trajectory's quantity against the ground truth's, Huber
   (``delta = 1`` in the quantity's unit) per entry;
 * **feasibility**: the excess over the class limits, exactly the audit's excess: every
-  constraint of the feasible set (:data:`kinprior.constraints.feasible_set.FEASIBLE_SET`) feeds
+  constraint of the feasible set (:data:`kinprior.constraints.FEASIBLE_SET`) feeds
   the term of its ``loss_group`` with :meth:`Constraint.excess`, so the hinge is > 0 exactly where
   the audit reports an excess. By default: velocity ``relu(|v| - v_max)``; acceleration
   ``relu(|a| - a_max)`` plus the longitudinal (``relu(a_lon - accel_max) + relu(-a_lon -
@@ -37,7 +37,7 @@ import torch
 import torch.nn.functional as F
 
 from kinprior import kinematics as K
-from kinprior.constraints.feasible_set import FEASIBLE_SET, FeasibleSet, gate_of
+from kinprior.constraints import FEASIBLE_SET, FeasibleSet, gate_of, gate_speed_mps
 from kinprior.core.limits import AgentLimits, resolve_limits
 
 __all__ = [
@@ -144,7 +144,7 @@ def feasibility_hinge(
     if not members:
         return out
     d = K.trajectory_differences(pred, dt_s, history)
-    floor = lim.min_speed_for_curvature_mps
+    floor = gate_speed_mps(lim)
     floor = floor if 0 < floor < float("inf") else 0.0
     gate = gate_of(d, lim).detach() if any(c.gated for c in members) else None
     for c in members:
@@ -260,7 +260,7 @@ def curvature_loss(
     lim = resolve_limits(limits)
     kp = _kin(pred, dt_s, history)
     valid = _derived_mask(mask, pred, history, 2)
-    v_min = lim.min_speed_for_curvature_mps
+    v_min = gate_speed_mps(lim)
     feas = feasibility_hinge("curvature", pred, dt_s, lim, valid, history, feasible_set)  # gated inside
     if target is None:
         cons, cons_valid = torch.zeros_like(feas), valid

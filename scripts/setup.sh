@@ -16,7 +16,7 @@ fi
 # a cache inside .venv, keyed by torch's version and the sources the compiled step is made of, so a
 # demo run reads the kernels instead of spending about a minute of its training budget compiling.
 export TORCHINDUCTOR_CACHE_DIR=${TORCHINDUCTOR_CACHE_DIR:-$PWD/.venv/torchinductor}
-KEY=$(cat kinprior/dynamics/rollout.py kinprior/kinematics/definitions.py siptraj/config.py | sha1sum | cut -c1-16)
+KEY=$(cat kinprior/dynamics/rollout.py kinprior/dynamics/rollout_step.py kinprior/kinematics/definitions.py siptraj/config.py | sha1sum | cut -c1-16)
 KEY="$KEY-$(.venv/bin/python -c 'import torch; print(torch.__version__)')"
 if [ ! -f "$TORCHINDUCTOR_CACHE_DIR/.warm-$KEY" ]; then
   mkdir -p "$TORCHINDUCTOR_CACHE_DIR"

@@ -3,14 +3,15 @@ feature map and a physics-guided iterative decoder, trained with kinprior's loss
 
 Entry points::
 
-    cfg = siptraj.SIPTrajConfig.preset("cpu")            # or "paper"; dataclasses.replace for switches
+    cfg = siptraj.SIPTrajConfig.preset("cpu")            # or "paper"; cfg.replace(use_bev=False) for switches
     model = siptraj.SIPTraj(cfg)                         # an nn.Module
     out = model(siptraj.example_batch(cfg, batch_size=2, seed=0))
     out.trajectories  # (B, K, T_f, 2)     out.probabilities  # (B, K)
 """
 
 from siptraj.config import AGENT_FEATURES, ConfigError, SIPTrajConfig
-from siptraj.data.batch import Batch, BatchError, collate, example_batch
+from siptraj.data.batch import Batch, BatchError, collate
+from siptraj.data.example import example_batch
 from siptraj.evaluation import metrics  # siptraj.metrics: the metrics module
 from siptraj.model.network import SIPTraj, SIPTrajOutput
 from siptraj.training import losses  # siptraj.losses: the training objective's module

@@ -1,25 +1,31 @@
-"""``siptraj`` command line: generate, import, train, eval, predict, demo."""
+"""``siptraj`` command line: generate, import, train, eval, predict, av1-report, warm-compile, demo.
+
+One ``add_<command>`` function per subcommand builds its options (:func:`build_parser`), one
+``run_<command>`` function runs it (:data:`COMMANDS`); :func:`main` parses, dispatches and turns the
+errors a user can fix into exit code 2.
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
 
 
-def _cfg(args):
+def config_of(args):
+    """The config of a command: ``--config`` (a TOML file) if given, else ``--preset``."""
     from siptraj.config import SIPTrajConfig
 
     return SIPTrajConfig.from_toml(args.config) if getattr(args, "config", None) else SIPTrajConfig.preset(args.preset)
 
 
-def main(argv: list[str] | None = None) -> int:
-    """``siptraj generate | import | train | eval | predict | demo | av1-report``; returns the exit code."""
-    ap = argparse.ArgumentParser(prog="siptraj", description="SIPTraj: map-free BEV-grounded trajectory prediction")
-    sub = ap.add_subparsers(dest="cmd", required=True)
+# ---------------------------------------------------------------------------------------- options
+def add_generate(sub) -> None:
+    """``siptraj generate``: the synthetic benchmark's splits."""
     g = sub.add_parser("generate", help="generate benchmark splits")
     g.add_argument("--out", required=True)
     g.add_argument("--preset", default="cpu")
@@ -29,6 +35,10 @@ def main(argv: list[str] | None = None) -> int:
     g.add_argument("--test", type=int, default=1000)
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--workers", type=int, default=2)
+
+
+def add_import(sub) -> None:
+    """``siptraj import av1``: a real dataset into the sample cache."""
     im = sub.add_parser("import", help="import a real dataset into the sample cache (av1: Argoverse 1 forecasting)")
     im.add_argument(
         "dataset", choices=("av1",), help="av1: Argoverse 1 CSV file / folder of CSV files / parquet bundle"
@@ -56,6 +66,10 @@ def main(argv: list[str] | None = None) -> int:
     im.add_argument("--preset", default="av1")
     im.add_argument("--config")
     im.add_argument("--workers", type=int, default=2)
+
+
+def add_train(sub) -> None:
+    """``siptraj train``: train on a cache's splits."""
     t = sub.add_parser("train", help="train on generated splits (resumes from OUT/checkpoint.pt)")
     t.add_argument("--data", required=True)
     t.add_argument("--out", required=True)
@@ -93,6 +107,10 @@ def main(argv: list[str] | None = None) -> int:
         metavar="FIELD=VALUE:N",
         help="samples whose info FIELD equals VALUE appear N times per epoch (e.g. object_type=AGENT:2; default: none)",
     )
+
+
+def add_eval_predict(sub) -> None:
+    """``siptraj eval`` and ``siptraj predict``: a trained model folder on a split."""
     e = sub.add_parser("eval", help="evaluate a trained model folder on a split")
     e.add_argument("--model", required=True, help="folder with model.safetensors + config.json")
     e.add_argument("--data", required=True)
@@ -124,6 +142,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--history-out", default=None, help="also write the targets' observed histories here (kinprior audit --history)"
     )
+
+
+def add_reports(sub) -> None:
+    """``siptraj av1-report``, ``siptraj warm-compile`` and ``siptraj demo``."""
     r = sub.add_parser("av1-report", help="write the Argoverse 1 report (tables, per city, plots of real scenes)")
     r.add_argument("--model", required=True)
     r.add_argument("--data", required=True)
@@ -151,163 +173,208 @@ def main(argv: list[str] | None = None) -> int:
     d.add_argument("--epochs", type=int, default=30, help="upper bound; the time budget ends training")
     d.add_argument("--max-minutes", type=float, default=7.0, help="training budget (timed schedule)")
     d.add_argument("--seed", type=int, default=0)
-    args = ap.parse_args(argv)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The parser of every subcommand."""
+    ap = argparse.ArgumentParser(prog="siptraj", description="SIPTraj: map-free BEV-grounded trajectory prediction")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    for add in (add_generate, add_import, add_train, add_eval_predict, add_reports):
+        add(sub)
+    return ap
+
+
+# ------------------------------------------------------------------------------------- commands
+def run_generate(args) -> int:
+    """Generate the train, val and test splits asked for (a count of 0 skips a split)."""
+    from siptraj.data.bench.generate import generate_split
+
+    cfg = config_of(args)
+    for split in ("train", "val", "test"):
+        n = getattr(args, split)
+        if n > 0:
+            print(generate_split(args.out, split, n, cfg.data, seed=args.seed, workers=args.workers))
+    return 0
+
+
+def run_import(args) -> int:
+    """Import Argoverse 1 into the cache."""
+    from siptraj.data.av1 import import_av1, parse_splits
+
+    cfg = config_of(args)
+    import_av1(
+        args.src,
+        args.out,
+        parse_splits(args.splits),
+        cfg.data,
+        seed=args.seed,
+        targets=args.targets,
+        workers=args.workers,
+        min_history_frames=args.min_history_frames,
+    )
+    return 0
+
+
+def run_train(args) -> int:
+    """Train (validating on ``val`` where the cache has it), then save the nearest-neighbour bank."""
+    from siptraj.data.dataset import load_split
+    from siptraj.evaluation.baselines import write_nn_bank
+    from siptraj.evaluation.evaluate import validation_metrics
+    from siptraj.training.train import TrainConfig, train
+
+    cfg = config_of(args)
+    tr = load_split(args.data, "train", cfg.data)
+    va = load_split(args.data, "val", cfg.data) if (Path(args.data) / "val" / "manifest.json").exists() else None
+    tc = TrainConfig(
+        epochs=args.epochs,
+        batch_size=args.batch_size,
+        lr=args.lr,
+        seed=args.seed,
+        tensorboard=args.tensorboard,
+        max_minutes=args.max_minutes,
+        warmup_epochs=args.warmup_epochs,
+        timed_schedule=args.timed_schedule,
+        mirror_prob=args.mirror_prob,
+        repeat=args.repeat,
+        compile_rollout=args.compile_rollout,
+    )
+    train(cfg, tc, tr, args.out, va, init_from=args.init, validate=validation_metrics if va is not None else None)
+    write_nn_bank(tr, Path(args.out) / "model" / "nearest_neighbour.npz")
+    print(Path(args.out) / "model")
+    return 0
+
+
+def print_json(res: dict, out: str | None) -> int:
+    """Print ``res`` as indented JSON (and write it to ``out`` if given)."""
+    text = json.dumps(res, indent=1)
+    if out:
+        Path(out).write_text(text)
+    print(text)
+    return 0
+
+
+def eval_json(args, model, split, pred: np.ndarray, prob: np.ndarray, fo_info: dict, predict_s: float) -> dict:
+    """``siptraj eval --format json``: SIPTraj and the baselines' headline metrics, the feasible
+    output's counts and timing, and with ``--project`` the entry ``siptraj_projected``."""
+    from siptraj.evaluation.baselines import evaluate_with_baselines, headline_metrics
+    from siptraj.evaluation.evaluate import project_infeasible, state_prefix_of
+
+    cfg = model.config
+    dt_s = cfg.data.dt_s
+    res = evaluate_with_baselines(pred, prob, split, cfg, args.model, args.data, args.nn_bank)
+    res["siptraj"]["feasible_output"] = {"mode": cfg.decoder.feasible_output, **fo_info}
+    res["siptraj"]["predict_seconds_per_scenario"] = predict_s / max(len(split), 1)
+    if args.project > 0:
+        rows = np.arange(len(split))
+        t0 = time.perf_counter()
+        proj, info = project_infeasible(
+            pred, prob, split, rows, dt_s, args.project, prefix=state_prefix_of(split, rows, dt_s)
+        )
+        info["seconds_per_scenario"] = (time.perf_counter() - t0) / len(split)
+        res["siptraj_projected"] = {**headline_metrics(proj, prob, split, dt_s), "projection": info}
+    return res
+
+
+def eval_full(args, split, pred: np.ndarray, prob: np.ndarray, dt_s: float) -> dict:
+    """``siptraj eval --format full``: every metric and breakdown, and with ``--project`` the
+    entry ``after_projection``."""
+    from siptraj.evaluation.evaluate import evaluate_predictions, project_infeasible
+
+    res = evaluate_predictions(pred, prob, split, dt_s)
+    if args.project > 0:
+        proj, info = project_infeasible(pred, prob, split, np.arange(len(split)), dt_s, args.project)
+        res["after_projection"] = {**evaluate_predictions(proj, prob, split, dt_s), "projection": info}
+    return res
+
+
+def run_eval_predict(args) -> int:
+    """Predict a split with a model folder, then evaluate (``eval``) or write the table (``predict``)."""
+    from siptraj.data.dataset import load_split
+    from siptraj.evaluation.evaluate import predict, write_predictions
+    from siptraj.model.folder import load_inference
+
+    model = load_inference(args.model)
+    dt_s = model.config.data.dt_s
+    split = load_split(args.data, args.split, model.config.data)
+    t0 = time.perf_counter()
+    fo_info: dict = {}
+    pred, prob = predict(model, split, info=fo_info)
+    predict_s = time.perf_counter() - t0
+    if args.cmd == "eval" and args.format == "json":
+        return print_json(eval_json(args, model, split, pred, prob, fo_info, predict_s), args.out)
+    if args.cmd == "eval":
+        return print_json(eval_full(args, split, pred, prob, dt_s), args.out)
+    written = write_predictions(args.out, pred, prob, split, dt_s, args.history_out)
+    print(f"{args.out}: {written['rows']} rows, frame {'/'.join(written['frame'])}")
+    if args.history_out:
+        print(f"{args.history_out}: the targets' histories (kinprior audit {args.out} --history {args.history_out})")
+    return 0
+
+
+def run_av1_report(args) -> int:
+    """Write the Argoverse 1 report."""
+    from siptraj.evaluation.av1_report import write_av1_report
+
+    extra = {}
+    for item in args.extra:
+        name, eq, path = item.rpartition("=")  # the last "=": a name may hold one
+        if not eq:
+            raise ValueError(f"--extra: expected NAME=JSON, got {item!r}")
+        extra[name] = path
+    print(
+        write_av1_report(
+            args.out, args.model, args.data, args.split, args.metrics, args.log, extra, command=args.command
+        )
+    )
+    return 0
+
+
+def run_warm_compile(args) -> int:
+    """Compile the bounded rollout's step of a preset into inductor's cache."""
+    from siptraj.config import SIPTrajConfig
+    from siptraj.training.train import warm_compile
+
+    seconds = warm_compile(SIPTrajConfig.preset(args.preset), args.batch_size)
+    print(f"compiled the rollout step of the {args.preset} preset (batch {args.batch_size}) in {seconds:.0f} s")
+    return 0
+
+
+def run_demo(args) -> int:
+    """The README's main job (:func:`siptraj.demo.run_demo`)."""
+    from siptraj.demo import run_demo as demo
+
+    m = demo(args.out, n_train=args.train, epochs=args.epochs, max_minutes=args.max_minutes, seed=args.seed)
+    print(json.dumps(m, indent=1))
+    print(f"report: {Path(args.out) / 'report.md'}")
+    return 0
+
+
+#: subcommand -> the function that runs it.
+COMMANDS = {
+    "generate": run_generate,
+    "import": run_import,
+    "train": run_train,
+    "eval": run_eval_predict,
+    "predict": run_eval_predict,
+    "av1-report": run_av1_report,
+    "warm-compile": run_warm_compile,
+    "demo": run_demo,
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``siptraj generate | import | train | eval | predict | demo | av1-report | warm-compile``;
+    returns the exit code."""
+    args = build_parser().parse_args(argv)
     from siptraj.config import ConfigError
     from siptraj.data.dataset import DatasetError
-    from siptraj.training.train import CheckpointError
+    from siptraj.model.folder import CheckpointError
 
     try:
-        return _run(args)
+        return COMMANDS[args.cmd](args)
     except (DatasetError, ConfigError, CheckpointError, ValueError) as exc:
         print(f"siptraj {args.cmd}: error: {exc}", file=sys.stderr)
         return 2
-
-
-def _run(args) -> int:
-    if args.cmd == "generate":
-        from siptraj.data.bench.generate import generate_split
-
-        cfg = _cfg(args)
-        for split in ("train", "val", "test"):
-            n = getattr(args, split)
-            if n > 0:
-                print(generate_split(args.out, split, n, cfg, seed=args.seed, workers=args.workers))
-        return 0
-    if args.cmd == "import":
-        from siptraj.data.av1 import import_av1, parse_splits
-
-        cfg = _cfg(args)
-        import_av1(
-            args.src,
-            args.out,
-            parse_splits(args.splits),
-            cfg,
-            seed=args.seed,
-            targets=args.targets,
-            workers=args.workers,
-            min_history_frames=args.min_history_frames,
-        )
-        return 0
-    if args.cmd == "train":
-        from siptraj.data.dataset import load_split
-        from siptraj.training.train import TrainConfig, train
-
-        cfg = _cfg(args)
-        tr = load_split(args.data, "train", cfg)
-        va = load_split(args.data, "val", cfg) if (Path(args.data) / "val" / "manifest.json").exists() else None
-        train(
-            cfg,
-            TrainConfig(
-                epochs=args.epochs,
-                batch_size=args.batch_size,
-                lr=args.lr,
-                seed=args.seed,
-                tensorboard=args.tensorboard,
-                max_minutes=args.max_minutes,
-                warmup_epochs=args.warmup_epochs,
-                timed_schedule=args.timed_schedule,
-                mirror_prob=args.mirror_prob,
-                repeat=args.repeat,
-                compile_rollout=args.compile_rollout,
-            ),
-            tr,
-            args.out,
-            va,
-            init_from=args.init,
-        )
-        from siptraj.evaluation.baselines import write_nn_bank
-
-        write_nn_bank(tr, Path(args.out) / "model" / "nearest_neighbour.npz")
-        print(Path(args.out) / "model")
-        return 0
-    if args.cmd in ("eval", "predict"):
-        from siptraj.data.dataset import load_split
-        from siptraj.evaluation.evaluate import evaluate_predictions, predict
-        from siptraj.training.train import load_inference
-
-        model = load_inference(args.model)
-        cfg = model.config
-        split = load_split(args.data, args.split, cfg)
-        import time
-
-        t0 = time.perf_counter()
-        fo_info: dict = {}
-        pred, prob = predict(model, split, info=fo_info)
-        predict_s = time.perf_counter() - t0
-        if args.cmd == "eval" and args.format == "json":
-            from siptraj.evaluation.baselines import evaluate_with_baselines
-
-            res = evaluate_with_baselines(pred, prob, split, cfg, args.model, args.data, args.nn_bank)
-            res["siptraj"]["feasible_output"] = {"mode": cfg.feasible_output, **fo_info}
-            res["siptraj"]["predict_seconds_per_scenario"] = predict_s / max(len(split), 1)
-            if args.project > 0:
-                from siptraj.demo import project_infeasible
-                from siptraj.evaluation.baselines import headline_metrics
-                from siptraj.evaluation.evaluate import state_prefix_of
-
-                rows = np.arange(len(split))
-                t0 = time.perf_counter()
-                proj, info = project_infeasible(
-                    pred, prob, split, rows, cfg.dt_s, args.project, prefix=state_prefix_of(split, rows, cfg.dt_s)
-                )
-                info["seconds_per_scenario"] = (time.perf_counter() - t0) / len(split)
-                res["siptraj_projected"] = {**headline_metrics(proj, prob, split, cfg.dt_s), "projection": info}
-            text = json.dumps(res, indent=1)
-            if args.out:
-                Path(args.out).write_text(text)
-            print(text)
-            return 0
-        if args.cmd == "eval":
-            res = evaluate_predictions(pred, prob, split, cfg.dt_s)
-            if args.project > 0:
-                from siptraj.demo import project_infeasible
-
-                proj, info = project_infeasible(pred, prob, split, np.arange(len(split)), cfg.dt_s, args.project)
-                res["after_projection"] = {**evaluate_predictions(proj, prob, split, cfg.dt_s), "projection": info}
-            text = json.dumps(res, indent=1)
-            if args.out:
-                Path(args.out).write_text(text)
-            print(text)
-            return 0
-        from siptraj.evaluation.evaluate import write_predictions
-
-        written = write_predictions(args.out, pred, prob, split, cfg.dt_s, args.history_out)
-        print(f"{args.out}: {written['rows']} rows, frame {'/'.join(written['frame'])}")
-        if args.history_out:
-            print(
-                f"{args.history_out}: the targets' histories (kinprior audit {args.out} --history {args.history_out})"
-            )
-        return 0
-    if args.cmd == "av1-report":
-        from siptraj.evaluation.av1_report import write_av1_report
-
-        extra = {}
-        for item in args.extra:
-            name, eq, path = item.rpartition("=")  # the last "=": a name may hold one
-            if not eq:
-                raise ValueError(f"--extra: expected NAME=JSON, got {item!r}")
-            extra[name] = path
-        print(
-            write_av1_report(
-                args.out, args.model, args.data, args.split, args.metrics, args.log, extra, command=args.command
-            )
-        )
-        return 0
-    if args.cmd == "warm-compile":
-        from siptraj.config import SIPTrajConfig
-        from siptraj.training.train import warm_compile
-
-        seconds = warm_compile(SIPTrajConfig.preset(args.preset), args.batch_size)
-        print(f"compiled the rollout step of the {args.preset} preset (batch {args.batch_size}) in {seconds:.0f} s")
-        return 0
-    if args.cmd == "demo":
-        from siptraj.demo import run_demo
-
-        m = run_demo(args.out, n_train=args.train, epochs=args.epochs, max_minutes=args.max_minutes, seed=args.seed)
-        print(json.dumps(m, indent=1))
-        print(f"report: {Path(args.out) / 'report.md'}")
-        return 0
-    return 2
 
 
 if __name__ == "__main__":

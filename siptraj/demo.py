@@ -21,51 +21,12 @@ from siptraj.evaluation.evaluate import (
     evaluate_predictions,
     ground_truth_feasibility,
     predict,
-    smoothed_history_prefix,
+    project_infeasible,
+    validation_metrics,
 )
 from siptraj.training.train import TrainConfig, train
 
 METRICS = ("mADE5", "mADE10", "mFDE1", "mFDE10", "MR")
-
-
-def project_infeasible(
-    pred: np.ndarray,
-    prob: np.ndarray,
-    split,
-    rows: np.ndarray,
-    dt_s: float,
-    max_trajectories: int = 400,
-    prefix: np.ndarray | None = None,
-) -> tuple[np.ndarray, dict]:
-    """Project the (first ``max_trajectories``) modes infeasible after ``prefix`` (n, H, 2) onto
-    the class limits after it with kinprior (default prefix: the smoothed history's last points)."""
-    from kinprior.feasibility.audit import is_feasible
-    from kinprior.projection.project import project
-
-    out = np.array(pred, dtype=np.float64)  # projected modes sit within 1e-4 of a limit: no float32
-    hist = smoothed_history_prefix(split, rows, dt_s) if prefix is None else prefix
-    classes = [split.info[i]["agent_class"] for i in rows]
-    todo = []
-    for b in range(len(rows)):
-        ok = is_feasible(pred[b], dt_s, classes[b], history_m=hist[b], dtype=np.float64)
-        todo += [(b, k) for k in np.flatnonzero(~ok)]
-    todo = todo[:max_trajectories]
-    n_ok = n_infeasible = 0
-    t0 = time.time()
-    for cls in sorted({classes[b] for b, _ in todo}):
-        sel = [(b, k) for b, k in todo if classes[b] == cls]
-        res = project(np.stack([pred[b, k] for b, k in sel]), dt_s, cls, np.stack([hist[b] for b, _ in sel]), workers=2)
-        for (b, k), traj, ok, st in zip(sel, res.trajectories_m, res.success, res.status):
-            if ok:
-                out[b, k] = traj
-                n_ok += int(ok)
-            n_infeasible += st.startswith("infeasible")
-    return out, {
-        "projected": len(todo),
-        "succeeded": n_ok,
-        "infeasible": n_infeasible,
-        "seconds": round(time.time() - t0, 1),
-    }
 
 
 def _table(results: dict[str, dict]) -> str:
@@ -90,58 +51,37 @@ def _table(results: dict[str, dict]) -> str:
     return "\n".join(lines)
 
 
-def run_demo(
-    out_dir: str | Path,
-    n_train: int = 6000,
-    n_val: int = 400,
-    n_test: int = 1000,
-    epochs: int = 30,
-    max_minutes: float = 7.0,
-    seed: int = 0,
-    workers: int = 2,
-    progress: bool = True,
-) -> dict:
-    """Generate, train, evaluate, audit and project, write the report to ``out_dir``; the metrics."""
-    from siptraj.evaluation.plots import plot_scene, plot_training
-
-    t0 = time.time()
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    cfg = SIPTrajConfig.preset("cpu")
-    data = out / "data"
-    timings = {}
-    for split, n in (("train", n_train), ("val", n_val), ("test", n_test)):
+def generate_missing(data: Path, cfg: SIPTrajConfig, sizes: dict[str, int], seed: int, workers: int, progress: bool):
+    """Generate the splits of ``sizes`` (name -> samples) into ``data`` where they are missing."""
+    for split, n in sizes.items():
         if not (data / split / "manifest.json").exists():
-            generate_split(data, split, n, cfg, seed=seed, workers=workers, progress=progress)
-    timings["generate_s"] = round(time.time() - t0, 1)
-    tr, va, te = (load_split(data, s, cfg) for s in ("train", "val", "test"))
-    # a time budget: the learning rate warms up and follows its cosine over max_minutes (the
-    # schedule completes on any machine; epochs is only an upper bound), so the demo's length is
-    # bounded and its result is the end of a schedule, not a cut through one
-    # compile_rollout: the bounded rollout's step compiled once (under a minute, inside the budget),
-    # then each step takes about half of the eager one (validation/step_time.py)
-    tc = TrainConfig(epochs=epochs, seed=seed, max_minutes=max_minutes, timed_schedule=True, compile_rollout=True)
-    t1 = time.time()
-    model = train(cfg, tc, tr, out / "run", va, resume=True, progress=progress)
-    timings["train_s"] = round(time.time() - t1, 1)
+            generate_split(data, split, n, cfg.data, seed=seed, workers=workers, progress=progress)
 
+
+def evaluate_test(model, te, cfg: SIPTrajConfig, timings: dict) -> tuple[dict, np.ndarray, np.ndarray, dict]:
+    """SIPTraj and constant velocity on the test split, then SIPTraj's modes after projecting the
+    infeasible ones: (results by model, predictions, probabilities, the projection's counts);
+    ``timings`` receives ``evaluate_s`` and ``project_s``."""
     t2 = time.time()
     rows = np.arange(len(te))
+    dt_s = cfg.data.dt_s
     pred, prob = predict(model, te)
-    cv_pred, cv_prob = constant_velocity(te, cfg.n_modes, cfg.dt_s, cfg.future_steps)
+    cv_pred, cv_prob = constant_velocity(te, cfg.decoder.n_modes, dt_s, cfg.data.future_steps)
     results = {
-        "siptraj": evaluate_predictions(pred, prob, te, cfg.dt_s),
-        "constant_velocity": evaluate_predictions(cv_pred, cv_prob, te, cfg.dt_s),
+        "siptraj": evaluate_predictions(pred, prob, te, dt_s),
+        "constant_velocity": evaluate_predictions(cv_pred, cv_prob, te, dt_s),
     }
     timings["evaluate_s"] = round(time.time() - t2, 1)
     t3 = time.time()
-    proj, proj_info = project_infeasible(pred, prob, te, rows, cfg.dt_s)
-    results["siptraj_projected"] = evaluate_predictions(proj, prob, te, cfg.dt_s)
+    proj, proj_info = project_infeasible(pred, prob, te, rows, dt_s)
+    results["siptraj_projected"] = evaluate_predictions(proj, prob, te, dt_s)
     timings["project_s"] = round(time.time() - t3, 1)
-    t4 = time.time()
+    return results, pred, prob, proj_info
 
-    gt_feas = ground_truth_feasibility(te, cfg.dt_s)
-    metrics = {
+
+def headline(results: dict) -> dict:
+    """Per model the paper's metrics and the three infeasible rates (``metrics.json``)."""
+    return {
         name: {
             **{m: r["all"][m] for m in METRICS},
             "infeasible_rate": r["feasibility"]["infeasible_rate"],
@@ -150,15 +90,19 @@ def run_demo(
         }
         for name, r in results.items()
     }
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=1))
-    plot_training(out / "training.png", out / "run" / "log.csv")
+
+
+def plot_scenes(out: Path, te, pred: np.ndarray, prob: np.ndarray, dt_s: float) -> list[str]:
+    """Six test scenes spread over the split with SIPTraj's modes (the infeasible ones marked),
+    ``out/scene_<i>.png``; returns the file names."""
     from kinprior.feasibility.audit import is_feasible
+    from siptraj.evaluation.plots import plot_scene
 
     pics = []
     for i in np.linspace(0, len(te) - 1, 6).astype(int):
         b = te.batch([i])
         cls = te.info[i]["agent_class"]
-        infeas = ~is_feasible(pred[i], cfg.dt_s, cls, dtype=np.float64)
+        infeas = ~is_feasible(pred[i], dt_s, cls, dtype=np.float64)
         name = f"scene_{i:04d}.png"
         plot_scene(
             out / name,
@@ -173,19 +117,44 @@ def run_demo(
             title=f"test sample {i}: {te.info[i]['scenario']} ({cls}); red x: infeasible mode",
         )
         pics.append(name)
-    epochs_run = sum(1 for _ in open(out / "run" / "log.csv")) - 1
-    with open(out / "run" / "log.csv") as f:
-        steps_run = int(list(csv.DictReader(f))[-1]["steps"])
-    timings["report_s"] = round(time.time() - t4, 1)
-    timings["total_s"] = round(time.time() - t0, 1)
-    s, c = results["siptraj"]["all"]["mADE10"], results["constant_velocity"]["all"]["mADE10"]
-    gain = 100 * (1 - s / c)
+    return pics
+
+
+def scenario_rows(results: dict) -> str:
+    """The rows of the report's table by scenario: SIPTraj's and constant velocity's mADE10, SIPTraj's MR."""
     by_scn = results["siptraj"]["by_scenario"]
     cv_scn = results["constant_velocity"]["by_scenario"]
-    scen_lines = "\n".join(
+    return "\n".join(
         f"| {k} | {v['n']} | {v['mADE10']:.2f} | {cv_scn[k]['mADE10']:.2f} | {v['MR']:.3f} |" for k, v in by_scn.items()
     )
-    report = (
+
+
+def report_text(
+    out: Path,
+    seed: int,
+    cfg: SIPTrajConfig,
+    splits: tuple,
+    results: dict,
+    proj_info: dict,
+    gt_feas: dict,
+    timings: dict,
+    run_info: dict,
+    pics: list[str],
+) -> str:
+    """The demo's ``report.md``; ``run_info``: ``epochs``, ``steps`` and ``max_minutes`` of the training."""
+    tr, va, te = splits
+    D, K, T_f, dt_s, head = (
+        cfg.encoder.hidden_dim,
+        cfg.decoder.n_modes,
+        cfg.data.future_steps,
+        cfg.data.dt_s,
+        cfg.decoder.output_head,
+    )
+    epochs_run, steps_run, max_minutes = run_info["epochs"], run_info["steps"], run_info["max_minutes"]
+    s, c = results["siptraj"]["all"]["mADE10"], results["constant_velocity"]["all"]["mADE10"]
+    gain = 100 * (1 - s / c)
+    scen_lines = scenario_rows(results)
+    return (
         f"""# SIPTraj demo report
 
 Produced by `python -m siptraj demo --out {out}` (seed {seed}) in {timings["total_s"] / 60:.1f} min:
@@ -194,8 +163,8 @@ first of them compiling the rollout step), evaluation {timings["evaluate_s"]:.0f
 {timings["project_s"]:.0f} s, plots and report {timings["report_s"]:.0f} s.
 Benchmark: {len(tr)} train / {len(va)} val / {len(te)} test samples of the synthetic driving
 benchmark (map-free: the road is seen only through a sensor-like BEV), cpu preset
-(D={cfg.hidden_dim}, K={cfg.n_modes}, {cfg.future_steps} steps of {cfg.dt_s} s,
-output head `{cfg.output_head}`), trained on a {max_minutes:g}-minute budget ({epochs_run} epochs; the
+(D={D}, K={K}, {T_f} steps of {dt_s} s,
+output head `{head}`), trained on a {max_minutes:g}-minute budget ({epochs_run} epochs; the
 learning rate warms up over 5 % of the budget and follows a cosine to its end).
 
 ## Test split
@@ -238,6 +207,52 @@ marks a mode whose own motion the audit rejects).
         + "\n".join(f"![{p}]({p})" for p in pics)
         + "\n"
     )
+
+
+def run_demo(
+    out_dir: str | Path,
+    n_train: int = 6000,
+    n_val: int = 400,
+    n_test: int = 1000,
+    epochs: int = 30,
+    max_minutes: float = 7.0,
+    seed: int = 0,
+    workers: int = 2,
+    progress: bool = True,
+) -> dict:
+    """Generate, train, evaluate, audit and project, write the report to ``out_dir``; the metrics."""
+    from siptraj.evaluation.plots import plot_training
+
+    t0 = time.time()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    cfg = SIPTrajConfig.preset("cpu")
+    sizes = {"train": n_train, "val": n_val, "test": n_test}
+    generate_missing(out / "data", cfg, sizes, seed, workers, progress)
+    timings = {"generate_s": round(time.time() - t0, 1)}
+    tr, va, te = (load_split(out / "data", s, cfg.data) for s in ("train", "val", "test"))
+    # a time budget: the learning rate warms up and follows its cosine over max_minutes (the
+    # schedule completes on any machine; epochs is only an upper bound), so the demo's length is
+    # bounded and its result is the end of a schedule, not a cut through one
+    # compile_rollout: the bounded rollout's step compiled once (under a minute, inside the budget),
+    # then each step takes about half of the eager one (validation/step_time.py)
+    tc = TrainConfig(epochs=epochs, seed=seed, max_minutes=max_minutes, timed_schedule=True, compile_rollout=True)
+    t1 = time.time()
+    model = train(cfg, tc, tr, out / "run", va, resume=True, progress=progress, validate=validation_metrics)
+    timings["train_s"] = round(time.time() - t1, 1)
+    results, pred, prob, proj_info = evaluate_test(model, te, cfg, timings)
+    t4 = time.time()
+    gt_feas = ground_truth_feasibility(te, cfg.data.dt_s)
+    metrics = headline(results)
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=1))
+    plot_training(out / "training.png", out / "run" / "log.csv")
+    pics = plot_scenes(out, te, pred, prob, cfg.data.dt_s)
+    with open(out / "run" / "log.csv") as f:
+        log = list(csv.DictReader(f))
+    run_info = {"epochs": len(log), "steps": int(log[-1]["steps"]), "max_minutes": max_minutes}
+    timings["report_s"] = round(time.time() - t4, 1)
+    timings["total_s"] = round(time.time() - t0, 1)
+    report = report_text(out, seed, cfg, (tr, va, te), results, proj_info, gt_feas, timings, run_info, pics)
     (out / "report.md").write_text(report)
     (out / "results_full.json").write_text(
         json.dumps({"results": results, "projection": proj_info, "ground_truth": gt_feas, "timings": timings}, indent=1)

@@ -291,6 +291,42 @@ class Tally:
 
 
 TALLY = Tally()
+
+#: entry -> the outcomes in which the property judged an output (a file read and checked, a
+#: command that ran to a verdict, a report checked against the strict check); the rest (inputs
+#: rightly rejected) prove only that bad input is refused. None: every outcome is a judgment.
+JUDGED: dict[str, tuple[str, ...] | None] = {
+    "readers": ("read",),
+    "describe": ("exit 0",),
+    "audit": ("exit 0", "exit 1"),
+    "project": ("exit 0", "exit 1"),
+    "audit_api": ("judged",),
+    "kinematics": ("checked",),
+    "losses": ("finite",),
+    "losses_nan_inputs": None,
+}
+#: entry -> the least share of its cases that must be judged: a reader or command that rejected
+#: (nearly) everything would otherwise pass the campaign. Judged shares measured on the quick
+#: subset (derandomised): readers 0.47, describe 0.50, audit 0.40, project 0.62, audit_api 0.42,
+#: kinematics 1.0, losses 0.80; on 10,000 cases audit_api 0.31.
+MIN_JUDGED_SHARE: dict[str, float] = {
+    "readers": 0.25,
+    "describe": 0.25,
+    "audit": 0.25,
+    "project": 0.25,
+    "audit_api": 0.2,
+    "kinematics": 0.9,
+    "losses": 0.5,
+    "losses_nan_inputs": 0.9,
+}
+
+
+def judged_cases(entry: str, counts: dict[str, int]) -> int:
+    """How many of an entry's counted outcomes are judgments (:data:`JUDGED`)."""
+    keep = JUDGED[entry]
+    return sum(n for outcome, n in counts.items() if keep is None or outcome in keep)
+
+
 #: entry -> perf_counter deadline; cases generated after it are counted as not run
 DEADLINE: dict[str, float] = {}
 

@@ -184,7 +184,7 @@ def model_snapshot(out: dict[str, np.ndarray], tmp: Path) -> None:
     torch.set_num_threads(1)
     for head in ("positions", "bounded_rollout"):
         for preset in ("cpu", "av1"):
-            cfg = dataclasses.replace(siptraj.SIPTrajConfig.preset(preset), output_head=head)
+            cfg = siptraj.SIPTrajConfig.preset(preset).replace(output_head=head)
             torch.manual_seed(0)
             model = siptraj.SIPTraj(cfg)
             batch = siptraj.example_batch(cfg, batch_size=3, seed=1)

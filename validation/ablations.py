@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import json
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -72,29 +71,31 @@ def main(argv=None) -> None:
     data, out = Path(args.data), Path(args.out)
     for split, n in (("train", args.train), ("val", 200), ("test", 1000)):
         if not (data / split / "manifest.json").exists():
-            generate_split(data, split, n, cfg0, seed=0)
-    tr = _Head(load_split(data, "train", cfg0), args.train)
-    te = load_split(data, "test", cfg0)
-    cv = evaluate_predictions(*constant_velocity(te, cfg0.n_modes, cfg0.dt_s, cfg0.future_steps), te, cfg0.dt_s)
+            generate_split(data, split, n, cfg0.data, seed=0)
+    tr = _Head(load_split(data, "train", cfg0.data), args.train)
+    te = load_split(data, "test", cfg0.data)
+    cv = evaluate_predictions(
+        *constant_velocity(te, cfg0.decoder.n_modes, cfg0.data.dt_s, cfg0.data.future_steps), te, cfg0.data.dt_s
+    )
     rows = {"constant velocity": cv}
     names = list(VARIANTS)
     if args.only:  # in the order given
         names = [n for p in args.only for n in VARIANTS if n.startswith(p)]
     for name in names:
         switches = VARIANTS[name]
-        cfg = replace(cfg0, **switches)
+        cfg = cfg0.replace(**switches)
         run = out / name.split()[0].lower().replace("_", "")
         model = train(
             cfg, TrainConfig(epochs=args.epochs, seed=0, threads=args.threads), tr, run, resume=True, progress=False
         )
         pred, prob = predict(model, te)
-        rows[name] = evaluate_predictions(pred, prob, te, cfg.dt_s)
+        rows[name] = evaluate_predictions(pred, prob, te, cfg.data.dt_s)
         print(name, json.dumps(rows[name]["all"]), flush=True)
         if name.startswith("B3") and args.project:
-            from siptraj.demo import project_infeasible
+            from siptraj.evaluation.evaluate import project_infeasible
 
-            proj, info = project_infeasible(pred, prob, te, np.arange(len(te)), cfg.dt_s, args.project)
-            rows["B3 + projection"] = evaluate_predictions(proj, prob, te, cfg.dt_s)
+            proj, info = project_infeasible(pred, prob, te, np.arange(len(te)), cfg.data.dt_s, args.project)
+            rows["B3 + projection"] = evaluate_predictions(proj, prob, te, cfg.data.dt_s)
             print("B3 + projection", json.dumps(info), flush=True)
         _write(rows, out, len(tr), args.epochs, len(te))  # after every variant: a killed run keeps its rows
     print(_write(rows, out, len(tr), args.epochs, len(te)))

@@ -8,7 +8,7 @@ futures that are feasible by any reasonable standard, and of the same futures wi
 
 * each scenario's AGENT track, all 50 frames (history and future together), smoothed by kinprior
   on the frame clock (frame k at k x 0.1 s, the clock the predictions live on) with
-  :data:`kinprior.io.av1.AV1_NOISE`; the state at frame 19 and the smoothed future (frames
+  :data:`kinprior.smoothing.presets.AV1_NOISE`; the state at frame 19 and the smoothed future (frames
   20-49), judged after that state: strictly, and with the tolerance policy under test;
 * faults injected into that smoothed future at its first point (the junction) and at 1 s and 2 s
   (:func:`fault`): a 3 m jump sideways, a brake at 15 m/s^2 from the speed there until standstill
@@ -36,7 +36,8 @@ from pathlib import Path
 
 import numpy as np
 
-from kinprior.feasibility.audit import AFTER_STATE, QUANTITIES, TolerancePolicy, audit
+from kinprior.feasibility.audit import QUANTITIES, audit
+from kinprior.feasibility.tolerance import AFTER_STATE, TolerancePolicy
 from kinprior.kinematics import state_prefix
 from validation.feasibility_real import inject
 
@@ -56,8 +57,8 @@ def smoothed_agents(scenarios) -> dict[str, np.ndarray]:
     ``speed`` (S,) the smoothed speed at frame 19 (city frame, metres).
     """
     from kinprior.core.tracks import Track
-    from kinprior.io.av1 import AV1_NOISE
     from kinprior.smoothing import smooth_tracks
+    from kinprior.smoothing.presets import AV1_NOISE
 
     tracks, keep = [], []
     for i, sc in enumerate(scenarios):
@@ -118,7 +119,7 @@ def verdict(traj: np.ndarray, prefix: np.ndarray, policy: TolerancePolicy) -> tu
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--position-tolerance-m", type=float, default=AFTER_STATE.position_tolerance_m)
-    ap.add_argument("--curvature-gate-mps", type=float, default=AFTER_STATE.min_speed_for_curvature_mps)
+    ap.add_argument("--curvature-gate-mps", type=float, default=AFTER_STATE.gate_speed_mps)
     ap.add_argument("--scenarios", type=int, default=3000)
     args = ap.parse_args(argv)
     if not AV1.exists():
@@ -131,7 +132,7 @@ def main(argv=None) -> int:
     policy = TolerancePolicy("position", args.position_tolerance_m, args.curvature_gate_mps)
     print(
         f"{len(data['number'])} AGENT tracks present in all 50 frames; policy: {policy.position_tolerance_m} m, "
-        f"curvature gate {policy.min_speed_for_curvature_mps} m/s ({time.perf_counter() - t0:.0f} s)",
+        f"curvature gate {policy.gate_speed_mps} m/s ({time.perf_counter() - t0:.0f} s)",
         flush=True,
     )
     h = data["raw_history"]

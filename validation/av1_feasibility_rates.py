@@ -20,7 +20,7 @@ from kinprior.feasibility.strict import is_feasible
 from siptraj.data.dataset import load_split
 from siptraj.evaluation.baselines import constant_velocity_mean, raw_target_history
 from siptraj.evaluation.evaluate import predict, smoothed_history_prefix
-from siptraj.training.train import load_inference
+from siptraj.model.folder import load_inference
 
 
 def rates(pred: np.ndarray, split, dt_s: float) -> tuple[float, float, float]:
@@ -49,13 +49,13 @@ def main(argv: list[str] | None = None) -> int:
     for path in args.models:
         model = load_inference(path)
         cfg = model.config
-        split = load_split(args.data, args.split, cfg)
+        split = load_split(args.data, args.split, cfg.data)
         pred, _ = predict(model, split)
-        a, s, r = rates(pred, split, cfg.dt_s)
-        name = f"{path} ({cfg.output_head}, use_bev {cfg.use_bev})"
+        a, s, r = rates(pred, split, cfg.data.dt_s)
+        name = f"{path} ({cfg.decoder.output_head}, use_bev {cfg.ablations.use_bev})"
         print(f"| {name} | {100 * a:.1f} % | {100 * s:.1f} % | {100 * r:.1f} % |")
-    cv, _ = constant_velocity_mean(split, 1, cfg.future_steps)
-    a, s, r = rates(cv, split, cfg.dt_s)
+    cv, _ = constant_velocity_mean(split, 1, cfg.data.future_steps)
+    a, s, r = rates(cv, split, cfg.data.dt_s)
     print(f"| constant velocity (whole-history mean) | {100 * a:.1f} % | {100 * s:.1f} % | {100 * r:.1f} % |")
     return 0
 

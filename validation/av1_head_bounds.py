@@ -32,7 +32,8 @@ import numpy as np
 import torch
 
 from kinprior.dynamics.rollout import bounded_rollout, rollout_bounds, track_rollout
-from kinprior.feasibility.audit import AFTER_STATE, QUANTITIES, audit
+from kinprior.feasibility.audit import QUANTITIES, audit
+from kinprior.feasibility.tolerance import AFTER_STATE
 from kinprior.projection.project import project
 from siptraj.config import SIPTrajConfig
 from siptraj.data.dataset import load_split
@@ -71,9 +72,9 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
     cfg = SIPTrajConfig.preset(args.preset)
-    sp = load_split(args.data, args.split, cfg)
+    sp = load_split(args.data, args.split, cfg.data)
     rows = np.arange(len(sp) if not args.limit else min(args.limit, len(sp)))
-    dt = cfg.dt_s
+    dt = cfg.data.dt_s
     classes = [sp.info[i]["agent_class"] for i in rows]
     raw = np.asarray(sp.arrays["fut"])[rows].astype(np.float64)
     smooth_all, own_all = smoothed_ground_truth(sp, dt)
@@ -98,7 +99,7 @@ def main(argv=None) -> int:
             + ", ".join(f"{q} {100 * strict.violated(q).mean():.1f} %" for q in QUANTITIES if strict.violated(q).any())
         )
     cls_list = classes
-    S = spline_projection(cfg.future_steps, cfg.trajectory_basis or cfg.future_steps).double().numpy()
+    S = spline_projection(cfg.data.future_steps, cfg.decoder.trajectory_basis or cfg.data.future_steps).double().numpy()
     for label, future in (("raw", raw), ("smoothed", smooth)):
         tgt = torch.tensor(future)
         print(f"\n(b) bounded_rollout, controls fitted to the {label} future ({args.iterations} Adam steps)")
@@ -128,7 +129,7 @@ def main(argv=None) -> int:
         fit = np.einsum("ts,nsc->ntc", S, future)
         e = ade(fit, future)
         print(
-            f"(c) positions head: the span of {cfg.trajectory_basis} cubic B-splines, least squares to the "
+            f"(c) positions head: the span of {cfg.decoder.trajectory_basis} cubic B-splines, least squares to the "
             f"{label} future\n"
             f"  {'':<44} ADE mean {e.mean():.3f} m, median {np.median(e):.3f}, p90 {np.percentile(e, 90):.3f}"
         )

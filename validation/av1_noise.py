@@ -15,7 +15,7 @@ from pathlib import Path
 
 from kinprior.core.tracks import Track
 from kinprior.io.av1 import AV1_HISTORY_FRAMES, read_av1_scenarios
-from kinprior.smoothing.kalman import fit_noise
+from kinprior.smoothing.fitting import fit_noise
 
 SRC = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "argoverse1" / "forecasting_3000.parquet"
 

@@ -18,7 +18,6 @@ Run (after ``siptraj import av1``, e.g. by ``bash scripts/av1.sh``):
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import time
 
 import numpy as np
@@ -43,15 +42,15 @@ def main(argv: list[str] | None = None) -> int:
     base = SIPTrajConfig.preset("av1")
     if args.compare == "bev":
         variants = {
-            "use_bev on": (dataclasses.replace(base, use_bev=True), True, False),
-            "use_bev off": (dataclasses.replace(base, use_bev=False), True, False),
+            "use_bev on": (base.replace(use_bev=True), True, False),
+            "use_bev off": (base.replace(use_bev=False), True, False),
         }
     else:
         variants = {"packed, fused AdamW": (base, True, True), "every slot, plain AdamW": (base, False, False)}
     rng = np.random.default_rng(0)
     models = {}
     for name, (cfg, packed, fused) in variants.items():
-        split = load_split(args.data, "train", cfg, verify=False)
+        split = load_split(args.data, "train", cfg.data, verify=False)
         torch.manual_seed(0)
         model = SIPTraj(cfg)
         model.pre_encoder.packed = packed

@@ -27,9 +27,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--split", default="train")
     args = parser.parse_args(argv)
     cfg = SIPTrajConfig.preset("av1")
-    split = load_split(args.data, args.split, cfg, verify=False)
+    split = load_split(args.data, args.split, cfg.data, verify=False)
     fut = np.asarray(split.arrays["fut"], dtype=np.float64)  # (S, T_f, 2), target frame
-    cv, _ = constant_velocity_mean(split, 1, cfg.future_steps)
+    cv, _ = constant_velocity_mean(split, 1, cfg.data.future_steps)
     ade = np.linalg.norm(cv[:, 0] - fut, axis=-1).mean(1)
     side = np.abs(fut[:, -1, 1]) > 2.0
     kinds = np.array([info.get("object_type", "?") for info in split.info])

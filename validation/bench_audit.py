@@ -17,7 +17,7 @@ import time
 import numpy as np
 
 from kinprior import kinematics as K
-from kinprior.constraints.feasible_set import FEASIBLE_SET, gate_of
+from kinprior.constraints import FEASIBLE_SET, gate_of
 from kinprior.core.limits import default_limits
 from kinprior.feasibility.audit import audit, is_feasible
 

@@ -24,7 +24,7 @@ def main(argv=None) -> None:
     root = tempfile.mkdtemp()
     try:
         t = time.perf_counter()
-        generate_split(root, "train", args.n, cfg, seed=0, workers=args.workers, progress=False)
+        generate_split(root, "train", args.n, cfg.data, seed=0, workers=args.workers, progress=False)
         dt = time.perf_counter() - t
     finally:
         shutil.rmtree(root)

@@ -41,7 +41,8 @@ import numpy as np
 from kinprior import kinematics as K
 from kinprior.core.limits import default_limits
 from kinprior.feasibility.audit import AUDIT_CURVATURE_EPS_MPS, is_feasible
-from kinprior.projection.project import BOUND_MARGIN, project
+from kinprior.projection.bounds import BOUND_MARGIN
+from kinprior.projection.project import project
 
 DT, T = 0.1, 60
 
@@ -277,19 +278,20 @@ def main(argv: list[str] | None = None) -> int:
     )
     print(f"kinprior ipopt: IPOPT iterations median {int(np.median(runs[2][4].iterations))}")
     # the hand-off: IPOPT on what the interior point leaves, from its last iterate or from the input
-    from kinprior.projection import ipm
-    from kinprior.projection.project import BOUND_MARGIN, curvature_gate, project_with_ipopt
+    from kinprior.projection import loop
+    from kinprior.projection.bounds import BOUND_MARGIN, curvature_gate
+    from kinprior.projection.ipopt import project_with_ipopt
 
     gate = curvature_gate(Y, None, DT, lim)
     t0 = time.perf_counter()
-    res = ipm.solve(Y, None, DT, lim, np.ones(T), gate, BOUND_MARGIN)
+    res = loop.solve(Y, None, DT, lim, np.ones(T), gate, BOUND_MARGIN)
     t_one = time.perf_counter() - t0
     halves = np.array_split(np.arange(len(Y)), 2)
     t0 = time.perf_counter()
     with ProcessPoolExecutor(max_workers=2) as pool:
         list(
             pool.map(
-                ipm.solve,
+                loop.solve,
                 [Y[j] for j in halves],
                 [None, None],
                 [DT, DT],

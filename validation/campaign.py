@@ -93,25 +93,24 @@ def _train_stats(run: Path) -> dict:
 def evaluate_run(model_dir: str | Path, data: str | Path, split: str, overrides: dict | None = None) -> dict:
     """``siptraj eval --format json`` of a model folder, with optional config overrides applied
     to the loaded model (e.g. its ``feasible_output``), in this process."""
-    import dataclasses
 
     from siptraj.data.dataset import load_split
     from siptraj.evaluation.baselines import evaluate_with_baselines
     from siptraj.evaluation.evaluate import predict
-    from siptraj.training.train import load_inference
+    from siptraj.model.folder import load_inference
 
     model = load_inference(model_dir)
     if overrides:
-        model.config = dataclasses.replace(model.config, **overrides)
+        model.config = model.config.replace(**overrides)
     cfg = model.config
-    sp = load_split(data, split, cfg)
+    sp = load_split(data, split, cfg.data)
     t0 = time.perf_counter()
     info: dict = {}
     pred, prob = predict(model, sp, info=info)
     seconds = time.perf_counter() - t0
     res = evaluate_with_baselines(pred, prob, sp, cfg, model_dir, data)
     res["siptraj"]["predict_seconds_per_scenario"] = seconds / len(sp)
-    res["siptraj"]["feasible_output"] = {"mode": cfg.feasible_output, **info}
+    res["siptraj"]["feasible_output"] = {"mode": cfg.decoder.feasible_output, **info}
     return res
 
 

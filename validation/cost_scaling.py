@@ -18,7 +18,6 @@ Run::
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 import subprocess
@@ -41,7 +40,7 @@ def child(preset: str, field: str, value: int, steps: int, threads: int, data: s
     import torch
 
     from siptraj.config import SIPTrajConfig
-    from siptraj.data.batch import example_batch
+    from siptraj.data.example import example_batch
     from siptraj.model.network import SIPTraj
     from siptraj.training.train import retain_freed_memory, train_step
 
@@ -54,7 +53,7 @@ def child(preset: str, field: str, value: int, steps: int, threads: int, data: s
     if field == "batch_size":
         batch_size = value
     else:
-        cfg = dataclasses.replace(cfg, **{field: value})
+        cfg = cfg.replace(**{field: value})
     torch.manual_seed(0)
     model = SIPTraj(cfg)
     opt = torch.optim.AdamW(model.parameters(), lr=1e-4, fused=True)
@@ -62,7 +61,7 @@ def child(preset: str, field: str, value: int, steps: int, threads: int, data: s
         from siptraj.data.dataset import load_split
         from siptraj.training.train import fit_model_anchors
 
-        split = load_split(data, "train", cfg, verify=False)
+        split = load_split(data, "train", cfg.data, verify=False)
         fit_model_anchors(model, split)
         rng = np.random.default_rng(0)
         batches = [split.batch(np.sort(rng.choice(len(split), batch_size, replace=False))) for _ in range(steps + 1)]
@@ -110,11 +109,12 @@ def main(argv: list[str] | None = None) -> int:
     from siptraj.config import SIPTrajConfig
 
     cfg = SIPTrajConfig.preset(args.preset)
-    own = {"batch_size": 32, "max_agents": cfg.max_agents, "future_steps": cfg.future_steps}
+    own = {"batch_size": 32, "max_agents": cfg.data.max_agents, "future_steps": cfg.data.future_steps}
     base = run_child(args.preset, "batch_size", 32, args.steps, args.threads, args.data)
     source = f"batches of {args.data}" if args.data else "example_batch scenes"
     print(
-        f"preset {args.preset} (batch 32, {cfg.max_agents} agents, {cfg.future_steps} future steps), {source}, "
+        f"preset {args.preset} (batch 32, {cfg.data.max_agents} agents, {cfg.data.future_steps} future steps), "
+        f"{source}, "
         f"{args.threads} thread(s), {args.steps} timed steps per row, each row its own process\n"
     )
     print("| axis | value | median s / step | p90 s / step | x the preset's step | samples / s | peak memory MiB |")

@@ -3,9 +3,9 @@
 ``../shared/data/argoverse1/forecasting_3000.parquet`` (3,000 scenarios of 5 s; read with
 :func:`kinprior.io.av1.read_av1`): the ``AGENT`` and ``AV`` tracks (vehicles) are smoothed
 (``--noise default``: kinprior's class defaults, what ``kinprior audit --tracks`` uses;
-``--noise av1``: :data:`kinprior.io.av1.AV1_NOISE`, fitted on these tracks by the Argoverse 1
+``--noise av1``: :data:`kinprior.smoothing.presets.AV1_NOISE`, fitted on these tracks by the Argoverse 1
 reader's author), resampled from Argoverse 1's jittering clock (+-6 % around 0.1 s) to a uniform
-0.1 s grid (:func:`kinprior.workflows.review.resample_smoothed`, quintic Hermite on the
+0.1 s grid (:func:`kinprior.workflows.track_review.resample_smoothed`, quintic Hermite on the
 smoothed position, velocity and acceleration), and each whole track (a window of about 5 s) is
 audited with the vehicle limits: strictly, and with the ``MEASURED`` tolerance. The scenarios
 are split in two by number (even: ``calibration``, odd: ``held-out``): a tolerance change may be
@@ -17,7 +17,7 @@ middle), a 15 m/s^2 lateral push for 1 s, a reversal (above 2 m/s). A fault is f
 window is infeasible with the ``MEASURED`` tolerance.
 
 With ``--qa``, instead: what ``kinprior audit --tracks`` reports on the raw tracks
-(:func:`kinprior.workflows.review.audit_tracks`, default noise, ``MEASURED``): the share of
+(:func:`kinprior.workflows.track_review.audit_tracks`, default noise, ``MEASURED``): the share of
 real vehicle tracks called infeasible, and of the same tracks with an ID switch (every
 observation from the middle on moved 3 m sideways, before smoothing) called infeasible.
 
@@ -33,8 +33,9 @@ from pathlib import Path
 
 import numpy as np
 
-from kinprior.feasibility.audit import MEASURED, QUANTITIES, TolerancePolicy, audit
-from kinprior.workflows.review import resample_smoothed, sampling_runs
+from kinprior.feasibility.audit import QUANTITIES, audit
+from kinprior.feasibility.tolerance import MEASURED, TolerancePolicy
+from kinprior.workflows.track_review import resample_smoothed, sampling_runs
 from validation.feasibility_real import inject
 
 AV1 = Path(__file__).resolve().parents[2] / "shared" / "data" / "argoverse1" / "forecasting_3000.parquet"
@@ -67,7 +68,7 @@ def main() -> int:
     parser.add_argument(
         "--curvature-gate-mps",
         type=float,
-        default=MEASURED.min_speed_for_curvature_mps,
+        default=MEASURED.gate_speed_mps,
         help="the policy's curvature / yaw-rate gate speed (0: the class's)",
     )
     parser.add_argument("--scenarios", type=int, default=3000, help="read only the first N scenarios")
@@ -76,7 +77,8 @@ def main() -> int:
     if not AV1.exists():
         print(f"{AV1} not found")
         return 0
-    from kinprior.io.av1 import AV1_NOISE, read_av1_scenarios, scenario_tracks
+    from kinprior.io.av1 import read_av1_scenarios, scenario_tracks
+    from kinprior.smoothing.presets import AV1_NOISE
 
     t0 = time.perf_counter()
     scenarios = read_av1_scenarios(AV1)[: args.scenarios]
@@ -93,7 +95,7 @@ def main() -> int:
     print(
         f"{len(scenarios)} scenarios, {len(tracks)} vehicle tracks (AGENT, AV), {len(wins)} windows, "
         f"noise {args.noise}, "
-        f"position tolerance {policy.position_tolerance_m} m, curvature gate {policy.min_speed_for_curvature_mps} m/s "
+        f"position tolerance {policy.position_tolerance_m} m, curvature gate {policy.gate_speed_mps} m/s "
         f"({time.perf_counter() - t0:.0f} s)",
         flush=True,
     )
@@ -149,7 +151,7 @@ def qa(tracks, noise, t0: float) -> int:
     """audit_tracks on the raw vehicle tracks, and on them with a 3 m ID switch at the middle."""
     import dataclasses
 
-    from kinprior.workflows.review import audit_tracks
+    from kinprior.workflows.track_review import audit_tracks
 
     switched = []
     for tr in tracks:

@@ -22,7 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from kinprior.feasibility.audit import MEASURED, audit
+from kinprior.feasibility.audit import audit
+from kinprior.feasibility.tolerance import MEASURED
 from kinprior.io import read_av2_sensor_log, read_kitti_tracking
 from kinprior.smoothing import smooth_tracks
 

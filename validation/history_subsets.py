@@ -19,7 +19,7 @@ from siptraj.config import SIPTrajConfig
 from siptraj.data.dataset import load_split
 from siptraj.evaluation.evaluate import constant_velocity, predict
 from siptraj.evaluation.metrics import feasibility_metrics
-from siptraj.training.train import load_inference
+from siptraj.model.folder import load_inference
 
 
 def main(argv=None) -> None:
@@ -29,11 +29,13 @@ def main(argv=None) -> None:
     ap.add_argument("--models", nargs="*", default=[])
     args = ap.parse_args(argv)
     cfg0 = SIPTrajConfig.preset("cpu")
-    te = load_split(args.data, args.split, cfg0)
+    te = load_split(args.data, args.split, cfg0.data)
     hist = np.asarray(te.arrays["agent_hist"])[:, 0, -3:, :2]
     ok = np.asarray(te.arrays["agent_mask"])[:, 0, -3:].all(-1)
     classes = [i["agent_class"] for i in te.info]
-    preds = {"constant velocity": constant_velocity(te, cfg0.n_modes, cfg0.dt_s, cfg0.future_steps)[0]}
+    preds = {
+        "constant velocity": constant_velocity(te, cfg0.decoder.n_modes, cfg0.data.dt_s, cfg0.data.future_steps)[0]
+    }
     for path in args.models:
         preds[path] = predict(load_inference(path), te)[0]
     print(f"{ok.sum()} of {len(ok)} samples with the last three history steps observed")
@@ -42,7 +44,7 @@ def main(argv=None) -> None:
     for name, p in preds.items():
         rates = []
         for rows in (np.arange(len(ok)), np.flatnonzero(ok), np.flatnonzero(~ok)):
-            r = feasibility_metrics(p[rows], [classes[i] for i in rows], cfg0.dt_s, history=hist[rows])
+            r = feasibility_metrics(p[rows], [classes[i] for i in rows], cfg0.data.dt_s, history=hist[rows])
             rates.append(f"{100 * r['infeasible_rate']:.1f} %")
         print(f"| {name} | " + " | ".join(rates) + " |")
 

@@ -1,4 +1,4 @@
-"""How often ``kinprior.workflows.review.raw_jump`` flags real tracks, and how often it finds an
+"""How often ``kinprior.workflows.track_review.raw_jump`` flags real tracks, and how often it finds an
 injected identity swap.
 
 Real tracks: the KITTI tracking sequences, the AV2 sensor logs and the AV2 scenario under
@@ -20,7 +20,7 @@ import numpy as np
 
 from kinprior.core.limits import resolve_limits
 from kinprior.io.detect import read_tracks
-from kinprior.workflows.review import raw_jump
+from kinprior.workflows.track_review import raw_jump
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 

@@ -32,7 +32,7 @@ SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
 
 def _model(path: str | None) -> SIPTraj:
     if path:
-        from siptraj.training.train import load_inference
+        from siptraj.model.folder import load_inference
 
         return load_inference(path)
     torch.manual_seed(0)
@@ -42,7 +42,7 @@ def _model(path: str | None) -> SIPTraj:
 def _run(model, samples, classes, label, out_dir: Path | None = None):
     cfg = model.config
     batch = collate(samples)
-    batch.validate(cfg)
+    batch.validate(cfg.data)
     with torch.no_grad():
         out = model(batch)
     pred, prob = out.trajectories.numpy(), out.probabilities.numpy()
@@ -53,8 +53,8 @@ def _run(model, samples, classes, label, out_dir: Path | None = None):
     infeasible = np.zeros(pred.shape[:2], bool)
     after = np.zeros(pred.shape[:2], bool)
     for i, c in enumerate(classes):
-        infeasible[i] = ~audit(pred[i], cfg.dt_s, c).strictly_feasible
-        after[i] = ~audit(pred[i], cfg.dt_s, c, history_m=hist[i]).strictly_feasible
+        infeasible[i] = ~audit(pred[i], cfg.data.dt_s, c).strictly_feasible
+        after[i] = ~audit(pred[i], cfg.data.dt_s, c, history_m=hist[i]).strictly_feasible
     print(
         f"{label}: {len(samples)} targets, mADE10 {m.get('mADE10', float('nan')):.2f} m "
         f"(on {int(keep.sum())} with a future), infeasible modes {100 * infeasible.mean():.1f} % "
@@ -101,17 +101,17 @@ def main(argv=None) -> None:
             t_now = int(sweeps[0].stem) * 1e-9
             pts = read_av2_sweep(sweeps[0])
             world_from_ego = ego_pose_se2(tracks, "ego", t_now)
-            bev = lidar_bev(cfg, pts, tracks, t_now, world_from_ego)
+            bev = lidar_bev(cfg.data, pts, tracks, t_now, world_from_ego)
             print(
                 f"{log.name[:8]}: sweep {sweeps[0].name}: {len(pts)} points -> BEV {bev.shape}, "
                 f"ground cells {100 * (bev[0] > 0).mean():.1f} %, paint cells {100 * (bev[2] > 0).mean():.1f} %, "
                 f"occupied cells {100 * (bev[3] > 0).mean():.1f} %"
             )
-            samples, ids = samples_at(tracks, t_now, cfg, bev, world_from_ego, ego_id="ego")
+            samples, ids = samples_at(tracks, t_now, cfg.data, bev, world_from_ego, ego_id="ego")
             if not samples:
                 t0 = min(t.timestamps_s[0] for t in tracks)
                 print(
-                    f"{log.name[:8]}: no vehicle with {cfg.history_steps} history steps at the sweep "
+                    f"{log.name[:8]}: no vehicle with {cfg.data.history_steps} history steps at the sweep "
                     f"({t_now - t0:.1f} s into the log)"
                 )
                 continue
@@ -125,8 +125,8 @@ def main(argv=None) -> None:
         t_now = t0 + 4.9  # AV2: 5 s observed, 6 s to predict
         ego = next((t.track_id for t in tracks if t.track_id == "AV"), tracks[0].track_id)
         pose = ego_pose_se2(tracks, ego, t_now)
-        bev = lidar_bev(cfg, None, tracks, t_now, pose)
-        samples, ids = samples_at(tracks, t_now, cfg, bev, pose, ego_id=ego, max_range_m=60.0)
+        bev = lidar_bev(cfg.data, None, tracks, t_now, pose)
+        samples, ids = samples_at(tracks, t_now, cfg.data, bev, pose, ego_id=ego, max_range_m=60.0)
         classes = [next(t.object_class for t in tracks if t.track_id == i) for i in ids]
         _run(model, samples, classes, f"av2_scenario_{scen.parent.name[:8]}", out)
     kitti = SHARED / "kitti_tracking"
@@ -134,12 +134,12 @@ def main(argv=None) -> None:
     for label in sorted((kitti / "label_02").glob("*.txt")):
         tracks = read_kitti_tracking(label)
         t0 = min(t.timestamps_s[0] for t in tracks)
-        t_now = t0 + (cfg.history_steps - 1) * cfg.dt_s + 0.5
+        t_now = t0 + (cfg.data.history_steps - 1) * cfg.data.dt_s + 0.5
         T = oxts_poses(kitti / "oxts" / label.name)[int(round(t_now / 0.1))]  # the ego (imu) at t_now
         pose = se2(T[0, 3], T[1, 3], np.arctan2(T[1, 0], T[0, 0]))
-        bev = lidar_bev(cfg, None, tracks, t_now, pose)
+        bev = lidar_bev(cfg.data, None, tracks, t_now, pose)
         try:
-            samples, ids = samples_at(tracks, t_now, cfg, bev, pose, max_range_m=80.0)
+            samples, ids = samples_at(tracks, t_now, cfg.data, bev, pose, max_range_m=80.0)
         except ValueError as exc:
             print(f"kitti {label.stem}: {exc}")
             continue

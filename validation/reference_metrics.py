@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 spec = importlib.util.spec_from_file_location(
-    "siptraj_metrics", Path(__file__).resolve().parents[1] / "siptraj" / "metrics.py"
+    "siptraj_metrics", Path(__file__).resolve().parents[1] / "siptraj" / "evaluation" / "metrics.py"
 )
 M = importlib.util.module_from_spec(spec)
 spec.loader.exec_module(M)

@@ -576,7 +576,7 @@ def diagnostics(split: str, max_scenarios: int | None) -> None:
         est[f"IMM over CA, jerk {sj} m/s^3 ({sp} m)"] = imm_estimator(sp, sj)
     print_table(f"Diagnostics, Argoverse 1 AGENT, {len(hist)} scenarios", evaluate(win, est))
     # measurement noise: whiteness and tails of the innovations of the default CA filter over 5 s
-    from kinprior.smoothing.kalman import pack_tracks, smooth_batch
+    from kinprior.smoothing.batched import pack_tracks, smooth_batch
 
     packed = pack_tracks(full, [DEFAULT_NOISE["vehicle"]] * len(full))
     packed.pop("origins")
@@ -705,13 +705,13 @@ def siptraj_bench(n_scenes: int, seed: int = 0) -> None:
 
     cfg = SIPTrajConfig.preset("cpu")
     rng = np.random.default_rng(seed)
-    f = int(round(cfg.dt_s / SIM_DT_S))
-    now = WARMUP_STEPS + (cfg.history_steps - 1) * f
-    idx_h = now - f * np.arange(cfg.history_steps - 1, -1, -1)
-    idx_f = now + f * np.arange(1, cfg.future_steps + 1)
+    f = int(round(cfg.data.dt_s / SIM_DT_S))
+    now = WARMUP_STEPS + (cfg.data.history_steps - 1) * f
+    idx_h = now - f * np.arange(cfg.data.history_steps - 1, -1, -1)
+    idx_f = now + f * np.arange(1, cfg.data.future_steps + 1)
     tracks, v_true, fut = [], [], []
     for _ in range(n_scenes):
-        truth = simulate(rng, now + cfg.future_steps * f + 2, None)
+        truth = simulate(rng, now + cfg.data.future_steps * f + 2, None)
         for a, cls in enumerate(truth.classes):
             if cls != "vehicle":
                 continue
@@ -725,8 +725,9 @@ def siptraj_bench(n_scenes: int, seed: int = 0) -> None:
     v_true, fut = np.array(v_true), np.array(fut)
     tau = (idx_f - now) * SIM_DT_S
     print(
-        f"\nSIPTraj synthetic benchmark (cpu preset: {cfg.history_steps} steps of {cfg.dt_s} s, vehicle noise "
-        f"{NOISE_M['vehicle']} m), {len(tracks)} vehicles of {n_scenes} scenes, last history state vs truth"
+        f"\nSIPTraj synthetic benchmark (cpu preset: {cfg.data.history_steps} steps of {cfg.data.dt_s} s, "
+        f"vehicle noise {NOISE_M['vehicle']} m), {len(tracks)} vehicles of {n_scenes} scenes, "
+        "last history state vs truth"
     )
     print(
         "| estimator | velocity error (m/s) mean / p90 | CV ADE (m) | "

@@ -73,12 +73,12 @@ def run(args) -> dict:
     if not args.no_retain:
         retain_freed_memory()
     cfg = SIPTrajConfig.preset(args.preset)
-    split = load_split(args.data, "train", cfg, verify=False)
+    split = load_split(args.data, "train", cfg.data, verify=False)
     names = ("new",) if args.only_new else ("today", "new")
     models = {name: build(cfg, split, name == "today") for name in names}
     rng = np.random.default_rng(0)
     batches = [np.sort(rng.choice(len(split), args.batch_size, replace=False)) for _ in range(args.steps + 2)]
-    compiled = args.compile_rollout and cfg.output_head == "bounded_rollout"
+    compiled = args.compile_rollout and cfg.decoder.output_head == "bounded_rollout"
     times: dict[str, list[float]] = {name: [] for name in models}
     compile_s = 0.0
     for i, rows in enumerate(batches):

@@ -22,12 +22,21 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from kinprior.constraints.feasible_set import FEASIBLE_SET, FeasibleSet, guaranteed_limits
+from kinprior.constraints import FEASIBLE_SET, FeasibleSet, guaranteed_limits
 from kinprior.core.geometry import wrap_angle
 from kinprior.core.limits import AgentLimits
 from kinprior.dynamics.models import State, rollout_bicycle
 
-__all__ = ["LQRPathTracker", "SATURATION_MARGIN", "TrackingResult", "resample_path"]
+__all__ = [
+    "LQRPathTracker",
+    "SATURATION_MARGIN",
+    "TrackingResult",
+    "path_heading_curvature",
+    "resample_path",
+    "saturate_acceleration",
+    "saturate_curvature",
+    "speed_room",
+]
 
 #: The tracker saturates at this fraction of each limit, so that the combination of separately
 #: bounded parts (longitudinal and lateral jerk, say) stays inside the limit on the whole.
@@ -136,25 +145,9 @@ class LQRPathTracker:
         g = guaranteed_limits(self.limits, self.feasible_set, "LQRPathTracker")
         g = {key: SATURATION_MARGIN * value for key, value in g.items()}
         dt = self.dt_s
-
-        def speed_room(v: np.ndarray) -> np.ndarray:
-            """The largest acceleration from which a ramp back to 0 at the jerk limit stays below
-            the speed limit: ``a dt + a^2 / (2 j) <= V - v`` (a ramp from ``a`` adds at most
-            ``a^2 / (2 j)``). If the previous step kept it, ``a_prev - j dt`` keeps it too, so the
-            jerk clip after it never has to break it."""
-            room = np.maximum(g["speed"] - v, 0.0)
-            if not np.isfinite(g["jerk"]):
-                return room / dt
-            j = g["jerk"]
-            return j * (np.sqrt(dt * dt + 2.0 * room / j) - dt)
-
         paths = np.asarray(paths_m, dtype=np.float64)
         N, M = paths.shape[:2]
-        d = np.diff(paths, axis=1)
-        heading = np.arctan2(d[..., 1], d[..., 0])  # (N, M-1) segment headings
-        heading = np.concatenate([heading, heading[:, -1:]], axis=1)
-        kappa_ref = np.zeros((N, M))
-        kappa_ref[:, 1:-1] = wrap_angle(np.diff(heading, axis=1))[:, :-1] / spacing_m
+        heading, kappa_ref = path_heading_curvature(paths, spacing_m)
         v_ref = np.broadcast_to(np.asarray(speed_ref_mps, dtype=np.float64).reshape(N, -1), (N, M))
         states = np.empty((N, n_steps + 1, 4))
         states[:, 0] = s = np.asarray(state0, dtype=np.float64)
@@ -183,27 +176,70 @@ class LQRPathTracker:
             K = self.gain(v)
             e_kappa = kappa_prev - kappa_ref[rows, ahead]
             rate = -(K[:, 0] * e_y + K[:, 1] * e_yaw + K[:, 2] * e_kappa)
-            kappa = kappa_prev + rate * dt
-            v_sq = np.maximum(v * v, 1e-6)
-            kmax = np.minimum.reduce(
-                [
-                    np.full(N, g["curvature"]),
-                    g["lateral"] / v_sq,
-                    g["yaw_rate"] / np.maximum(v, 1e-3),
-                ]
-            )
-            dk = g["jerk"] * dt / np.maximum(v_sq, 1.0)
-            kappa = np.clip(np.clip(kappa, kappa_prev - dk, kappa_prev + dk), -kmax, kmax)
-            a = self.speed_gain_1ps * (v_ref[rows, ahead] - v)
-            a = np.minimum(a, speed_room(v))  # the speed limit, before the jerk clip (which wins)
-            a = np.clip(a, a_prev - g["jerk"] * dt, a_prev + g["jerk"] * dt)
-            a = np.clip(a, -g["deceleration"], g["longitudinal"])
-            a_lat = v_sq * np.abs(kappa)
-            a_room = np.sqrt(np.maximum(g["total"] ** 2 - a_lat**2, 0.0))
-            a = np.clip(a, -a_room, a_room)
-            a = np.maximum(a, -v / dt)  # never reverse
+            kappa = saturate_curvature(kappa_prev + rate * dt, kappa_prev, v, g, dt)
+            a = saturate_acceleration(self.speed_gain_1ps * (v_ref[rows, ahead] - v), a_prev, v, kappa, g, dt)
             controls[:, k] = np.stack([a, np.arctan(kappa * L)], -1)
             s = rollout_bicycle(s, controls[:, k : k + 1], dt, L)[:, -1]
             states[:, k + 1] = s
             a_prev, kappa_prev = a, kappa
         return TrackingResult(states, controls, lat_err)
+
+
+def path_heading_curvature(paths: np.ndarray, spacing_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """(N, M, 2) paths spaced by ``spacing_m`` -> (N, M) heading of each point's segment (the last
+    one repeated) and (N, M) curvature ``kappa_ref`` (the heading change over the spacing; 0 at the
+    ends)."""
+    N, M = paths.shape[:2]
+    d = np.diff(paths, axis=1)
+    heading = np.arctan2(d[..., 1], d[..., 0])  # (N, M-1) segment headings
+    heading = np.concatenate([heading, heading[:, -1:]], axis=1)
+    kappa_ref = np.zeros((N, M))
+    kappa_ref[:, 1:-1] = wrap_angle(np.diff(heading, axis=1))[:, :-1] / spacing_m
+    return heading, kappa_ref
+
+
+def saturate_curvature(
+    kappa: np.ndarray, kappa_prev: np.ndarray, v: np.ndarray, g: dict[str, float], dt: float
+) -> np.ndarray:
+    """(N,) commanded path curvature -> saturated: its change by the lateral jerk, ``|d kappa| <=
+    j dt / max(v^2, 1)``, then ``|kappa| <= min(kappa_max, a_lat / v^2, omega_max / v)`` (``g``: the
+    guaranteed limits at the saturation margin)."""
+    N = kappa.shape[0]
+    v_sq = np.maximum(v * v, 1e-6)
+    kmax = np.minimum.reduce(
+        [
+            np.full(N, g["curvature"]),
+            g["lateral"] / v_sq,
+            g["yaw_rate"] / np.maximum(v, 1e-3),
+        ]
+    )
+    dk = g["jerk"] * dt / np.maximum(v_sq, 1.0)
+    return np.clip(np.clip(kappa, kappa_prev - dk, kappa_prev + dk), -kmax, kmax)
+
+
+def speed_room(v: np.ndarray, g: dict[str, float], dt: float) -> np.ndarray:
+    """The largest acceleration from which a ramp back to 0 at the jerk limit stays below
+    the speed limit: ``a dt + a^2 / (2 j) <= V - v`` (a ramp from ``a`` adds at most
+    ``a^2 / (2 j)``). If the previous step kept it, ``a_prev - j dt`` keeps it too, so the
+    jerk clip after it never has to break it."""
+    room = np.maximum(g["speed"] - v, 0.0)
+    if not np.isfinite(g["jerk"]):
+        return room / dt
+    j = g["jerk"]
+    return j * (np.sqrt(dt * dt + 2.0 * room / j) - dt)
+
+
+def saturate_acceleration(
+    a: np.ndarray, a_prev: np.ndarray, v: np.ndarray, kappa: np.ndarray, g: dict[str, float], dt: float
+) -> np.ndarray:
+    """(N,) commanded acceleration -> saturated, in this order: the speed limit (:func:`speed_room`),
+    the jerk ``|a - a_prev| <= j dt``, ``[-decel, accel]``, the friction circle ``a^2 + (v^2
+    kappa)^2 <= a_max^2``, and never reversing (``a >= -v / dt``)."""
+    v_sq = np.maximum(v * v, 1e-6)
+    a = np.minimum(a, speed_room(v, g, dt))  # the speed limit, before the jerk clip (which wins)
+    a = np.clip(a, a_prev - g["jerk"] * dt, a_prev + g["jerk"] * dt)
+    a = np.clip(a, -g["deceleration"], g["longitudinal"])
+    a_lat = v_sq * np.abs(kappa)
+    a_room = np.sqrt(np.maximum(g["total"] ** 2 - a_lat**2, 0.0))
+    a = np.clip(a, -a_room, a_room)
+    return np.maximum(a, -v / dt)  # never reverse

@@ -78,7 +78,6 @@ of classes, one per entry of the first batch axis, rolls a mixed batch out in on
 
 from __future__ import annotations
 
-import contextlib
 import math
 from dataclasses import dataclass
 from typing import Any, Mapping
@@ -86,9 +85,19 @@ from typing import Any, Mapping
 import torch
 
 from kinprior import kinematics as K
-from kinprior.constraints.feasible_set import FEASIBLE_SET, FeasibleSet, guaranteed_limits
+from kinprior.constraints import FEASIBLE_SET, FeasibleSet, guaranteed_limits
 from kinprior.core.errors import KinpriorInputError
 from kinprior.core.limits import AgentLimits, resolve_limits
+from kinprior.dynamics.rollout_state import check_dt, initial_state, scale_to
+from kinprior.dynamics.rollout_step import (
+    SQRT_FLOOR,
+    STANDSTILL_MPS,
+    bounded_rollout_is_compiled,
+    compile_rollout,
+    compiled_rollout,
+    integrate,
+    integrate_squash,
+)
 
 __all__ = [
     "SAFETY_FACTOR",
@@ -97,6 +106,9 @@ __all__ = [
     "UNBOUNDED",
     "RolloutBounds",
     "bounded_rollout",
+    "bounded_rollout_is_compiled",
+    "compile_rollout",
+    "compiled_rollout",
     "rollout_prefix",
     "track_rollout",
     "rollout_bounds",
@@ -104,10 +116,6 @@ __all__ = [
 
 #: Every limit is applied at this fraction of the class's value.
 SAFETY_FACTOR = 0.98
-#: Arguments of the bounds' square roots are floored here (units^2): a finite gradient at 0.
-SQRT_FLOOR = 1e-8
-#: Below this speed the direction ``e`` is the last defined heading.
-STANDSTILL_MPS = 1e-9
 
 
 @dataclass(frozen=True)
@@ -147,7 +155,7 @@ def rollout_bounds(
     if not math.isfinite(tot):
         raise KinpriorInputError(
             "bounded_rollout needs a finite total (or longitudinal and lateral) acceleration limit",
-            "max_total_acceleration_mps2",
+            FEASIBLE_SET["total_acceleration"].upper,
         )
     return RolloutBounds(
         speed_mps=safety * g["speed"],
@@ -161,106 +169,9 @@ def rollout_bounds(
     )
 
 
-def _sqrt(x: torch.Tensor) -> torch.Tensor:
-    return torch.sqrt(torch.clamp(x, min=SQRT_FLOOR))
-
-
-def _check_dt(dt_s: Any) -> float:
-    if isinstance(dt_s, bool) or not isinstance(dt_s, (int, float)) or not (math.isfinite(dt_s) and dt_s > 0):
-        raise KinpriorInputError(f"dt_s must be a finite number > 0 s, got {dt_s!r}", "dt_s")
-    return float(dt_s)
-
-
-def _field(
-    state: Mapping[str, Any], name: str, batch: tuple[int, ...], tail: tuple[int, ...], like: torch.Tensor
-) -> torch.Tensor:
-    value = state[name]
-    try:
-        t = torch.as_tensor(value, dtype=like.dtype, device=like.device)
-    except (TypeError, ValueError, RuntimeError) as exc:
-        raise KinpriorInputError(f"state[{name!r}] must be numeric: {exc}", name) from None
-    if tuple(t.shape[t.dim() - len(tail) :]) != tail or t.dim() < len(tail):
-        raise KinpriorInputError(
-            f"state[{name!r}] must have shape (...{', ' if tail else ''}"
-            f"{', '.join(map(str, tail))}), got {tuple(t.shape)}",
-            name,
-        )
-    if not torch.isfinite(t).all():
-        raise KinpriorInputError(f"state[{name!r}] contains NaN or inf", name)
-    try:
-        return torch.broadcast_to(t, batch + t.shape[t.dim() - len(tail) :])
-    except RuntimeError:
-        raise KinpriorInputError(
-            f"state[{name!r}] batch shape {tuple(t.shape[: t.dim() - len(tail)])} does not broadcast "
-            f"to the controls' {batch}",
-            name,
-        ) from None
-
-
-def _initial(
-    state: Mapping[str, Any], batch: tuple[int, ...], like: torch.Tensor, dt_s: float
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Position, velocity, acceleration (..., 2) and a unit direction (..., 2) from the state."""
-    if not isinstance(state, Mapping):
-        raise KinpriorInputError(f"state must be a dict, got {type(state).__name__}", "state")
-    if "history_m" in state:
-        value = torch.as_tensor(state["history_m"], dtype=like.dtype, device=like.device)
-        if value.dim() < 2 or value.shape[-1] != 2 or value.shape[-2] < 3:
-            raise KinpriorInputError(
-                f"state['history_m'] must have shape (..., H >= 3, 2), got {tuple(value.shape)}", "history_m"
-            )
-        if not torch.isfinite(value).all():
-            raise KinpriorInputError("state['history_m'] contains NaN or inf", "history_m")
-        try:
-            h = torch.broadcast_to(value[..., -3:, :], batch + (3, 2))
-        except RuntimeError:
-            raise KinpriorInputError(
-                f"state['history_m'] batch shape {tuple(value.shape[:-2])} does not broadcast to the controls' {batch}",
-                "history_m",
-            ) from None
-        hx, hy = h[..., 0], h[..., 1]
-        # the audit's differences of the last three points: v_{-1}, a_{-1}
-        vx, vy = K.difference(hx, dt_s), K.difference(hy, dt_s)
-        ax, ay = K.difference(vx, dt_s)[..., 0], K.difference(vy, dt_s)[..., 0]
-        p = h[..., -1, :]
-        v = torch.stack((vx[..., -1], vy[..., -1]), -1)
-        a = torch.stack((ax, ay), -1)
-        if "heading_rad" in state:
-            psi = _field(state, "heading_rad", batch, (), like)
-            e0 = torch.stack((torch.cos(psi), torch.sin(psi)), -1)
-        else:
-            e0 = torch.zeros_like(v)
-            e0[..., 0] = 1.0
-        return p, v, a, e0
-    for name in ("position_m", "speed_mps", "heading_rad"):
-        if name not in state:
-            raise KinpriorInputError(f"state needs {name!r} (or a 'history_m' prefix of >= 3 points)", name)
-    p = _field(state, "position_m", batch, (2,), like)
-    speed = _field(state, "speed_mps", batch, (), like)
-    if (speed < 0).any():
-        raise KinpriorInputError("state['speed_mps'] must be >= 0 (the heading gives the direction)", "speed_mps")
-    psi = _field(state, "heading_rad", batch, (), like)
-    e0 = torch.stack((torch.cos(psi), torch.sin(psi)), -1)
-    v = speed[..., None] * e0
-    if "acceleration_mps2" in state:
-        a = _field(state, "acceleration_mps2", batch, (2,), like)
-    elif "curvature_1pm" in state:
-        kappa = _field(state, "curvature_1pm", batch, (), like)
-        a = (kappa * speed * speed)[..., None] * torch.stack((-e0[..., 1], e0[..., 0]), -1)
-    else:
-        a = torch.zeros_like(v)
-    return p, v, a, e0
-
-
 #: Stands in for an unbounded limit (``inf``) inside the rollout's arithmetic, where ``inf * 0``
 #: would be NaN; squares stay far below float32's range.
 UNBOUNDED = 1e12
-
-
-def _scale_to(vec: torch.Tensor, bound: torch.Tensor) -> torch.Tensor:
-    """(..., 2) scaled to norm <= bound (...) (unchanged inside)."""
-    n = K.speed_components(vec[..., 0], vec[..., 1])
-    return vec * torch.clamp(bound / torch.clamp(n, min=1e-300), max=1.0)[..., None]
 
 
 def _bound_tensors(
@@ -305,12 +216,12 @@ def _prepare(
         raise KinpriorInputError(f"controls must have shape (..., T >= 1, 2), got {tuple(controls.shape)}", "controls")
     if not torch.isfinite(controls).all():
         raise KinpriorInputError("controls contain NaN or inf", "controls")
-    dt = _check_dt(dt_s)
+    dt = check_dt(dt_s)
     batch = tuple(controls.shape[:-2])
     b = _bound_tensors(limits, batch, controls, dt, safety, fs)
-    p, v, a, e0 = _initial(state, batch, controls, dt)
-    v = _scale_to(v, b["speed_mps"])
-    a = _scale_to(a, b["jerk_step_mps2"])
+    p, v, a, e0 = initial_state(state, batch, controls, dt)
+    v = scale_to(v, b["speed_mps"])
+    a = scale_to(a, b["jerk_step_mps2"])
     return dt, b, p, v, a, e0
 
 
@@ -375,7 +286,7 @@ def bounded_rollout(
         KinpriorInputError: wrong shapes, NaN / inf, ``dt_s <= 0``, a negative speed, unknown class.
     """
     dt, b, p, v, a, e = _prepare(controls, state, dt_s, limits, safety, feasible_set)
-    return _integrate_squash(controls, dt, b, p, v, a, e)
+    return integrate_squash(controls, dt, b, p, v, a, e)
 
 
 def track_rollout(
@@ -416,6 +327,21 @@ def track_rollout(
     Returns:
         (..., T, 2) positions ``p_0 .. p_{T-1}``, in the targets' dtype and device.
     """
+    _check_targets(targets_m, pole)
+    try:
+        dt, b, p, v, a, e = _prepare(targets_m, state, dt_s, limits, safety, feasible_set)
+    except KinpriorInputError as exc:
+        if exc.field == "controls":
+            raise KinpriorInputError(str(exc).replace("controls", "targets_m"), "targets_m") from None
+        raise
+    kp, kd = (1.0 - pole) ** 2, 1.0 - pole * pole
+    pick = _tracking_pick(targets_m, *_target_derivatives(targets_m, dt), dt, kp, kd)
+    return integrate(targets_m.shape[-2], dt, b, p, v, a, e, pick)
+
+
+def _check_targets(targets_m: Any, pole: Any) -> None:
+    """:class:`KinpriorInputError` for targets that are not a tensor, hold NaN / inf or fewer than 3
+    points, or a ``pole`` outside [0, 1) (the rest of the shape is checked as controls)."""
     if not isinstance(targets_m, torch.Tensor):
         raise KinpriorInputError(
             f"targets_m must be a torch tensor (..., T, 2), got {type(targets_m).__name__}", "targets_m"
@@ -427,14 +353,12 @@ def track_rollout(
             raise KinpriorInputError(f"targets_m must have T >= 3 points, got {targets_m.shape[-2]}", "targets_m")
     if isinstance(pole, bool) or not isinstance(pole, (int, float)) or not 0.0 <= pole < 1.0:
         raise KinpriorInputError(f"pole must be in [0, 1), got {pole!r}", "pole")
-    try:
-        dt, b, p, v, a, e = _prepare(targets_m, state, dt_s, limits, safety, feasible_set)
-    except KinpriorInputError as exc:
-        if exc.field == "controls":
-            raise KinpriorInputError(str(exc).replace("controls", "targets_m"), "targets_m") from None
-        raise
-    kp, kd = (1.0 - pole) ** 2, 1.0 - pole * pole
-    y = targets_m
+
+
+def _target_derivatives(y: torch.Tensor, dt: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(..., T, 2) targets -> ``y_{-1}`` (..., 2), ``ydot`` (..., T, 2) and ``yddot`` (..., T, 2):
+    the targets extended one point back by quadratic extrapolation, ``y_{-1} = 3 y_0 - 3 y_1 + y_2``,
+    and their differences."""
     back = 3.0 * y[..., 0, :] - 3.0 * y[..., 1, :] + y[..., 2, :]  # y_{-1}
     ext = torch.cat([back[..., None, :], y], -2)  # y_{-1} .. y_{T-1}
     # the kinematics module's differences, per component: ydot entry k is the step into y_k
@@ -443,6 +367,13 @@ def track_rollout(
     ydot = torch.stack((vx, vy), -1)
     acc = torch.stack((K.difference(vx, dt), K.difference(vy, dt)), -1)
     yddot = torch.cat([torch.zeros_like(ydot[..., :1, :]), acc], -2)
+    return back, ydot, yddot
+
+
+def _tracking_pick(y, back, ydot, yddot, dt: float, kp: float, kd: float):
+    """The ``pick`` of :func:`kinprior.dynamics.rollout_step.integrate` for :func:`track_rollout`:
+    the tracker's demand ``a*_k`` in the frame of ``v_{k-1}``, clamped into each interval
+    (``alpha`` first; the ``beta`` of the same demand then)."""
     want: dict[str, torch.Tensor] = {}
 
     def clamp(k: int, which: int, lo: torch.Tensor, hi: torch.Tensor, ctx) -> torch.Tensor:
@@ -453,6 +384,7 @@ def track_rollout(
                 ey_p, ey_v, ff = back, ydot[..., 0, :] - yddot[..., 1, :] * dt, yddot[..., 1, :]
             else:
                 ey_p, ey_v, ff = y[..., k - 1, :], ydot[..., k - 1, :], yddot[..., k, :]
+            # a*_k = yddot_k + k_p (y_{k-1} - p_{k-1}) / dt^2 + k_d (ydot_{k-1} - v_{k-1}) / dt
             gx = ff[..., 0] + kp * (ey_p[..., 0] - px) / (dt * dt) + kd * (ey_v[..., 0] - vx) / dt
             gy = ff[..., 1] + kp * (ey_p[..., 1] - py) / (dt * dt) + kd * (ey_v[..., 1] - vy) / dt
             alpha, beta = K.longitudinal_lateral_components(ex, ey, gx, gy, eps_mps=0.0)
@@ -460,181 +392,4 @@ def track_rollout(
             return torch.minimum(torch.maximum(alpha, lo), hi)
         return torch.minimum(torch.maximum(want["beta"], lo), hi)
 
-    return _integrate(targets_m.shape[-2], dt, b, p, v, a, e, clamp)
-
-
-def _frame(vx, vy, ax, ay, ex, ey):
-    """Step k's frame: speed ``s = |u|``, moving (``s > STANDSTILL_MPS``), the unit vector ``e``
-    (the last one at standstill) and the previous acceleration in it: ``alpha_p = a.e``,
-    ``beta_p = cross(e, a)`` (|e| = 1, no regulariser)."""
-    s = K.speed_components(vx, vy)
-    moving = s > STANDSTILL_MPS
-    inv = 1.0 / torch.clamp(s, min=STANDSTILL_MPS)
-    ex, ey = torch.where(moving, vx * inv, ex), torch.where(moving, vy * inv, ey)
-    alpha_p, beta_p = K.longitudinal_lateral_components(ex, ey, ax, ay, eps_mps=0.0)
-    return s, moving, ex, ey, alpha_p, beta_p
-
-
-def _alpha_interval(s, moving, alpha_p, beta_p, dt: float, c: tuple):
-    """1. ``alpha`` in ``[lo, hi]``, both containing 0; stop: ``s + alpha dt >= 0`` (no braking at
-    standstill). ``c``: the constants of :func:`_constants`."""
-    V, V2, r, r2, a_tot2, dec, acc = c[:7]
-    q = _sqrt(r2 - beta_p * beta_p)
-    lo = torch.where(moving, torch.maximum(dec, -s / dt), torch.zeros_like(s))
-    lo = torch.clamp(torch.maximum(torch.maximum(lo, alpha_p - q), -r), max=0.0)
-    hi = torch.minimum(torch.minimum(acc, (V - s) / dt), alpha_p + q)
-    hi = torch.clamp(torch.minimum(hi, r), min=0.0)
-    return lo, hi
-
-
-def _beta_interval(s, alpha, alpha_p, beta_p, dt: float, c: tuple):
-    """2. ``beta`` in ``[blo, bhi]``, both containing 0, given ``alpha``."""
-    V, V2, r, r2, a_tot2, dec, acc, a_lat, omega, kappa = c
-    w = s + alpha * (0.5 * dt)
-    vs = s + alpha * dt
-    turn = torch.minimum(torch.minimum(a_lat * w, omega * w * w), kappa * w * w * w)
-    M = torch.minimum(_sqrt(a_tot2 - alpha * alpha), _sqrt(2.0 * w * (acc - alpha) / dt))
-    M = torch.minimum(M, _sqrt(V2 - vs * vs) / dt)
-    M = torch.minimum(M, _sqrt(r2 - alpha * alpha))
-    M = torch.minimum(M, turn / torch.clamp(torch.maximum(s, 0.5 * w), min=STANDSTILL_MPS))
-    h = _sqrt(r2 - (alpha - alpha_p) ** 2)
-    blo = torch.clamp(torch.maximum(beta_p - h, -M), max=0.0)
-    bhi = torch.clamp(torch.minimum(beta_p + h, M), min=0.0)
-    return blo, bhi
-
-
-def _advance(px, py, vx, vy, ex, ey, alpha, beta, dt: float):
-    """``a_k = alpha e + beta n`` (``n = (-e_y, e_x)``); ``v_k = v_{k-1} + a_k dt``; ``p_k = p_{k-1} + v_k dt``."""
-    ax, ay = alpha * ex - beta * ey, alpha * ey + beta * ex
-    vx, vy = vx + ax * dt, vy + ay * dt
-    return px + vx * dt, py + vy * dt, vx, vy, ax, ay
-
-
-def _constants(b: dict) -> tuple:
-    """The step's constants from the bounds: ``(V, V^2, r, r^2, A_tot^2, -min(A_dec, A_tot),
-    min(A_lon, A_tot), A_lat, omega, kappa)``."""
-    V, r = b["speed_mps"], b["jerk_step_mps2"]
-    return (
-        V,
-        V * V,
-        r,
-        r * r,
-        b["total_mps2"] ** 2,
-        -torch.minimum(b["deceleration_mps2"], b["total_mps2"]),
-        torch.minimum(b["longitudinal_mps2"], b["total_mps2"]),
-        b["lateral_mps2"],
-        b["yaw_rate_radps"],
-        b["curvature_1pm"],
-    )
-
-
-def _squash(x: torch.Tensor, lo: torch.Tensor, hi: torch.Tensor) -> torch.Tensor:
-    """``tanh(x) hi`` for ``x >= 0``, ``-tanh(x) lo`` below: onto ``[lo, hi]``, 0 at 0."""
-    t = torch.tanh(x)
-    return t * torch.where(t >= 0, hi, -lo)
-
-
-def _squash_step(u_alpha, u_beta, px, py, vx, vy, ax, ay, ex, ey, dt: float, c: tuple):
-    """One step of :func:`bounded_rollout` (controls ``u_alpha``, ``u_beta`` (...)): the next
-    ``(px, py, vx, vy, ax, ay, ex, ey)``. The unit :func:`compile_rollout` compiles."""
-    s, moving, ex, ey, alpha_p, beta_p = _frame(vx, vy, ax, ay, ex, ey)
-    lo, hi = _alpha_interval(s, moving, alpha_p, beta_p, dt, c)
-    alpha = _squash(u_alpha, lo, hi)
-    blo, bhi = _beta_interval(s, alpha, alpha_p, beta_p, dt, c)
-    beta = _squash(u_beta, blo, bhi)
-    px, py, vx, vy, ax, ay = _advance(px, py, vx, vy, ex, ey, alpha, beta, dt)
-    return px, py, vx, vy, ax, ay, ex, ey
-
-
-#: The compiled :func:`_squash_step` (made on the first :func:`compile_rollout`, kept) and
-#: whether :func:`bounded_rollout` uses it.
-_COMPILED_STEP = None
-_USE_COMPILED = False
-
-
-def compile_rollout(enabled: bool = True) -> bool:
-    """Run :func:`bounded_rollout`'s step through ``torch.compile`` (inductor) while gradients
-    are recorded (training); inference keeps the eager step. Returns whether it is on.
-
-    One step, not the whole loop, is the compiled unit: on 2 CPU cores the 20-step loop took
-    about 7 minutes to compile and one step under a minute, once per process (and per
-    shape and dtype), for about a quarter of the eager time per training step's rollouts
-    (``validation/step_time.py``). The values equal the eager step's up to float rounding (the
-    compiled kernel fuses and reorders the same operations; tested). Off by default: the
-    first call pays the compilation.
-    """
-    global _COMPILED_STEP, _USE_COMPILED
-    if enabled and _COMPILED_STEP is None:
-        _COMPILED_STEP = torch.compile(_squash_step, dynamic=False)
-    _USE_COMPILED = bool(enabled)
-    return _USE_COMPILED
-
-
-def bounded_rollout_is_compiled() -> bool:
-    """Whether :func:`compile_rollout` is on."""
-    return _USE_COMPILED
-
-
-@contextlib.contextmanager
-def compiled_rollout(enabled: bool = True):
-    """:func:`compile_rollout` for a ``with`` block (on if ``enabled`` or already on), restored after it."""
-    was = _USE_COMPILED
-    compile_rollout(enabled or was)
-    try:
-        yield
-    finally:
-        compile_rollout(was)
-
-
-def _integrate_squash(u: torch.Tensor, dt: float, b: dict, p, v, a, e) -> torch.Tensor:
-    """:func:`bounded_rollout`'s loop: :func:`_squash_step` per step (compiled while
-    :func:`compile_rollout` is on and gradients are recorded)."""
-    c = _constants(b)
-    step = _COMPILED_STEP if (_USE_COMPILED and torch.is_grad_enabled()) else _squash_step
-    batch = u.shape[:-2]
-    st = tuple(x.expand(batch) for x in (p[..., 0], p[..., 1], v[..., 0], v[..., 1], a[..., 0], a[..., 1]))
-    st = st + tuple(x.expand(batch) for x in (e[..., 0], e[..., 1]))
-    if step is not _squash_step:
-        c = tuple(x.expand(batch).contiguous() if isinstance(x, torch.Tensor) else x for x in c)
-    out = []
-    for k in range(u.shape[-2]):
-        if k == 0 and step is not _squash_step:
-            try:  # the first call compiles; where that fails (no C++ compiler, ...) the eager step runs
-                nxt = step(u[..., k, 0], u[..., k, 1], *st, dt, c)
-            except Exception as exc:  # noqa: BLE001 - any compiler failure is handled the same way
-                import warnings
-
-                warnings.warn(
-                    f"compile_rollout: compiling the rollout step failed ({type(exc).__name__}: {exc}); "
-                    "using the eager step",
-                    stacklevel=2,
-                )
-                compile_rollout(False)
-                step, c = _squash_step, _constants(b)
-                nxt = step(u[..., k, 0], u[..., k, 1], *st, dt, c)
-            st = nxt
-        else:
-            st = step(u[..., k, 0], u[..., k, 1], *st, dt, c)
-        out.append(torch.stack(st[:2], -1))
-    return torch.stack(out, -2)
-
-
-def _integrate(T: int, dt: float, b: dict, p, v, a, e, pick) -> torch.Tensor:
-    """The rollout's loop (module docstring): per step the interval of ``alpha``, ``pick(k, 0,
-    lo, hi, (px, py, vx, vy, ex, ey))`` inside it, then the interval of ``beta`` that leaves and
-    ``pick(k, 1, blo, bhi, None)``; both intervals contain 0 and ``pick`` must stay inside them."""
-    c = _constants(b)
-    px, py = p[..., 0], p[..., 1]
-    vx, vy = v[..., 0], v[..., 1]
-    ax, ay = a[..., 0], a[..., 1]
-    ex, ey = e[..., 0], e[..., 1]
-    out = []
-    for k in range(T):
-        s, moving, ex, ey, alpha_p, beta_p = _frame(vx, vy, ax, ay, ex, ey)
-        lo, hi = _alpha_interval(s, moving, alpha_p, beta_p, dt, c)
-        alpha = pick(k, 0, lo, hi, (px, py, vx, vy, ex, ey))
-        blo, bhi = _beta_interval(s, alpha, alpha_p, beta_p, dt, c)
-        beta = pick(k, 1, blo, bhi, None)
-        px, py, vx, vy, ax, ay = _advance(px, py, vx, vy, ex, ey, alpha, beta, dt)
-        out.append(torch.stack((px, py), -1))
-    return torch.stack(out, -2)
+    return clamp

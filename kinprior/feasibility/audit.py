@@ -3,106 +3,67 @@
 Notation:
     ``...``: any batch shape (e.g. agents x modes), T: steps, H: history points.
 
-Each quantity is a constraint of the feasible set (:data:`kinprior.constraints.feasible_set.
-FEASIBLE_SET`, the one list the torch losses and both projection solvers read too), computed with
-:mod:`kinprior.kinematics` and compared with the class's :class:`kinprior.core.limits.AgentLimits`:
+Each quantity is a constraint of the feasible set (:data:`kinprior.constraints.FEASIBLE_SET`, the
+one list the torch losses and both projection solvers read too), computed with
+:mod:`kinprior.kinematics` and compared with the class's :class:`kinprior.core.limits.AgentLimits`
+field named by the constraint (:attr:`Constraint.upper`, and :attr:`Constraint.lower` for the
+braking side; the fields and their values per class: ``docs/limits.md``):
 
 | quantity | value | limit | indices |
 | --- | --- | --- | --- |
-| ``speed`` | ``|v_k|`` | ``max_speed_mps`` | velocity |
-| ``longitudinal_acceleration`` | ``a_k . c_k / |c_k|`` | ``+max_long._accel.``, ``-max_long._decel.`` | acc. |
-| ``lateral_acceleration`` | ``|cross(c_k, a_k)| / |c_k|`` | ``max_lateral_acceleration`` | acceleration |
-| ``total_acceleration`` | ``|a_k|`` | ``max_total_acceleration`` | acceleration |
-| ``jerk`` | ``|j_k|`` | ``max_jerk`` | jerk |
-| ``curvature`` | ``|kappa_k|`` where ``|c_k| >= v_min`` | ``max_curvature`` | acceleration |
-| ``yaw_rate`` | ``|omega_k|`` where ``|c_k| >= v_min`` | ``max_yaw_rate`` | acceleration |
+| ``speed`` | ``|v_k|`` | ``v_max`` | velocity |
+| ``longitudinal_acceleration`` | ``a_k . c_k / |c_k|`` | ``+accel_max``, ``-decel_max`` | acceleration |
+| ``lateral_acceleration`` | ``|cross(c_k, a_k)| / |c_k|`` | ``a_lat_max`` | acceleration |
+| ``total_acceleration`` | ``|a_k|`` | ``a_max`` | acceleration |
+| ``jerk`` | ``|j_k|`` | ``j_max`` | jerk |
+| ``curvature`` | ``|kappa_k|`` where ``|c_k| >= v_min`` | ``kappa_max`` | acceleration |
+| ``yaw_rate`` | ``|omega_k|`` where ``|c_k| >= v_min`` | ``omega_max`` | acceleration |
 
 The excess is ``max(|value| - limit, 0)`` (for the longitudinal acceleration, on whichever side
 is exceeded). Step indices follow the kinematics module: with a history prefix of >= 3 points,
 entry k of every quantity is the difference ending at predicted point k.
 
-Tolerance: measured motion carries noise, and a derivative-space margin behaves badly on short
-horizons, so the tolerance is in position space (:class:`TolerancePolicy`): a trajectory that
-fails the strict check but whose nearest feasible trajectory (the projection) is within
-``position_tolerance_m`` of it at every step is *feasible within tolerance*.
+Tolerance (:mod:`kinprior.feasibility.tolerance`): a trajectory that fails the strict check but
+whose nearest feasible trajectory (the projection) is within the policy's ``position_tolerance_m``
+of it at every step is *feasible within tolerance*. The inputs are validated once, here; the
+strict verdict under the policy's gate and the projection are run on the validated arrays
+(:func:`kinprior.constraints.verdict.strict_verdict`, :func:`kinprior.projection.project.project_validated`).
 """
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from kinprior import kinematics as K
-from kinprior.constraints.feasible_set import AUDIT_CURVATURE_EPS_MPS, FEASIBLE_SET, FeasibleSet
-from kinprior.core.errors import KinpriorInputError
+from kinprior.constraints import (
+    AUDIT_CURVATURE_EPS_MPS,
+    FEASIBLE_SET,
+    FeasibleSet,
+    gate_speed_mps,
+    strict_verdict,
+    with_gate_speed,
+)
 from kinprior.core.inputs import check_trajectory_inputs
 from kinprior.core.limits import AgentLimits, resolve_limits
 from kinprior.feasibility.strict import is_feasible
+from kinprior.feasibility.tolerance import STRICT, ToleranceName, TolerancePolicy
 
 __all__ = [
     "AUDIT_CURVATURE_EPS_MPS",
     "QUANTITIES",
     "AuditReport",
-    "TolerancePolicy",
-    "STRICT",
-    "MEASURED",
-    "AFTER_STATE",
     "audit",
     "audit_quantities",
     "is_feasible",
+    "quantity_excess",
     "resolve_limits",
 ]
 
 #: Quantities judged by default, in report order: the names of :data:`FEASIBLE_SET`.
 QUANTITIES: tuple[str, ...] = FEASIBLE_SET.names
-
-
-@dataclass(frozen=True)
-class TolerancePolicy:
-    """How much deviation from the limits is forgiven.
-
-    Attributes:
-        name: ``"strict"`` (no tolerance) or ``"position"``.
-        position_tolerance_m: with ``"position"``, a strictly infeasible trajectory whose
-            projection onto the feasible set moves no point farther than this is feasible within
-            tolerance (CommonRoad's drivability checker uses 2 cm per step).
-        min_speed_for_curvature_mps: with ``"position"``, the gated constraints (curvature, yaw
-            rate) are judged only above this speed, or the class's own gate if that is higher (0:
-            the class's). A measured track's heading is noise at walking pace: with 10 cm of
-            position jitter at 10 Hz, a car at 1 m/s has a heading uncertain by about 1 rad.
-    """
-
-    name: str = "strict"
-    position_tolerance_m: float = 0.0
-    min_speed_for_curvature_mps: float = 0.0
-
-    def __post_init__(self) -> None:
-        if self.name not in ("strict", "position"):
-            raise KinpriorInputError(f"tolerance policy must be 'strict' or 'position', got {self.name!r}", "tolerance")
-        if not (self.position_tolerance_m >= 0 and math.isfinite(self.position_tolerance_m)):
-            raise KinpriorInputError(f"position_tolerance_m must be >= 0, got {self.position_tolerance_m}", "tolerance")
-        if not (self.min_speed_for_curvature_mps >= 0 and math.isfinite(self.min_speed_for_curvature_mps)):
-            raise KinpriorInputError(
-                f"min_speed_for_curvature_mps must be >= 0, got {self.min_speed_for_curvature_mps}", "tolerance"
-            )
-
-
-#: No tolerance: what predictions (exact, uniformly sampled) are judged with.
-STRICT = TolerancePolicy("strict", 0.0)
-#: For smoothed measured tracks: 5 cm in position, curvature and yaw rate judged above 1.5 m/s.
-#: Chosen on the even half of the shared Argoverse 1 scenarios, checked on the odd half
-#: (``python -m validation.feasibility_heldout``, docs/validation.md); it was 2 cm and the
-#: class gate (0.6 m/s), which left 1.1 % of real vehicle windows infeasible.
-MEASURED = TolerancePolicy("position", 0.05, 1.5)
-#: For predictions judged after the state they start from (the prefix implied by the smoothed
-#: position, velocity and acceleration, :func:`kinprior.kinematics.state_prefix`): calibrated on
-#: real motion by ``python -m validation.after_state_verdict`` (docs/feasibility.md): 5 cm, and
-#: curvature and yaw rate judged above 3 m/s (at 1.5 m/s, 1.0 % of the smoothed real futures were
-#: flagged after their own state, all for curvature or yaw rate; at 3 m/s 0.4 %).
-AFTER_STATE = TolerancePolicy("position", 0.05, 3.0)
 
 
 def audit_quantities(
@@ -125,7 +86,7 @@ def quantity_excess(
 ) -> dict[str, np.ndarray]:
     """Per-step excess over the limit of each constraint, >= 0 (0 where not judged: gated
     constraints below the gate speed)."""
-    gate = q["central_speed"] >= lim.min_speed_for_curvature_mps
+    gate = q["central_speed"] >= gate_speed_mps(lim)
     out = {}
     for c in feasible_set:
         ex = c.excess(q[c.name], lim, _relu)
@@ -152,7 +113,7 @@ class AuditReport:
         quantities: the names judged, in order (the feasible set's; :data:`QUANTITIES` by default).
         n_points: T, the predicted points per trajectory (0 where unknown).
         limit_fields: quantity -> the :class:`AgentLimits` fields of its upper and lower bound
-            (the lower None but for the longitudinal acceleration's deceleration side).
+            (:attr:`Constraint.upper`, :attr:`Constraint.lower`: None but for an ``INTERVAL``).
     """
 
     values: dict[str, np.ndarray]
@@ -175,11 +136,12 @@ class AuditReport:
         """Every violation: one row per trajectory, quantity and side of its limit that is exceeded.
 
         Row: ``index`` (the trajectory's flat index in the batch), ``quantity``, ``limit`` (the
-        :class:`AgentLimits` field exceeded, e.g. ``max_longitudinal_deceleration_mps2`` for a
-        braking excess), ``first_step`` and ``last_step`` (the predicted points where the first and
-        last exceeding entries end: entry k of a quantity with n entries ends at point
-        ``k + T - n``), ``steps`` (how many entries exceed), ``worst_value`` (signed, at the
-        largest excess), ``limit_value`` and ``excess`` there. Sorted by index, then quantity order.
+        :class:`AgentLimits` field exceeded: the constraint's :attr:`Constraint.upper`, or its
+        :attr:`Constraint.lower` for an excess below an interval, e.g. a braking excess),
+        ``first_step`` and ``last_step`` (the predicted points where the first and last exceeding
+        entries end: entry k of a quantity with n entries ends at point ``k + T - n``), ``steps``
+        (how many entries exceed), ``worst_value`` (signed, at the largest excess), ``limit_value``
+        and ``excess`` there. Sorted by index, then quantity order.
         """
         rows = []
         for qi, q in enumerate(self.quantities):
@@ -273,8 +235,9 @@ def audit(
         dt_s: sampling interval, > 0.
         limits: :class:`AgentLimits` or a class name.
         history_m: optional (..., H, 2) observed points before the trajectories (broadcast).
-        tolerance: :data:`STRICT` (predictions) or a position policy such as :data:`MEASURED`.
-        feasible_set: the constraints judged (:data:`kinprior.constraints.feasible_set.FEASIBLE_SET`).
+        tolerance: :data:`kinprior.feasibility.tolerance.STRICT` (predictions) or a position
+            policy such as :data:`kinprior.feasibility.tolerance.MEASURED`.
+        feasible_set: the constraints judged (:data:`kinprior.constraints.FEASIBLE_SET`).
 
     Returns:
         An :class:`AuditReport`.
@@ -292,67 +255,12 @@ def audit(
     strict = np.ones(p.shape[:-2], dtype=bool)
     for name in feasible_set.names:
         strict &= ~(ex[name] > 0).any(axis=-1)
-
-    # worst: largest |value| / limit over quantities and steps (gated quantities excluded below v_min)
-    batch = p.shape[:-2]
-    best_ratio = np.full(batch, -np.inf)
-    worst_q = np.zeros(batch, dtype=np.int64)
-    worst_k = np.zeros(batch, dtype=np.int64)
-    worst_v = np.zeros(batch)
-    worst_l = np.zeros(batch)
-    gate = q["central_speed"] >= lim.min_speed_for_curvature_mps
-    for i, c in enumerate(feasible_set):
-        v, lv = values[c.name], limit[c.name]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            ratio = np.where(np.isfinite(lv), np.abs(v) / lv, 0.0)
-        if c.gated:
-            ratio = np.where(gate, ratio, 0.0)
-        k = np.argmax(ratio, axis=-1)
-        r = np.take_along_axis(ratio, k[..., None], -1)[..., 0]
-        better = r > best_ratio
-        best_ratio = np.where(better, r, best_ratio)
-        worst_q = np.where(better, i, worst_q)
-        worst_k = np.where(better, k, worst_k)
-        worst_v = np.where(better, np.take_along_axis(v, k[..., None], -1)[..., 0], worst_v)
-        worst_l = np.where(better, np.take_along_axis(lv, k[..., None], -1)[..., 0], worst_l)
+    worst_q, worst_k, worst_v, worst_l = _worst(values, limit, q["central_speed"], lim, feasible_set, p.shape[:-2])
 
     feasible = strict.copy()
     change = None
-    if tolerance.name == "position" and not strict.all():
-        from kinprior.projection.project import project
-
-        flat = p.reshape(-1, p.shape[-2], 2)
-        hist_flat = None if h is None else np.broadcast_to(h, batch + h.shape[-2:]).reshape(-1, h.shape[-2], 2)
-        # The excess of a norm of a linear difference bounds the displacement any fix needs: moving
-        # points by at most d changes |v| by <= 2d/dt, |a| by <= 4d/dt^2 and |j| by <= 8d/dt^3.
-        # Where that bound already exceeds the tolerance the trajectory is infeasible, no solve.
-        need = np.zeros(batch)
-        for c in feasible_set:
-            scale = c.displacement_scale(dt_s)
-            if scale is not None and ex[c.name].shape[-1]:
-                need = np.maximum(need, ex[c.name].max(axis=-1) * scale)
-        hopeless = need > tolerance.position_tolerance_m
-        lim_t = lim
-        if tolerance.min_speed_for_curvature_mps > lim.min_speed_for_curvature_mps:
-            lim_t = replace(lim, min_speed_for_curvature_mps=tolerance.min_speed_for_curvature_mps)
-        change = np.full(flat.shape[0], np.nan)
-        feasible_flat = feasible.reshape(-1)
-        if lim_t is not lim:  # strictly feasible once the policy's gate applies: feasible, no solve
-            cand = np.flatnonzero((~strict & ~hopeless).reshape(-1))
-            if cand.size:
-                h_c = None if hist_flat is None else hist_flat[cand]
-                gated_ok = is_feasible(flat[cand], dt_s, lim_t, h_c, dtype=np.float64, feasible_set=feasible_set)
-                feasible_flat[cand[gated_ok]] = True
-                change[cand[gated_ok]] = 0.0
-        idx = np.flatnonzero((~feasible_flat.reshape(batch) & ~hopeless).reshape(-1))
-        if idx.size:
-            result = project(
-                flat[idx], dt_s, lim_t, None if hist_flat is None else hist_flat[idx], feasible_set=feasible_set
-            )
-            change[idx] = result.max_change_m
-            feasible_flat[idx] = result.success & (result.max_change_m <= tolerance.position_tolerance_m)
-        feasible = feasible_flat.reshape(batch)
-        change = change.reshape(batch)
+    if tolerance.name == ToleranceName.POSITION and not strict.all():
+        feasible, change = _within_tolerance(p, h, dt_s, lim, tolerance, feasible_set, ex, strict)
     return AuditReport(
         values,
         limit,
@@ -369,3 +277,84 @@ def audit(
         n_points=p.shape[-2],
         limit_fields={c.name: (c.upper, c.lower) for c in feasible_set},
     )
+
+
+def _worst(
+    values: dict[str, np.ndarray],
+    limit: dict[str, np.ndarray],
+    central_speed: np.ndarray,
+    lim: AgentLimits,
+    feasible_set: FeasibleSet,
+    batch: tuple[int, ...],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(...) index of the quantity and step of the largest ``|value| / limit`` over quantities and
+    steps (gated quantities excluded below v_min), and its value and limit."""
+    best_ratio = np.full(batch, -np.inf)
+    worst_q = np.zeros(batch, dtype=np.int64)
+    worst_k = np.zeros(batch, dtype=np.int64)
+    worst_v = np.zeros(batch)
+    worst_l = np.zeros(batch)
+    gate = central_speed >= gate_speed_mps(lim)
+    for i, c in enumerate(feasible_set):
+        v, lv = values[c.name], limit[c.name]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = np.where(np.isfinite(lv), np.abs(v) / lv, 0.0)
+        if c.gated:
+            ratio = np.where(gate, ratio, 0.0)
+        k = np.argmax(ratio, axis=-1)
+        r = np.take_along_axis(ratio, k[..., None], -1)[..., 0]
+        better = r > best_ratio
+        best_ratio = np.where(better, r, best_ratio)
+        worst_q = np.where(better, i, worst_q)
+        worst_k = np.where(better, k, worst_k)
+        worst_v = np.where(better, np.take_along_axis(v, k[..., None], -1)[..., 0], worst_v)
+        worst_l = np.where(better, np.take_along_axis(lv, k[..., None], -1)[..., 0], worst_l)
+    return worst_q, worst_k, worst_v, worst_l
+
+
+def _within_tolerance(
+    p: np.ndarray,
+    h: np.ndarray | None,
+    dt_s: float,
+    lim: AgentLimits,
+    tolerance: TolerancePolicy,
+    feasible_set: FeasibleSet,
+    ex: dict[str, np.ndarray],
+    strict: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The position policy on validated (..., T, 2) float64 positions and their history: (...)
+    feasible within tolerance, and (...) the projection's max displacement (NaN where not run, 0
+    where the policy's gate alone makes a trajectory strictly feasible)."""
+    from kinprior.projection.project import project_validated
+
+    batch = p.shape[:-2]
+    flat = p.reshape(-1, p.shape[-2], 2)
+    hist_flat = None if h is None else np.broadcast_to(h, batch + h.shape[-2:]).reshape(-1, h.shape[-2], 2)
+    # The excess of a norm of a linear difference bounds the displacement any fix needs: moving
+    # points by at most d changes |v| by <= 2d/dt, |a| by <= 4d/dt^2 and |j| by <= 8d/dt^3.
+    # Where that bound already exceeds the tolerance the trajectory is infeasible, no solve.
+    need = np.zeros(batch)
+    for c in feasible_set:
+        scale = c.displacement_scale(dt_s)
+        if scale is not None and ex[c.name].shape[-1]:
+            need = np.maximum(need, ex[c.name].max(axis=-1) * scale)
+    hopeless = need > tolerance.position_tolerance_m
+    lim_t = lim
+    if tolerance.gate_speed_mps > gate_speed_mps(lim):
+        lim_t = with_gate_speed(lim, tolerance.gate_speed_mps)
+    change = np.full(flat.shape[0], np.nan)
+    feasible_flat = strict.copy().reshape(-1)
+    if lim_t is not lim:  # strictly feasible once the policy's gate applies: feasible, no solve
+        cand = np.flatnonzero((~strict & ~hopeless).reshape(-1))
+        if cand.size:
+            h_c = None if hist_flat is None else hist_flat[cand]
+            gated_ok = strict_verdict(flat[cand], h_c, dt_s, lim_t, np.float64, feasible_set=feasible_set)
+            feasible_flat[cand[gated_ok]] = True
+            change[cand[gated_ok]] = 0.0
+    idx = np.flatnonzero((~feasible_flat.reshape(batch) & ~hopeless).reshape(-1))
+    if idx.size:
+        h_i = None if hist_flat is None else hist_flat[idx]
+        result = project_validated(flat[idx], h_i, dt_s, lim_t, np.ones(p.shape[-2]), feasible_set=feasible_set)
+        change[idx] = result.max_change_m
+        feasible_flat[idx] = result.success & (result.max_change_m <= tolerance.position_tolerance_m)
+    return feasible_flat.reshape(batch), change.reshape(batch)

@@ -23,10 +23,11 @@ smoother uses the true, jittering timestamps.
 Classes: Argoverse 1 has none. ``AGENT`` and ``AV`` are vehicles. ``OTHERS`` mixes cars, trucks,
 cyclists, pedestrians and the tracker's spurious objects, so it gets kinprior's ``other`` class:
 the loosest road-user limits (vehicle-like speed and acceleration, turning not judged). Noise
-(:data:`AV1_NOISE`): the tracker's object centres jitter far more than box labels; the position
-noise and jerk intensity were fitted by maximum likelihood on the AGENT histories of the shared
-3,000 scenarios, and on the OTHERS present through the 2 s (``python validation/av1_noise.py``,
-see docs/argoverse1.md): about 0.21 m and 2.1 m/s^3, twice the position noise of box labels.
+(the smoother's preset :data:`kinprior.smoothing.presets.AV1_NOISE`): the tracker's object centres
+jitter far more than box labels; the position noise and jerk intensity were fitted by maximum
+likelihood on the AGENT histories of the shared 3,000 scenarios, and on the OTHERS present through
+the 2 s (``python validation/av1_noise.py``, see docs/argoverse1.md): about 0.21 m and 2.1 m/s^3,
+twice the position noise of box labels.
 """
 
 from __future__ import annotations
@@ -39,14 +40,12 @@ import numpy as np
 from kinprior.core.errors import KinpriorInputError
 from kinprior.core.tracks import Track
 from kinprior.io.arrow import numeric_column, read_table, require_columns
-from kinprior.smoothing.kalman import SmootherNoise
 
 __all__ = [
     "AV1_CLASS",
     "AV1_COLUMNS",
     "AV1_FRAMES",
     "AV1_HISTORY_FRAMES",
-    "AV1_NOISE",
     "AV1Scenario",
     "is_av1_path",
     "read_av1",
@@ -58,9 +57,6 @@ AV1_COLUMNS = ("TIMESTAMP", "TRACK_ID", "OBJECT_TYPE", "X", "Y", "CITY_NAME")
 AV1_FRAMES = 50
 AV1_HISTORY_FRAMES = 20
 AV1_CLASS = {"AGENT": "vehicle", "AV": "vehicle", "OTHERS": "other"}
-#: Fitted by ``python validation/av1_noise.py`` (maximum likelihood on AGENT histories).
-#: AGENT: 0.207 m, 2.111 m/s^3 (600 tracks); OTHERS present in all 20 frames: 0.215 m, 2.194 m/s^3 (1500).
-AV1_NOISE = {"vehicle": SmootherNoise(0.21, 2.1, 15.0, 4.0), "other": SmootherNoise(0.22, 2.2, 15.0, 4.0)}
 FRAME_TOLERANCE_S = 1e-3
 
 
@@ -116,21 +112,10 @@ def _dictionary(table, name: str) -> tuple[np.ndarray, list[str]]:
     return np.asarray(codes, np.int64), values
 
 
-def _scenario(
-    path: Path,
-    scenario_id: str,
-    t: np.ndarray,
-    tid: np.ndarray,
-    tid_values: list[str],
-    typ: np.ndarray,
-    typ_values: list[str],
-    x: np.ndarray,
-    y: np.ndarray,
-    city: np.ndarray,
-    city_values: list[str],
-    first_row: int,
-) -> AV1Scenario:
-    where = f"{path}" if scenario_id == path.stem else f"{path}: scenario {scenario_id}"
+def _check_types_and_ids(
+    where: str, tid: np.ndarray, tid_values: list[str], typ: np.ndarray, typ_values: list[str], first_row: int
+) -> None:
+    """Every OBJECT_TYPE one of :data:`AV1_CLASS`'s, every TRACK_ID non-empty."""
     bad = ~np.isin(typ, [i for i, v in enumerate(typ_values) if v in AV1_CLASS])
     if bad.any():
         r = int(np.flatnonzero(bad)[0])
@@ -143,6 +128,10 @@ def _scenario(
     if empty:
         r = int(np.flatnonzero(np.isin(tid, empty))[0])
         raise KinpriorInputError(f"{where}: column TRACK_ID, row {first_row + r + 1}: empty value", "TRACK_ID")
+
+
+def _agent_frames(where: str, t: np.ndarray, tid: np.ndarray, typ: np.ndarray, typ_values: list[str]) -> np.ndarray:
+    """(F,) the one AGENT's sorted timestamps, the scenario's frame grid (exactly :data:`AV1_FRAMES`)."""
     is_agent = typ == (typ_values.index("AGENT") if "AGENT" in typ_values else -1)
     agent_ids = np.unique(tid[is_agent])
     if agent_ids.size == 0:
@@ -160,6 +149,11 @@ def _scenario(
             f"({frames.size} rows); expected {AV1_FRAMES} (2 s observed + 3 s to predict)",
             "TIMESTAMP",
         )
+    return frames
+
+
+def _frame_of_rows(where: str, t: np.ndarray, frames: np.ndarray, first_row: int) -> np.ndarray:
+    """(R,) each row's nearest frame index; a row farther than :data:`FRAME_TOLERANCE_S` from it is an error."""
     k = np.clip(np.searchsorted(frames, t), 1, AV1_FRAMES - 1)
     k = np.where(np.abs(t - frames[k - 1]) <= np.abs(t - frames[k]), k - 1, k)
     off = np.abs(t - frames[k]) > FRAME_TOLERANCE_S
@@ -170,6 +164,12 @@ def _scenario(
             f"AGENT's {AV1_FRAMES} frames",
             "TIMESTAMP",
         )
+    return k
+
+
+def _track_slots(where: str, tid: np.ndarray, tid_values: list[str], k: np.ndarray, first_row: int):
+    """Tracks in order of first appearance: (ids (A,), order (A,), each row's track (R,), each
+    track's first row (A,), each row's slot ``track * F + frame`` (R,)); two rows in a slot are an error."""
     ids, inv = np.unique(tid, return_inverse=True)
     # tracks in order of first appearance
     first = np.full(ids.size, len(tid))
@@ -187,10 +187,34 @@ def _scenario(
             f"(rows {first_row + rows[0] + 1} and {first_row + rows[1] + 1})",
             "TIMESTAMP",
         )
+    return ids, order, a_idx, first[order], slot
+
+
+def _scenario(
+    path: Path,
+    scenario_id: str,
+    t: np.ndarray,
+    tid: np.ndarray,
+    tid_values: list[str],
+    typ: np.ndarray,
+    typ_values: list[str],
+    x: np.ndarray,
+    y: np.ndarray,
+    city: np.ndarray,
+    city_values: list[str],
+    first_row: int,
+) -> AV1Scenario:
+    """One scenario from its rows (R,): the columns as arrays (text columns as dictionary codes and
+    values); ``first_row``: the file row of the first one (for the messages)."""
+    where = f"{path}" if scenario_id == path.stem else f"{path}: scenario {scenario_id}"
+    _check_types_and_ids(where, tid, tid_values, typ, typ_values, first_row)
+    frames = _agent_frames(where, t, tid, typ, typ_values)
+    k = _frame_of_rows(where, t, frames, first_row)
+    ids, order, a_idx, first_rows, slot = _track_slots(where, tid, tid_values, k, first_row)
     A = ids.size
     pos = np.full((A * AV1_FRAMES, 2), np.nan)
     pos[slot, 0], pos[slot, 1] = x, y
-    first_rows = first[order]  # the first row of each track, in track order
+    # first_rows: the first row of each track, in track order
     changed = typ != typ[first_rows][a_idx]
     if changed.any():
         r = int(np.flatnonzero(changed)[0])

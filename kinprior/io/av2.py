@@ -97,42 +97,19 @@ def _log_file(log_dir: Path, name: str) -> Path:
     return path
 
 
-def read_av2_sensor_log(log_dir: str | Path, include_ego: bool = True) -> list[Track]:
-    """AV2 sensor-dataset log -> tracks of annotated boxes in the city frame.
-
-    Args:
-        log_dir: folder holding ``annotations.feather`` (or ``annotations_with_ego.feather``) and
-            ``city_SE3_egovehicle.feather``.
-        include_ego: add the ego vehicle as track ``"ego"`` (from its poses), unless the
-            annotations hold its box already (category ``EGO_VEHICLE``, a ``vehicle``).
-
-    Returns:
-        One track per ``track_uuid`` (class from ``category``), with box yaw and size.
-    """
-    log_dir = Path(log_dir)
-    if not (log_dir / "annotations.feather").exists() and (log_dir / ANNOTATIONS_WITH_EGO).exists():
-        ann_path = log_dir / ANNOTATIONS_WITH_EGO  # the ego's own box is one of the tracks there
-    else:
-        ann_path = _log_file(log_dir, "annotations.feather")
-    pose_path = _log_file(log_dir, "city_SE3_egovehicle.feather")
-    ann = read_table(ann_path)
-    require_columns(
-        ann,
-        ann_path,
-        ["timestamp_ns", "track_uuid", "category", "length_m", "width_m", "qw", "qx", "qy", "qz", "tx_m", "ty_m"],
-    )
+def _ego_poses(pose_path: Path) -> tuple[np.ndarray, np.ndarray, dict[int, int]]:
+    """``city_SE3_egovehicle.feather`` -> (R_city_ego (P, 3, 3), t_city_ego (P, 3) m, timestamp_ns -> pose row)."""
     poses = read_table(pose_path)
     require_columns(poses, pose_path, ["timestamp_ns", "qw", "qx", "qy", "qz", "tx_m", "ty_m", "tz_m"])
     pose_t = numeric_column(poses, "timestamp_ns", pose_path, allow_null=False, dtype=np.int64)
     R_city_ego = quat_to_rotation(*(numeric_column(poses, c, pose_path, False) for c in ("qw", "qx", "qy", "qz")))
     t_city_ego = np.stack([numeric_column(poses, c, pose_path, False) for c in ("tx_m", "ty_m", "tz_m")], -1)
     pose_index = {int(ts): i for i, ts in enumerate(pose_t)}
+    return R_city_ego, t_city_ego, pose_index
 
-    ts = numeric_column(ann, "timestamp_ns", ann_path, allow_null=False, dtype=np.int64)
-    missing = sorted({int(v) for v in np.unique(ts)} - set(pose_index))
-    if missing:
-        raise KinpriorInputError(f"{pose_path}: no ego pose at annotation timestamp_ns {missing[0]}", "timestamp_ns")
-    which = np.array([pose_index[int(v)] for v in ts])
+
+def _box_tracks(ann, ann_path: Path, ts: np.ndarray, R_city_ego: np.ndarray, t_city_ego: np.ndarray, which):
+    """The annotated boxes (rows at ego poses ``which``) -> one track per ``track_uuid``, city frame."""
     p_ego = np.stack(
         [
             numeric_column(ann, "tx_m", ann_path, False),
@@ -164,6 +141,41 @@ def read_av2_sensor_log(log_dir: str | Path, include_ego: bool = True) -> list[T
                 extras={"category": np.array([cats[rows[0]]] * len(rows), dtype=object)},
             )
         )
+    return tracks, cats
+
+
+def read_av2_sensor_log(log_dir: str | Path, include_ego: bool = True) -> list[Track]:
+    """AV2 sensor-dataset log -> tracks of annotated boxes in the city frame.
+
+    Args:
+        log_dir: folder holding ``annotations.feather`` (or ``annotations_with_ego.feather``) and
+            ``city_SE3_egovehicle.feather``.
+        include_ego: add the ego vehicle as track ``"ego"`` (from its poses), unless the
+            annotations hold its box already (category ``EGO_VEHICLE``, a ``vehicle``).
+
+    Returns:
+        One track per ``track_uuid`` (class from ``category``), with box yaw and size.
+    """
+    log_dir = Path(log_dir)
+    if not (log_dir / "annotations.feather").exists() and (log_dir / ANNOTATIONS_WITH_EGO).exists():
+        ann_path = log_dir / ANNOTATIONS_WITH_EGO  # the ego's own box is one of the tracks there
+    else:
+        ann_path = _log_file(log_dir, "annotations.feather")
+    pose_path = _log_file(log_dir, "city_SE3_egovehicle.feather")
+    ann = read_table(ann_path)
+    require_columns(
+        ann,
+        ann_path,
+        ["timestamp_ns", "track_uuid", "category", "length_m", "width_m", "qw", "qx", "qy", "qz", "tx_m", "ty_m"],
+    )
+    R_city_ego, t_city_ego, pose_index = _ego_poses(pose_path)
+
+    ts = numeric_column(ann, "timestamp_ns", ann_path, allow_null=False, dtype=np.int64)
+    missing = sorted({int(v) for v in np.unique(ts)} - set(pose_index))
+    if missing:
+        raise KinpriorInputError(f"{pose_path}: no ego pose at annotation timestamp_ns {missing[0]}", "timestamp_ns")
+    which = np.array([pose_index[int(v)] for v in ts])
+    tracks, cats = _box_tracks(ann, ann_path, ts, R_city_ego, t_city_ego, which)
     if include_ego and not any(c.strip().lower() == "ego_vehicle" for c in set(cats.tolist())):
         stamps = np.unique(ts)
         idx = np.array([pose_index[int(v)] for v in stamps])

@@ -149,6 +149,21 @@ def read_tracks_table(
     require_columns(table, path, ["track_id", tuple(TIME_COLUMNS), "x_m", "y_m"])
     if table.num_rows == 0:
         raise KinpriorInputError(f"{path}: the table has no rows", str(path))
+    ids, t, x, y = _required_columns(table, path)
+    optional = {
+        name: numeric_column(table, name, path, allow_null=True)
+        for name in ("yaw_rad", "length_m", "width_m")
+        if name in table.column_names
+    }
+    default_class = canonical_class(default_class)
+    classes = _class_column(table, path)
+    columns_read = {"t": t, "x": x, "y": y, "classes": classes, **optional}
+    return [_one_track(path, track_id, rows, columns_read, default_class, sort) for track_id, rows in group_rows(ids)]
+
+
+def _required_columns(table, path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(R,) track ids, times in s, x and y in m (NaN: missed), each checked: no empty id, both or
+    neither coordinate, times within :data:`MAX_TIMESTAMP_S`, coordinates within ``MAX_COORDINATE_M``."""
     ids = string_column(table, "track_id")
     if (ids == "").any():
         row = int(np.flatnonzero(ids == "")[0]) + 1
@@ -181,80 +196,81 @@ def read_tracks_table(
                 "expected a position in metres",
                 name,
             )
-    optional = {
-        name: numeric_column(table, name, path, allow_null=True)
-        for name in ("yaw_rad", "length_m", "width_m")
-        if name in table.column_names
-    }
-    default_class = canonical_class(default_class)
-    if "object_class" in table.column_names:
-        raw_classes = string_column(table, "object_class")
-        lookup = {}
-        for row, name in enumerate(raw_classes):
-            if name not in lookup:
-                try:
-                    lookup[name] = canonical_class(name)
-                except KinpriorInputError as exc:
-                    raise KinpriorInputError(
-                        f"{path}: column object_class, row {row + 1}: {exc}", "object_class"
-                    ) from None
-        classes = np.array([lookup[n] for n in raw_classes], dtype=object)
-    else:
-        classes = None
+    return ids, t, x, y
 
-    tracks = []
-    for track_id, rows in group_rows(ids):
-        tt = t[rows]
-        if sort:
-            order = np.argsort(tt, kind="stable")
-            rows, tt = rows[order], tt[order]
-        dt = np.diff(tt)
-        if (dt == 0).any():
-            k = int(np.flatnonzero(dt == 0)[0])
+
+def _class_column(table, path: Path) -> np.ndarray | None:
+    """(R,) canonical class of each row from ``object_class``, or None without that column."""
+    if "object_class" not in table.column_names:
+        return None
+    raw_classes = string_column(table, "object_class")
+    lookup = {}
+    for row, name in enumerate(raw_classes):
+        if name not in lookup:
+            try:
+                lookup[name] = canonical_class(name)
+            except KinpriorInputError as exc:
+                raise KinpriorInputError(f"{path}: column object_class, row {row + 1}: {exc}", "object_class") from None
+    return np.array([lookup[n] for n in raw_classes], dtype=object)
+
+
+def _one_track(path: Path, track_id: str, rows: np.ndarray, cols: dict, default_class: str, sort: bool) -> Track:
+    """The track of ``rows`` (its table rows): time order checked (or sorted), one class, flags for
+    missed observations, yaw held over its gaps, median box size."""
+    tt = cols["t"][rows]
+    if sort:
+        order = np.argsort(tt, kind="stable")
+        rows, tt = rows[order], tt[order]
+    dt = np.diff(tt)
+    if (dt == 0).any():
+        k = int(np.flatnonzero(dt == 0)[0])
+        raise KinpriorInputError(
+            f"{path}: track {track_id!r} has a duplicated timestamp {tt[k + 1]!r} s "
+            f"(rows {rows[k] + 1} and {rows[k + 1] + 1})",
+            "timestamp",
+        )
+    if (dt < 0).any():
+        k = int(np.flatnonzero(dt < 0)[0])
+        raise KinpriorInputError(
+            f"{path}: track {track_id!r}: timestamp decreases at row {rows[k + 1] + 1} "
+            f"({tt[k]!r} s then {tt[k + 1]!r} s); sort the rows by time (kinprior describe --sort)",
+            "timestamp",
+        )
+    cls = default_class
+    if cols["classes"] is not None:
+        distinct = sorted(set(cols["classes"][rows]))
+        if len(distinct) > 1:
             raise KinpriorInputError(
-                f"{path}: track {track_id!r} has a duplicated timestamp {tt[k + 1]!r} s "
-                f"(rows {rows[k] + 1} and {rows[k + 1] + 1})",
-                "timestamp",
+                f"{path}: track {track_id!r} changes object_class ({', '.join(distinct)})", "object_class"
             )
-        if (dt < 0).any():
-            k = int(np.flatnonzero(dt < 0)[0])
-            raise KinpriorInputError(
-                f"{path}: track {track_id!r}: timestamp decreases at row {rows[k + 1] + 1} "
-                f"({tt[k]!r} s then {tt[k + 1]!r} s); sort the rows by time (kinprior describe --sort)",
-                "timestamp",
-            )
-        cls = default_class
-        if classes is not None:
-            distinct = sorted(set(classes[rows]))
-            if len(distinct) > 1:
-                raise KinpriorInputError(
-                    f"{path}: track {track_id!r} changes object_class ({', '.join(distinct)})", "object_class"
-                )
-            cls = distinct[0]
-        pos = np.stack([x[rows], y[rows]], axis=-1)
-        flags = []
-        n_missing = int(np.isnan(pos[:, 0]).sum())
-        if n_missing == len(rows):
-            flags.append("no_observed_position")
-        elif n_missing:
-            flags.append(f"missed_observations:{n_missing}")
-        yaw = optional.get("yaw_rad")
-        yaw_rows = None
-        if yaw is not None and not np.isnan(yaw[rows]).all():
-            yaw_rows = yaw[rows]
-            if np.isnan(yaw_rows).any():
-                # held from the nearest given value: a missing yaw is not a reason to drop a row
-                idx = np.where(~np.isnan(yaw_rows), np.arange(len(rows)), 0)
-                np.maximum.accumulate(idx, out=idx)
-                first = int(np.flatnonzero(~np.isnan(yaw_rows))[0])
-                idx[:first] = first
-                yaw_rows = yaw_rows[idx]
-                flags.append("yaw_filled")
-        size = {
-            k: float(np.nanmedian(optional[k][rows]))
-            if k in optional and not np.isnan(optional[k][rows]).all()
-            else None
-            for k in ("length_m", "width_m")
-        }
-        tracks.append(Track(track_id, tt, pos, cls, yaw_rows, size["length_m"], size["width_m"], flags))
-    return tracks
+        cls = distinct[0]
+    pos = np.stack([cols["x"][rows], cols["y"][rows]], axis=-1)
+    flags = []
+    n_missing = int(np.isnan(pos[:, 0]).sum())
+    if n_missing == len(rows):
+        flags.append("no_observed_position")
+    elif n_missing:
+        flags.append(f"missed_observations:{n_missing}")
+    yaw_rows = _held_yaw(cols.get("yaw_rad"), rows, flags)
+    size = {
+        k: float(np.nanmedian(cols[k][rows])) if k in cols and not np.isnan(cols[k][rows]).all() else None
+        for k in ("length_m", "width_m")
+    }
+    return Track(track_id, tt, pos, cls, yaw_rows, size["length_m"], size["width_m"], flags)
+
+
+def _held_yaw(yaw: np.ndarray | None, rows: np.ndarray, flags: list[str]) -> np.ndarray | None:
+    """The track's yaw (None where the column is absent or all empty), gaps held from the nearest
+    given value (flag ``yaw_filled``): a missing yaw is not a reason to drop a row."""
+    if yaw is None or np.isnan(yaw[rows]).all():
+        return None
+    yaw_rows = yaw[rows]
+    if np.isnan(yaw_rows).any():
+        # held from the nearest given value: a missing yaw is not a reason to drop a row
+        idx = np.where(~np.isnan(yaw_rows), np.arange(len(rows)), 0)
+        np.maximum.accumulate(idx, out=idx)
+        first = int(np.flatnonzero(~np.isnan(yaw_rows))[0])
+        idx[:first] = first
+        yaw_rows = yaw_rows[idx]
+        flags.append("yaw_filled")
+    return yaw_rows

@@ -75,7 +75,7 @@ def difference(series: Any, dt_s: float, xp: Backend | None = None) -> Any:
     """Forward difference along time: (..., n) -> (..., n-1), ``(x_{k+1} - x_k) / dt``.
 
     ``dt_s = 1`` (a number) gives the plain difference with no division: the per-step units in
-    which :func:`kinprior.feasibility.strict.strict_check` judges."""
+    which :func:`kinprior.constraints.verdict.strict_check` judges."""
     xp = xp or backend_of(series)
     step = xp.tslice(series, 1, None) - xp.tslice(series, None, -1)
     return step if isinstance(dt_s, (int, float)) and dt_s == 1 else step / dt_s

@@ -14,11 +14,12 @@ numbers mean the same on every dataset, and clips to ``[-DESCRIPTOR_CLIP, DESCRI
 The state is the smoother's at the last observed row, which equals the causal filter's there,
 so no future leaks into the descriptor.
 
-Curvature where it means nothing: below the class's gate speed (``min_speed_for_curvature_mps``,
-0.6 m/s for vehicles, the audit's gate) a heading barely exists and ``kappa`` is noise divided by
-``v^2``. :func:`describe_smoothed` takes the smoother's curvature, already shrunk towards 0 by its
-uncertainty there (:func:`kinprior.smoothing.kalman.gate_curvature`); :func:`physics_descriptor`
-called without a curvature sets ``kappa = 0`` below the gate, as the audit does.
+Curvature where it means nothing: below the class's gate speed
+(:func:`kinprior.constraints.gate_speed_mps`, 0.6 m/s for vehicles, the audit's gate) a heading
+barely exists and ``kappa`` is noise divided by ``v^2``. :func:`describe_smoothed` takes the
+smoother's curvature, already shrunk towards 0 by its uncertainty there
+(:func:`kinprior.smoothing.gating.gate_curvature`); :func:`physics_descriptor` called without a
+curvature sets ``kappa = 0`` below the gate, as the audit does.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ from typing import Sequence
 import numpy as np
 
 from kinprior import kinematics as K
+from kinprior.constraints import FEASIBLE_SET, gate_speed_mps
 from kinprior.core.errors import KinpriorInputError
 from kinprior.core.limits import default_limits
 
@@ -62,13 +64,13 @@ class DescriptorScales:
         speed_mps: divides v.
         acceleration_mps2: divides a_x and a_y.
         curvature_1pm: divides kappa.
-        min_speed_for_curvature_mps: below this speed kappa is gated (see the module doc).
+        gate_speed_mps: below this speed kappa is gated (see the module doc).
     """
 
     speed_mps: float
     acceleration_mps2: float
     curvature_1pm: float
-    min_speed_for_curvature_mps: float = 0.6
+    gate_speed_mps: float = 0.6
 
     def __post_init__(self) -> None:
         for name in ("speed_mps", "acceleration_mps2", "curvature_1pm"):
@@ -81,8 +83,14 @@ def descriptor_scales(agent_class: str) -> DescriptorScales:
     """The class's hard limits: max speed, max total acceleration, max curvature (or
     :data:`CURVATURE_SCALE_FALLBACK_1PM` where curvature is unbounded)."""
     lim = default_limits(agent_class)
-    kappa = lim.max_curvature_1pm if math.isfinite(lim.max_curvature_1pm) else CURVATURE_SCALE_FALLBACK_1PM
-    return DescriptorScales(lim.max_speed_mps, lim.max_total_acceleration_mps2, kappa, lim.min_speed_for_curvature_mps)
+    kappa_max = FEASIBLE_SET["curvature"].upper_limit(lim)
+    kappa = kappa_max if math.isfinite(kappa_max) else CURVATURE_SCALE_FALLBACK_1PM
+    return DescriptorScales(
+        FEASIBLE_SET["speed"].upper_limit(lim),
+        FEASIBLE_SET["total_acceleration"].upper_limit(lim),
+        kappa,
+        gate_speed_mps(lim),
+    )
 
 
 @dataclass(frozen=True)
@@ -117,7 +125,7 @@ def physics_descriptor(
             (0: world; an agent's heading: that agent's frame).
         curvature_1pm: optional (N,) curvature to use (e.g. the smoother's, gated by its
             uncertainty); None: ``kinematics.curvature(v, a)``, set to 0 where the speed is below
-            the scales' ``min_speed_for_curvature_mps``.
+            the scales' ``gate_speed_mps``.
 
     Returns:
         A :class:`PhysicsDescriptor`.
@@ -136,7 +144,7 @@ def physics_descriptor(
     theta = np.broadcast_to(np.asarray(frame_heading_rad, dtype=np.float64), (N,))
     speed = K.speed(v)
     if curvature_1pm is None:
-        gate = np.array([sc.min_speed_for_curvature_mps for sc in scales], dtype=np.float64).reshape(N)
+        gate = np.array([sc.gate_speed_mps for sc in scales], dtype=np.float64).reshape(N)
         kappa = np.where(speed >= gate, K.curvature(v, a), 0.0)
     else:
         kappa = np.asarray(curvature_1pm, dtype=np.float64)

@@ -1,7 +1,7 @@
 """An interacting multiple model (IMM) filter on filterpy's ``IMMEstimator`` (an alternative
 estimator, not the default).
 
-Modes: constant-acceleration models of :mod:`kinprior.smoothing.kalman` (the same ``F(dt)`` and
+Modes: constant-acceleration models of :mod:`kinprior.smoothing.model` (the same ``F(dt)`` and
 ``Q(dt)``, :func:`transition_matrix` / :func:`process_noise`) that differ in their white-noise
 jerk intensity, e.g. a calm mode (1 m/s^3: lane keeping) and a manoeuvring one (6 m/s^3: braking,
 turning). Per mode, on the 6-state ``[x, vx, ax, y, vy, ay]``::
@@ -28,7 +28,7 @@ import numpy as np
 
 from kinprior.core.errors import KinpriorInputError
 from kinprior.core.tracks import Track
-from kinprior.smoothing.kalman import process_noise, transition_matrix
+from kinprior.smoothing.model import process_noise, transition_matrix
 
 __all__ = ["IMMNoise", "IMMStates", "filter_track_imm"]
 

@@ -16,7 +16,8 @@ import numpy as np
 
 from kinprior.core.tracks import Track
 from kinprior.smoothing.descriptor import DESCRIPTOR_FIELDS, describe_smoothed
-from kinprior.smoothing.kalman import SmoothedTrack, SmootherNoise, smooth_tracks
+from kinprior.smoothing.kalman import smooth_tracks
+from kinprior.smoothing.model import SmoothedTrack, SmootherNoise
 
 __all__ = ["TrackDescription", "describe_tracks", "to_json", "to_csv", "to_table"]
 

@@ -6,7 +6,7 @@ Per scenario (F = 50 frames, the current step is frame 19):
 
 * **Smoothing without the future.** Every track observed at frame 19 is cut to frames 0-19 and
   smoothed by kinprior with the real (jittering) frame times and the Argoverse 1 noise
-  (:data:`kinprior.io.av1.AV1_NOISE`); the histories are then sampled on the frame grid (step i =
+  (:data:`kinprior.smoothing.presets.AV1_NOISE`); the histories are then sampled on the frame grid (step i =
   frame i, so the nominal ``dt_s`` = 0.1 s), absent frames masked. Futures are the raw positions
   of frames 20-49.
 * **Targets.** Splits used for evaluation (``val``, ``test``) take the ``AGENT`` only (the Argoverse
@@ -43,10 +43,11 @@ import numpy as np
 
 from kinprior.core.errors import KinpriorInputError
 from kinprior.core.tracks import Track
-from kinprior.io.av1 import AV1_FRAMES, AV1_HISTORY_FRAMES, AV1_NOISE, AV1Scenario, read_av1_scenarios
+from kinprior.io.av1 import AV1_FRAMES, AV1_HISTORY_FRAMES, AV1Scenario, read_av1_scenarios
 from kinprior.smoothing import smooth_tracks
-from siptraj.data.batch import bev_from_frame
-from siptraj.config import SIPTrajConfig
+from kinprior.smoothing.presets import AV1_NOISE
+from siptraj.config import DataConfig
+from siptraj.data.bev_grid import bev_from_frame
 from siptraj.data.dataset import SPLITS, DatasetError, write_split
 from siptraj.data.sample import SceneAgents, rotate, se2, target_centric_sample
 
@@ -107,7 +108,7 @@ def assign_splits(scenario_ids: list[str], fractions: dict[str, float], seed: in
     return out
 
 
-def _disc_mask(cfg: SIPTrajConfig, centres_m: np.ndarray, radius_m: float) -> np.ndarray:
+def _disc_mask(cfg: DataConfig, centres_m: np.ndarray, radius_m: float) -> np.ndarray:
     """(A, 2) BEV-frame centres -> (H, W) float 0/1: cells whose centre is within ``radius_m`` of one."""
     H, W, res = cfg.bev_height, cfg.bev_width, cfg.bev_resolution_m
     hx, hy = cfg.bev_half_extent_m
@@ -130,7 +131,7 @@ def _disc_mask(cfg: SIPTrajConfig, centres_m: np.ndarray, radius_m: float) -> np
     return out
 
 
-def track_bev(cfg: SIPTrajConfig, scenario: AV1Scenario, world_from_bev: np.ndarray, target: int) -> np.ndarray:
+def track_bev(cfg: DataConfig, scenario: AV1Scenario, world_from_bev: np.ndarray, target: int) -> np.ndarray:
     """(6, H, W) float32 BEV (channels :data:`AV1_BEV_CHANNELS`) in the frame ``world_from_bev``,
     from the frames 0-19 of every track (the target's occupancy left out)."""
     from scipy.ndimage import maximum_filter, uniform_filter
@@ -242,7 +243,7 @@ def _sub_scene(scene: SceneAgents, rows: np.ndarray) -> SceneAgents:
 
 
 def scenario_samples(
-    sc: AV1Scenario, cfg: SIPTrajConfig, targets: str, min_history_frames: int = AV1_HISTORY_FRAMES
+    sc: AV1Scenario, cfg: DataConfig, targets: str, min_history_frames: int = AV1_HISTORY_FRAMES
 ) -> list[tuple[dict, np.ndarray, dict, np.ndarray]]:
     """Samples of one scenario: ``targets`` ``"agent"`` or ``"moving"`` (see the module docstring);
     with ``"moving"``, the other tracks observed in at least ``min_history_frames`` of the 20
@@ -307,27 +308,13 @@ def scenario_samples(
 
 
 def _job(args):
-    scenarios, cfg_dict, targets, min_history_frames = args
-    cfg = SIPTrajConfig(**cfg_dict)
-    return [scenario_samples(sc, cfg, t, min_history_frames) for sc, t in zip(scenarios, targets)]
+    scenarios, data, targets, min_history_frames = args
+    return [scenario_samples(sc, data, t, min_history_frames) for sc, t in zip(scenarios, targets)]
 
 
-def import_av1(
-    src: str | Path,
-    out: str | Path,
-    splits: dict[str, float],
-    config: SIPTrajConfig,
-    seed: int = 0,
-    targets: str = "moving",
-    workers: int = 2,
-    progress: bool = True,
-    min_history_frames: int = AV1_HISTORY_FRAMES,
-) -> dict[str, Path]:
-    """Read ``src`` (CSV file / folder / parquet bundle), write one cache split per entry of ``splits``.
-
-    ``targets`` and ``min_history_frames`` apply to ``train``; ``val`` and ``test`` always take
-    the AGENT only. Returns the written split folders.
-    """
+def check_import_options(targets: str, min_history_frames: int) -> None:
+    """Raise :class:`KinpriorInputError` naming the option (``--targets``, ``--min-history-frames``)
+    whose value :func:`import_av1` cannot take."""
     if targets not in ("agent", "moving"):
         raise KinpriorInputError(f"--targets: expected 'agent' or 'moving', got {targets!r}", "targets")
     if not (isinstance(min_history_frames, int) and 1 <= min_history_frames <= AV1_HISTORY_FRAMES):
@@ -335,27 +322,33 @@ def import_av1(
             f"--min-history-frames: expected an integer in 1..{AV1_HISTORY_FRAMES}, got {min_history_frames!r}",
             "min_history_frames",
         )
-    t0 = time.time()
-    scenarios = read_av1_scenarios(src)
-    which = assign_splits([s.scenario_id for s in scenarios], splits, seed)
-    if len(which) != len(scenarios):
-        raise KinpriorInputError(
-            f"{src}: scenario ids are not unique ({len(scenarios)} scenarios, {len(which)} ids)", "SCENARIO"
-        )
-    cfg_dict = config.to_dict()
-    per_split = {name: [] for name in splits}
+
+
+def samples_by_split(
+    scenarios: list[AV1Scenario],
+    which: dict[str, str],
+    splits: dict[str, float],
+    data: DataConfig,
+    targets: str,
+    min_history_frames: int,
+    workers: int,
+    progress: bool,
+) -> dict[str, list[list[tuple]]]:
+    """Split name -> the samples of each of its scenarios (:func:`scenario_samples`, in the order
+    of ``scenarios``), computed in chunks of 50 scenarios by ``workers`` processes; ``which`` maps
+    a scenario id to its split (evaluation splits take the AGENT only)."""
+    per_split: dict[str, list] = {name: [] for name in splits}
     jobs = []
     chunk = 50
-    order = [s for s in scenarios]
-    for k in range(0, len(order), chunk):
-        part = order[k : k + chunk]
+    for k in range(0, len(scenarios), chunk):
+        part = scenarios[k : k + chunk]
         kinds = [("agent" if which[s.scenario_id] in EVAL_SPLITS else targets) for s in part]
-        jobs.append((part, cfg_dict, kinds, min_history_frames))
+        jobs.append((part, data, kinds, min_history_frames))
     bar = None
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=len(order), desc="importing av1", leave=False, dynamic_ncols=True)
+        bar = tqdm(total=len(scenarios), desc="importing av1", leave=False, dynamic_ncols=True)
     pool = ProcessPoolExecutor(workers) if workers > 1 and len(jobs) > 1 else None
     try:
         results = pool.map(_job, jobs) if pool else map(_job, jobs)
@@ -369,32 +362,67 @@ def import_av1(
             pool.shutdown()
         if bar is not None:
             bar.close()
+    return per_split
+
+
+def write_av1_split(out: str | Path, name: str, groups: list[list[tuple]], data: DataConfig, seed: int) -> Path:
+    """Write the split ``name`` of ``out`` from its scenarios' samples (:func:`scenario_samples`):
+    the cache's files and :data:`RAW_HISTORY_FILE`; stale arrays of an earlier import are removed."""
+    flat = [s for g in groups for s in g]
+    folder = Path(out) / name
+    folder.mkdir(parents=True, exist_ok=True)
+    for stale in folder.glob("*.npy"):
+        stale.unlink()
+    np.save(folder / RAW_HISTORY_FILE, np.stack([s[3] for s in flat]))
+    return write_split(
+        out,
+        name,
+        [s[0] for s in flat],
+        [s[1] for s in flat],
+        np.arange(len(flat)),
+        [s[2] for s in flat],
+        data,
+        seed,
+        bev_channel_names=AV1_BEV_CHANNELS,
+    )
+
+
+def import_av1(
+    src: str | Path,
+    out: str | Path,
+    splits: dict[str, float],
+    data: DataConfig,
+    seed: int = 0,
+    targets: str = "moving",
+    workers: int = 2,
+    progress: bool = True,
+    min_history_frames: int = AV1_HISTORY_FRAMES,
+) -> dict[str, Path]:
+    """Read ``src`` (CSV file / folder / parquet bundle), write one cache split per entry of ``splits``
+    for the data contract ``data`` (the av1 preset's).
+
+    ``targets`` and ``min_history_frames`` apply to ``train``; ``val`` and ``test`` always take
+    the AGENT only. Returns the written split folders.
+    """
+    check_import_options(targets, min_history_frames)
+    t0 = time.time()
+    scenarios = read_av1_scenarios(src)
+    which = assign_splits([s.scenario_id for s in scenarios], splits, seed)
+    if len(which) != len(scenarios):
+        raise KinpriorInputError(
+            f"{src}: scenario ids are not unique ({len(scenarios)} scenarios, {len(which)} ids)", "SCENARIO"
+        )
+    per_split = samples_by_split(scenarios, which, splits, data, targets, min_history_frames, workers, progress)
     written = {}
     for name, groups in per_split.items():
-        flat = [s for g in groups for s in g]
-        if not flat:
+        if not any(groups):
             raise DatasetError(
                 f"split {name}: no scenario fell into it ({len(scenarios)} scenarios, fraction {splits[name]})"
             )
-        folder = Path(out) / name
-        folder.mkdir(parents=True, exist_ok=True)
-        for stale in folder.glob("*.npy"):
-            stale.unlink()
-        np.save(folder / RAW_HISTORY_FILE, np.stack([s[3] for s in flat]))
-        written[name] = write_split(
-            out,
-            name,
-            [s[0] for s in flat],
-            [s[1] for s in flat],
-            np.arange(len(flat)),
-            [s[2] for s in flat],
-            config,
-            seed,
-            bev_channel_names=AV1_BEV_CHANNELS,
-        )
+        written[name] = write_av1_split(out, name, groups, data, seed)
         if progress:
-            n_sc = len(groups)
-            print(f"{name}: {len(flat)} samples from {n_sc} scenarios -> {written[name]}")
+            n_samples = sum(len(g) for g in groups)
+            print(f"{name}: {n_samples} samples from {len(groups)} scenarios -> {written[name]}")
     if progress:
         print(f"imported {len(scenarios)} scenarios in {time.time() - t0:.0f} s")
     return written

@@ -20,8 +20,8 @@ from typing import Sequence
 import numpy as np
 import torch
 
+from siptraj.config import DataConfig
 from siptraj.data.batch import Batch
-from siptraj.config import SIPTrajConfig
 
 __all__ = ["CONTRACT", "DatasetError", "FIELDS", "SPLITS", "Split", "load_split", "sha256_of", "write_split"]
 
@@ -40,6 +40,7 @@ FIELDS = (
     "agent_fut",
     "agent_fut_mask",
 )
+#: The fields of :class:`siptraj.config.DataConfig` a split records and loads only with.
 CONTRACT = (
     "dt_s",
     "history_steps",
@@ -73,7 +74,7 @@ def write_split(
     bevs: Sequence[np.ndarray],
     scene_index: Sequence[int],
     infos: Sequence[dict],
-    config: SIPTrajConfig,
+    data: DataConfig,
     seed: int,
     bev_channel_names: Sequence[str] | None = None,
 ) -> Path:
@@ -84,6 +85,7 @@ def write_split(
         bevs: one (C, H, W) array per scene (uint8 x 255, or float features).
         scene_index: (n_samples,) index into ``bevs`` for each sample.
         infos: one JSON-serialisable dict per sample.
+        data: the data contract the samples follow (kept in the manifest).
         bev_channel_names: the BEV channels' names in order (kept in the manifest; the mirror
             augmentation reads them to find direction-coded channels).
     """
@@ -98,7 +100,6 @@ def write_split(
         )
     out = Path(root) / split
     out.mkdir(parents=True, exist_ok=True)
-    cfg_dict = config.to_dict()
     files = {}
     for name in FIELDS:
         np.save(out / f"{name}.npy", np.stack([s[name] for s in samples]))
@@ -113,13 +114,13 @@ def write_split(
         "seed": seed,
         "n_samples": len(samples),
         "n_scenes": len(bevs),
-        "contract": {c: cfg_dict[c] for c in CONTRACT},
+        "contract": {c: getattr(data, c) for c in CONTRACT},
         "files": files,
     }
     if bev_channel_names is not None:
-        if len(bev_channel_names) != config.bev_channels:
+        if len(bev_channel_names) != data.bev_channels:
             raise DatasetError(
-                f"{split}: bev_channel_names has {len(bev_channel_names)} names for {config.bev_channels} channels"
+                f"{split}: bev_channel_names has {len(bev_channel_names)} names for {data.bev_channels} channels"
             )
         manifest["bev_channel_names"] = list(bev_channel_names)
     tmp = out / "manifest.json.tmp"
@@ -152,8 +153,9 @@ class Split:
         return Batch(bev=bev, **t)
 
 
-def load_split(root: str | Path, split: str, config: SIPTrajConfig, verify: bool = True) -> Split:
-    """Load ``root/split``; raise :class:`DatasetError` naming what is missing, corrupt or mismatched."""
+def load_split(root: str | Path, split: str, data: DataConfig, verify: bool = True) -> Split:
+    """Load ``root/split`` made for the data contract ``data``; raise :class:`DatasetError` naming
+    what is missing, corrupt or mismatched."""
     path = Path(root) / split
     manifest_path = path / "manifest.json"
     if not manifest_path.exists():
@@ -164,7 +166,7 @@ def load_split(root: str | Path, split: str, config: SIPTrajConfig, verify: bool
         raise DatasetError(f"{manifest_path}: not valid JSON ({exc})") from exc
     if manifest.get("n_samples", 0) < 1:
         raise DatasetError(f"{manifest_path}: the split is empty")
-    want = {c: getattr(config, c) for c in CONTRACT}
+    want = {c: getattr(data, c) for c in CONTRACT}
     for c, v in want.items():
         if manifest["contract"].get(c) != v:
             raise DatasetError(

@@ -3,7 +3,7 @@ a BEV raster from a real lidar sweep.
 
 Histories are smoothed by kinprior using only the observations up to the sample time (the RTS
 pass would otherwise leak the future into the inputs); futures are the tracks' own positions.
-The BEV has the benchmark's six channels (:data:`siptraj.data.bench.bev.BEV_CHANNELS`): from a lidar
+The BEV has the benchmark's six channels (:data:`siptraj.data.bev_grid.BEV_CHANNELS`): from a lidar
 sweep the static channels are real returns (ground points, elevated points near the ground such
 as curbs, bright ground points such as paint), otherwise zero; the occupancy channels are the
 tracked boxes now, 0.5 s and 1 s ago. These samples show the pipeline runs on real data; they are
@@ -18,12 +18,11 @@ import numpy as np
 
 from kinprior.core.tracks import Track
 from kinprior.smoothing import smooth_tracks
-from siptraj.data.batch import bev_from_frame
-from siptraj.data.bench.bev import BEV_CHANNELS, boxes_mask, cell_centres
-from siptraj.config import SIPTrajConfig
+from siptraj.config import DataConfig
+from siptraj.data.bev_grid import BEV_CHANNELS, bev_from_frame, boxes_mask, cell_centres
 from siptraj.data.sample import SceneAgents, se2, target_centric_sample
 
-__all__ = ["lidar_bev", "read_av2_sweep", "scene_at", "samples_at"]
+__all__ = ["ego_pose_se2", "lidar_bev", "read_av2_sweep", "scene_at", "samples_at"]
 
 DEFAULT_SIZE = {
     "vehicle": (4.6, 1.9),
@@ -51,9 +50,10 @@ def _pose_at(track: Track, when: float) -> tuple[float, float, float] | None:
 
 
 def scene_at(
-    tracks: list[Track], t_now_s: float, cfg: SIPTrajConfig, ego_id: str | None = None
+    tracks: list[Track], t_now_s: float, cfg: DataConfig, ego_id: str | None = None
 ) -> tuple[SceneAgents, list[str]]:
-    """Tracks observed at ``t_now_s`` -> a :class:`SceneAgents` on the config's time grid, and their ids."""
+    """Tracks observed at ``t_now_s`` -> a :class:`SceneAgents` on the time grid of the data
+    contract ``cfg``, and their ids."""
     dt, T_h, T_f = cfg.dt_s, cfg.history_steps, cfg.future_steps
     tol = 0.3 * min(dt, 0.1)
     grid_h = t_now_s + (np.arange(T_h) - (T_h - 1)) * dt
@@ -115,7 +115,7 @@ def read_av2_sweep(path: str | Path) -> np.ndarray:
 
 
 def lidar_bev(
-    cfg: SIPTrajConfig, points_ego: np.ndarray | None, tracks: list[Track], t_now_s: float, world_from_bev: np.ndarray
+    cfg: DataConfig, points_ego: np.ndarray | None, tracks: list[Track], t_now_s: float, world_from_bev: np.ndarray
 ) -> np.ndarray:
     """(6, H, W) BEV in the frame ``world_from_bev`` (usually the ego at the sweep time).
 
@@ -161,7 +161,7 @@ def lidar_bev(
 def samples_at(
     tracks: list[Track],
     t_now_s: float,
-    cfg: SIPTrajConfig,
+    cfg: DataConfig,
     bev: np.ndarray,
     world_from_bev: np.ndarray,
     ego_id: str | None = None,
@@ -186,6 +186,7 @@ def samples_at(
 
 
 def ego_pose_se2(tracks: list[Track], ego_id: str, when: float) -> np.ndarray:
+    """(3, 3) the pose of the track ``ego_id`` at ``when`` (s), world_from_ego (the frame of its BEV)."""
     pose = _pose_at(next(t for t in tracks if t.track_id == ego_id), when)
     if pose is None:
         raise ValueError(f"ego track {ego_id!r} is not observed at {when:.3f} s")

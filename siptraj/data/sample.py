@@ -20,7 +20,7 @@ from kinprior.core.limits import AGENT_CLASSES, canonical_class
 from kinprior.smoothing.descriptor import descriptor_scales, physics_descriptor
 from siptraj.config import N_AGENT_FEATURES
 
-__all__ = ["SceneAgents", "target_centric_sample", "se2", "rotate"]
+__all__ = ["SceneAgents", "agent_features", "context_order", "future_fields", "rotate", "se2", "target_centric_sample"]
 
 
 def se2(x_m: float, y_m: float, yaw_rad: float) -> np.ndarray:
@@ -63,6 +63,59 @@ class SceneAgents:
     future_valid: np.ndarray | None = None
 
 
+def context_order(scene: SceneAgents, target: int, max_agents: int) -> list[int]:
+    """The agents of a sample, by slot: ``target`` first, then the other agents observed at the
+    current step, nearest first (ties in index order), at most ``max_agents`` in all."""
+    now = scene.valid[:, -1]
+    p0 = scene.position_m[target, -1]
+    dist = np.linalg.norm(scene.position_m[:, -1] - p0, axis=-1)
+    dist = np.where(now, dist, np.inf)
+    dist[target] = -1.0
+    return [i for i in np.argsort(dist, kind="stable") if np.isfinite(dist[i])][:max_agents]
+
+
+def agent_features(scene: SceneAgents, i: int, target: int, p0: np.ndarray, yaw0: float, time_s: np.ndarray):
+    """Agent ``i`` in the target frame (origin ``p0``, x along ``yaw0``): (its (T_h, 18) features
+    :data:`siptraj.config.AGENT_FEATURES`, positions (T_h, 2), velocities (T_h, 2), headings (T_h,))."""
+    T_h = len(time_s)
+    rel = rotate(scene.position_m[i] - p0, -yaw0)
+    vr = rotate(scene.velocity_mps[i], -yaw0)
+    ar = rotate(scene.acceleration_mps2[i], -yaw0)
+    hr = scene.heading_rad[i] - yaw0
+    cls = canonical_class(scene.agent_class[i])
+    onehot = np.zeros(len(AGENT_CLASSES))
+    onehot[AGENT_CLASSES.index(cls)] = 1.0
+    feats = np.concatenate(
+        [
+            rel,
+            vr,
+            ar,
+            np.sin(hr)[:, None],
+            np.cos(hr)[:, None],
+            np.full((T_h, 1), scene.length_m[i]),
+            np.full((T_h, 1), scene.width_m[i]),
+            np.broadcast_to(onehot, (T_h, len(AGENT_CLASSES))),
+            np.full((T_h, 1), float(i == target)),
+            np.full((T_h, 1), float(i == scene.ego_index)),
+            time_s[:, None],
+        ],
+        axis=-1,
+    )
+    return feats, rel, vr, hr
+
+
+def future_fields(scene: SceneAgents, order: list[int], max_agents: int, p0: np.ndarray, yaw0: float) -> dict:
+    """The sample's ground truth in the target frame: ``fut`` (T_f, 2) and ``fut_mask`` (T_f,) of
+    the target, ``agent_fut`` (N, T_f, 2) and ``agent_fut_mask`` (N, T_f) of every slot of ``order``."""
+    T_f = scene.future_m.shape[1]
+    fut = np.zeros((max_agents, T_f, 2), np.float32)
+    fmask = np.zeros((max_agents, T_f), bool)
+    for slot, i in enumerate(order):
+        fut[slot] = np.where(scene.future_valid[i][:, None], rotate(scene.future_m[i] - p0, -yaw0), 0.0)
+        fmask[slot] = scene.future_valid[i]
+    return {"fut": fut[0], "fut_mask": fmask[0], "agent_fut": fut, "agent_fut_mask": fmask}
+
+
 def target_centric_sample(
     scene: SceneAgents, target: int, dt_s: float, max_agents: int, bev: np.ndarray, bev_from_world: np.ndarray
 ) -> dict[str, np.ndarray]:
@@ -82,13 +135,9 @@ def target_centric_sample(
     N, T_h = scene.valid.shape
     if not scene.valid[target, -1]:
         raise ValueError(f"target {target}: not observed at the current step")
-    now = scene.valid[:, -1]
     p0 = scene.position_m[target, -1]
     yaw0 = float(scene.heading_rad[target, -1])
-    dist = np.linalg.norm(scene.position_m[:, -1] - p0, axis=-1)
-    dist = np.where(now, dist, np.inf)
-    dist[target] = -1.0
-    order = [i for i in np.argsort(dist, kind="stable") if np.isfinite(dist[i])][:max_agents]
+    order = context_order(scene, target, max_agents)
 
     hist = np.zeros((max_agents, T_h, N_AGENT_FEATURES), np.float32)
     mask = np.zeros((max_agents, T_h), bool)
@@ -98,29 +147,7 @@ def target_centric_sample(
     time_s = (np.arange(T_h) - (T_h - 1)) * dt_s
     for slot, i in enumerate(order):
         v = scene.valid[i]
-        rel = rotate(scene.position_m[i] - p0, -yaw0)
-        vr = rotate(scene.velocity_mps[i], -yaw0)
-        ar = rotate(scene.acceleration_mps2[i], -yaw0)
-        hr = scene.heading_rad[i] - yaw0
-        cls = canonical_class(scene.agent_class[i])
-        onehot = np.zeros(len(AGENT_CLASSES))
-        onehot[AGENT_CLASSES.index(cls)] = 1.0
-        feats = np.concatenate(
-            [
-                rel,
-                vr,
-                ar,
-                np.sin(hr)[:, None],
-                np.cos(hr)[:, None],
-                np.full((T_h, 1), scene.length_m[i]),
-                np.full((T_h, 1), scene.width_m[i]),
-                np.broadcast_to(onehot, (T_h, len(AGENT_CLASSES))),
-                np.full((T_h, 1), float(i == target)),
-                np.full((T_h, 1), float(i == scene.ego_index)),
-                time_s[:, None],
-            ],
-            axis=-1,
-        )
+        feats, rel, vr, hr = agent_features(scene, i, target, p0, yaw0, time_s)
         hist[slot] = np.where(v[:, None], feats, 0.0)
         mask[slot] = v
         pos[slot], vel[slot], head[slot] = rel[-1], vr[-1], np.arctan2(np.sin(hr[-1]), np.cos(hr[-1]))
@@ -146,11 +173,5 @@ def target_centric_sample(
         "bev_from_target": (np.asarray(bev_from_world) @ world_from_target).astype(np.float32),
     }
     if scene.future_m is not None:
-        T_f = scene.future_m.shape[1]
-        fut = np.zeros((max_agents, T_f, 2), np.float32)
-        fmask = np.zeros((max_agents, T_f), bool)
-        for slot, i in enumerate(order):
-            fut[slot] = np.where(scene.future_valid[i][:, None], rotate(scene.future_m[i] - p0, -yaw0), 0.0)
-            fmask[slot] = scene.future_valid[i]
-        out.update(fut=fut[0], fut_mask=fmask[0], agent_fut=fut, agent_fut_mask=fmask)
+        out.update(future_fields(scene, order, max_agents, p0, yaw0))
     return out

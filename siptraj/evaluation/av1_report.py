@@ -13,9 +13,19 @@ from pathlib import Path
 
 import numpy as np
 
+from siptraj.config import SIPTrajConfig
+from siptraj.data.dataset import Split
 from siptraj.evaluation.baselines import HEADLINE_KEYS
 
-__all__ = ["write_av1_report"]
+__all__ = [
+    "city_section",
+    "headline_section",
+    "scenes_section",
+    "training_section",
+    "variants_section",
+    "verdict_section",
+    "write_av1_report",
+]
 
 PAPER_KEYS = ("mADE5", "mADE10", "mFDE1", "mFDE10", "MR")
 VERDICT_KEYS = (
@@ -41,39 +51,19 @@ def _table(results: dict[str, dict], keys) -> str:
     return head + "\n" + "\n".join(_row(n, r, keys) for n, r in results.items())
 
 
-def write_av1_report(
-    out_dir: str | Path,
-    model_dir: str | Path,
-    data_dir: str | Path,
-    split: str,
-    metrics_path: str | Path,
-    log_csv: str | Path | None = None,
-    extra: dict[str, str | Path] | None = None,
-    n_plots: int = 6,
-    command: str = "",
-) -> Path:
-    """Write ``out_dir/report.md`` and its PNGs; returns the report's path."""
-    from siptraj.data.dataset import load_split
-    from siptraj.evaluation.evaluate import predict
-    from siptraj.evaluation.plots import plot_scene, plot_training
-    from siptraj.training.train import load_inference
-
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    res = json.loads(Path(metrics_path).read_text())
-    model = load_inference(model_dir)
-    cfg = model.config
-    sp = load_split(data_dir, split, cfg)
+def headline_section(res: dict, split: str, cfg: SIPTrajConfig, command: str) -> list[str]:
+    """The title, the command, the setting and the headline table with SIPTraj's gain over
+    constant velocity (``res``: the JSON of ``siptraj eval --format json``)."""
     cv = res["constant_velocity"]["minADE6"]
     s = res["siptraj"]
     gain = 100 * (1 - s["minADE6"] / cv) if cv > 0 else float("nan")
     lines = [f"# SIPTraj on Argoverse 1 ({split} split)", ""]
     if command:
         lines += [f"Produced by `{command}`.", ""]
-    lines += [
+    return lines + [
         f"{s['n']} {split} scenarios (the AGENT of each, the Argoverse protocol), preset `{cfg.name}` "
-        f"(D = {cfg.hidden_dim}, K = {cfg.n_modes}, {cfg.history_steps} history / {cfg.future_steps} future "
-        f"frames, use_bev = {cfg.use_bev}).",
+        f"(D = {cfg.encoder.hidden_dim}, K = {cfg.decoder.n_modes}, {cfg.data.history_steps} history / "
+        f"{cfg.data.future_steps} future frames, use_bev = {cfg.ablations.use_bev}).",
         "",
         "## Headline metrics",
         "",
@@ -87,6 +77,22 @@ def write_av1_report(
         "infeasible_rate: share of modes kinprior's strict audit rejects on their own motion "
         "(`infeasible_rate_after_history`: after the target's last three smoothed positions).",
         "",
+    ]
+
+
+def verdict_section(res: dict, cfg: SIPTrajConfig) -> list[str]:
+    """The verdicts' table, what each verdict means and the model's feasible output, then the
+    paper's five metrics."""
+    s = res["siptraj"]
+    fo = s.get("feasible_output")
+    counts = (
+        f" ({fo.get('projected', 0)} modes projected, {fo.get('tracked', 0)} "
+        f"tracked, of {fo.get('modes', 0)}; predict "
+        f"{1000 * s.get('predict_seconds_per_scenario', float('nan')):.1f} ms per scenario)"
+        if isinstance(fo, dict)
+        else ""
+    )
+    return [
         "## Verdicts",
         "",
         _table(res, VERDICT_KEYS),
@@ -95,29 +101,30 @@ def write_av1_report(
         "modes start from (the prefix the target's smoothed position, velocity and acceleration imply; for "
         "`ground_truth_smoothed` its own whole-track smoothed state); strict after the smoothed history's last "
         "three points; the projection distance (median, p90, m) of the modes that fail after the state. "
-        f"`feasible_output` of this model: `{cfg.feasible_output}`"
-        + (
-            f" ({s['feasible_output'].get('projected', 0)} modes projected, {s['feasible_output'].get('tracked', 0)} "
-            f"tracked, of {s['feasible_output'].get('modes', 0)}; predict "
-            f"{1000 * s.get('predict_seconds_per_scenario', float('nan')):.1f} ms per scenario)"
-            if isinstance(s.get("feasible_output"), dict)
-            else ""
-        )
-        + ".",
+        f"`feasible_output` of this model: `{cfg.decoder.feasible_output}`" + counts + ".",
         "",
         "## The paper's five metrics (over the K modes)",
         "",
         _table(res, PAPER_KEYS + ("infeasible_rate_after_history",)),
         "",
     ]
-    if extra:
-        others = {"SIPTraj (this run)": s}
-        for name, path in extra.items():
-            p = Path(path)
-            if p.exists():
-                others[name] = json.loads(p.read_text())["siptraj"]
-        lines += ["## Variants", "", _table(others, HEADLINE_KEYS), ""]
-    lines += [
+
+
+def variants_section(res: dict, extra: dict[str, str | Path] | None) -> list[str]:
+    """The headline table of this run and of the ``extra`` runs' eval JSONs that exist (none without)."""
+    if not extra:
+        return []
+    others = {"SIPTraj (this run)": res["siptraj"]}
+    for name, path in extra.items():
+        p = Path(path)
+        if p.exists():
+            others[name] = json.loads(p.read_text())["siptraj"]
+    return ["## Variants", "", _table(others, HEADLINE_KEYS), ""]
+
+
+def city_section(res: dict) -> list[str]:
+    """Every model's headline metrics per city."""
+    lines = [
         "## By city",
         "",
         "| model | city | n | minADE6 | minFDE6 | MR6 | minADE1 | minFDE1 |",
@@ -130,20 +137,29 @@ def write_av1_report(
                 f"{c['minADE1']:.3f} | {c['minFDE1']:.3f} |"
             )
     lines.append("")
-    if log_csv is not None and Path(log_csv).exists():
-        plot_training(out / "training.png", log_csv)
-        rows = list(open(log_csv))
-        lines += [
-            "## Training",
-            "",
-            f"{len(rows) - 1} epochs logged in `{log_csv}`.",
-            "",
-            "![training](training.png)",
-            "",
-        ]
+    return lines
+
+
+def training_section(out: Path, log_csv: str | Path | None) -> list[str]:
+    """The training curve (``out/training.png``) of ``log_csv``, where it exists."""
+    if log_csv is None or not Path(log_csv).exists():
+        return []
+    from siptraj.evaluation.plots import plot_training
+
+    plot_training(out / "training.png", log_csv)
+    rows = list(open(log_csv))
+    return ["## Training", "", f"{len(rows) - 1} epochs logged in `{log_csv}`.", "", "![training](training.png)", ""]
+
+
+def scenes_section(out: Path, model, sp: Split, split: str, n_plots: int) -> list[str]:
+    """``n_plots`` scenes of the split spread over it, each plotted with the model's modes to
+    ``out/scene_<j>.png``."""
+    from siptraj.evaluation.evaluate import predict
+    from siptraj.evaluation.plots import plot_scene
+
     rows = np.linspace(0, len(sp) - 1, n_plots).astype(int)
     pred, prob = predict(model, sp, rows=rows)
-    lines += [
+    lines = [
         "## Real validation scenes",
         "",
         "Target frame (x along the AGENT's heading). Background: the track-derived BEV (cyan: where the scene's "
@@ -168,6 +184,32 @@ def write_av1_report(
             title=f"{split} scenario {info['scenario_id']} ({info['city']})",
         )
         lines.append(f"![{name}]({name})")
+    return lines
+
+
+def write_av1_report(
+    out_dir: str | Path,
+    model_dir: str | Path,
+    data_dir: str | Path,
+    split: str,
+    metrics_path: str | Path,
+    log_csv: str | Path | None = None,
+    extra: dict[str, str | Path] | None = None,
+    n_plots: int = 6,
+    command: str = "",
+) -> Path:
+    """Write ``out_dir/report.md`` and its PNGs; returns the report's path."""
+    from siptraj.data.dataset import load_split
+    from siptraj.model.folder import load_inference
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    res = json.loads(Path(metrics_path).read_text())
+    model = load_inference(model_dir)
+    cfg = model.config
+    sp = load_split(data_dir, split, cfg.data)
+    lines = headline_section(res, split, cfg, command) + verdict_section(res, cfg) + variants_section(res, extra)
+    lines += city_section(res) + training_section(out, log_csv) + scenes_section(out, model, sp, split, n_plots)
     path = out / "report.md"
     path.write_text("\n".join(lines) + "\n")
     return path

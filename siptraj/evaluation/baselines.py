@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from siptraj.config import SIPTrajConfig
 from siptraj.data.dataset import Split, load_split
 from siptraj.evaluation.evaluate import raw_target_history, smoothed_ground_truth, state_prefix_of
 from siptraj.evaluation.metrics import av2_metrics, prediction_metrics, summarise, verdict_metrics
@@ -177,7 +178,7 @@ def evaluate_with_baselines(
     pred: np.ndarray,
     prob: np.ndarray,
     split: Split,
-    cfg,
+    cfg: SIPTrajConfig,
     model_dir: str | Path | None = None,
     data_dir: str | Path | None = None,
     nn_bank: str | Path | None = None,
@@ -187,15 +188,16 @@ def evaluate_with_baselines(
     The nearest-neighbour bank: ``nn_bank``, else ``model_dir/nearest_neighbour.npz`` (written by
     ``siptraj train``), else the ``train`` split of ``data_dir``; without any, it is left out.
     """
+    dt_s, future_steps = cfg.data.dt_s, cfg.data.future_steps
     K = max(6, pred.shape[1])
-    out = {"siptraj": headline_metrics(pred, prob, split, cfg.dt_s)}
+    out = {"siptraj": headline_metrics(pred, prob, split, dt_s)}
     # the smoothed ground truth, judged after its own smoothed state: what the verdict says of
     # real motion (validation.after_state_verdict calibrates it on this)
-    gt_future, gt_state = smoothed_ground_truth(split, cfg.dt_s)
-    out["ground_truth_smoothed"] = headline_metrics(*_single_mode(gt_future, K), split, cfg.dt_s, state=gt_state)
-    out["constant_velocity"] = headline_metrics(*constant_velocity_mean(split, K, cfg.future_steps), split, cfg.dt_s)
+    gt_future, gt_state = smoothed_ground_truth(split, dt_s)
+    out["ground_truth_smoothed"] = headline_metrics(*_single_mode(gt_future, K), split, dt_s, state=gt_state)
+    out["constant_velocity"] = headline_metrics(*constant_velocity_mean(split, K, future_steps), split, dt_s)
     out["constant_velocity_kinprior"] = headline_metrics(
-        *constant_velocity_kinprior(split, K, cfg.dt_s, cfg.future_steps), split, cfg.dt_s
+        *constant_velocity_kinprior(split, K, dt_s, future_steps), split, dt_s
     )
     nn = None
     if nn_bank is not None:
@@ -203,8 +205,8 @@ def evaluate_with_baselines(
     elif model_dir is not None and (Path(model_dir) / "nearest_neighbour.npz").exists():
         nn = NearestNeighbour.load(Path(model_dir) / "nearest_neighbour.npz")
     elif data_dir is not None and (Path(data_dir) / "train" / "manifest.json").exists():
-        nn = NearestNeighbour.from_split(load_split(data_dir, "train", cfg))
+        nn = NearestNeighbour.from_split(load_split(data_dir, "train", cfg.data))
     if nn is not None:
         p, q = nn.predict(np.asarray(split.arrays["agent_hist"])[:, 0, :, :2], k=6)
-        out["nearest_neighbour"] = headline_metrics(p, q, split, cfg.dt_s)
+        out["nearest_neighbour"] = headline_metrics(p, q, split, dt_s)
     return out

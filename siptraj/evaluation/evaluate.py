@@ -19,14 +19,20 @@ from siptraj.evaluation.metrics import (
 from siptraj.model.network import SIPTraj
 
 __all__ = [
+    "FALLBACK_POLE",
+    "PREDICTION_COLUMNS",
     "constant_velocity",
-    "smoothed_ground_truth",
-    "state_prefix_of",
     "evaluate_predictions",
+    "feasible_after_state",
     "ground_truth_feasibility",
     "predict",
+    "project_infeasible",
     "raw_target_history",
+    "smoothed_ground_truth",
     "smoothed_history_prefix",
+    "state_prefix_of",
+    "validation_metrics",
+    "write_predictions",
 ]
 
 
@@ -35,7 +41,7 @@ def smoothed_history_prefix(split: Split, rows, dt_s: float) -> np.ndarray:
     smoothed history" rates judge the modes after: where one of those steps is unobserved (its
     stored point is padding, not a position), the three points implied by the current position,
     smoothed velocity and acceleration, ``p - v dt - (v - a dt) dt, p - v dt, p`` (the start the
-    ``bounded_rollout`` head's :class:`siptraj.model.modules.decoder.ControlIntegrator` uses)."""
+    output heads of :mod:`siptraj.model.modules.heads` use)."""
     h = np.asarray(split.arrays["agent_hist"])[rows, 0]
     ok = np.asarray(split.arrays["agent_mask"])[rows, 0, -3:].all(-1)
     p = np.asarray(split.arrays["agent_pos"])[rows, 0]
@@ -78,7 +84,7 @@ def smoothed_ground_truth(split: Split, dt_s: float, rows=None, noise=None) -> t
     verdict is calibrated on (``validation.after_state_verdict``).
 
     The raw history is ``target_history_raw_m.npy`` (Argoverse 1 imports; the smoothing noise is
-    then :data:`kinprior.io.av1.AV1_NOISE` unless ``noise`` is given), else the stored history;
+    then :data:`kinprior.smoothing.presets.AV1_NOISE` unless ``noise`` is given), else the stored history;
     unobserved steps are missed observations.
     """
     from kinprior.core.tracks import Track
@@ -88,7 +94,7 @@ def smoothed_ground_truth(split: Split, dt_s: float, rows=None, noise=None) -> t
 
     rows = np.arange(len(split)) if rows is None else np.asarray(rows)
     if noise is None and (Path(split.path) / RAW_HISTORY_FILE).exists():
-        from kinprior.io.av1 import AV1_NOISE
+        from kinprior.smoothing.presets import AV1_NOISE
 
         noise = AV1_NOISE
     hist = raw_target_history(split)[rows]
@@ -204,11 +210,64 @@ def predict(
         preds.append(out.trajectories.numpy())
         probs.append(out.probabilities.numpy())
     pred, prob = np.concatenate(preds), np.concatenate(probs)
-    if feasible and model.config.feasible_output == "project":
-        pred, counts = feasible_after_state(pred, split, rows, model.config.dt_s)
+    if feasible and model.config.decoder.feasible_output == "project":
+        pred, counts = feasible_after_state(pred, split, rows, model.config.data.dt_s)
         if info is not None:
             info.update(counts)
     return pred, prob
+
+
+def validation_metrics(model: SIPTraj, val_split: Split) -> dict[str, float]:
+    """The prediction metrics (:mod:`siptraj.evaluation.metrics`) of ``model`` on a split, averaged,
+    without the feasible-output projection (cheap): what ``siptraj train`` logs per epoch
+    (:func:`siptraj.training.train.train`'s ``validate``)."""
+    pred, prob = predict(model, val_split, batch_size=64, feasible=False)  # no projection (cheap)
+    fut, fut_mask = np.asarray(val_split.arrays["fut"]), np.asarray(val_split.arrays["fut_mask"])
+    return summarise(prediction_metrics(pred, prob, fut, fut_mask))
+
+
+def project_infeasible(
+    pred: np.ndarray,
+    prob: np.ndarray,
+    split,
+    rows: np.ndarray,
+    dt_s: float,
+    max_trajectories: int = 400,
+    prefix: np.ndarray | None = None,
+) -> tuple[np.ndarray, dict]:
+    """Project the (first ``max_trajectories``) modes infeasible after ``prefix`` (n, H, 2) onto
+    the class limits after it with kinprior (default prefix: the smoothed history's last points),
+    ``siptraj eval --project`` and the demo. Returns the modes (float64) and the counts
+    ``{"projected", "succeeded", "infeasible", "seconds"}``."""
+    import time
+
+    from kinprior.feasibility.audit import is_feasible
+    from kinprior.projection.project import project
+
+    out = np.array(pred, dtype=np.float64)  # projected modes sit within 1e-4 of a limit: no float32
+    hist = smoothed_history_prefix(split, rows, dt_s) if prefix is None else prefix
+    classes = [split.info[i]["agent_class"] for i in rows]
+    todo = []
+    for b in range(len(rows)):
+        ok = is_feasible(pred[b], dt_s, classes[b], history_m=hist[b], dtype=np.float64)
+        todo += [(b, k) for k in np.flatnonzero(~ok)]
+    todo = todo[:max_trajectories]
+    n_ok = n_infeasible = 0
+    t0 = time.time()
+    for cls in sorted({classes[b] for b, _ in todo}):
+        sel = [(b, k) for b, k in todo if classes[b] == cls]
+        res = project(np.stack([pred[b, k] for b, k in sel]), dt_s, cls, np.stack([hist[b] for b, _ in sel]), workers=2)
+        for (b, k), traj, ok, st in zip(sel, res.trajectories_m, res.success, res.status):
+            if ok:
+                out[b, k] = traj
+                n_ok += int(ok)
+            n_infeasible += st.startswith("infeasible")
+    return out, {
+        "projected": len(todo),
+        "succeeded": n_ok,
+        "infeasible": n_infeasible,
+        "seconds": round(time.time() - t0, 1),
+    }
 
 
 def constant_velocity(split: Split, n_modes: int, dt_s: float, future_steps: int, rows=None):
@@ -260,17 +319,77 @@ def _pose(info: dict) -> tuple[float, float, float] | None:
     return None if pose is None else (float(pose[0]), float(pose[1]), float(pose[2]))
 
 
+#: The columns of :func:`write_predictions`' table, in order.
+PREDICTION_COLUMNS = (
+    "scenario_id",
+    "track_id",
+    "mode",
+    "step",
+    "timestamp_s",
+    "x_m",
+    "y_m",
+    "probability",
+    "object_class",
+    "dt_s",
+    "frame",
+)
+
+
+def sample_rows(i: int, info: dict, pred: np.ndarray, prob: np.ndarray, hist: np.ndarray, dt_s: float):
+    """Sample ``i``'s rows of the prediction table and of the history table, and its frame.
+
+    Shapes: pred (K, T, 2) and hist (T_h, 2), target frame; prob (K,). Returns (rows of
+    :data:`PREDICTION_COLUMNS`, rows ``track_id, timestamp_s, x_m, y_m, object_class``, ``"world"``
+    or ``"target"``)."""
+    from siptraj.data.sample import rotate
+
+    K, T, _ = pred.shape
+    T_h = hist.shape[0]
+    sid = str(info.get("scenario_id", ""))
+    tid = f"{sid}/{info['track_id']}" if sid and "track_id" in info else str(i)
+    pose = _pose(info)
+    t0 = float(info.get("timestamp_s", 0.0)) if pose is not None else 0.0
+    xy = pred.astype(np.float64)
+    h = hist
+    frame = "target"
+    if pose is not None:  # world = R(yaw) target + p (siptraj.data.sample's frame convention)
+        xy = rotate(xy, pose[2]) + np.array(pose[:2])
+        h = rotate(h, pose[2]) + np.array(pose[:2])
+        frame = "world"
+    cls = info["agent_class"]
+    rows = [
+        [
+            sid,
+            tid,
+            k,
+            t,
+            f"{t0 + (t + 1) * dt_s:.6f}",
+            f"{xy[k, t, 0]:.6f}",
+            f"{xy[k, t, 1]:.6f}",
+            f"{prob[k]:.6f}",
+            cls,
+            dt_s,
+            frame,
+        ]
+        for k in range(K)
+        for t in range(T)
+    ]
+    # the history on the frame grid the model saw (frame j at -(T_h - 1 - j) dt)
+    hist_rows = [[tid, f"{t0 - (T_h - 1 - j) * dt_s:.6f}", f"{h[j, 0]:.6f}", f"{h[j, 1]:.6f}", cls] for j in range(T_h)]
+    return rows, hist_rows, frame
+
+
 def write_predictions(
     path: str | Path, pred: np.ndarray, prob: np.ndarray, split: Split, dt_s: float, history_path=None
 ) -> dict:
     """The modes as a long table kinprior reads (``kinprior audit``, ``kinprior project``).
 
-    Columns: ``scenario_id, track_id, mode, step, timestamp_s, x_m, y_m, probability,
-    object_class, dt_s, frame``. ``track_id`` is ``<scenario_id>/<target track id>`` where the
-    split records them (the Argoverse 1 import does), else the sample's index; ``frame`` is
-    ``world`` where the split records each target's pose (``world_from_target`` = x, y, heading
-    in its info; coordinates then in the source's own world frame, timestamps absolute from the
-    sample's ``timestamp_s``), else ``target`` (the target frame, time 0 = now). With
+    Columns: :data:`PREDICTION_COLUMNS`, ``scenario_id, track_id, mode, step, timestamp_s, x_m,
+    y_m, probability, object_class, dt_s, frame``. ``track_id`` is ``<scenario_id>/<target track
+    id>`` where the split records them (the Argoverse 1 import does), else the sample's index;
+    ``frame`` is ``world`` where the split records each target's pose (``world_from_target`` = x,
+    y, heading in its info; coordinates then in the source's own world frame, timestamps absolute
+    from the sample's ``timestamp_s``), else ``target`` (the target frame, time 0 = now). With
     ``history_path`` the targets' observed histories go there as a tracker table (``track_id,
     timestamp_s, x_m, y_m, object_class``, the same ids and frame, on the frame grid the model saw:
     a real tracker's jittered clock, e.g. Argoverse 1's 0.1 s +- 5 %, would not pass kinprior's
@@ -281,64 +400,17 @@ def write_predictions(
     """
     import csv
 
-    from siptraj.data.sample import rotate
-
     S, K, T, _ = pred.shape
     hist = raw_target_history(split)  # (S, T_h, 2) target frame
-    T_h = hist.shape[1]
-    frames = []
+    frames, hist_rows = [], []
     with open(path, "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(
-            [
-                "scenario_id",
-                "track_id",
-                "mode",
-                "step",
-                "timestamp_s",
-                "x_m",
-                "y_m",
-                "probability",
-                "object_class",
-                "dt_s",
-                "frame",
-            ]
-        )
-        hist_rows = []
+        w.writerow(list(PREDICTION_COLUMNS))
         for i in range(S):
-            info = split.info[i]
-            sid = str(info.get("scenario_id", ""))
-            tid = f"{sid}/{info['track_id']}" if sid and "track_id" in info else str(i)
-            pose = _pose(info)
-            t0 = float(info.get("timestamp_s", 0.0)) if pose is not None else 0.0
-            xy = pred[i].astype(np.float64)
-            h = hist[i]
-            frame = "target"
-            if pose is not None:  # world = R(yaw) target + p (siptraj.data.sample's frame convention)
-                xy = rotate(xy, pose[2]) + np.array(pose[:2])
-                h = rotate(h, pose[2]) + np.array(pose[:2])
-                frame = "world"
+            rows, h_rows, frame = sample_rows(i, split.info[i], pred[i], prob[i], hist[i], dt_s)
+            w.writerows(rows)
+            hist_rows += h_rows
             frames.append(frame)
-            cls = info["agent_class"]
-            for k in range(K):
-                for t in range(T):
-                    w.writerow(
-                        [
-                            sid,
-                            tid,
-                            k,
-                            t,
-                            f"{t0 + (t + 1) * dt_s:.6f}",
-                            f"{xy[k, t, 0]:.6f}",
-                            f"{xy[k, t, 1]:.6f}",
-                            f"{prob[i, k]:.6f}",
-                            cls,
-                            dt_s,
-                            frame,
-                        ]
-                    )
-            for j in range(T_h):  # on the frame grid the model saw (frame j at -(T_h - 1 - j) dt)
-                hist_rows.append([tid, f"{t0 - (T_h - 1 - j) * dt_s:.6f}", f"{h[j, 0]:.6f}", f"{h[j, 1]:.6f}", cls])
     if history_path is not None:
         with open(history_path, "w", newline="") as f:
             w = csv.writer(f)

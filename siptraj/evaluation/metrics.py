@@ -180,7 +180,8 @@ def verdict_metrics(
         pred: (B, K, T, 2). classes: B class names. state_prefix: (B, 3, 2). history_prefix:
         (B, H, 2) or None.
     """
-    from kinprior.feasibility.audit import AFTER_STATE, audit
+    from kinprior.feasibility.audit import audit
+    from kinprior.feasibility.tolerance import AFTER_STATE
     from kinprior.projection.project import project
 
     pred = np.asarray(pred, np.float64)

@@ -11,8 +11,9 @@ from siptraj.config import SIPTrajConfig
 from siptraj.data.batch import Batch
 from siptraj.model.modules.a2s import AgentToScene
 from siptraj.model.modules.bev import BEVAdapter
-from siptraj.model.modules.decoder import ControlIntegrator, DecoderLayer
+from siptraj.model.modules.decoder import DecoderLayer
 from siptraj.model.modules.gsf import DenseFuture, GlobalSceneFusion
+from siptraj.model.modules.heads import ModeHead, output_head
 from siptraj.model.modules.mode_init import ModeInitialisation
 from siptraj.model.modules.pcar import PCAR
 from siptraj.model.modules.pre_encoder import PreEncoder
@@ -23,19 +24,25 @@ __all__ = ["SIPTraj", "SIPTrajOutput"]
 
 @dataclass
 class SIPTrajOutput:
-    """What the model returns.
+    """What the model returns, one structure whatever ``output_head`` (B scenes, K modes, T_f
+    future steps, N agents, M scene tokens; positions in the target frame, m).
 
     Attributes:
-        trajectories: (B, K, T_f, 2) the last layer's GMM means, target frame (m).
+        trajectories: (B, K, T_f, 2) the last layer's GMM means; with ``feasible_output="track"``
+            in eval mode those means tracked from the target's state (``positions`` head; the
+            ``bounded_rollout`` head's means are rollouts already and stay as they are).
         probabilities: (B, K) softmax of the last layer's logits.
         gmm: per decoder layer (B, K, T_f, 5) ``[mu_x, mu_y, log_sx, log_sy, rho]``.
         logits: per decoder layer (B, K).
         refined: per decoder layer the PCAR output Y^j_p (B, K, T_f, 2).
-        controls: per decoder layer the GMM means' controls (B, K, T_f, 2) with the
-            ``bounded_rollout`` head (empty with ``positions``).
+        controls: per decoder layer (B, K, T_f, 2) the parameters of the layer's GMM means, what
+            the output head maps to them and the next layer refines
+            (:mod:`siptraj.model.modules.heads`): ``bounded_rollout``: the controls (longitudinal,
+            lateral acceleration over the class's control scale) whose rollout the means are;
+            ``positions``: the means themselves (the head's map is the identity).
         intention: (B, K, 2) dynamic intention points; anchor_weights (B, K, P).
         initial: (B, K, T_f, 2) Y^0.
-        dense_future: (B, N, T_f, 4) or None.
+        dense_future: (B, N, T_f, 4) or None (``dense_future`` off).
         scene_memory: (B, M, D) Z; context: (B, N, D) C (for inspection and tests).
     """
 
@@ -61,32 +68,35 @@ class SIPTraj(nn.Module):
         agent_hist --PreEncoder--> H, F (B, N, D)
         H, BEV   --A2S + SceneUpdate--> Z (B, M, D) at P^s (B, M, 2)
         F, Z     --S2A + relations--> F~ --GSF--> C --dense future--> C (B, N, D)
-        phys, G, C, BEV --mode init--> I (B, K, 2), Y^0, C^0
-        for j in decoder layers: Y^j --PCAR--> Y^j_p, T~^j; C^j --layer--> C^{j+1}, GMM^{j+1}, logits
+        phys, G, C, BEV --mode init--> I (B, K, 2), Y^0 = head(U^0), C^0
+        for j in decoder layers: U^j --PCAR--> U^j_p, Y^j_p = head(U^j_p), T~^j;
+                                 C^j --layer--> C^{j+1}, GMM^{j+1} (means head(U^{j+1})), logits
+
+    The output head (:mod:`siptraj.model.modules.heads`) is the one difference between
+    ``output_head="positions"`` (a mode's parameters U are its positions) and
+    ``"bounded_rollout"`` (U are controls and every trajectory, Y^0, each Y^j_p and each GMM mean,
+    is their integration by :func:`kinprior.bounded_rollout` from the target's smoothed state, so
+    PCAR and the GMM head refine controls instead of positions); both run the same steps.
 
     With ``feasible_output="track"`` (positions head, eval mode) ``trajectories`` are the last
     layer's means tracked by :func:`kinprior.track_rollout` from the target's smoothed state, so
     they pass the strict audit alone and after that state; training is unchanged.
-
-    With ``output_head="bounded_rollout"`` every trajectory (Y^0, each Y^j_p and each GMM mean)
-    is the integration of controls by :func:`kinprior.bounded_rollout` from the target's smoothed
-    state (:class:`siptraj.model.modules.decoder.ControlIntegrator`); PCAR and the GMM head refine
-    controls instead of positions.
     """
 
     def __init__(self, config: SIPTrajConfig) -> None:
         super().__init__()
         self.config = config
-        self.bev_adapter = BEVAdapter(config) if config.use_bev else None
-        cv = self.bev_adapter.out_channels if config.use_bev else 0
-        self.pre_encoder = PreEncoder(config)
-        self.a2s = AgentToScene(config, cv)
-        self.s2a = SceneToAgent(config)
-        self.gsf = GlobalSceneFusion(config)
-        self.dense = DenseFuture(config) if config.dense_future else None
+        enc, abl = config.encoder, config.ablations
+        self.bev_adapter = BEVAdapter(enc, config.data) if abl.use_bev else None
+        cv = self.bev_adapter.out_channels if abl.use_bev else 0
+        self.pre_encoder = PreEncoder(enc, abl)
+        self.a2s = AgentToScene(enc, abl, cv)
+        self.s2a = SceneToAgent(enc, abl)
+        self.gsf = GlobalSceneFusion(enc, abl)
+        self.dense = DenseFuture(enc, config.data) if abl.dense_future else None
         self.mode_init = ModeInitialisation(config, cv)
-        self.pcar = nn.ModuleList([PCAR(config) for _ in range(config.decoder_layers)])
-        self.decoder = nn.ModuleList([DecoderLayer(config, cv) for _ in range(config.decoder_layers)])
+        self.pcar = nn.ModuleList([PCAR(config) for _ in range(config.decoder.decoder_layers)])
+        self.decoder = nn.ModuleList([DecoderLayer(config, cv) for _ in range(config.decoder.decoder_layers)])
 
     @property
     def anchors(self) -> torch.Tensor:
@@ -99,9 +109,23 @@ class SIPTraj(nn.Module):
 
     def forward(self, batch: Batch) -> SIPTrajOutput:
         """Encode the scene and decode the modes (flow in the class docstring)."""
-        cfg = self.config
+        bev_value = self.bev_adapter(batch.bev) if self.bev_adapter is not None else None
+        Z, C, dense = self.encode(batch, bev_value)
+        head = output_head(batch, self.config.decoder.output_head, self.config.data.dt_s)
+        out = self.decode(batch, bev_value, Z, C, dense, head)
+        if self.config.decoder.feasible_output == "track" and not self.training:
+            # eval mode: the modes as the nearest the bounded rollout gets to them from the
+            # target's state (kinprior.track_rollout); out.gmm keeps the raw means
+            out.trajectories = head.feasible_modes(out.trajectories)
+        out.probabilities = torch.softmax(out.logits[-1], dim=-1)
+        return out
+
+    def encode(
+        self, batch: Batch, bev_value: torch.Tensor | None
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """HASE: the scene memory Z (B, M, D), the agents' context C (B, N, D) and their dense
+        futures (B, N, T_f, 4) (None with ``dense_future`` off), from the batch and the BEV value map."""
         valid = batch.agent_valid
-        bev_value = self.bev_adapter(batch.bev) if cfg.use_bev else None
         H, F = self.pre_encoder(batch.agent_hist, batch.agent_mask, batch.agent_pos)
         Z, ref = self.a2s(
             H, valid, batch.agent_pos, batch.agent_vel, batch.agent_heading, bev_value, batch.bev_from_target
@@ -111,7 +135,20 @@ class SIPTraj(nn.Module):
         dense = None
         if self.dense is not None:
             C, dense = self.dense(C, valid)
-        integrate = ControlIntegrator(batch, cfg) if cfg.output_head == "bounded_rollout" else None
+        return Z, C, dense
+
+    def decode(
+        self,
+        batch: Batch,
+        bev_value: torch.Tensor | None,
+        Z: torch.Tensor,
+        C: torch.Tensor,
+        dense: torch.Tensor | None,
+        head: ModeHead,
+    ) -> SIPTrajOutput:
+        """PGID: the mode initialisation, then PCAR and a decoder layer per iteration, the output
+        head mapping each stage's parameters to positions; ``probabilities`` are left to :meth:`forward`."""
+        valid = batch.agent_valid
         init = self.mode_init(
             batch.phys,
             C,
@@ -121,11 +158,10 @@ class SIPTraj(nn.Module):
             batch.target_class_index,
             bev_value,
             batch.bev_from_target,
-            target_velocity_mps=batch.agent_vel[:, 0],
-            integrate=integrate,
+            batch.agent_vel[:, 0],
+            head,
         )
-        Y, content = init["trajectory"], init["content"]
-        U = init.get("controls")
+        Y, U, content = init["trajectory"], init["controls"], init["content"]
         out = SIPTrajOutput(
             trajectories=Y,
             probabilities=Y.new_zeros(Y.shape[:2]),
@@ -137,45 +173,27 @@ class SIPTraj(nn.Module):
             context=C,
         )
         for pcar, layer in zip(self.pcar, self.decoder):
-            if integrate is not None:
-                Y_p, tokens, U_p = pcar(Y, batch.phys, U, integrate)
-                content, gmm, logits, U = layer(
-                    content,
-                    init["intention_pos"],
-                    Y_p,
-                    tokens,
-                    C,
-                    valid,
-                    batch.agent_pos,
-                    bev_value,
-                    batch.bev_from_target,
-                    U_p,
-                    integrate,
-                )
-                out.controls.append(U)
-            else:
-                Y_p, tokens = pcar(Y, batch.phys)
-                content, gmm, logits = layer(
-                    content,
-                    init["intention_pos"],
-                    Y_p,
-                    tokens,
-                    C,
-                    valid,
-                    batch.agent_pos,
-                    bev_value,
-                    batch.bev_from_target,
-                )
+            Y_p, tokens, U_p = pcar(Y, batch.phys, U, head)
+            content, gmm, logits, U = layer(
+                content,
+                init["intention_pos"],
+                Y_p,
+                tokens,
+                C,
+                valid,
+                batch.agent_pos,
+                bev_value,
+                batch.bev_from_target,
+                U_p,
+                head,
+            )
+            Y = gmm[..., :2]
+            U = head.carry(Y, U)
+            out.controls.append(U)
             out.refined.append(Y_p)
             out.gmm.append(gmm)
             out.logits.append(logits)
-            Y = gmm[..., :2]
-        if cfg.feasible_output == "track" and integrate is None and not self.training:
-            # eval mode: the modes as the nearest the bounded rollout gets to them from the
-            # target's state (kinprior.track_rollout); out.gmm keeps the raw means
-            Y = ControlIntegrator(batch, cfg).track(Y)
         out.trajectories = Y
-        out.probabilities = torch.softmax(out.logits[-1], dim=-1)
         return out
 
     def parameter_count(self) -> int:

@@ -43,7 +43,16 @@ from siptraj.config import SIPTrajConfig
 from siptraj.data.batch import Batch
 from siptraj.model.network import SIPTrajOutput
 
-__all__ = ["LossTerms", "gaussian_nll", "positive_mode", "siptraj_loss", "last_valid"]
+__all__ = [
+    "LossTerms",
+    "dense_future_nll",
+    "every_mode_feasibility",
+    "gaussian_nll",
+    "last_valid",
+    "positive_mode",
+    "selected_mode_physics",
+    "siptraj_loss",
+]
 
 
 @dataclass
@@ -103,10 +112,12 @@ def _groups(classes: list[str], hist_ok: torch.Tensor):
 
 
 def siptraj_loss(out: SIPTrajOutput, batch: Batch, config: SIPTrajConfig) -> LossTerms:
-    """All terms and their weighted sum. Needs ``batch.fut`` / ``fut_mask`` (and ``agent_fut``
-    for the dense term)."""
+    """All terms and their weighted sum (weights ``config.losses``, the physics terms unless
+    ``config.ablations.physics_losses`` is off). Needs ``batch.fut`` / ``fut_mask`` (and
+    ``agent_fut`` for the dense term)."""
     if batch.fut is None or batch.fut_mask is None:
         raise ValueError("batch.fut: the loss needs the ground-truth future (fut, fut_mask)")
+    w = config.losses
     fut, fmask = batch.fut, batch.fut_mask
     k = positive_mode(out.intention, fut, fmask)
     n_layers = len(out.gmm)
@@ -116,50 +127,74 @@ def siptraj_loss(out: SIPTrajOutput, batch: Batch, config: SIPTrajConfig) -> Los
     end = last_valid(fut, fmask)
     intention = F.smooth_l1_loss(_select(out.intention, k), end)
     terms = {"nll": nll, "cls": cls, "pcar": pcar, "intention": intention}
-    total = config.w_nll * nll + config.w_cls * cls + config.w_pcar * pcar + config.w_intention * intention
+    total = w.w_nll * nll + w.w_cls * cls + w.w_pcar * pcar + w.w_intention * intention
 
-    if out.dense_future is not None and batch.agent_fut is not None and config.w_dense > 0:
-        rel = batch.agent_fut - batch.agent_pos[:, :, None, :]
-        m = batch.agent_fut_mask & batch.agent_valid[:, :, None]
-        mu, log_b = out.dense_future[..., :2], out.dense_future[..., 2:].clamp(-4.0, 5.0)
-        lap = ((rel - mu).abs() / log_b.exp() + log_b + math.log(2.0)).sum(-1)
-        terms["dense"] = _masked_mean(lap, m)
-        total = total + config.w_dense * terms["dense"]
+    if out.dense_future is not None and batch.agent_fut is not None and w.w_dense > 0:
+        terms["dense"] = dense_future_nll(out.dense_future, batch)
+        total = total + w.w_dense * terms["dense"]
 
-    if config.physics_losses:
-        sel = _select(out.trajectories, k)
-        H = config.physics_history_steps
-        hist = batch.agent_hist[:, 0, -H:, 0:2]
-        hist_ok = batch.agent_mask[:, 0, -H:].all(-1)
-        classes = batch.target_class
-        parts = {"accel": 0.0, "jerk": 0.0, "curvature": 0.0}
-        B = len(classes)
-        groups = list(_groups(classes, hist_ok))
-        for cls_name, ok, rows in groups:
-            pl = physics_losses(
-                sel[rows], fut[rows], config.dt_s, cls_name, mask=fmask[rows], history=hist[rows] if ok else None
-            )
-            w = rows.numel() / B
-            fw = config.physics_feasibility_weight
-            parts["accel"] = parts["accel"] + w * (
-                pl.acceleration_consistency + fw * pl.acceleration_feasibility + fw * pl.velocity_feasibility
-            )
-            parts["jerk"] = parts["jerk"] + w * (pl.jerk_consistency + fw * pl.jerk_feasibility)
-            parts["curvature"] = parts["curvature"] + w * (pl.curvature_consistency + fw * pl.curvature_feasibility)
-        for name, lam in (("accel", config.lambda_a), ("jerk", config.lambda_j), ("curvature", config.lambda_c)):
+    if config.ablations.physics_losses:
+        groups = list(_groups(batch.target_class, batch.agent_mask[:, 0, -w.physics_history_steps :].all(-1)))
+        hist = batch.agent_hist[:, 0, -w.physics_history_steps :, 0:2]
+        parts = selected_mode_physics(_select(out.trajectories, k), batch, groups, hist, config)
+        for name, lam in (("accel", w.lambda_a), ("jerk", w.lambda_j), ("curvature", w.lambda_c)):
             terms[name] = torch.as_tensor(parts[name], dtype=total.dtype)
             total = total + lam * terms[name]
-        if config.w_feasibility_all > 0:  # the limits' hinges on every mode (no ground truth needed)
-            K = out.trajectories.shape[1]
-            feas = 0.0
-            for cls_name, ok, rows in groups:
-                h = hist[rows][:, None].expand(-1, K, -1, -1) if ok else None
-                pl = physics_losses(out.trajectories[rows], None, config.dt_s, cls_name, history=h)
-                feas = feas + rows.numel() / B * (
-                    config.lambda_a * (pl.acceleration_feasibility + pl.velocity_feasibility)
-                    + config.lambda_j * pl.jerk_feasibility
-                    + config.lambda_c * pl.curvature_feasibility
-                )
+        if w.w_feasibility_all > 0:  # the limits' hinges on every mode (no ground truth needed)
+            feas = every_mode_feasibility(out.trajectories, groups, hist, config)
             terms["feasibility_all"] = torch.as_tensor(feas, dtype=total.dtype)
-            total = total + config.w_feasibility_all * terms["feasibility_all"]
+            total = total + w.w_feasibility_all * terms["feasibility_all"]
     return LossTerms(total, terms)
+
+
+def dense_future_nll(dense_future: torch.Tensor, batch: Batch) -> torch.Tensor:
+    """The ``dense`` term: Laplace NLL of every valid agent's future offsets from its current
+    position under (B, N, T_f, 4) ``[mu_x, mu_y, log_b_x, log_b_y]``, mean over valid steps."""
+    rel = batch.agent_fut - batch.agent_pos[:, :, None, :]
+    m = batch.agent_fut_mask & batch.agent_valid[:, :, None]
+    mu, log_b = dense_future[..., :2], dense_future[..., 2:].clamp(-4.0, 5.0)
+    lap = ((rel - mu).abs() / log_b.exp() + log_b + math.log(2.0)).sum(-1)
+    return _masked_mean(lap, m)
+
+
+def selected_mode_physics(
+    sel: torch.Tensor, batch: Batch, groups: list, hist: torch.Tensor, config: SIPTrajConfig
+) -> dict[str, torch.Tensor | float]:
+    """kinprior's losses of the positive mode ``sel`` (B, T_f, 2) against the ground truth, per
+    (class, history complete?) group of :func:`_groups`, weighted by the group's share of the
+    batch: ``{"accel", "jerk", "curvature"}``, each consistency plus
+    ``physics_feasibility_weight`` times the hinges. ``hist`` (B, H, 2): the target's last observed points."""
+    fut, fmask = batch.fut, batch.fut_mask
+    B = batch.batch_size
+    fw = config.losses.physics_feasibility_weight
+    parts = {"accel": 0.0, "jerk": 0.0, "curvature": 0.0}
+    for cls_name, ok, rows in groups:
+        pl = physics_losses(
+            sel[rows], fut[rows], config.data.dt_s, cls_name, mask=fmask[rows], history=hist[rows] if ok else None
+        )
+        w = rows.numel() / B
+        parts["accel"] = parts["accel"] + w * (
+            pl.acceleration_consistency + fw * pl.acceleration_feasibility + fw * pl.velocity_feasibility
+        )
+        parts["jerk"] = parts["jerk"] + w * (pl.jerk_consistency + fw * pl.jerk_feasibility)
+        parts["curvature"] = parts["curvature"] + w * (pl.curvature_consistency + fw * pl.curvature_feasibility)
+    return parts
+
+
+def every_mode_feasibility(
+    trajectories: torch.Tensor, groups: list, hist: torch.Tensor, config: SIPTrajConfig
+) -> torch.Tensor | float:
+    """The ``feasibility_all`` term: kinprior's feasibility hinges, weighted by the lambdas, on
+    every mode (B, K, T_f, 2), per group of :func:`_groups` weighted by its share of the batch."""
+    lam = config.losses
+    B, K = trajectories.shape[:2]
+    feas = 0.0
+    for cls_name, ok, rows in groups:
+        h = hist[rows][:, None].expand(-1, K, -1, -1) if ok else None
+        pl = physics_losses(trajectories[rows], None, config.data.dt_s, cls_name, history=h)
+        feas = feas + rows.numel() / B * (
+            lam.lambda_a * (pl.acceleration_feasibility + pl.velocity_feasibility)
+            + lam.lambda_j * pl.jerk_feasibility
+            + lam.lambda_c * pl.curvature_feasibility
+        )
+    return feas

@@ -10,12 +10,12 @@ equals training 1, stopping, and resuming for 1, to the last bit on CPU.
 from __future__ import annotations
 
 import csv
-import json
 import math
 import os
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import torch
@@ -24,25 +24,24 @@ from siptraj.config import SIPTrajConfig
 from siptraj.data.augment import mirror_batch
 from siptraj.data.dataset import Split
 from siptraj.model.anchors import fit_class_anchors
+from siptraj.model.folder import CheckpointError, save_inference
 from siptraj.model.network import SIPTraj
+from siptraj.training.checkpoints import atomic_save, init_from_model, load_checkpoint
 from siptraj.training.losses import last_valid, siptraj_loss
 
 __all__ = [
-    "CheckpointError",
+    "RunState",
     "TrainConfig",
-    "init_from_model",
-    "load_checkpoint",
+    "Validator",
+    "epoch_rows",
+    "fit_model_anchors",
     "lr_time_factor",
+    "parse_repeat",
     "retain_freed_memory",
-    "warm_compile",
-    "load_inference",
-    "save_inference",
     "train",
+    "train_step",
+    "warm_compile",
 ]
-
-
-class CheckpointError(ValueError):
-    """A checkpoint is unreadable, incomplete or from another preset; the message names the file."""
 
 
 @dataclass(frozen=True)
@@ -141,7 +140,7 @@ def warm_compile(config: SIPTrajConfig, batch_size: int = 32) -> float:
     ``compile_rollout`` needs; a later run finds them there instead of compiling (about a minute
     on 2 cores). Returns the seconds it took. ``scripts/setup.sh`` runs it for the demo."""
     from kinprior.dynamics import rollout
-    from siptraj.data.batch import example_batch
+    from siptraj.data.example import example_batch
 
     t0 = time.time()
     torch.use_deterministic_algorithms(True)  # as train()
@@ -171,64 +170,6 @@ def lr_time_factor(u: float, min_lr_ratio: float, warm: float = 0.05) -> float:
     return min_lr_ratio + (1 - min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * t))
 
 
-def _atomic_save(obj, path: Path) -> None:
-    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-    with open(tmp, "wb") as f:
-        torch.save(obj, f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
-def load_checkpoint(path: str | Path, config: SIPTrajConfig | None = None) -> dict:
-    """Read a training checkpoint; check it is complete and (if given) made for ``config``."""
-    path = Path(path)
-    try:
-        ck = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as exc:  # noqa: BLE001 - any unreadable file is reported the same way
-        raise CheckpointError(f"{path}: not a readable checkpoint ({type(exc).__name__}: {exc})") from exc
-    if not isinstance(ck, dict) or ck.get("complete") is not True or "model" not in ck:
-        raise CheckpointError(f"{path}: incomplete checkpoint")
-    if config is not None and ck["config"] != config.to_dict():
-        diff = sorted(k for k in ck["config"] if ck["config"][k] != config.to_dict().get(k))
-        raise CheckpointError(
-            f"{path}: made for another config (preset {ck['config'].get('name')!r}; fields differ: {diff})"
-        )
-    return ck
-
-
-def save_inference(model: SIPTraj, out_dir: str | Path) -> tuple[Path, Path]:
-    """Inference weights as ``model.safetensors`` + ``config.json`` (anchors included as a tensor)."""
-    from safetensors.torch import save_file
-
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    state = {k: v.detach().contiguous() for k, v in model.state_dict().items()}
-    w, c = out / "model.safetensors", out / "config.json"
-    save_file(state, str(w.with_suffix(".tmp")))
-    os.replace(w.with_suffix(".tmp"), w)
-    c.write_text(json.dumps(model.config.to_dict(), indent=1))
-    return w, c
-
-
-def load_inference(model_dir: str | Path) -> SIPTraj:
-    """Build the model from ``config.json`` and load ``model.safetensors``."""
-    from safetensors.torch import load_file
-
-    d = Path(model_dir)
-    for name in ("config.json", "model.safetensors"):
-        if not (d / name).exists():
-            raise CheckpointError(f"{d / name}: missing (a model folder holds config.json and model.safetensors)")
-    cfg = SIPTrajConfig.from_dict(json.loads((d / "config.json").read_text()), base=SIPTrajConfig())
-    model = SIPTraj(cfg)
-    try:
-        state = load_file(str(d / "model.safetensors"))
-        model.load_state_dict(state)
-    except Exception as exc:  # noqa: BLE001
-        raise CheckpointError(f"{d / 'model.safetensors'}: does not match config.json ({exc})") from exc
-    return model.eval()
-
-
 def fit_model_anchors(model: SIPTraj, split: Split, mirrored: bool = False) -> None:
     """Goal anchors per class from the split's ground-truth endpoints (with ``mirrored``, the
     endpoints and their mirror images ``(x, -y)``, the distribution the mirror augmentation trains on)."""
@@ -238,23 +179,8 @@ def fit_model_anchors(model: SIPTraj, split: Split, mirrored: bool = False) -> N
     classes = [i["agent_class"] for i in split.info]
     if mirrored:
         ends, classes = np.concatenate([ends, ends * np.array([1.0, -1.0], ends.dtype)]), classes + classes
-    model.set_anchors(torch.from_numpy(fit_class_anchors(ends, classes, model.config.n_anchors, seed=0)).float())
-
-
-def init_from_model(model: SIPTraj, model_dir: str | Path) -> tuple[int, int]:
-    """Copy every tensor of ``model_dir/model.safetensors`` whose name and shape match ``model``'s
-    (e.g. the synthetic benchmark's weights into the av1 preset); returns (copied, total)."""
-    from safetensors.torch import load_file
-
-    path = Path(model_dir) / "model.safetensors"
-    if not path.exists():
-        raise CheckpointError(f"{path}: missing (--init expects a model folder written by siptraj train)")
-    src = load_file(str(path))
-    own = model.state_dict()
-    take = {k: v for k, v in src.items() if k in own and own[k].shape == v.shape and k.rsplit(".", 1)[-1] != "anchors"}
-    own.update(take)
-    model.load_state_dict(own)
-    return len(take), len(own)
+    n_anchors = model.config.decoder.n_anchors
+    model.set_anchors(torch.from_numpy(fit_class_anchors(ends, classes, n_anchors, seed=0)).float())
 
 
 def _dist():
@@ -281,16 +207,6 @@ def train_step(
     return loss.as_floats()
 
 
-def validate(model: SIPTraj, val_split: Split) -> dict[str, float]:
-    """The prediction metrics (``siptraj.evaluation.metrics``) of ``model`` on a split, averaged."""
-    from siptraj.evaluation.evaluate import predict
-    from siptraj.evaluation.metrics import prediction_metrics, summarise
-
-    pred, prob = predict(model, val_split, batch_size=64, feasible=False)  # no projection (cheap)
-    fut, fut_mask = np.asarray(val_split.arrays["fut"]), np.asarray(val_split.arrays["fut_mask"])
-    return summarise(prediction_metrics(pred, prob, fut, fut_mask))
-
-
 def log_epoch(log_path: Path, row: dict, first: bool, writer=None) -> None:
     """Append one epoch's row to ``log.csv`` (a new file with a header when ``first``), and to
     TensorBoard when a writer is given."""
@@ -305,6 +221,186 @@ def log_epoch(log_path: Path, row: dict, first: bool, writer=None) -> None:
             writer.add_scalar(k, v, row["epoch"])
 
 
+#: ``validate(model, split) -> {metric: value}``: the scores of an epoch's model on the validation
+#: split, logged as ``val_<metric>`` (e.g. :func:`siptraj.evaluation.evaluate.validation_metrics`).
+Validator = Callable[[SIPTraj, Split], dict[str, float]]
+
+
+@dataclass
+class RunState:
+    """The mutable state of one :func:`train` call: the model (and ``net``, its DDP wrapper or
+    itself), optimiser and schedule, the epoch and step reached, the wall clock's start (shifted by
+    the elapsed time of a resumed run) and the process's rank among ``world``."""
+
+    model: SIPTraj
+    net: torch.nn.Module
+    opt: torch.optim.Optimizer
+    sched: torch.optim.lr_scheduler.LambdaLR
+    steps_per_epoch: int
+    rank: int
+    world: int
+    epoch: int = 0
+    global_step: int = 0
+    t_start: float = 0.0
+
+    def minutes(self) -> float:
+        """Minutes since the start of training (resumed runs included)."""
+        return (time.time() - self.t_start) / 60
+
+
+def prepare_process(tc: TrainConfig) -> tuple[int, int]:
+    """Join the DDP group (under ``torchrun``), share the cores among its processes, keep freed
+    memory (``retain_memory``) and make torch deterministic; returns (rank, world size)."""
+    rank, world = _dist()
+    torch.set_num_threads(max(1, tc.threads // world))  # the processes share the cores
+    if tc.retain_memory:
+        retain_freed_memory()
+    torch.use_deterministic_algorithms(True)
+    # ... without its NaN fill of every new tensor (a guard against reading uninitialised memory,
+    # which no op here does): the same results, 4-5 % of a step (validation/step_time.py)
+    torch.utils.deterministic.fill_uninitialized_memory = False
+    return rank, world
+
+
+def build_model(
+    config: SIPTrajConfig, tc: TrainConfig, train_split: Split, init_from: str | Path | None, announce: bool
+) -> SIPTraj:
+    """The network, seeded by ``tc.seed``, its tensors copied from ``init_from`` (if given; the
+    count printed with ``announce``) and its goal anchors fitted on ``train_split``."""
+    torch.manual_seed(tc.seed)
+    model = SIPTraj(config)
+    if init_from is not None:
+        copied, total = init_from_model(model, init_from)
+        if announce:
+            print(f"initialised {copied} of {total} tensors from {init_from}")
+    fit_model_anchors(model, train_split, mirrored=tc.mirror_prob > 0)
+    return model
+
+
+def mirror_channel_names(config: SIPTrajConfig, tc: TrainConfig, train_split: Split):
+    """The BEV channel names the mirror augmentation reads (None without the BEV); raises where
+    the split's manifest lacks them and mirroring is asked for."""
+    use_bev = config.ablations.use_bev
+    mirror_names = train_split.bev_channel_names if use_bev else None
+    if tc.mirror_prob > 0 and use_bev and mirror_names is None:
+        raise ValueError(
+            f"mirror_prob: {train_split.path} has no bev_channel_names in its manifest, so its direction-coded "
+            "BEV channels cannot be mirrored; re-import the data or train with use_bev=false"
+        )
+    return mirror_names
+
+
+def make_optimiser(model: SIPTraj, tc: TrainConfig) -> torch.optim.AdamW:
+    """AdamW with weight decay on the matrices (``dim > 1``) and none on vectors and scalars."""
+    decay = [p for n, p in model.named_parameters() if p.dim() > 1]
+    no_decay = [p for n, p in model.named_parameters() if p.dim() <= 1]
+    return torch.optim.AdamW(
+        [{"params": decay, "weight_decay": tc.weight_decay}, {"params": no_decay, "weight_decay": 0.0}],
+        lr=tc.lr,
+        fused=True,  # the same update in one kernel over all tensors (validation.av1_step_time --compare packing)
+    )
+
+
+def resume_from(ck_path: Path, config: SIPTrajConfig, tc: TrainConfig, run: RunState) -> float:
+    """Load the checkpoint into ``run`` (model, optimiser, schedule, torch RNG, next epoch) after
+    checking it was made with ``config`` and ``tc``; returns the elapsed seconds it records."""
+    ck = load_checkpoint(ck_path, config)
+    # a setting the checkpoint predates (e.g. mirror_prob) counts as its default
+    saved = asdict(TrainConfig()) | ck["train_config"]
+    if saved != asdict(tc) | {"max_minutes": saved["max_minutes"]}:
+        raise CheckpointError(f"{ck_path}: made with other training settings {ck['train_config']}")
+    run.model.load_state_dict(ck["model"])
+    run.opt.load_state_dict(ck["optimizer"])
+    run.sched.load_state_dict(ck["scheduler"])
+    torch.set_rng_state(ck["torch_rng"])
+    run.epoch = ck["epoch"] + 1
+    return float(ck.get("elapsed_s", 0.0))
+
+
+def run_epoch(
+    run: RunState,
+    tc: TrainConfig,
+    config: SIPTrajConfig,
+    train_split: Split,
+    pool: np.ndarray,
+    mirror_names,
+    timed: bool,
+    progress: bool,
+) -> tuple[dict[str, float], int, bool]:
+    """One epoch's :func:`train_step` calls on a seeded permutation of ``pool`` (the learning rate
+    by step, or by elapsed time with ``timed``); returns the summed loss terms, the index of the
+    last step and whether the time budget ended the epoch."""
+    run.net.train()
+    n = len(pool)
+    per_rank = tc.batch_size // run.world if run.world > 1 else tc.batch_size
+    order = pool[np.random.default_rng([tc.seed, run.epoch]).permutation(n)]
+    sums: dict[str, float] = {}
+    bar = range(run.steps_per_epoch)
+    if progress and run.rank == 0:
+        from tqdm import tqdm
+
+        bar = tqdm(bar, desc=f"epoch {run.epoch + 1}", leave=False, dynamic_ncols=True)
+    out_of_time = False
+    for step in bar:
+        if timed and run.minutes() > tc.max_minutes:
+            out_of_time = True
+            break
+        if timed:
+            for g in run.opt.param_groups:
+                g["lr"] = tc.lr * lr_time_factor((time.time() - run.t_start) / (60 * tc.max_minutes), tc.min_lr_ratio)
+        rows = order[step * tc.batch_size : (step + 1) * tc.batch_size]
+        rows = rows[run.rank * per_rank : (run.rank + 1) * per_rank] if run.world > 1 else rows
+        batch = train_split.batch(np.sort(rows))
+        if tc.mirror_prob > 0:
+            flip = np.random.default_rng([tc.seed, run.epoch, step, 1]).random(len(rows)) < tc.mirror_prob
+            batch = mirror_batch(batch, torch.from_numpy(flip), mirror_names)
+        terms = train_step(run.net, run.model, run.opt, batch, config, tc.grad_clip)
+        if not timed:
+            run.sched.step()
+        run.global_step += 1
+        for k, v in terms.items():
+            sums[k] = sums.get(k, 0.0) + v
+    return sums, step, out_of_time
+
+
+def epoch_row(run: RunState, sums: dict[str, float], n_steps: int) -> dict:
+    """An epoch's row of ``log.csv``: epoch, learning rate, seconds, steps so far and the mean of
+    every loss term over the ``n_steps`` steps of the epoch."""
+    return {
+        "epoch": run.epoch + 1,
+        "lr": run.opt.param_groups[0]["lr"],
+        "seconds": round(time.time() - run.t_start, 1),
+        "steps": run.global_step,
+        **{f"train_{k}": v / max(1, n_steps) for k, v in sums.items()},
+    }
+
+
+def checkpoint_state(run: RunState, config: SIPTrajConfig, tc: TrainConfig) -> dict:
+    """What an epoch's checkpoint holds: everything an exact resume needs."""
+    return {
+        "complete": True,
+        "epoch": run.epoch,
+        "model": run.model.state_dict(),
+        "optimizer": run.opt.state_dict(),
+        "scheduler": run.sched.state_dict(),
+        "torch_rng": torch.get_rng_state(),
+        "config": config.to_dict(),
+        "train_config": asdict(tc),
+        "elapsed_s": time.time() - run.t_start,
+    }
+
+
+def finish_run(run: RunState, out: Path) -> None:
+    """Write the inference folder ``out/model`` (rank 0) and leave the DDP group."""
+    if run.rank == 0:
+        save_inference(run.model, out / "model")
+    if run.world > 1:
+        import torch.distributed as dist
+
+        dist.barrier()
+        dist.destroy_process_group()
+
+
 def train(
     config: SIPTrajConfig,
     tc: TrainConfig,
@@ -315,157 +411,72 @@ def train(
     progress: bool = True,
     stop_after_epochs: int | None = None,
     init_from: str | Path | None = None,
+    validate: Validator | None = None,
 ) -> SIPTraj:
     """Train, writing ``out_dir/checkpoint.pt`` each epoch, ``log.csv`` and finally ``model/``.
 
-    The loop: resume from the checkpoint if any; per epoch a seeded permutation of the split, a
-    :func:`train_step` per batch (the learning rate by step, or by elapsed time with
-    ``timed_schedule``), then :func:`validate`, :func:`log_epoch` and an atomic checkpoint.
+    The loop: :func:`prepare_process`, :func:`build_model`, :func:`make_optimiser`, resume from
+    the checkpoint if any (:func:`resume_from`); per epoch :func:`run_epoch`, then ``validate``
+    on ``val_split`` (both or neither), :func:`log_epoch` and an atomic checkpoint; at the end
+    :func:`finish_run`.
+
+    ``timed_schedule`` (a time budget): the learning rate follows the elapsed share u = t /
+    max_minutes of the budget instead of the step, lr = lr0 u / 0.05 while u < 0.05, then
+    lr0 (r + (1 - r) (1 + cos(pi (u - 0.05) / 0.95)) / 2); training stops at u = 1 (or after
+    ``epochs``). Whatever the machine's speed, the schedule completes; the number of steps (and so
+    the result) depends on the machine. Elapsed time is kept in the checkpoint for resuming.
 
     ``stop_after_epochs`` ends the run early (as a kill would) after that many epochs in this
     call, leaving a resumable checkpoint.
     """
     from kinprior.dynamics.rollout import compiled_rollout
 
+    if (val_split is None) != (validate is None):
+        raise ValueError(
+            "validate: give val_split and validate together (validate(model, split) -> metrics, e.g. "
+            "siptraj.evaluation.evaluate.validation_metrics)"
+        )
     with compiled_rollout(tc.compile_rollout):
-        rank, world = _dist()
-        torch.set_num_threads(max(1, tc.threads // world))  # the processes share the cores
-        if tc.retain_memory:
-            retain_freed_memory()
-        torch.use_deterministic_algorithms(True)
-        # ... without its NaN fill of every new tensor (a guard against reading uninitialised memory,
-        # which no op here does): the same results, 4-5 % of a step (validation/step_time.py)
-        torch.utils.deterministic.fill_uninitialized_memory = False
+        rank, world = prepare_process(tc)
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
-        torch.manual_seed(tc.seed)
-        model = SIPTraj(config)
-        if init_from is not None:
-            copied, total = init_from_model(model, init_from)
-            if rank == 0 and progress:
-                print(f"initialised {copied} of {total} tensors from {init_from}")
-        fit_model_anchors(model, train_split, mirrored=tc.mirror_prob > 0)
-        mirror_names = train_split.bev_channel_names if config.use_bev else None
-        if tc.mirror_prob > 0 and config.use_bev and mirror_names is None:
-            raise ValueError(
-                f"mirror_prob: {train_split.path} has no bev_channel_names in its manifest, so its direction-coded "
-                "BEV channels cannot be mirrored; re-import the data or train with use_bev=false"
-            )
-        decay = [p for n, p in model.named_parameters() if p.dim() > 1]
-        no_decay = [p for n, p in model.named_parameters() if p.dim() <= 1]
-        opt = torch.optim.AdamW(
-            [{"params": decay, "weight_decay": tc.weight_decay}, {"params": no_decay, "weight_decay": 0.0}],
-            lr=tc.lr,
-            fused=True,  # the same update in one kernel over all tensors (validation.av1_step_time --compare packing)
-        )
+        model = build_model(config, tc, train_split, init_from, announce=rank == 0 and progress)
+        mirror_names = mirror_channel_names(config, tc, train_split)
+        opt = make_optimiser(model, tc)
         pool = epoch_rows(train_split, tc.repeat)
-        n = len(pool)
-        per_rank = tc.batch_size // world if world > 1 else tc.batch_size
-        steps_per_epoch = max(1, n // tc.batch_size)
-        # timed_schedule (a time budget): the learning rate follows the elapsed share u = t / max_minutes of
-        # the budget instead of the step, lr = lr0 u / 0.05 while u < 0.05, then
-        # lr0 (r + (1 - r) (1 + cos(pi (u - 0.05) / 0.95)) / 2); training stops at u = 1 (or after
-        # ``epochs``). Whatever the machine's speed, the schedule completes; the number of steps (and so
-        # the result) depends on the machine. Elapsed time is kept in the checkpoint for resuming.
+        steps_per_epoch = max(1, len(pool) // tc.batch_size)
         timed = bool(tc.timed_schedule and tc.max_minutes)
         sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: _lr_factor(s, steps_per_epoch, tc))
-        start_epoch = 0
+        run = RunState(model, model, opt, sched, steps_per_epoch, rank, world)
         elapsed_before_s = 0.0
         ck_path = out / "checkpoint.pt"
         if resume and ck_path.exists():
-            ck = load_checkpoint(ck_path, config)
-            # a setting the checkpoint predates (e.g. mirror_prob) counts as its default
-            saved = asdict(TrainConfig()) | ck["train_config"]
-            if saved != asdict(tc) | {"max_minutes": saved["max_minutes"]}:
-                raise CheckpointError(f"{ck_path}: made with other training settings {ck['train_config']}")
-            model.load_state_dict(ck["model"])
-            opt.load_state_dict(ck["optimizer"])
-            sched.load_state_dict(ck["scheduler"])
-            torch.set_rng_state(ck["torch_rng"])
-            start_epoch = ck["epoch"] + 1
-            elapsed_before_s = float(ck.get("elapsed_s", 0.0))
-        net = model
+            elapsed_before_s = resume_from(ck_path, config, tc, run)
         if world > 1:
-            net = torch.nn.parallel.DistributedDataParallel(model)
+            run.net = torch.nn.parallel.DistributedDataParallel(model)
         writer = None
         if tc.tensorboard and rank == 0:
             from torch.utils.tensorboard import SummaryWriter
 
             writer = SummaryWriter(str(out / "tensorboard"))
-        log_path = out / "log.csv"
-        t_start = time.time() - (elapsed_before_s if start_epoch else 0.0)
+        run.t_start = time.time() - (elapsed_before_s if run.epoch else 0.0)
+        run.global_step = run.epoch * steps_per_epoch
         done_here = 0
-        epoch = start_epoch
-        global_step = start_epoch * steps_per_epoch
-        while global_step < tc.epochs * steps_per_epoch:
-            net.train()
-            order = pool[np.random.default_rng([tc.seed, epoch]).permutation(n)]
-            sums: dict[str, float] = {}
-            bar = range(steps_per_epoch)
-            if progress and rank == 0:
-                from tqdm import tqdm
-
-                bar = tqdm(bar, desc=f"epoch {epoch + 1}", leave=False, dynamic_ncols=True)
-            out_of_time = False
-            for step in bar:
-                if timed and (time.time() - t_start) / 60 > tc.max_minutes:
-                    out_of_time = True
-                    break
-                if timed:
-                    for g in opt.param_groups:
-                        g["lr"] = tc.lr * lr_time_factor(
-                            (time.time() - t_start) / (60 * tc.max_minutes), tc.min_lr_ratio
-                        )
-                rows = order[step * tc.batch_size : (step + 1) * tc.batch_size]
-                rows = rows[rank * per_rank : (rank + 1) * per_rank] if world > 1 else rows
-                batch = train_split.batch(np.sort(rows))
-                if tc.mirror_prob > 0:
-                    flip = np.random.default_rng([tc.seed, epoch, step, 1]).random(len(rows)) < tc.mirror_prob
-                    batch = mirror_batch(batch, torch.from_numpy(flip), mirror_names)
-                terms = train_step(net, model, opt, batch, config, tc.grad_clip)
-                if not timed:
-                    sched.step()
-                global_step += 1
-                for k, v in terms.items():
-                    sums[k] = sums.get(k, 0.0) + v
+        while run.global_step < tc.epochs * steps_per_epoch:
+            sums, step, out_of_time = run_epoch(run, tc, config, train_split, pool, mirror_names, timed, progress)
             if out_of_time and not sums:
                 break
-            row = {
-                "epoch": epoch + 1,
-                "lr": opt.param_groups[0]["lr"],
-                "seconds": round(time.time() - t_start, 1),
-                "steps": global_step,
-                **{f"train_{k}": v / max(1, step + (not out_of_time)) for k, v in sums.items()},
-            }
-            if val_split is not None and rank == 0:
-                row.update({f"val_{k}": v for k, v in validate(model, val_split).items()})
             if rank == 0:
-                log_epoch(log_path, row, first=epoch == 0, writer=writer)
-                _atomic_save(
-                    {
-                        "complete": True,
-                        "epoch": epoch,
-                        "model": model.state_dict(),
-                        "optimizer": opt.state_dict(),
-                        "scheduler": sched.state_dict(),
-                        "torch_rng": torch.get_rng_state(),
-                        "config": config.to_dict(),
-                        "train_config": asdict(tc),
-                        "elapsed_s": time.time() - t_start,
-                    },
-                    ck_path,
-                )
+                row = epoch_row(run, sums, step + (not out_of_time))
+                if val_split is not None:
+                    row.update({f"val_{k}": v for k, v in validate(model, val_split).items()})
+                log_epoch(out / "log.csv", row, first=run.epoch == 0, writer=writer)
+                atomic_save(checkpoint_state(run, config, tc), ck_path)
             done_here += 1
-            epoch += 1
+            run.epoch += 1
             if stop_after_epochs is not None and done_here >= stop_after_epochs:
                 return model
-            if out_of_time or (tc.max_minutes and (time.time() - t_start) / 60 > tc.max_minutes):
+            if out_of_time or (tc.max_minutes and run.minutes() > tc.max_minutes):
                 break
-        if rank == 0:
-            save_inference(model, out / "model")
-        if world > 1:
-            import torch.distributed as dist
-
-            dist.barrier()
-            dist.destroy_process_group()
+        finish_run(run, out)
         return model

@@ -436,7 +436,7 @@ def test_project_status_columns_history_and_exit_1(tmp_path, capsys):
 
 
 def test_resample_is_exact_for_polynomials_up_to_degree_5(rng):
-    from kinprior.workflows.review import resample_smoothed
+    from kinprior.workflows.track_review import resample_smoothed
 
     t = np.cumsum(np.r_[0.0, 0.1 + rng.uniform(-0.006, 0.006, 49)])  # Argoverse 1's clock
     c = rng.normal(size=(6, 2)) / np.array([1, 1, 2, 6, 24, 120])[:, None]
@@ -450,7 +450,7 @@ def test_resample_is_exact_for_polynomials_up_to_degree_5(rng):
 
 
 def test_sampling_runs_cut_gaps_and_mark_jitter(rng):
-    from kinprior.workflows.review import sampling_runs
+    from kinprior.workflows.track_review import sampling_runs
 
     uniform = np.arange(20) * 0.1
     assert sampling_runs(uniform) == [(0, 20, pytest.approx(0.1), True)]
@@ -463,7 +463,7 @@ def test_sampling_runs_cut_gaps_and_mark_jitter(rng):
 
 
 def test_residual_jump_finds_the_step():
-    from kinprior.workflows.review import JUMP_WINDOW, residual_jump
+    from kinprior.workflows.track_review import JUMP_WINDOW, residual_jump
 
     obs = np.zeros((30, 2))
     obs[12:, 1] = 4.0

@@ -1,6 +1,7 @@
-"""A sensor-like BEV: what a lidar + detector stack could provide, never a clean map raster.
+"""The synthetic benchmark's sensor-like BEV (:data:`siptraj.data.bev_grid.BEV_CHANNELS`): what a
+lidar + detector stack could provide, never a clean map raster.
 
-Channels (ego frame, rows grow with y, see :mod:`siptraj.data.batch`), values in [0, 1]:
+Channels (ego frame, rows grow with y, see :mod:`siptraj.data.bev_grid`), values in [0, 1]:
 
 0. ``road_returns``: lidar returns from the road surface; a cell returns with probability
    ``p(r) = clip(1 - r / (1.3 r_max), 0.1, 1)`` (range dropout), intensity ~ N(0.5, 0.1);
@@ -20,29 +21,16 @@ import numpy as np
 from scipy.ndimage import binary_erosion
 from scipy.spatial import cKDTree
 
+from siptraj.config import DataConfig
+from siptraj.data.bev_grid import BEV_CHANNELS, boxes_mask, cell_centres
+
+__all__ = ["SIZES", "render_bev"]
+
 #: Box (length, width) in m of each class in the synthetic scenes.
 SIZES = {"vehicle": (4.6, 1.9), "cyclist": (1.8, 0.6), "pedestrian": (0.6, 0.6)}
-BEV_CHANNELS = ("road_returns", "curb_returns", "lane_paint", "occupancy_now", "occupancy_0.5s", "occupancy_1.0s")
 
 
-def cell_centres(cfg) -> np.ndarray:
-    """(H, W, 2) BEV-frame cell centres."""
-    hx, hy = cfg.bev_half_extent_m
-    xs = (np.arange(cfg.bev_width) + 0.5) * cfg.bev_resolution_m - hx
-    ys = (np.arange(cfg.bev_height) + 0.5) * cfg.bev_resolution_m - hy
-    return np.stack(np.meshgrid(xs, ys, indexing="xy"), -1)
-
-
-def boxes_mask(cells: np.ndarray, centres: np.ndarray, yaws: np.ndarray, sizes: np.ndarray, pad: float) -> np.ndarray:
-    """Cells (P, 2) inside any of the boxes (A, 2), (A,), (A, 2 = length, width) -> (P,) bool."""
-    d = cells[None] - centres[:, None]
-    c, s = np.cos(yaws)[:, None], np.sin(yaws)[:, None]
-    lon = c * d[..., 0] + s * d[..., 1]
-    lat = -s * d[..., 0] + c * d[..., 1]
-    return ((np.abs(lon) < sizes[:, None, 0] / 2 + pad) & (np.abs(lat) < sizes[:, None, 1] / 2 + pad)).any(0)
-
-
-def render_bev(truth, cfg, ego_pose: np.ndarray, past: list[int], rng: np.random.Generator) -> np.ndarray:
+def render_bev(truth, cfg: DataConfig, ego_pose: np.ndarray, past: list[int], rng: np.random.Generator) -> np.ndarray:
     """(6, H, W) float32 in the frame of ``ego_pose`` (world_from_ego)."""
     if cfg.bev_channels != len(BEV_CHANNELS):
         raise ValueError(

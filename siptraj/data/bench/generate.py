@@ -11,37 +11,36 @@ from pathlib import Path
 
 import numpy as np
 
-from siptraj.data.bench.bev import BEV_CHANNELS
+from siptraj.config import DataConfig
 from siptraj.data.bench.scene import generate_scene
-from siptraj.config import SIPTrajConfig
+from siptraj.data.bev_grid import BEV_CHANNELS
 from siptraj.data.dataset import SPLITS, DatasetError, write_split
 
 __all__ = ["generate_split"]
 
 
 def _scene_job(args):
-    seed, split_id, k, cfg_dict, targets = args
-    cfg = SIPTrajConfig(**cfg_dict)
-    return generate_scene(np.random.SeedSequence([seed, split_id, k]), cfg, targets)
+    seed, split_id, k, data, targets = args
+    return generate_scene(np.random.SeedSequence([seed, split_id, k]), data, targets)
 
 
 def generate_split(
     root: str | Path,
     split: str,
     n_samples: int,
-    config: SIPTrajConfig,
+    data: DataConfig,
     seed: int = 0,
     workers: int = 2,
     targets_per_scene: int = 4,
     progress: bool = True,
 ) -> Path:
-    """Generate ``n_samples`` samples of ``split`` into ``root/split`` and return that folder."""
+    """Generate ``n_samples`` samples of ``split`` for the data contract ``data`` into ``root/split``
+    and return that folder."""
     if split not in SPLITS:
         raise DatasetError(f"split: expected one of {sorted(SPLITS)}, got {split!r}")
     if n_samples < 1:
         raise DatasetError(f"n_samples: expected >= 1, got {n_samples}")
     samples, bevs, infos, scene_index = [], [], [], []
-    cfg_dict = config.to_dict()
     k = 0
     chunk = 32
     bar = None
@@ -52,7 +51,7 @@ def generate_split(
     pool = ProcessPoolExecutor(workers) if workers > 1 else None
     try:
         while len(samples) < n_samples:
-            jobs = [(seed, SPLITS[split], k + i, cfg_dict, targets_per_scene) for i in range(chunk)]
+            jobs = [(seed, SPLITS[split], k + i, data, targets_per_scene) for i in range(chunk)]
             results = pool.map(_scene_job, jobs) if pool else map(_scene_job, jobs)
             for s, bev, info in results:
                 if len(samples) >= n_samples:
@@ -72,4 +71,4 @@ def generate_split(
             pool.shutdown()
         if bar is not None:
             bar.close()
-    return write_split(root, split, samples, bevs, scene_index, infos, config, seed, bev_channel_names=BEV_CHANNELS)
+    return write_split(root, split, samples, bevs, scene_index, infos, data, seed, bev_channel_names=BEV_CHANNELS)

@@ -19,10 +19,10 @@ from kinprior.core.tracks import Track
 from kinprior.dynamics.lqr import LQRPathTracker
 from kinprior.feasibility.audit import audit
 from kinprior.smoothing import smooth_tracks
-from siptraj.data.batch import bev_from_frame
+from siptraj.config import DataConfig
 from siptraj.data.bench.bev import SIZES, render_bev
 from siptraj.data.bench.roads import Layout, make_layout, path_curvature
-from siptraj.config import SIPTrajConfig
+from siptraj.data.bev_grid import bev_from_frame
 from siptraj.data.sample import SceneAgents, se2, target_centric_sample
 
 SIM_DT_S = 0.1
@@ -141,7 +141,7 @@ def simulate(rng: np.random.Generator, n_steps: int, kind: str | None = None) ->
     return SceneTruth(layout, classes, np.stack(centres), np.stack(yaws), turns)
 
 
-def observe(truth: SceneTruth, rng: np.random.Generator, cfg: SIPTrajConfig) -> SceneAgents:
+def observe(truth: SceneTruth, rng: np.random.Generator, cfg: DataConfig) -> SceneAgents:
     """Noisy, gappy history observations smoothed by kinprior; clean futures (annotation-like)."""
     f = int(round(cfg.dt_s / SIM_DT_S))
     T_h, T_f = cfg.history_steps, cfg.future_steps
@@ -178,7 +178,7 @@ def observe(truth: SceneTruth, rng: np.random.Generator, cfg: SIPTrajConfig) -> 
 
 
 def generate_scene(
-    seed_seq: np.random.SeedSequence, cfg: SIPTrajConfig, targets_per_scene: int, kind: str | None = None
+    seed_seq: np.random.SeedSequence, cfg: DataConfig, targets_per_scene: int, kind: str | None = None
 ) -> tuple[list[dict], np.ndarray, list[dict]]:
     """Samples of one scene: (samples without their BEV, the scene's BEV (C, H, W) float32, per-sample info)."""
     rng = np.random.default_rng(seed_seq)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from siptraj.config import SIPTrajConfig
+from siptraj.config import AblationConfig, EncoderConfig
 from siptraj.model.layers import (
     AttentionBlock,
     DeformableBEVAttention,
@@ -19,9 +19,9 @@ from siptraj.model.layers.attention import RelationCrossAttention
 N_REF_AGENT_FEATURES = 7
 
 
-def scene_reference_grid(config: SIPTrajConfig) -> torch.Tensor:
+def scene_reference_grid(encoder: EncoderConfig) -> torch.Tensor:
     """(M, 2) fixed scene reference positions: a g x g grid of cell centres over +-extent (m), target frame."""
-    g, e = config.scene_grid, config.scene_extent_m
+    g, e = encoder.scene_grid, encoder.scene_extent_m
     c = (torch.arange(g, dtype=torch.float32) + 0.5) / g * 2 * e - e
     yy, xx = torch.meshgrid(c, c, indexing="ij")
     return torch.stack([xx.flatten(), yy.flatten()], -1)
@@ -51,13 +51,13 @@ class SceneUpdateLayer(nn.Module):
     With ``bev_value`` None (``use_bev`` off) the BEV step is skipped.
     """
 
-    def __init__(self, config: SIPTrajConfig, value_channels: int) -> None:
+    def __init__(self, encoder: EncoderConfig, ablations: AblationConfig, value_channels: int) -> None:
         super().__init__()
-        D = config.hidden_dim
-        self.self_attn = AttentionBlock(D, config.n_heads, config.dropout)
-        if config.use_bev:  # the BEV parts exist only where they are used
+        D = encoder.hidden_dim
+        self.self_attn = AttentionBlock(D, encoder.n_heads, encoder.dropout)
+        if ablations.use_bev:  # the BEV parts exist only where they are used
             self.deform = DeformableBEVAttention(
-                D, config.n_heads, config.deform_points, config.deform_offset_m, value_channels
+                D, encoder.n_heads, encoder.deform_points, encoder.deform_offset_m, value_channels
             )
             self.norm = nn.LayerNorm(D)
         self.ffn = FeedForward(D)
@@ -90,20 +90,22 @@ class AgentToScene(nn.Module):
     bev_value (B, C_v, H, W) or None, bev_from_target (B, 3, 3) -> Z (B, M, D), P^s (B, M, 2).
     """
 
-    def __init__(self, config: SIPTrajConfig, value_channels: int) -> None:
+    def __init__(self, encoder: EncoderConfig, ablations: AblationConfig, value_channels: int) -> None:
         super().__init__()
-        D = config.hidden_dim
-        self.enabled = config.a2s
-        self.register_buffer("ref", scene_reference_grid(config), persistent=False)
+        D = encoder.hidden_dim
+        self.enabled = ablations.a2s
+        self.register_buffer("ref", scene_reference_grid(encoder), persistent=False)
         self.ref_pe = SinusoidalPositionEncoder(2, D)
-        self.base = nn.Parameter(torch.randn(config.n_scene_queries, D) * 0.02)
+        self.base = nn.Parameter(torch.randn(encoder.n_scene_queries, D) * 0.02)
         if self.enabled:
-            self.cross = RelationCrossAttention(D, config.n_heads, N_REF_AGENT_FEATURES, max(D // 8, 16))
+            self.cross = RelationCrossAttention(D, encoder.n_heads, N_REF_AGENT_FEATURES, max(D // 8, 16))
             self.film = FiLM(D, D)
             self.fuse = GatedFusion(D)
         else:
             self.norm = nn.LayerNorm(D)
-        self.layers = nn.ModuleList([SceneUpdateLayer(config, value_channels) for _ in range(config.scene_layers)])
+        self.layers = nn.ModuleList(
+            [SceneUpdateLayer(encoder, ablations, value_channels) for _ in range(encoder.scene_layers)]
+        )
 
     def forward(
         self,

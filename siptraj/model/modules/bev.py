@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from siptraj.config import SIPTrajConfig
+from siptraj.config import DataConfig, EncoderConfig
 from siptraj.model.layers.deformable import DeferredBEV
 
 
@@ -22,17 +22,17 @@ class BEVAdapter(nn.Module):
     rounding, tested; ``defer_pointwise = False`` is the former, full-map computation).
     """
 
-    def __init__(self, config: SIPTrajConfig) -> None:
+    def __init__(self, encoder: EncoderConfig, data: DataConfig) -> None:
         super().__init__()
-        self.kind = config.bev_adapter
+        self.kind = encoder.bev_adapter
         self.defer_pointwise = True
         if self.kind == "conv":
-            D = config.hidden_dim
-            self.net = nn.Sequential(nn.Conv2d(config.bev_channels, D, 3, padding=1), nn.ReLU(), nn.Conv2d(D, D, 1))
+            D = encoder.hidden_dim
+            self.net = nn.Sequential(nn.Conv2d(data.bev_channels, D, 3, padding=1), nn.ReLU(), nn.Conv2d(D, D, 1))
             self.out_channels = D
         else:
             self.net = nn.Identity()
-            self.out_channels = config.bev_channels
+            self.out_channels = data.bev_channels
 
     def forward(self, bev: torch.Tensor) -> torch.Tensor | DeferredBEV:
         """(B, C_b, H, W) BEV features -> the encoded map (a :class:`DeferredBEV` for ``conv``

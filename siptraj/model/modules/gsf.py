@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from siptraj.config import SIPTrajConfig
+from siptraj.config import AblationConfig, DataConfig, EncoderConfig
 from siptraj.model.layers import MLP, AttentionBlock, FeedForward, SinusoidalPositionEncoder
 
 
@@ -17,16 +17,16 @@ class GlobalSceneFusion(nn.Module):
     Shapes: F~ (B, N, D), agent_valid (B, N), agent_pos (B, N, 2), Z (B, M, D), ref (B, M, 2) -> C (B, N, D).
     """
 
-    def __init__(self, config: SIPTrajConfig) -> None:
+    def __init__(self, encoder: EncoderConfig, ablations: AblationConfig) -> None:
         super().__init__()
-        D, h = config.hidden_dim, config.n_heads
-        self.enabled = config.gsf
+        D, h = encoder.hidden_dim, encoder.n_heads
+        self.enabled = ablations.gsf
         if not self.enabled:  # ablations A1, A2: nothing to build
             return
         self.psi_a = SinusoidalPositionEncoder(2, D)
         self.psi_s = SinusoidalPositionEncoder(2, D)
-        self.cross = AttentionBlock(D, h, config.dropout)
-        self.social = AttentionBlock(D, h, config.dropout)
+        self.cross = AttentionBlock(D, h, encoder.dropout)
+        self.social = AttentionBlock(D, h, encoder.dropout)
         self.ffn = FeedForward(D)
 
     def forward(
@@ -50,9 +50,9 @@ class DenseFuture(nn.Module):
     Shapes: C (B, N, D), agent_valid (B, N) -> C (B, N, D), future (B, N, T_f, 4) ``[mu_x, mu_y, log_b_x, log_b_y]``.
     """
 
-    def __init__(self, config: SIPTrajConfig) -> None:
+    def __init__(self, encoder: EncoderConfig, data: DataConfig) -> None:
         super().__init__()
-        D, T = config.hidden_dim, config.future_steps
+        D, T = encoder.hidden_dim, data.future_steps
         self.T = T
         self.head = MLP(D, D, T * 4)
         self.encode = MLP(T * 2, D, D)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from siptraj.config import N_AGENT_FEATURES, SIPTrajConfig
+from siptraj.config import N_AGENT_FEATURES, AblationConfig, EncoderConfig
 from siptraj.model.layers import MLP, AttentionBlock, FeedForward, SinusoidalPositionEncoder
 
 
@@ -23,22 +23,22 @@ class PreEncoder(nn.Module):
     agents are zero.
     """
 
-    def __init__(self, config: SIPTrajConfig) -> None:
+    def __init__(self, encoder: EncoderConfig, ablations: AblationConfig) -> None:
         super().__init__()
-        D, h = config.hidden_dim, config.n_heads
+        D, h = encoder.hidden_dim, encoder.n_heads
         self.poly_in = MLP(N_AGENT_FEATURES, D, D)
         self.poly_mid = MLP(2 * D, D, D)
         self.packed = True  # compute the valid agent slots only (see forward)
-        self.with_context = config.a2s  # H feeds only A2S; without it only F is built
+        self.with_context = ablations.a2s  # H feeds only A2S; without it only F is built
         if not self.with_context:
             return
         self.step_in = MLP(N_AGENT_FEATURES, D, D)
         self.time_pe = SinusoidalPositionEncoder(1, D, n_freqs=8, max_period=20.0)
-        self.temporal = nn.ModuleList([AttentionBlock(D, h, config.dropout) for _ in range(config.temporal_layers)])
-        self.temporal_ffn = nn.ModuleList([FeedForward(D) for _ in range(config.temporal_layers)])
+        self.temporal = nn.ModuleList([AttentionBlock(D, h, encoder.dropout) for _ in range(encoder.temporal_layers)])
+        self.temporal_ffn = nn.ModuleList([FeedForward(D) for _ in range(encoder.temporal_layers)])
         self.pos_pe = SinusoidalPositionEncoder(2, D)
-        self.social = nn.ModuleList([AttentionBlock(D, h, config.dropout) for _ in range(config.social_layers)])
-        self.social_ffn = nn.ModuleList([FeedForward(D) for _ in range(config.social_layers)])
+        self.social = nn.ModuleList([AttentionBlock(D, h, encoder.dropout) for _ in range(encoder.social_layers)])
+        self.social_ffn = nn.ModuleList([FeedForward(D) for _ in range(encoder.social_layers)])
 
     @staticmethod
     def _maxpool(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from siptraj.config import SIPTrajConfig
+from siptraj.config import AblationConfig, EncoderConfig
 from siptraj.model.layers import MLP, GatedResidual, SinusoidalPositionEncoder
 from siptraj.model.layers.attention import MultiHeadAttention, gather_neighbours, nearest
 
@@ -48,11 +48,11 @@ class SceneToAgent(nn.Module):
     Z (B, M, D), ref (B, M, 2) -> F~ (B, N, D).
     """
 
-    def __init__(self, config: SIPTrajConfig) -> None:
+    def __init__(self, encoder: EncoderConfig, ablations: AblationConfig) -> None:
         super().__init__()
-        D, h = config.hidden_dim, config.n_heads
-        self.enabled = config.s2a_rel
-        self.k_scene, self.k_neighbours, self.sigma_m = config.k_scene, config.k_neighbours, config.relation_sigma_m
+        D, h = encoder.hidden_dim, encoder.n_heads
+        self.enabled = ablations.s2a_rel
+        self.k_scene, self.k_neighbours, self.sigma_m = encoder.k_scene, encoder.k_neighbours, encoder.relation_sigma_m
         self.n_heads = h
         if not self.enabled:  # ablation A1: only the pooling exists
             self.norm = nn.LayerNorm(D)
@@ -60,11 +60,11 @@ class SceneToAgent(nn.Module):
             return
         self.psi_a = SinusoidalPositionEncoder(2, D)
         self.psi_s = SinusoidalPositionEncoder(2, D)
-        self.ground = MultiHeadAttention(D, h, config.dropout)
+        self.ground = MultiHeadAttention(D, h, encoder.dropout)
         self.gate = GatedResidual(D)
         self.phi_aa = MLP(N_PAIR_FEATURES, D // 2, h, n_layers=2, norm=False)
-        self.relation = MultiHeadAttention(D, h, config.dropout)
-        self.alpha = nn.Parameter(torch.tensor(float(config.relation_alpha)))
+        self.relation = MultiHeadAttention(D, h, encoder.dropout)
+        self.alpha = nn.Parameter(torch.tensor(float(encoder.relation_alpha)))
 
     def forward(
         self,

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from kinprior.constraints.feasible_set import FEASIBLE_SET, Constraint, FeasibleSet
+from kinprior.constraints import FEASIBLE_SET, KINDS, Constraint, ConstraintKind, FeasibleSet
 from kinprior.core.errors import KinpriorInputError
 from kinprior.core.limits import default_limits
 from kinprior.feasibility.audit import audit
@@ -59,7 +59,14 @@ def test_adding_a_constraint_is_followed_everywhere():
     # |v_y| <= 6 m/s, borrowing the lateral-acceleration field for its bound (11.5 for a vehicle
     # would not bind; the cyclist's 8 m/s^2 field -> 8 m/s)
     extra = FEASIBLE_SET.with_constraint(
-        Constraint("velocity_y", "abs", 1, "max_lateral_acceleration_mps2", scalar=velocity_y, loss_group="velocity")
+        Constraint(
+            "velocity_y",
+            ConstraintKind.ABS,
+            1,
+            "max_lateral_acceleration_mps2",
+            scalar=velocity_y,
+            loss_group="velocity",
+        )
     )
     n = 30
     y = np.stack([np.arange(n) * 0.7, np.arange(n) * 0.9], -1)  # 7 m/s along x, 9 m/s along y
@@ -88,11 +95,25 @@ def test_the_set_refuses_duplicates_and_bad_declarations():
     with pytest.raises(KinpriorInputError, match="duplicate"):
         FeasibleSet(FEASIBLE_SET.constraints + (FEASIBLE_SET["speed"],))
     with pytest.raises(KinpriorInputError, match="not a field"):
-        Constraint("x", "abs", 1, "max_nonsense", scalar=velocity_y)
+        Constraint("x", ConstraintKind.ABS, 1, "max_nonsense", scalar=velocity_y)
     with pytest.raises(KinpriorInputError, match="order 2"):
-        Constraint("x", "turning", 1, "max_curvature_1pm")
+        Constraint("x", ConstraintKind.TURNING, 1, "max_curvature_1pm")
     with pytest.raises(KinpriorInputError, match="no constraint"):
         FEASIBLE_SET.without("nonsense")
+    with pytest.raises(KinpriorInputError, match="kind must be one of"):
+        Constraint("x", "nonsense", 1, "max_speed_mps")
+
+
+def test_the_kind_is_an_enum_and_its_value_is_taken():
+    """Every constraint's kind is a :class:`ConstraintKind` (a ``str``, equal to its value); a
+    declaration by value is converted, and equals the one by member."""
+    assert all(isinstance(c.kind, ConstraintKind) for c in FEASIBLE_SET)
+    assert KINDS == tuple(k.value for k in ConstraintKind)
+    speed = FEASIBLE_SET["speed"]
+    by_value = Constraint(
+        speed.name, speed.kind.value, speed.order, speed.upper, vector=speed.vector, loss_group=speed.loss_group
+    )
+    assert by_value.kind is ConstraintKind.NORM and by_value == speed and hash(by_value) == hash(speed)
 
 
 def _family(rng: np.random.Generator, n: int, lim, T: int = 20) -> np.ndarray:

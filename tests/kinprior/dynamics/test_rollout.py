@@ -222,7 +222,7 @@ def test_compiled_rollout_step_equals_the_eager_step_values_and_gradients():
 def test_a_failing_compilation_falls_back_to_the_eager_step(monkeypatch):
     """Where torch.compile cannot build the step (e.g. no C++ compiler), training goes on with
     the eager step, bit for bit, with a warning, and compile_rollout is off afterwards."""
-    from kinprior.dynamics import rollout
+    from kinprior.dynamics import rollout, rollout_step
 
     def broken(*args, **kwargs):
         raise RuntimeError("no C++ compiler")
@@ -231,7 +231,7 @@ def test_a_failing_compilation_falls_back_to_the_eager_step(monkeypatch):
     state = {"history_m": torch.cumsum(torch.randn(3, 1, 3, 2), -2), "heading_rad": torch.zeros(3, 1)}
     eager = bounded_rollout(u, state, 0.2, "vehicle")
     rollout.compile_rollout(True)
-    monkeypatch.setattr(rollout, "_COMPILED_STEP", broken)
+    monkeypatch.setattr(rollout_step, "_COMPILED_STEP", broken)
     try:
         with pytest.warns(UserWarning, match="no C\\+\\+ compiler"):
             got = bounded_rollout(u, state, 0.2, "vehicle")

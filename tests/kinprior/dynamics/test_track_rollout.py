@@ -7,7 +7,7 @@ import pytest
 import torch
 
 import kinprior
-from kinprior.constraints.feasible_set import FEASIBLE_SET, Constraint, velocity_vector
+from kinprior.constraints import FEASIBLE_SET, Constraint, velocity_vector
 from kinprior.core.errors import KinpriorInputError
 from kinprior.core.limits import AGENT_CLASSES, default_limits
 from kinprior.dynamics.lqr import LQRPathTracker

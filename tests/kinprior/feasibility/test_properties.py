@@ -11,15 +11,24 @@ import pytest
 pytest.importorskip("hypothesis")
 from hypothesis import HealthCheck, settings  # noqa: E402
 
-from tests.fuzz import TALLY, build  # noqa: E402
+from tests.fuzz import MIN_JUDGED_SHARE, TALLY, build, judged_cases  # noqa: E402
 
-QUICK = {"readers": 40, "describe": 20, "audit": 15, "project": 8, "audit_api": 60, "kinematics": 20, "losses": 10}
+QUICK = {
+    "readers": 40,
+    "describe": 20,
+    "audit": 15,
+    "project": 8,
+    "audit_api": 60,
+    "kinematics": 20,
+    "losses": 10,
+    "losses_nan_inputs": 10,
+}
 
 
 @pytest.mark.filterwarnings("error::RuntimeWarning")
 @pytest.mark.parametrize("entry", sorted(QUICK))
 def test_property_quick_subset(entry, tmp_path):
-    before = sum(TALLY.counts.get(entry, {}).values())
+    before = dict(TALLY.counts.get(entry, {}))
     test = settings(
         max_examples=QUICK[entry],
         deadline=None,
@@ -28,8 +37,19 @@ def test_property_quick_subset(entry, tmp_path):
         suppress_health_check=list(HealthCheck),
     )(build(entry, tmp_path))
     test()
-    ran = sum(TALLY.counts.get(entry, {}).values()) - before
+    now = TALLY.counts.get(entry, {})
+    counts = {k: n - before.get(k, 0) for k, n in now.items()}
+    ran = sum(counts.values())
     assert ran >= QUICK[entry] // 2  # the property ran (not every case filtered away)
+    # and judged outputs, not only rejected inputs (a reader refusing everything would fail here)
+    assert judged_cases(entry, counts) >= MIN_JUDGED_SHARE[entry] * ran, counts
+
+
+def test_the_judged_share_counts_only_judgments():
+    assert judged_cases("readers", {"read": 3, "rejected": 9}) == 3
+    assert judged_cases("audit", {"exit 0": 1, "exit 1": 2, "exit 2": 7}) == 3
+    assert judged_cases("losses_nan_inputs", {"NaN target rejected": 4}) == 4
+    assert judged_cases("readers", {"rejected": 40}) < MIN_JUDGED_SHARE["readers"] * 40
 
 
 @pytest.mark.parametrize("where", ["target", "history"])

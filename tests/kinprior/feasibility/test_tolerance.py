@@ -3,7 +3,8 @@
 import pytest
 
 from kinprior.core.errors import KinpriorInputError
-from kinprior.feasibility.audit import MEASURED, STRICT, TolerancePolicy, audit
+from kinprior.feasibility.audit import audit
+from kinprior.feasibility.tolerance import MEASURED, STRICT, ToleranceName, TolerancePolicy
 from tests.helpers import circle
 
 DT = 0.1
@@ -15,7 +16,7 @@ def test_curvature_below_the_policys_gate_is_forgiven_without_a_solve():
     assert not rep.strictly_feasible and rep.violated("curvature")
     assert rep.feasible and rep.projection_change_m == 0.0
     # the class gate alone (the earlier policy) does not forgive it: 2 m off a 2 m circle is far
-    class_gate = TolerancePolicy("position", MEASURED.position_tolerance_m, 0.0)
+    class_gate = TolerancePolicy(ToleranceName.POSITION, MEASURED.position_tolerance_m, 0.0)
     assert not audit(slow, DT, "vehicle", tolerance=class_gate).feasible
 
 
@@ -26,7 +27,14 @@ def test_curvature_above_the_policys_gate_is_still_judged():
 
 
 def test_the_policy_rejects_a_bad_gate():
-    with pytest.raises(KinpriorInputError, match="min_speed_for_curvature_mps"):
-        TolerancePolicy("position", 0.05, -1.0)
-    with pytest.raises(KinpriorInputError, match="min_speed_for_curvature_mps"):
-        TolerancePolicy("position", 0.05, float("nan"))
+    with pytest.raises(KinpriorInputError, match="gate_speed_mps"):
+        TolerancePolicy(ToleranceName.POSITION, 0.05, -1.0)
+    with pytest.raises(KinpriorInputError, match="gate_speed_mps"):
+        TolerancePolicy(ToleranceName.POSITION, 0.05, float("nan"))
+
+
+def test_the_policy_name_is_an_enum_and_its_value_is_taken():
+    assert TolerancePolicy("position", 0.05, 1.5) == MEASURED and MEASURED.name is ToleranceName.POSITION
+    assert STRICT.name == "strict" and f"{STRICT.name}" == "strict"
+    with pytest.raises(KinpriorInputError, match="'strict' or 'position'"):
+        TolerancePolicy("lenient")

@@ -4,8 +4,10 @@ import pytest
 pytest.importorskip("casadi")
 
 from kinprior.core.errors import KinpriorInputError
-from kinprior.feasibility.audit import MEASURED, audit
-from kinprior.projection.project import ProjectionStatus, project
+from kinprior.feasibility.audit import audit
+from kinprior.feasibility.tolerance import MEASURED
+from kinprior.projection.project import project
+from kinprior.projection.result import ProjectionStatus
 from tests.helpers import circle
 
 DT = 0.1
@@ -69,19 +71,19 @@ def _weave(rng, n=40):
 def test_interior_point_constraints_are_the_audits_quantities(rng):
     """The batched solver's stencil functions give the audit's values (one set of definitions)."""
     from kinprior.core.limits import default_limits
-    from kinprior.projection import ipm
+    from kinprior.projection.stencil import stencil_quantities
 
     lim = default_limits("vehicle")
     for H in (0, 1, 2, 5):
         x = _weave(rng)[None] + rng.normal(0, 0.05, (1, 40, 2))
         h = None if H == 0 else x[:, :1] - np.arange(H, 0, -1)[None, :, None] * np.array([1.2, 0.1])
-        q = ipm.stencil_quantities(x, h, DT, lim)
+        q = stencil_quantities(x, h, DT, lim)
         vals = audit(x[0], DT, "vehicle", history_m=None if h is None else h[0]).values
         np.testing.assert_allclose(np.sqrt(q["speed"][0]), vals["speed"], rtol=1e-10)
         np.testing.assert_allclose(np.sqrt(q["total_acceleration"][0]), vals["total_acceleration"], rtol=1e-10)
         np.testing.assert_allclose(np.sqrt(q["jerk"][0]), vals["jerk"], rtol=1e-10)
         assert "lateral_acceleration" not in q  # implied by the total acceleration for a vehicle: dropped
-        q_c = ipm.stencil_quantities(x, h, DT, default_limits("cyclist"))  # 5 m/s^2 < 8 m/s^2: kept
+        q_c = stencil_quantities(x, h, DT, default_limits("cyclist"))  # 5 m/s^2 < 8 m/s^2: kept
         np.testing.assert_allclose(
             q_c["longitudinal_acceleration"][0], vals["longitudinal_acceleration"], rtol=1e-10, atol=1e-12
         )
@@ -158,16 +160,16 @@ def test_band_assembly_matches_dense_assembly_and_inertia_correction_regularises
     stencil blocks (C summed over the padded positions' differences, D the difference operator,
     history and padding points dropped), with nothing above the matrix (so trajectories stack);
     an indefinite one gets delta > 0 and the returned step solves (A + delta I) dx = b."""
-    from kinprior.projection import ipm
+    from kinprior.projection import band
 
     for T, H in ((6, 0), (6, 2), (7, 5)):
-        L = ipm.BandLayout(T, H)
+        L = band.BandLayout(T, H)
         n = 2
         Bf = rng.normal(size=(n, L.K, 6, 6))
         Bf = Bf + Bf.transpose(0, 1, 3, 2)
         tri = np.stack([Bf[:, :, i, j] for i in range(6) for j in range(i + 1)])  # (21, n, K)
         diag = rng.uniform(1, 2, (n, 2 * T))
-        ab = ipm.assemble_band(tri, L, diag)
+        ab = band.assemble_band(tri, L, diag)
         n_pts = L.K + 3  # padded positions
         m = 2 * (n_pts - 1)
         C = np.zeros((n, m, m))
@@ -181,12 +183,12 @@ def test_band_assembly_matches_dense_assembly_and_inertia_correction_regularises
         dense = np.einsum("ai,nab,bj->nij", D, C, D)[:, v, v].copy()
         dense[:, np.arange(2 * T), np.arange(2 * T)] += diag
         for j in range(2 * T):
-            for i in range(j - ipm.BAND, j + 1):
+            for i in range(j - band.BAND, j + 1):
                 want = dense[:, i, j] if i >= 0 else 0.0
-                np.testing.assert_allclose(ab[:, j, ipm.BAND + i - j], want, atol=1e-12)
-        assert np.allclose(np.triu(dense, ipm.BAND + 1), 0.0)
+                np.testing.assert_allclose(ab[:, j, band.BAND + i - j], want, atol=1e-12)
+        assert np.allclose(np.triu(dense, band.BAND + 1), 0.0)
     b = rng.normal(size=(n, 2 * T))
-    x, delta = ipm.regularised_band_solve(ab, b, np.zeros(n))
+    x, delta = band.regularised_band_solve(ab, b, np.zeros(n))
     for i in range(n):
         if np.linalg.eigvalsh(dense[i]).min() <= 0:
             assert delta[i] > 0
@@ -269,14 +271,15 @@ def test_a_stalled_interior_point_is_restarted_before_ipopt():
     IPOPT, and the result is the nearest point IPOPT finds from the stalled iterate, as the hand-off
     did (within 0.5 % in squared distance; IPOPT from the input exceeds its iterations on one)."""
     from kinprior.core.limits import default_limits
-    from kinprior.projection import ipm
-    from kinprior.projection.project import BOUND_MARGIN, curvature_gate, project_with_ipopt
+    from kinprior.projection import loop
+    from kinprior.projection.bounds import BOUND_MARGIN, curvature_gate
+    from kinprior.projection.ipopt import project_with_ipopt
     from tests.families import make_families
 
     lim = default_limits("vehicle")
     y = make_families(100, seed=1)["brake_to_stop"][[81, 98]]
     w = np.ones(y.shape[1])
-    first = ipm.solve(y, None, DT, lim, w, curvature_gate(y, None, DT, lim), BOUND_MARGIN)
+    first = loop.solve(y, None, DT, lim, w, curvature_gate(y, None, DT, lim), BOUND_MARGIN)
     assert not first.converged.any()  # the case this test is about
     r = project(y, DT, lim)
     assert r.success.all() and r.solver == ["ipm", "ipm"], (r.status, r.message)

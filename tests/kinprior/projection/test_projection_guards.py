@@ -11,10 +11,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import kinprior.projection.ipm as ipm
-import kinprior.projection.project as proj
+import kinprior.projection.ipopt as ipopt
+import kinprior.projection.loop as loop
 from kinprior.feasibility.strict import is_feasible
-from kinprior.projection.project import ProjectionStatus, project
+from kinprior.projection.project import project
+from kinprior.projection.result import ProjectionStatus
 
 DT = 0.1
 
@@ -29,7 +30,7 @@ def _teleport() -> np.ndarray:
 def _fake_ipm(x_of, converged: bool):
     def solve(y, h, dt_s, lim, w, gate, margin, options, feasible_set, x0):
         n = len(y)
-        return ipm.IPMResult(x_of(y), np.full(n, converged), np.ones(n, np.int64), np.zeros(n))
+        return loop.IPMResult(x_of(y), np.full(n, converged), np.ones(n, np.int64), np.zeros(n))
 
     return solve
 
@@ -49,13 +50,13 @@ class _LyingIpopt:
 
 
 def _lie_ipopt(monkeypatch, x: np.ndarray, success: bool) -> None:
-    real = proj.ipopt_solver
+    real = ipopt.ipopt_solver
 
     def fake_solver(T, H, dt_s, lim, variant, feasible_set):
         _, rows, sizes = real(T, H, dt_s, lim, variant, feasible_set)
         return _LyingIpopt(x, success), rows, sizes
 
-    monkeypatch.setattr(proj, "ipopt_solver", fake_solver)
+    monkeypatch.setattr(ipopt, "ipopt_solver", fake_solver)
 
 
 def test_real_solvers_project_the_teleport_positive_control():
@@ -66,7 +67,7 @@ def test_real_solvers_project_the_teleport_positive_control():
 
 def test_a_converged_claim_on_an_audit_failing_iterate_is_not_success(monkeypatch):
     y = _teleport()
-    monkeypatch.setattr(ipm, "solve", _fake_ipm(lambda yy: yy.copy(), converged=True))  # returns the input
+    monkeypatch.setattr(loop, "solve", _fake_ipm(lambda yy: yy.copy(), converged=True))  # returns the input
     _lie_ipopt(monkeypatch, y[0], success=True)  # IPOPT too: "Solve_Succeeded" on the input
     res = project(y, DT, "vehicle")
     assert not res.success[0]
@@ -79,7 +80,7 @@ def test_a_feasible_iterate_that_did_not_converge_is_not_success(monkeypatch):
     t = np.arange(1, 31) * DT
     straight = np.stack([10.0 * t, np.zeros(30)], -1)  # feasible, but no solver converged to it
     assert is_feasible(straight, DT, "vehicle", dtype=np.float64)
-    monkeypatch.setattr(ipm, "solve", _fake_ipm(lambda yy: np.repeat(straight[None], len(yy), 0), converged=False))
+    monkeypatch.setattr(loop, "solve", _fake_ipm(lambda yy: np.repeat(straight[None], len(yy), 0), converged=False))
     _lie_ipopt(monkeypatch, straight, success=False)
     res = project(y, DT, "vehicle")
     assert not res.success[0] and res.status[0] == ProjectionStatus.FAILED
@@ -88,7 +89,7 @@ def test_a_feasible_iterate_that_did_not_converge_is_not_success(monkeypatch):
 @pytest.mark.parametrize("bad", [np.nan, np.inf])
 def test_a_non_finite_iterate_is_never_handed_on(monkeypatch, bad):
     y = _teleport()
-    monkeypatch.setattr(ipm, "solve", _fake_ipm(lambda yy: np.full_like(yy, bad), converged=True))
+    monkeypatch.setattr(loop, "solve", _fake_ipm(lambda yy: np.full_like(yy, bad), converged=True))
     _lie_ipopt(monkeypatch, y[0], success=False)
     res = project(y, DT, "vehicle")
     assert not res.success[0]

@@ -56,7 +56,7 @@ def test_descriptor_curvature_is_gated_at_standstill():
     p = np.c_[0.03 * t, np.zeros(20)] + rng.normal(0, 0.1, (20, 2))
     (st,) = smooth_tracks([Track("parked", t, p, "vehicle")])
     d = describe_smoothed([st])
-    assert st.speed_mps[-1] < descriptor_scales("vehicle").min_speed_for_curvature_mps
+    assert st.speed_mps[-1] < descriptor_scales("vehicle").gate_speed_mps
     assert abs(d.normalised[0, 5]) < 0.05
     assert d.raw[0, 5] == st.curvature_1pm[-1]
     # without a curvature, physics_descriptor gates like the audit: kappa = 0 below the gate

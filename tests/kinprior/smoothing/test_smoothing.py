@@ -12,7 +12,7 @@ from kinprior.smoothing import (
     smooth_batch,
     smooth_tracks,
 )
-from kinprior.smoothing.kalman import pack_tracks
+from kinprior.smoothing.batched import pack_tracks
 from tests.helpers import circle
 
 STATE_FIELDS = [
@@ -150,7 +150,7 @@ def test_hold_heading_holds_and_backfills():
 def test_filterpy_q_matches_closed_form():
     from filterpy.common import Q_continuous_white_noise
 
-    from kinprior.smoothing.kalman import process_noise
+    from kinprior.smoothing.model import process_noise
 
     for dt in (0.05, 0.1, 0.37):
         ref = Q_continuous_white_noise(dim=3, dt=dt, spectral_density=4.0)
@@ -163,7 +163,7 @@ def test_fit_noise_recovers_the_simulation(rng):
     for i in range(60):
         n = 60
         # exact discretisation of white-noise jerk: sample w ~ N(0, Q) per step
-        from kinprior.smoothing.kalman import process_noise, transition_matrix
+        from kinprior.smoothing.model import process_noise, transition_matrix
 
         F, Q = transition_matrix(np.asarray(dt)), process_noise(np.asarray(dt), sigma_j**2)
         L = np.linalg.cholesky(Q)

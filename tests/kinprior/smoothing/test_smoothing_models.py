@@ -9,7 +9,7 @@ from kinprior.cli import main as cli_main
 from kinprior.core.limits import default_limits
 from kinprior.core.tracks import Track
 from kinprior.smoothing import DEFAULT_NOISE, SmootherNoise, fit_noise_by_class, gate_curvature, smooth_tracks
-from kinprior.smoothing.kalman import stationary_batch
+from kinprior.smoothing.stationary import stationary_batch
 
 STATE_FIELDS = [
     "position_m",

@@ -1,37 +1,11 @@
-"""SIPTraj loss terms, metrics, config and anchors on hand-made cases."""
+"""SIPTraj's metrics on hand-made cases."""
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
-import torch
 
-import siptraj
 from siptraj.evaluation.metrics import av2_metrics, feasibility_metrics, nuscenes_metrics, prediction_metrics, summarise
-from siptraj.model.anchors import fit_class_anchors, kmeans
-from siptraj.training.losses import gaussian_nll, last_valid, positive_mode
-
-
-def test_gaussian_nll_hand_values():
-    g = torch.tensor([[0.0, 0.0, 0.0, 0.0, 0.0]])
-    assert torch.allclose(gaussian_nll(g, torch.zeros(1, 2)), torch.tensor([math.log(2 * math.pi)]))
-    # sx = e, sy = 1, rho = 0, error (e, 1): log(2 pi) + 1 + 0 + (1 + 1) / 2
-    g = torch.tensor([[0.0, 0.0, 1.0, 0.0, 0.0]])
-    assert torch.allclose(gaussian_nll(g, torch.tensor([[math.e, 1.0]])), torch.tensor([math.log(2 * math.pi) + 2.0]))
-    # rho = 0.5 with unit scales, error (1, 1): 0.5 log(0.75) + (1 + 1 - 1) / 1.5
-    g = torch.tensor([[0.0, 0.0, 0.0, 0.0, 0.5]])
-    want = math.log(2 * math.pi) + 0.5 * math.log(0.75) + 1.0 / 1.5
-    assert torch.allclose(gaussian_nll(g, torch.tensor([[1.0, 1.0]])), torch.tensor([want]))
-
-
-def test_positive_mode_and_last_valid():
-    fut = torch.tensor([[[1.0, 0.0], [2.0, 0.0], [9.0, 9.0]]])
-    mask = torch.tensor([[True, True, False]])
-    assert torch.equal(last_valid(fut, mask), torch.tensor([[2.0, 0.0]]))
-    intention = torch.tensor([[[10.0, 0.0], [2.5, 0.5], [-3.0, 0.0]]])
-    assert positive_mode(intention, fut, mask).tolist() == [1]
 
 
 def test_project_metrics_hand_computed():
@@ -128,56 +102,3 @@ def test_feasibility_metrics_flag_the_infeasible_mode():
     )
     assert f["infeasible_rate"] == pytest.approx(0.5)
     assert f["infeasible_rate_lateral_acceleration"] == pytest.approx(0.5)
-
-
-def test_config_presets_overrides_and_errors(tmp_path):
-    cfg = siptraj.SIPTrajConfig.preset("cpu")
-    assert siptraj.SIPTrajConfig.preset("paper").hidden_dim == 256
-    with pytest.raises(siptraj.ConfigError, match="preset: unknown preset"):
-        siptraj.SIPTrajConfig.preset("huge")
-    with pytest.raises(siptraj.ConfigError, match="n_scene_queries: expected a perfect square"):
-        siptraj.SIPTrajConfig(n_scene_queries=60)
-    with pytest.raises(siptraj.ConfigError, match="gsf: expected true or false"):
-        siptraj.SIPTrajConfig(gsf="yes")
-    with pytest.raises(siptraj.ConfigError, match="hidden_dim: expected an integer"):
-        siptraj.SIPTrajConfig(hidden_dim=64.5)
-    with pytest.raises(siptraj.ConfigError, match="dt_s: expected > 0"):
-        siptraj.SIPTrajConfig(dt_s=0)
-    p = tmp_path / "c.toml"
-    p.write_text('preset = "cpu"\n[model]\nhidden_dim = 32\ngsf = false\n')
-    loaded = siptraj.SIPTrajConfig.from_toml(p)
-    assert loaded.hidden_dim == 32 and loaded.gsf is False and loaded.n_modes == cfg.n_modes
-    p.write_text('preset = "cpu"\nhiden_dim = 32\n')
-    with pytest.raises(siptraj.ConfigError, match="hiden_dim: unknown config field"):
-        siptraj.SIPTrajConfig.from_toml(p)
-    p.write_text('preset = "cpu"\nn_heads = [1]\n')
-    with pytest.raises(siptraj.ConfigError, match=r"c.toml: n_heads: expected an integer"):
-        siptraj.SIPTrajConfig.from_toml(p)
-
-
-def test_kmeans_recovers_clusters_and_class_anchors():
-    rng = np.random.default_rng(0)
-    centres = np.array([[30.0, 0.0], [10.0, 10.0], [0.0, -20.0]])
-    pts = np.concatenate([c + rng.normal(0, 0.3, (100, 2)) for c in centres])
-    got = kmeans(pts, 3, seed=1)
-    assert np.sort(np.linalg.norm(got[:, None] - centres[None], axis=-1).min(0)).max() < 0.2
-    per_class = fit_class_anchors(pts, ["vehicle"] * 300, 3)
-    assert per_class.shape == (5, 3, 2)
-    assert np.allclose(per_class[0], per_class[3])  # pedestrians fall back to the pooled anchors
-    with pytest.raises(ValueError, match="endpoints"):
-        kmeans(pts[:2], 3)
-
-
-def test_spline_projection_keeps_smooth_curves_and_drops_wiggle():
-    from siptraj.model.layers.basis import spline_projection
-
-    S = spline_projection(20, 8)
-    assert torch.allclose(S @ S, S, atol=1e-5) and torch.allclose(S, S.T, atol=1e-6)
-    t = torch.linspace(0, 1, 20)
-    cubic = 3 * t**3 - 2 * t**2 + t
-    assert torch.allclose(S @ cubic, cubic, atol=1e-5)
-    wiggle = torch.tensor([(-1.0) ** k for k in range(20)]) * 0.05
-    assert (S @ wiggle)[2:-2].abs().max() < 0.3 * 0.05 and (S @ wiggle).abs().max() < 0.8 * 0.05
-    assert torch.equal(spline_projection(20, 20), torch.eye(20))
-    with pytest.raises(siptraj.ConfigError, match="trajectory_basis"):
-        siptraj.SIPTrajConfig(trajectory_basis=3)

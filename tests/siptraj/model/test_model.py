@@ -9,7 +9,8 @@ import pytest
 import torch
 
 import siptraj
-from siptraj.data.batch import bev_from_frame, collate
+from siptraj.data.batch import collate
+from siptraj.data.bev_grid import bev_from_frame
 from siptraj.data.sample import SceneAgents, se2, target_centric_sample
 from siptraj.model.layers import DeformableBEVAttention, MultiHeadAttention, target_to_grid
 from siptraj.model.modules.s2a import SceneToAgent
@@ -59,11 +60,11 @@ def test_paper_preset_forward_backward_on_cpu():
     ],
 )
 def test_cpu_preset_every_parameter_gets_a_gradient(variant):
-    cfg = dataclasses.replace(CPU, **variant)
+    cfg = CPU.replace(**variant)
     batch = siptraj.example_batch(cfg, batch_size=3, seed=2)
     model = siptraj.SIPTraj(cfg)
     out = model(batch)
-    assert out.trajectories.shape == (3, cfg.n_modes, cfg.future_steps, 2)
+    assert out.trajectories.shape == (3, cfg.decoder.n_modes, cfg.data.future_steps, 2)
     assert torch.isfinite(out.trajectories).all()
     missing = _all_grads(model, out, batch, cfg)
     assert missing == []
@@ -83,7 +84,7 @@ def _pad(batch: siptraj.Batch, extra: int, seed: int) -> siptraj.Batch:
 
 
 def test_padded_agents_change_nothing():
-    cfg = dataclasses.replace(CPU, max_agents=8)
+    cfg = CPU.replace(max_agents=8)
     batch = siptraj.example_batch(cfg, 3, seed=3)
     model = _model(cfg)
     with torch.no_grad():
@@ -94,16 +95,16 @@ def test_padded_agents_change_nothing():
 
 
 def _world_scene(rng, cfg, n=6):
-    T = cfg.history_steps + cfg.future_steps
-    t = np.arange(T) * cfg.dt_s
+    T = cfg.data.history_steps + cfg.data.future_steps
+    t = np.arange(T) * cfg.data.dt_s
     v = rng.uniform(2, 12, n)[:, None] + 0.5 * t
     rate = rng.uniform(-0.1, 0.1, n)[:, None]
     yaw = rng.uniform(-np.pi, np.pi, n)[:, None] + rate * t
     vel = np.stack([v * np.cos(yaw), v * np.sin(yaw)], -1)
-    pos = rng.uniform(-20, 20, (n, 1, 2)) + np.cumsum(vel * cfg.dt_s, 1)
+    pos = rng.uniform(-20, 20, (n, 1, 2)) + np.cumsum(vel * cfg.data.dt_s, 1)
     # d/dt of v (cos, sin)(yaw) with dv/dt = 0.5 and dyaw/dt = rate
     acc = np.stack([0.5 * np.cos(yaw) - v * rate * np.sin(yaw), 0.5 * np.sin(yaw) + v * rate * np.cos(yaw)], -1)
-    H = cfg.history_steps
+    H = cfg.data.history_steps
     valid = np.ones((n, T), bool)
     valid[3, :4] = False
     return SceneAgents(
@@ -138,15 +139,17 @@ def test_translating_and_rotating_the_scene_changes_nothing():
     rng = np.random.default_rng(5)
     cfg = CPU
     scene = _world_scene(rng, cfg)
-    bev = rng.standard_normal((cfg.bev_channels, cfg.bev_height, cfg.bev_width)).astype(np.float32)
+    bev = rng.standard_normal((cfg.data.bev_channels, cfg.data.bev_height, cfg.data.bev_width)).astype(np.float32)
     ego = se2(*scene.position_m[1, -1], scene.heading_rad[1, -1])
     T = se2(153.0, -87.0, 2.1)
     moved = _transform(scene, T)
     samples_a = [
-        target_centric_sample(scene, i, cfg.dt_s, cfg.max_agents, bev, bev_from_frame(cfg, ego)) for i in (0, 2)
+        target_centric_sample(scene, i, cfg.data.dt_s, cfg.data.max_agents, bev, bev_from_frame(cfg.data, ego))
+        for i in (0, 2)
     ]
     samples_b = [
-        target_centric_sample(moved, i, cfg.dt_s, cfg.max_agents, bev, bev_from_frame(cfg, T @ ego)) for i in (0, 2)
+        target_centric_sample(moved, i, cfg.data.dt_s, cfg.data.max_agents, bev, bev_from_frame(cfg.data, T @ ego))
+        for i in (0, 2)
     ]
     a, b = collate(samples_a), collate(samples_b)
     for name in ("agent_hist", "agent_pos", "agent_vel", "phys", "bev_from_target", "fut"):
@@ -162,14 +165,14 @@ def test_a1_pools_the_scene_memory_onto_agents():
     """A1 (s2a_rel off): agents see Z only through its mean, so shuffling the scene tokens (but
     not their reference positions) changes nothing; the full S2A grounds each agent locally."""
     torch.manual_seed(0)
-    B, N, M, D = 2, 5, CPU.n_scene_queries, CPU.hidden_dim
+    B, N, M, D = 2, 5, CPU.encoder.n_scene_queries, CPU.encoder.hidden_dim
     F, Z = torch.randn(B, N, D), torch.randn(B, M, D)
     pos, vel, head = torch.randn(B, N, 2) * 10, torch.randn(B, N, 2), torch.randn(B, N)
     valid = torch.ones(B, N, dtype=torch.bool)
     ref = torch.randn(B, M, 2) * 20
     perm = torch.randperm(M)
-    a1 = SceneToAgent(dataclasses.replace(CPU, s2a_rel=False, gsf=False))
-    full = SceneToAgent(CPU)
+    a1 = SceneToAgent(CPU.encoder, CPU.replace(s2a_rel=False, gsf=False).ablations)
+    full = SceneToAgent(CPU.encoder, CPU.ablations)
     with torch.no_grad():
         assert torch.allclose(
             a1(F, valid, pos, vel, head, Z, ref), a1(F, valid, pos, vel, head, Z[:, perm], ref), atol=1e-6
@@ -180,14 +183,14 @@ def test_a1_pools_the_scene_memory_onto_agents():
 
 
 def test_gsf_off_passes_the_grounded_tokens_through():
-    model = _model(dataclasses.replace(CPU, gsf=False))
-    Ft = torch.randn(2, 4, CPU.hidden_dim)
+    model = _model(CPU.replace(gsf=False))
+    Ft = torch.randn(2, 4, CPU.encoder.hidden_dim)
     assert torch.equal(
         model.gsf(
             Ft,
             torch.ones(2, 4, dtype=torch.bool),
             torch.zeros(2, 4, 2),
-            torch.zeros(2, 3, CPU.hidden_dim),
+            torch.zeros(2, 3, CPU.encoder.hidden_dim),
             torch.zeros(2, 3, 2),
         ),
         Ft,
@@ -208,7 +211,7 @@ def test_b1_without_physics_query_the_descriptor_never_enters():
         return dataclasses.replace(b, phys=b.phys + 0.7)
 
     assert _changed(CPU, edit)
-    assert not _changed(dataclasses.replace(CPU, physics_query=False), edit)
+    assert not _changed(CPU.replace(physics_query=False), edit)
 
 
 def test_use_bev_off_ignores_the_bev():
@@ -216,11 +219,11 @@ def test_use_bev_off_ignores_the_bev():
         return dataclasses.replace(b, bev=torch.randn_like(b.bev) * 3)
 
     assert _changed(CPU, edit)
-    assert not _changed(dataclasses.replace(CPU, use_bev=False), edit)
+    assert not _changed(CPU.replace(use_bev=False), edit)
 
 
 def test_a2s_off_scene_queries_ignore_the_agents():
-    cfg_off = dataclasses.replace(CPU, a2s=False)
+    cfg_off = CPU.replace(a2s=False)
 
     def scene_memory(cfg, batch):
         model = _model(cfg)
@@ -238,14 +241,14 @@ def test_b2_trains_without_physics_losses():
     model = _model(CPU)
     out = model(batch)
     full = siptraj_loss(out, batch, CPU)
-    b2 = siptraj_loss(out, batch, dataclasses.replace(CPU, physics_losses=False))
+    b2 = siptraj_loss(out, batch, CPU.replace(physics_losses=False))
     names = {"accel", "jerk", "curvature", "feasibility_all"}
     assert names <= set(full.terms) and not names & set(b2.terms)
     physics = (
-        CPU.lambda_a * full.terms["accel"]
-        + CPU.lambda_j * full.terms["jerk"]
-        + CPU.lambda_c * full.terms["curvature"]
-        + CPU.w_feasibility_all * full.terms["feasibility_all"]
+        CPU.losses.lambda_a * full.terms["accel"]
+        + CPU.losses.lambda_j * full.terms["jerk"]
+        + CPU.losses.lambda_c * full.terms["curvature"]
+        + CPU.losses.w_feasibility_all * full.terms["feasibility_all"]
     )
     assert float(physics.detach()) > 0
     assert torch.allclose(full.total - physics, b2.total, rtol=1e-5)
@@ -268,13 +271,15 @@ def test_deformable_sampling_follows_the_bev_grid_convention():
     """A BEV whose channel 0 holds the BEV-frame x of each cell and channel 1 its y: sampling at a
     target-frame point returns that point's BEV-frame coordinates."""
     cfg = CPU
-    hx, hy = cfg.bev_half_extent_m
-    xs = (np.arange(cfg.bev_width) + 0.5) * cfg.bev_resolution_m - hx
-    ys = (np.arange(cfg.bev_height) + 0.5) * cfg.bev_resolution_m - hy
+    hx, hy = cfg.data.bev_half_extent_m
+    xs = (np.arange(cfg.data.bev_width) + 0.5) * cfg.data.bev_resolution_m - hx
+    ys = (np.arange(cfg.data.bev_height) + 0.5) * cfg.data.bev_resolution_m - hy
     bev = torch.tensor(np.stack(np.meshgrid(xs, ys, indexing="xy")), dtype=torch.float32)[None]
     world_from_bev = se2(10.0, -5.0, 0.4)
     world_from_target = se2(14.0, -2.0, -0.9)
-    bev_from_target = torch.tensor(bev_from_frame(cfg, world_from_bev) @ world_from_target, dtype=torch.float32)[None]
+    bev_from_target = torch.tensor(bev_from_frame(cfg.data, world_from_bev) @ world_from_target, dtype=torch.float32)[
+        None
+    ]
     pts = torch.tensor([[[3.0, 1.0], [-7.5, 4.2], [0.0, 0.0]]])
     grid = target_to_grid(pts, bev_from_target)
     sampled = torch.nn.functional.grid_sample(bev, grid[:, :, None, :], align_corners=False)[0, :, :, 0].T
@@ -286,35 +291,35 @@ def test_deformable_sampling_follows_the_bev_grid_convention():
 
 def test_batch_validation_names_the_field():
     batch = siptraj.example_batch(CPU, 2, seed=9)
-    batch.validate(CPU)
+    batch.validate(CPU.data)
     with pytest.raises(siptraj.BatchError, match="bev: expected shape"):
-        dataclasses.replace(batch, bev=batch.bev[:, :3]).validate(CPU)
+        dataclasses.replace(batch, bev=batch.bev[:, :3]).validate(CPU.data)
     bad = batch.phys.clone()
     bad[0, 2] = float("nan")
     with pytest.raises(siptraj.BatchError, match="phys: contains NaN"):
-        dataclasses.replace(batch, phys=bad).validate(CPU)
+        dataclasses.replace(batch, phys=bad).validate(CPU.data)
     mask = batch.agent_mask.clone()
     mask[1, 0, -1] = False
     with pytest.raises(siptraj.BatchError, match="target .slot 0. must be valid"):
-        dataclasses.replace(batch, agent_mask=mask).validate(CPU)
+        dataclasses.replace(batch, agent_mask=mask).validate(CPU.data)
     with pytest.raises(siptraj.BatchError, match="agent_hist: expected shape"):
-        dataclasses.replace(batch, agent_hist=batch.agent_hist[..., :10]).validate(CPU)
+        dataclasses.replace(batch, agent_hist=batch.agent_hist[..., :10]).validate(CPU.data)
 
 
 def test_the_readme_entry_points_exist():
     assert siptraj.training.losses.siptraj_loss is siptraj.siptraj_loss
     assert callable(siptraj.evaluation.metrics.prediction_metrics)
-    cfg = dataclasses.replace(siptraj.SIPTrajConfig.preset("cpu"), physics_query=False)
+    cfg = siptraj.SIPTrajConfig.preset("cpu").replace(physics_query=False)
     out = siptraj.SIPTraj(cfg)(siptraj.example_batch(cfg, batch_size=2, seed=0))
-    assert out.trajectories.shape == (2, cfg.n_modes, cfg.future_steps, 2) and out.probabilities.shape == (
+    assert out.trajectories.shape == (2, cfg.decoder.n_modes, cfg.data.future_steps, 2) and out.probabilities.shape == (
         2,
-        cfg.n_modes,
+        cfg.decoder.n_modes,
     )
 
 
 @pytest.mark.parametrize("a2s", [True, False])
 def test_packed_pre_encoder_equals_the_unpacked_computation_and_its_gradients(a2s):
-    cfg = dataclasses.replace(CPU, max_agents=8, a2s=a2s)
+    cfg = CPU.replace(max_agents=8, a2s=a2s)
     batch = _pad(siptraj.example_batch(cfg, 3, seed=5), 4, seed=6)
     assert (~batch.agent_mask.any(-1)).any() and batch.agent_mask.any(-1).any()
     enc = _model(cfg).pre_encoder

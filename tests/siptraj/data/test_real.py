@@ -11,7 +11,7 @@ from siptraj.data.batch import collate
 from siptraj.data.real import ego_pose_se2, lidar_bev, read_av2_sweep, samples_at, scene_at
 from siptraj.data.sample import se2
 
-CPU = SIPTrajConfig.preset("cpu")
+CPU = SIPTrajConfig.preset("cpu").data  # the data contract the functions take
 
 
 def _tracks(shift_future: float = 0.0):

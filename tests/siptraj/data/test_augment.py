@@ -11,7 +11,8 @@ import torch
 
 from siptraj.config import SIPTrajConfig
 from siptraj.data.augment import mirror_batch
-from siptraj.data.batch import collate, random_scene
+from siptraj.data.batch import collate
+from siptraj.data.example import random_scene
 from siptraj.data.sample import SceneAgents, target_centric_sample
 
 CFG = SIPTrajConfig.preset("cpu")
@@ -34,11 +35,11 @@ def _pairs(n: int = 6, seed: int = 3):
     rng = np.random.default_rng(seed)
     plain, mirrored = [], []
     for _ in range(n):
-        scene, bev, bev_from_world = random_scene(CFG, rng)
-        plain.append(target_centric_sample(scene, 0, CFG.dt_s, CFG.max_agents, bev, bev_from_world))
+        scene, bev, bev_from_world = random_scene(CFG.data, rng)
+        plain.append(target_centric_sample(scene, 0, CFG.data.dt_s, CFG.data.max_agents, bev, bev_from_world))
         m = np.diag([1.0, -1.0, 1.0])
         mirrored.append(
-            target_centric_sample(_mirror_scene(scene), 0, CFG.dt_s, CFG.max_agents, bev, bev_from_world @ m)
+            target_centric_sample(_mirror_scene(scene), 0, CFG.data.dt_s, CFG.data.max_agents, bev, bev_from_world @ m)
         )
     return collate(plain), collate(mirrored)
 
