@@ -3,15 +3,8 @@
     .venv/bin/python -m validation.bounded_rollout                # 24,000 cases (about a minute)
     .venv/bin/python -m validation.bounded_rollout --n 1200       # a quick subset
 
-Case family (:func:`random_cases`): classes vehicle, cyclist, pedestrian; control scales
-log-uniform in [0.1, 1000] (Gaussian controls times the scale); initial speeds uniform in
-[0, 30] m/s with every eighth exactly 0 (above the pedestrian's and the cyclist's max speed for
-many); initial accelerations Gaussian with 6 m/s^2 per axis (often beyond the class's limits);
-steps of 0.1 s (50 steps) and 0.2 s (30 steps). Every trajectory is judged by
-:func:`kinprior.is_feasible` in float64 without history and after the rollout's implied prefix
-(:func:`kinprior.dynamics.rollout.rollout_prefix`); the gradient of a random linear function of
-the positions with respect to the controls and the state must be finite. float32 rollouts are
-judged the same way (in float64 on the float32 positions).
+The cases and their check are :mod:`tests.rollout_cases` (its docstring describes the family):
+this script runs many of them, in float64 and float32, and prints the counts per class and step.
 """
 
 from __future__ import annotations

@@ -74,6 +74,16 @@ def _histories(preds: PredictionSet, tracks: Sequence[Track] | None, default_cla
     return classes, hist, flags
 
 
+def class_groups(classes: list[str], hist: list[np.ndarray | None]):
+    """Yield ``(class, indices (n,), histories (n, H, 2) or None)``: the trajectories of one class
+    with a history, or of one class without, in order of first appearance (one batched call each)."""
+    groups: dict[tuple[str, bool], list[int]] = {}
+    for m in range(len(classes)):
+        groups.setdefault((classes[m], hist[m] is not None), []).append(m)
+    for (cls, has_hist), idx in groups.items():
+        yield cls, np.array(idx), (np.stack([hist[m] for m in idx]) if has_hist else None)
+
+
 def audit_predictions(
     preds: PredictionSet,
     tracks: Sequence[Track] | None = None,
@@ -88,12 +98,8 @@ def audit_predictions(
     feasible = np.zeros(M, dtype=bool)
     worst: list[dict] = [{}] * M
     reports = []
-    groups: dict[tuple[str, bool], list[int]] = {}
-    for m in range(M):
-        groups.setdefault((classes[m], hist[m] is not None), []).append(m)
-    for (cls, has_hist), idx in groups.items():
-        idx_arr = np.array(idx)
-        h = np.stack([hist[m] for m in idx]) if has_hist else None
+    for cls, idx_arr, h in class_groups(classes, hist):
+        idx = idx_arr.tolist()
         rep = audit(preds.trajectories_m[idx_arr], preds.dt_s, cls, history_m=h, tolerance=policy)
         check_finite_report(rep, "predictions")
         reports.append((idx_arr, rep))
@@ -147,12 +153,7 @@ def project_predictions(
         "iterations": np.zeros(M, dtype=np.int64),
         "max_change_m": np.zeros(M),
     }
-    groups: dict[tuple[str, bool], list[int]] = {}
-    for m in range(M):
-        groups.setdefault((classes[m], hist[m] is not None), []).append(m)
-    for (cls, has_hist), idx in groups.items():
-        idx_arr = np.array(idx)
-        h = np.stack([hist[m] for m in idx]) if has_hist else None
+    for cls, idx_arr, h in class_groups(classes, hist):
         r = project(preds.trajectories_m[idx_arr], preds.dt_s, cls, history_m=h, workers=workers, progress=progress)
         out[idx_arr] = r.trajectories_m
         cols["success"][idx_arr] = r.success
