@@ -1,0 +1,187 @@
+"""``docs/results.md``'s tables, rendered from the campaign ledgers alone (no number typed by hand).
+
+    python -m validation.results                      # print the tables
+    python -m validation.results --write docs/results.md
+
+Each ledger is a JSON-lines file written by ``validation/campaign.py`` (one line per finished
+(variant, seed) run: its config overrides, steps, training seconds and every metric of ``siptraj
+eval --format json``). Per variant the tables give the mean and the sample standard deviation over
+seeds (``n`` seeds), the mean steps and training minutes, and the difference of the mean to the
+full model (B3) with the standard error of that difference from the seeds' spread
+(``sqrt(s_a^2 / n_a + s_b^2 / n_b)``; blank with fewer than 2 seeds on either side).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: The paper's variants and ours, in table order, with what each removes or adds.
+VARIANTS = {
+    "B3": "full model (= A3: A2S + S2A and relations + GSF; physics query; physics losses)",
+    "A1": "A2S only (no S2A relations, no GSF)",
+    "A2": "A2S + S2A and relations (no GSF)",
+    "B1": "no physics query in the decoder",
+    "B2": "no physics losses",
+    "bev": "the track-derived BEV on (use_bev)",
+    "bounded": "R3: bounded-rollout head with the physics losses",
+    "bounded_no_physics_losses": "R2: bounded-rollout head without the physics losses",
+}
+
+#: (ledger, title, metric columns (key, label, percent?), the command that fills it)
+TABLES = (
+    (
+        "docs/ledgers/av1_ablations.jsonl",
+        "Argoverse 1 (900 held-out validation scenarios of forecasting_3000, preset av1, 12 min per run)",
+        (
+            ("minADE6", "minADE6 (m)", False),
+            ("minFDE6", "minFDE6 (m)", False),
+            ("MR6", "MR6", True),
+            ("brier_minFDE6", "brier-minFDE6 (m)", False),
+        ),
+        ".venv/bin/python -m siptraj import av1 ../shared/data/argoverse1/forecasting_3000.parquet "
+        "--out runs/select/data --splits train=0.7,val=0.3 --seed 0\n"
+        ".venv/bin/python -m validation.campaign --data runs/select/data --out runs/ablations_av1 "
+        "--ledger docs/ledgers/av1_ablations.jsonl --minutes 12 --seeds 0 1 2 "
+        "--variants B3 A1 A2 B1 B2 bev bounded bounded_no_physics_losses",
+    ),
+    (
+        "docs/ledgers/bench_ablations.jsonl",
+        "Synthetic benchmark (1,500 held-out validation scenes, preset cpu, 6 min per run; "
+        "the paper's nuScenes-style metrics)",
+        (
+            ("mADE5", "mADE5 (m)", False),
+            ("mADE10", "mADE10 (m)", False),
+            ("mFDE1", "mFDE1 (m)", False),
+            ("mFDE10", "mFDE10 (m)", False),
+            ("MR", "MR", True),
+        ),
+        ".venv/bin/python -m siptraj generate --out runs/bench/data --preset cpu "
+        "--train 6000 --val 1500 --test 0 --seed 0\n"
+        ".venv/bin/python -m validation.campaign --data runs/bench/data --preset cpu --out runs/ablations_bench "
+        "--ledger docs/ledgers/bench_ablations.jsonl --minutes 6 --seeds 0 1 2 "
+        "--variants B3 A1 A2 B1 B2 bev bounded bounded_no_physics_losses",
+    ),
+)
+
+#: the feasibility columns every table carries (the paper has none)
+FEASIBILITY = (
+    ("infeasible_rate", "infeasible alone", True),
+    ("infeasible_rate_after_state", "after the state", True),
+    ("infeasible_rate_after_history", "after the history", True),
+)
+
+
+def read_ledger(path: Path) -> list[dict]:
+    """The ledger's lines (an absent ledger: none)."""
+    if not path.exists():
+        return []
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def by_variant(lines: list[dict]) -> dict[str, list[dict]]:
+    """Ledger lines grouped by variant, in :data:`VARIANTS` order then any others; one line per
+    seed (a seed run twice keeps its last line)."""
+    out: dict[str, dict[int, dict]] = {}
+    for line in lines:
+        out.setdefault(line["variant"], {})[line["seed"]] = line
+    order = [v for v in VARIANTS if v in out] + sorted(v for v in out if v not in VARIANTS)
+    return {v: [out[v][s] for s in sorted(out[v])] for v in order}
+
+
+def stats(values: list[float]) -> tuple[float, float, int]:
+    """(mean, sample standard deviation (NaN below 2 values), n)."""
+    a = np.asarray(values, dtype=float)
+    return float(a.mean()), float(a.std(ddof=1)) if a.size > 1 else math.nan, int(a.size)
+
+
+def cell(mean: float, sd: float, percent: bool) -> str:
+    """``mean ± sd`` (percent values times 100)."""
+    f, d = (100.0, 1) if percent else (1.0, 3)
+    sd_text = "" if math.isnan(sd) else f" ± {f * sd:.{d}f}"
+    return f"{f * mean:.{d}f}{sd_text}"
+
+
+def diff_cell(a: tuple[float, float, int], b: tuple[float, float, int], percent: bool) -> str:
+    """``mean_a - mean_b (± SE)``, the SE from both spreads; the SE blank below 2 seeds a side."""
+    f, d = (100.0, 1) if percent else (1.0, 3)
+    delta = f * (a[0] - b[0])
+    if a[2] < 2 or b[2] < 2:
+        return f"{delta:+.{d}f}"
+    se = f * math.sqrt(a[1] ** 2 / a[2] + b[1] ** 2 / b[2])
+    return f"{delta:+.{d}f} ± {se:.{d}f}"
+
+
+def render_table(lines: list[dict], columns) -> str:
+    """One markdown table: a row per variant, mean ± sd over seeds of each column, the
+    feasibility columns, seeds, steps, minutes, and each main metric's difference to B3."""
+    groups = by_variant(lines)
+    cols = tuple(columns) + FEASIBILITY
+    head = ["variant", "seeds"] + [c[1] for c in cols] + ["steps", "train min"]
+    head += [f"Δ{columns[0][1].split(' ')[0]} vs B3"]
+    out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    ref = groups.get("B3")
+    for name, rows in groups.items():
+        cells = [name, str(len(rows))]
+        for key, _, pct in cols:
+            vals = [r["metrics"]["siptraj"][key] for r in rows if key in r["metrics"]["siptraj"]]
+            cells.append(cell(*stats(vals)[:2], pct) if vals else "-")
+        cells.append(f"{np.mean([r['steps'] for r in rows]):.0f}")
+        cells.append(f"{np.mean([r['train_seconds'] for r in rows]) / 60:.1f}")
+        key, _, pct = columns[0]
+        if ref is None or name == "B3":
+            cells.append("")
+        else:
+            a = stats([r["metrics"]["siptraj"][key] for r in rows])
+            b = stats([r["metrics"]["siptraj"][key] for r in ref])
+            cells.append(diff_cell(a, b, pct))
+        out.append("| " + " | ".join(cells) + " |")
+    return "\n".join(out)
+
+
+def render(root: Path = ROOT) -> str:
+    """Every table of :data:`TABLES` with its title, its ledger, its command and the variants' key."""
+    parts = []
+    for ledger, title, columns, command in TABLES:
+        lines = read_ledger(root / ledger)
+        parts.append(f"### {title}\n")
+        parts.append(f"Ledger `{ledger}` ({len(lines)} runs). Command:\n\n```\n{command}\n```\n")
+        if not lines:
+            parts.append("No run finished yet.\n")
+            continue
+        parts.append(render_table(lines, columns) + "\n")
+        commits = sorted({(line.get("commit") or "")[:10] or "not recorded" for line in lines})
+        parts.append(f"Code: commit(s) {', '.join(commits)}.\n")
+    key = "\n".join(f"* `{k}`: {v}" for k, v in VARIANTS.items())
+    return "\n".join(parts) + "\nVariants:\n\n" + key + "\n"
+
+
+BEGIN, END = "<!-- tables: python -m validation.results -->", "<!-- end of tables -->"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--write", help="replace the tables between the markers of this markdown file")
+    args = ap.parse_args(argv)
+    text = render()
+    if not args.write:
+        print(text)
+        return 0
+    path = Path(args.write)
+    doc = path.read_text()
+    if BEGIN not in doc or END not in doc:
+        raise SystemExit(f"{path}: needs the markers {BEGIN!r} and {END!r} around the tables")
+    i, j = doc.index(BEGIN) + len(BEGIN), doc.index(END)
+    path.write_text(doc[:i] + "\n\n" + text + "\n" + doc[j:])
+    print(f"wrote the tables of {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
