@@ -39,7 +39,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
-#: module glob -> the tests that guard it (run with -x)
+#: module glob -> the pytest arguments of the tests that guard it (run with -x); the compiled
+#: rollout's test is left out (each mutant would recompile the step: a minute, for a check of
+#: compiled against eager that the eager tests already pin down)
 TARGETS: dict[str, tuple[str, ...]] = {
     "kinprior/feasibility/*.py": (
         "tests/kinprior/feasibility",
@@ -57,8 +59,8 @@ TARGETS: dict[str, tuple[str, ...]] = {
         "tests/kinprior/feasibility",
         "tests/kinprior/constraints",
     ),
-    "kinprior/dynamics/rollout*.py": ("tests/kinprior/dynamics",),
-    "siptraj/evaluation/metrics.py": ("tests/siptraj",),
+    "kinprior/dynamics/rollout*.py": ("tests/kinprior/dynamics", "-k", "not compiled_rollout_step"),
+    "siptraj/evaluation/metrics.py": ("tests/siptraj/evaluation",),
 }
 
 _CMP = {ast.Lt: ast.LtE, ast.LtE: ast.Lt, ast.Gt: ast.GtE, ast.GtE: ast.Gt, ast.Eq: ast.NotEq, ast.NotEq: ast.Eq}
