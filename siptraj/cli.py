@@ -38,34 +38,65 @@ def add_generate(sub) -> None:
 
 
 def add_import(sub) -> None:
-    """``siptraj import av1``: a real dataset into the sample cache."""
-    im = sub.add_parser("import", help="import a real dataset into the sample cache (av1: Argoverse 1 forecasting)")
-    im.add_argument(
-        "dataset", choices=("av1",), help="av1: Argoverse 1 CSV file / folder of CSV files / parquet bundle"
-    )
-    im.add_argument("src", help="the CSV file, the folder of CSV files or the parquet bundle")
-    im.add_argument("--out", required=True)
-    im.add_argument(
+    """``siptraj import av1`` and ``siptraj import tracks``: real data into the sample cache."""
+    im = sub.add_parser("import", help="import real data into the sample cache (av1: Argoverse 1; tracks: any tracks)")
+    sp = im.add_subparsers(dest="dataset", required=True)
+    a = sp.add_parser("av1", help="Argoverse 1 forecasting: CSV file / folder of CSV files / parquet bundle")
+    a.add_argument("src", help="the CSV file, the folder of CSV files or the parquet bundle")
+    a.add_argument("--out", required=True)
+    a.add_argument(
         "--splits", default="train=0.9,val=0.1", help="NAME=FRACTION,... (by scenario; test=1 puts all in test)"
     )
-    im.add_argument("--seed", type=int, default=0)
-    im.add_argument(
+    a.add_argument("--seed", type=int, default=0)
+    a.add_argument(
         "--targets",
         choices=("agent", "moving"),
         default="moving",
         help="training targets: the AGENT only, or also every other track present in all 50 frames that moves "
         "(val / test always take the AGENT only)",
     )
-    im.add_argument(
+    a.add_argument(
         "--min-history-frames",
         type=int,
         default=20,
         help="with --targets moving: other tracks observed in at least this many of the 20 history frames (the "
         "last included) and all 30 future frames (20: present in all 50)",
     )
-    im.add_argument("--preset", default="av1")
-    im.add_argument("--config")
-    im.add_argument("--workers", type=int, default=2)
+    a.add_argument("--preset", default="av1")
+    a.add_argument("--config")
+    a.add_argument("--workers", type=int, default=2)
+    add_import_tracks(sp)
+
+
+def add_import_tracks(sp) -> None:
+    """``siptraj import tracks``: windows of any track source kinprior reads (:mod:`siptraj.data.tracks`)."""
+    from kinprior.io.detect import INPUT_FORMATS
+
+    t = sp.add_parser("tracks", help="windows of any tracks kinprior describe reads (tracker tables, KITTI, AV2, ...)")
+    t.add_argument("tables", nargs="+", metavar="TABLE", help="track files, one sequence each (kinprior describe's)")
+    t.add_argument("--out", required=True)
+    t.add_argument("--history-s", type=float, required=True, help="history H: H / dt frames, the current included")
+    t.add_argument("--future-s", type=float, required=True, help="future F: F / dt frames to predict")
+    t.add_argument("--dt-s", type=float, required=True, help="the frame grid's step (the config's dt_s)")
+    t.add_argument("--splits", default="train=0.9,val=0.1", help="NAME=FRACTION,... (by contiguous time blocks)")
+    t.add_argument("--stride-s", type=float, default=None, help="a window every S s (default: H + F, no overlap)")
+    t.add_argument("--block-s", type=float, default=None, help="split block length (default: 5 windows, >= H + F)")
+    t.add_argument(
+        "--targets",
+        choices=("moving", "all"),
+        default="moving",
+        help="targets in every split: the tracks covered through the window that move >= 3 m (moving), or all",
+    )
+    t.add_argument("--min-history-frames", type=int, default=None, help="a target's covered history frames (all)")
+    t.add_argument("--input-format", choices=INPUT_FORMATS, default="auto", help="reader (default: by file name)")
+    t.add_argument("--columns", default=None, help="a table's own column names, e.g. track_id=ID,timestamp_ms=t")
+    t.add_argument("--class", dest="default_class", default="vehicle", help="class of a table without object_class")
+    t.add_argument("--sort", action="store_true", help="sort each track's rows by time instead of refusing them")
+    t.add_argument("--fit-noise", action="store_true", help="fit the smoother's noise per class to these tracks")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--preset", default="av1")
+    t.add_argument("--config")
+    t.add_argument("--workers", type=int, default=1)
 
 
 def add_train(sub) -> None:
@@ -94,6 +125,7 @@ def add_train(sub) -> None:
         action="store_true",
         help="compile the bounded rollout's step (torch.compile; under a minute once, faster bounded_rollout steps)",
     )
+    t.add_argument("--threads", type=int, default=2, help="torch's intra-op threads (default 2)")
     t.add_argument("--init", help="model folder to start from (tensors of matching name and shape are copied)")
     t.add_argument(
         "--mirror-prob",
@@ -198,10 +230,14 @@ def run_generate(args) -> int:
 
 
 def run_import(args) -> int:
-    """Import Argoverse 1 into the cache."""
-    from siptraj.data.av1 import import_av1, parse_splits
+    """Import Argoverse 1, or the windows of any tracks, into the cache."""
+    from siptraj.data.scenes import parse_splits
 
     cfg = config_of(args)
+    if args.dataset == "tracks":
+        return run_import_tracks(args, cfg, parse_splits(args.splits))
+    from siptraj.data.av1 import import_av1
+
     import_av1(
         args.src,
         args.out,
@@ -211,6 +247,35 @@ def run_import(args) -> int:
         targets=args.targets,
         workers=args.workers,
         min_history_frames=args.min_history_frames,
+    )
+    return 0
+
+
+def run_import_tracks(args, cfg, splits: dict[str, float]) -> int:
+    """``siptraj import tracks`` (:func:`siptraj.data.tracks.import_tracks`)."""
+    from kinprior.io.table import parse_column_mapping
+    from siptraj.data.tracks import import_tracks
+
+    import_tracks(
+        args.tables,
+        args.out,
+        splits,
+        cfg.data,
+        args.history_s,
+        args.future_s,
+        args.dt_s,
+        stride_s=args.stride_s,
+        block_s=args.block_s,
+        targets=args.targets,
+        min_history_frames=args.min_history_frames,
+        input_format=args.input_format,
+        default_class=args.default_class,
+        columns=parse_column_mapping(args.columns) if args.columns else None,
+        sort=args.sort,
+        fit_noise=args.fit_noise,
+        seed=args.seed,
+        workers=args.workers,
+        contract=args.config if args.config else f"the {args.preset} preset",
     )
     return 0
 
@@ -237,6 +302,7 @@ def run_train(args) -> int:
         mirror_prob=args.mirror_prob,
         repeat=args.repeat,
         compile_rollout=args.compile_rollout,
+        threads=args.threads,
     )
     train(cfg, tc, tr, args.out, va, init_from=args.init, validate=validation_metrics if va is not None else None)
     write_nn_bank(tr, Path(args.out) / "model" / "nearest_neighbour.npz")

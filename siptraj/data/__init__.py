@@ -5,8 +5,11 @@
   :mod:`siptraj.data.augment` mirroring; :mod:`siptraj.data.bev_grid` the BEV grid every source
   shares (cell convention, frame transform, box rasters, the sensor-like channels);
   :mod:`siptraj.data.example` random example batches (``siptraj.example_batch``).
-* :mod:`siptraj.data.av1` (Argoverse 1 import), :mod:`siptraj.data.real` (samples from any
-  kinprior tracks), :mod:`siptraj.data.bench` (the synthetic benchmark).
+* :mod:`siptraj.data.av1` (Argoverse 1 import), :mod:`siptraj.data.tracks` (windows of any track
+  source kinprior reads, with :mod:`siptraj.data.windows`), :mod:`siptraj.data.scenes` (what both
+  imports share: splits, the tracks-only BEV, a target's sample, the written split),
+  :mod:`siptraj.data.real` (samples from any kinprior tracks), :mod:`siptraj.data.bench` (the
+  synthetic benchmark).
 
 Every function here takes the data contract, :class:`siptraj.config.DataConfig` (``cfg.data``).
 """
