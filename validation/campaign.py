@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import os
 import subprocess
 import sys
 import time
@@ -143,6 +144,7 @@ def _run_job(name: str, over: dict, seed: int, args, out: Path) -> dict | None:
         toml.write_text(f'preset = "{args.preset}"\n' + "".join(f"{k} = {_toml_value(v)}\n" for k, v in over.items()))
         cmd = [py, "-m", "siptraj", "train", "--data", str(args.data), "--config", str(toml), "--out", str(run)]
         cmd += ["--epochs", "1000", "--batch-size", str(args.batch_size), "--lr", str(args.lr)]
+        cmd += ["--threads", str(args.threads)]
         cmd += ["--max-minutes", str(args.minutes), "--timed-schedule", "--seed", str(seed)]
         print(" ".join(cmd), flush=True)
         with open(run / "train.log", "a") as log:
@@ -162,6 +164,8 @@ def _run_job(name: str, over: dict, seed: int, args, out: Path) -> dict | None:
         "overrides": over,
         "preset": args.preset,
         "minutes": args.minutes,
+        "threads": args.threads,
+        "cpus": sorted(os.sched_getaffinity(0)),
         "data": str(args.data),
         "split": args.split,
         "run": str(run),
@@ -224,6 +228,13 @@ def main(argv=None) -> int:
     ap.add_argument("--variant", action="append", default=[], help="NAME:KEY=VALUE,... a variant of your own")
     ap.add_argument("--batch-size", type=int, default=32)
     ap.add_argument("--lr", type=float, default=1e-3)
+    ap.add_argument(
+        "--threads",
+        type=int,
+        default=2,
+        help="torch threads per training (1 with the campaign pinned to one core: "
+        "taskset -c 0, leaving the other core to other work without slowing the runs)",
+    )
     ap.add_argument("--re-eval", action="store_true", help="recompute every ledger line's metrics")
     ap.add_argument("--only", nargs="*", help="with --re-eval: these variants only")
     ap.add_argument("--table", action="store_true", help="print the ledger's table and exit")
@@ -245,6 +256,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.eval_child:
         return _eval_child(args)
+    os.environ["OMP_NUM_THREADS"] = str(args.threads)  # the children (training, evaluation) inherit it
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     ledger = Path(args.ledger) if args.ledger else out / "ledger.jsonl"
