@@ -187,6 +187,10 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--list", action="store_true", help="count the mutation points per module and exit")
     ap.add_argument("--out", help="write the results (every mutant and its outcome) as JSON here")
+    ap.add_argument(
+        "--rerun",
+        help="the JSON of an earlier run (--out): run its survivors again (the modules must be unchanged since)",
+    )
     args = ap.parse_args(argv)
     modules = sorted({p for pattern in TARGETS for p in ROOT.glob(pattern) if p.name != "__init__.py"})
     points = [m for p in modules for m in mutation_points(p)]
@@ -197,6 +201,10 @@ def main(argv=None) -> int:
         print(f"total {len(points)}")
         return 0
     picks = random.Random(args.seed).sample(points, min(args.mutants, len(points)))
+    if args.rerun:
+        known = {(m.path, m.node_index, m.what): m for m in points}
+        earlier = json.loads(Path(args.rerun).read_text())["results"]
+        picks = [known[(r["path"], r["node_index"], r["what"])] for r in earlier if not r["killed"]]
     with tempfile.TemporaryDirectory() as tmp:
         tree = Path(tmp) / "tree"
         add = ["git", "worktree", "add", "--detach", str(tree), "HEAD"]

@@ -186,3 +186,14 @@ def test_entry_points_reject_coordinates_that_would_overflow():
     for fn in (audit, is_feasible, project):
         with pytest.raises(KinpriorInputError, match="beyond"):
             fn(y, DT, "vehicle")
+
+
+def test_displacement_scale_by_hand():
+    """Moving every point by at most d changes an order-r difference's norm by at most 2^r d / dt^r,
+    so the norm's excess times dt^r / 2^r bounds the displacement a fix needs (norms only)."""
+    dt = 0.2
+    assert FEASIBLE_SET["speed"].displacement_scale(dt) == pytest.approx(dt / 2, rel=1e-15)
+    assert FEASIBLE_SET["total_acceleration"].displacement_scale(dt) == pytest.approx(dt**2 / 4, rel=1e-15)
+    assert FEASIBLE_SET["jerk"].displacement_scale(dt) == pytest.approx(dt**3 / 8, rel=1e-15)
+    assert FEASIBLE_SET["curvature"].displacement_scale(dt) is None
+    assert FEASIBLE_SET["lateral_acceleration"].displacement_scale(dt) is None

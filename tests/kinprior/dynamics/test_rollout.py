@@ -238,3 +238,25 @@ def test_a_failing_compilation_falls_back_to_the_eager_step(monkeypatch):
     finally:
         rollout.compile_rollout(False)
     assert torch.equal(got, eager) and not rollout.bounded_rollout_is_compiled()
+
+
+def test_a_standstill_history_without_heading_moves_along_x_as_with_heading_zero():
+    """At standstill the history names no direction; without ``heading_rad`` the rollout starts
+    along +x, exactly as with ``heading_rad = 0`` (a unit direction, not a scaled one)."""
+    h = torch.tensor([[[3.0, 4.0]] * 3, [[-1.0, 0.5]] * 3], dtype=torch.float64)  # (2, 3, 2), standing
+    u = torch.tensor([[[2.0, 0.0]] * 10, [[0.5, 0.0]] * 10], dtype=torch.float64)  # no lateral demand
+    implied = bounded_rollout(u, {"history_m": h}, 0.1, "vehicle")
+    named = bounded_rollout(u, {"history_m": h, "heading_rad": torch.zeros(2, dtype=torch.float64)}, 0.1, "vehicle")
+    assert torch.equal(implied, named)
+    step = implied[:, 0] - h[:, -1]
+    assert (step[:, 0] > 0).all() and (step[:, 1].abs() < 1e-12).all()  # the first step: along +x only
+
+
+@pytest.mark.parametrize("safety", ["0.5", None, 0.0, 1.5, float("nan")])
+def test_a_bad_safety_factor_is_refused_naming_it(safety):
+    from kinprior.core.errors import KinpriorInputError
+    from kinprior.dynamics.rollout import rollout_bounds
+
+    with pytest.raises(KinpriorInputError, match="safety") as info:
+        rollout_bounds("vehicle", 0.1, safety=safety)
+    assert info.value.field == "safety"

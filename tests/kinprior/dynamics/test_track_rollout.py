@@ -151,3 +151,19 @@ def test_removing_a_constraint_relaxes_the_rollout_and_the_tracker():
     free = LQRPathTracker(lim, DT, feasible_set=FEASIBLE_SET.without("speed")).track(path, v_ref, s0, 60)
     assert capped.states[0, :, 3].max() <= 0.9 * lim.max_speed_mps + 1e-9
     assert free.states[0, :, 3].max() > lim.max_speed_mps
+
+
+@pytest.mark.parametrize("pole", [0.3, 0.7])
+def test_a_constant_velocity_target_from_its_own_state_is_followed_exactly_for_any_pole(pole):
+    """The tracker's errors start at zero when the target continues the state (its quadratic
+    back-extrapolation ``y_-1 = 3 y_0 - 3 y_1 + y_2`` is then the state's position), so every pole
+    reproduces the target: the extrapolation is what a pole > 0 reads at the first step."""
+    speed = torch.tensor([0.0, 4.0, 12.5, 20.0], dtype=torch.float64)
+    heading = torch.tensor([0.0, 0.4, -2.0, 3.0], dtype=torch.float64)
+    st = _state(4, speed, heading)
+    st["position_m"] = torch.tensor([[1.0, -2.0], [5.0, 5.0], [-30.0, 7.5], [0.0, 100.0]], dtype=torch.float64)
+    t = DT * torch.arange(1, 31, dtype=torch.float64)  # p_0 .. p_29: one step after the state onwards
+    v = torch.stack((speed * torch.cos(heading), speed * torch.sin(heading)), -1)
+    target = st["position_m"][:, None, :] + v[:, None, :] * t[None, :, None]
+    out = track_rollout(target, st, DT, "vehicle", pole=pole)
+    assert (out - target).abs().max().item() < 1e-9

@@ -113,3 +113,28 @@ def test_bad_dt_raises(dt):
 def test_single_point_raises():
     with pytest.raises(ValueError, match="at least 2 points"):
         K.trajectory_kinematics(np.zeros((1, 2)), 0.1)
+
+
+def test_curvature_terms_by_hand():
+    """``cross(c, a) = c_x a_y - c_y a_x`` and ``D = |c|^2 + eps^2`` (kappa = cross / D^(3/2))."""
+    cross, D = K.curvature_terms(
+        np.array([3.0, 0.0]), np.array([4.0, 2.0]), np.array([1.0, -1.0]), np.array([2.0, 0.5])
+    )
+    np.testing.assert_allclose(cross, [3 * 2 - 4 * 1, 0 * 0.5 - 2 * -1], rtol=0, atol=0)
+    np.testing.assert_allclose(D, [25 + 0.25, 4 + 0.25], rtol=0, atol=1e-15)  # eps = CURVATURE_EPS_MPS = 0.5
+    _, D1 = K.curvature_terms(np.array([3.0]), np.array([4.0]), np.array([0.0]), np.array([0.0]), eps_mps=0.1)
+    np.testing.assert_allclose(D1, [25.01], rtol=1e-15)
+
+
+@pytest.mark.parametrize("name", ["numpy", "torch"])
+def test_tconcat_joins_batched_series_along_time(name):
+    """(2, 3, n) series joined along the last (time) axis, whatever the batch rank."""
+    torch = pytest.importorskip("torch")
+    a = np.arange(2 * 3 * 4, dtype=float).reshape(2, 3, 4)
+    b = -np.arange(2 * 3 * 2, dtype=float).reshape(2, 3, 2)
+    xp = K.Backend(name)
+    conv = (lambda x: x) if name == "numpy" else torch.tensor
+    out = np.asarray(xp.tconcat(conv(a), conv(b)))
+    assert out.shape == (2, 3, 6)
+    np.testing.assert_array_equal(out[..., :4], a)
+    np.testing.assert_array_equal(out[..., 4:], b)

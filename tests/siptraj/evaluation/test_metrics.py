@@ -102,3 +102,51 @@ def test_feasibility_metrics_flag_the_infeasible_mode():
     )
     assert f["infeasible_rate"] == pytest.approx(0.5)
     assert f["infeasible_rate_lateral_acceleration"] == pytest.approx(0.5)
+
+
+def test_nuscenes_metrics_default_to_the_papers_k_1_5_10():
+    """The paper's table reports mADE5, mADE10, mFDE1, mFDE10 and MR (top 5 and 10): the default
+    ``ks`` gives exactly those keys, computed over the k most probable modes."""
+    rng = np.random.default_rng(0)
+    pred = rng.normal(0, 3, size=(4, 12, 6, 2))
+    prob = rng.dirichlet(np.ones(12), size=4)
+    gt = rng.normal(0, 3, size=(4, 6, 2))
+    out = nuscenes_metrics(pred, prob, gt)
+    assert set(out) == {f"{m}_{k}" for m in ("MinADE", "MinFDE", "MissRateTopK_2") for k in (1, 5, 10)}
+    order = np.argsort(-prob, axis=1)
+    ade = np.linalg.norm(pred - gt[:, None], axis=-1).mean(-1)  # (4, 12), by hand
+    for k in (1, 5, 10):
+        top = np.take_along_axis(ade, order[:, :k], 1)
+        np.testing.assert_allclose(out[f"MinADE_{k}"], top.min(1))
+
+
+def _cv_sample(speed_mps: float, heading: float, T: int = 20, dt: float = 0.1):
+    """A constant-velocity future (T, 2) and the 3-point state prefix it continues."""
+    v = speed_mps * np.array([np.cos(heading), np.sin(heading)])
+    t = dt * np.arange(-2, T + 1)[:, None]
+    pts = t * v
+    return pts[3:], pts[:3]
+
+
+def test_verdict_metrics_count_distinct_infeasible_modes_and_their_projections():
+    """Of the modes infeasible after the state, each distinct mode is projected once: a copy of
+    an earlier mode of its sample (a single-mode baseline's modes) is not counted again; every
+    distinct one is (fewer than ``distance_sample``); all feasible: no distance, zeros."""
+    from siptraj.evaluation.metrics import verdict_metrics
+
+    f0, pre0 = _cv_sample(10.0, 0.3)
+    f1, pre1 = _cv_sample(6.0, -1.0)
+    kink0, kink1a, kink1b = f0.copy(), f1.copy(), f1.copy()
+    kink0[8:] += [0.0, 1.5]  # a 1.5 m sideways jump: infeasible after any state
+    kink1a[5:] += [1.0, 0.0]
+    kink1b[12:] += [-0.8, 0.8]
+    pred = np.stack([np.stack([kink0, kink0, f0]), np.stack([kink1a, f1, kink1b])])  # (2, 3, T, 2)
+    pre = np.stack([pre0, pre1])
+    out = verdict_metrics(pred, ["vehicle", "vehicle"], 0.1, pre)
+    assert out["strict_infeasible_rate_after_state"] == pytest.approx(4 / 6)
+    assert out["projection_distance_n"] + out["projection_distance_failed"] == 3  # kink0 once, kink1a, kink1b
+    assert out["projection_distance_median_m"] > 0.1
+    clean = verdict_metrics(np.stack([np.stack([f0, f0, f0]), np.stack([f1, f1, f1])]), ["vehicle"] * 2, 0.1, pre)
+    assert clean["strict_infeasible_rate_after_state"] == 0.0
+    assert clean["projection_distance_n"] == 0 and clean["projection_distance_failed"] == 0
+    assert clean["projection_distance_median_m"] == 0.0 and clean["projection_distance_p90_m"] == 0.0

@@ -1,0 +1,95 @@
+"""The projection solvers' rows (``solver_rows``) against the audit's quantities: a row's
+expression times its scale is the constraint's quantity in its own unit (squared for a norm), and
+its bounds times the scale are the class's limits, in both scalings."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+ca = pytest.importorskip("casadi")
+
+from kinprior import kinematics as K  # noqa: E402
+from kinprior.constraints import FEASIBLE_SET, ConstraintKind  # noqa: E402
+from kinprior.constraints.rows import solver_rows  # noqa: E402
+from kinprior.core.limits import default_limits  # noqa: E402
+from kinprior.feasibility.audit import audit_quantities  # noqa: E402
+
+T, DT = 12, 0.1
+
+
+def _rows(style: str, cls: str, margin: float):
+    P = ca.SX.sym("p", T, 2)
+    xp = K.backend_of(P)
+    px, py = xp.components(P)
+    d = K.differences(px, py, DT, T, xp)
+    R = ca.SX.sym("R", int(d.cx.shape[0]))
+    return P, solver_rows(d, R, default_limits(cls), margin, style)
+
+
+def _side(bound: float, c, lim, style: str) -> float:
+    """A signed row's bound: the limit, or none (inf) where the interior point drops a side that
+    the norm the constraint is implied by already keeps (``|x| <= |e|``: a bound at least the
+    norm's never binds; documented in ``signed_row``)."""
+    if style == "ipm" and c.implied_by and bound >= FEASIBLE_SET[c.implied_by].upper_limit(lim):
+        return math.inf
+    return bound
+
+
+@pytest.mark.parametrize("style", ["ipm", "ipopt"])
+@pytest.mark.parametrize("cls", ["vehicle", "cyclist", "pedestrian"])
+def test_rows_scale_back_to_the_audits_quantities_and_limits(style, cls):
+    rng = np.random.default_rng(7)
+    p = np.cumsum(rng.normal(0, 0.4, size=(T, 2)) + [1.0, 0.3], axis=0)
+    q = audit_quantities(p, DT)
+    lim = default_limits(cls)
+    P, rows = _rows(style, cls, margin=0.0)
+    seen = set()
+    for r in rows:
+        c = FEASIBLE_SET[r.constraint]
+        if c.kind == ConstraintKind.TURNING:
+            continue
+        seen.add(c.name)
+        value = np.asarray(ca.Function("f", [P], [r.expr])(p)).ravel() * r.scale
+        want = q[c.name] ** 2 if c.kind == ConstraintKind.NORM else q[c.name]
+        np.testing.assert_allclose(value, want, rtol=1e-12, atol=1e-9)
+        if c.kind == ConstraintKind.NORM:
+            assert r.upper * r.scale == pytest.approx(c.upper_limit(lim) ** 2, rel=1e-12)
+        else:
+            assert r.upper * r.scale == pytest.approx(_side(c.upper_limit(lim), c, lim, style), rel=1e-12)
+            assert -r.lower * r.scale == pytest.approx(_side(c.lower_limit(lim), c, lim, style), rel=1e-12)
+    assert {"speed", "total_acceleration", "jerk"} <= seen
+
+
+def test_a_margin_tightens_every_bound_by_its_share():
+    _, loose = _rows("ipm", "cyclist", 0.0)
+    _, tight = _rows("ipm", "cyclist", 0.1)
+    for a, b in zip(loose, tight):
+        if FEASIBLE_SET[a.constraint].kind == ConstraintKind.NORM:
+            assert b.upper == pytest.approx(0.81 * a.upper, rel=1e-12)  # (u m)^2, m = 0.9
+        elif math.isfinite(a.upper) and FEASIBLE_SET[a.constraint].kind != ConstraintKind.TURNING:
+            assert b.upper == pytest.approx(0.9 * a.upper, rel=1e-12)
+
+
+@pytest.mark.parametrize("cls", ["vehicle", "cyclist", "pedestrian", "large_vehicle"])
+def test_each_style_scales_its_rows_as_documented(cls):
+    """``"ipm"``: every row O(1), a norm's bound ``m^2`` and a signed row's larger kept side ``m``;
+    ``"ipopt"``: a norm scaled by ``2 u`` and signed rows in m/s^2 (scale 1)."""
+    lim, m = default_limits(cls), 0.95
+    _, ipm = _rows("ipm", cls, 1 - m)
+    _, ipopt = _rows("ipopt", cls, 1 - m)
+    for r in ipm:
+        kind = FEASIBLE_SET[r.constraint].kind
+        if kind == ConstraintKind.NORM and math.isfinite(r.upper):
+            assert r.upper == pytest.approx(m * m, rel=1e-12)
+        elif kind in (ConstraintKind.ABS, ConstraintKind.INTERVAL):
+            sides = [x for x in (r.upper, -r.lower) if math.isfinite(x)]  # a side the norm keeps is dropped
+            assert max(sides) == pytest.approx(m, rel=1e-12)
+    for r in ipopt:
+        c = FEASIBLE_SET[r.constraint]
+        if c.kind == ConstraintKind.NORM and math.isfinite(c.upper_limit(lim)):
+            assert r.scale == pytest.approx(2 * c.upper_limit(lim), rel=1e-12)
+        elif c.kind in (ConstraintKind.ABS, ConstraintKind.INTERVAL):
+            assert r.scale == 1.0
