@@ -66,6 +66,26 @@ def add_import(sub) -> None:
     a.add_argument("--config")
     a.add_argument("--workers", type=int, default=2)
     add_import_tracks(sp)
+    add_import_av2(sp)
+
+
+def add_import_av2(sp) -> None:
+    """``siptraj import av2``: Argoverse 2 motion-forecasting scenarios (:mod:`siptraj.data.av2`)."""
+    a = sp.add_parser("av2", help="Argoverse 2 motion forecasting: scenario_<id>.parquet (5 s history, 6 s future)")
+    a.add_argument("src", help="a scenario_<id>.parquet, or a folder of them (at any depth)")
+    a.add_argument("--out", required=True)
+    a.add_argument("--splits", default="train=0.9,val=0.1", help="NAME=FRACTION,... (by scenario)")
+    a.add_argument("--seed", type=int, default=0)
+    a.add_argument(
+        "--targets",
+        choices=("focal", "moving"),
+        default="focal",
+        help="training targets: the focal track, or also every other track observed at all 110 frames that moves "
+        "(val / test always take the focal track only)",
+    )
+    a.add_argument("--preset", default="av2")
+    a.add_argument("--config")
+    a.add_argument("--workers", type=int, default=1)
 
 
 def add_import_tracks(sp) -> None:
@@ -170,7 +190,13 @@ def add_eval_predict(sub) -> None:
     p.add_argument("--model", required=True)
     p.add_argument("--data", required=True)
     p.add_argument("--split", default="test")
-    p.add_argument("--out", required=True, help="CSV path")
+    p.add_argument("--out", required=True, help="CSV path (--format csv) or the submission's .parquet (--format av2)")
+    p.add_argument(
+        "--format",
+        choices=("csv", "av2"),
+        default="csv",
+        help="csv: the long table; av2: the AV2 motion-forecasting submission (6 most probable modes, city frame)",
+    )
     p.add_argument(
         "--history-out", default=None, help="also write the targets' observed histories here (kinprior audit --history)"
     )
@@ -236,6 +262,13 @@ def run_import(args) -> int:
     cfg = config_of(args)
     if args.dataset == "tracks":
         return run_import_tracks(args, cfg, parse_splits(args.splits))
+    if args.dataset == "av2":
+        from siptraj.data.av2 import import_av2
+
+        contract = args.config if args.config else f"the {args.preset} preset"
+        splits = parse_splits(args.splits)
+        import_av2(args.src, args.out, splits, cfg.data, args.seed, args.targets, args.workers, contract=contract)
+        return 0
     from siptraj.data.av1 import import_av1
 
     import_av1(
@@ -359,6 +392,10 @@ def run_eval_predict(args) -> int:
     from siptraj.evaluation.evaluate import predict, write_predictions
     from siptraj.model.folder import load_inference
 
+    if args.cmd == "predict" and args.format == "av2":
+        from siptraj.evaluation.av2_submission import check_submission_options
+
+        check_submission_options(args.out, args.history_out)
     model = load_inference(args.model)
     dt_s = model.config.data.dt_s
     split = load_split(args.data, args.split, model.config.data)
@@ -370,6 +407,12 @@ def run_eval_predict(args) -> int:
         return print_json(eval_json(args, model, split, pred, prob, fo_info, predict_s), args.out)
     if args.cmd == "eval":
         return print_json(eval_full(args, split, pred, prob, dt_s), args.out)
+    if args.format == "av2":
+        from siptraj.evaluation.av2_submission import write_av2_submission
+
+        written = write_av2_submission(args.out, pred, prob, split, dt_s)
+        print(f"{args.out}: AV2 submission, {written['tracks']} tracks x {written['modes']} modes, city frame")
+        return 0
     written = write_predictions(args.out, pred, prob, split, dt_s, args.history_out)
     print(f"{args.out}: {written['rows']} rows, frame {'/'.join(written['frame'])}")
     if args.history_out:

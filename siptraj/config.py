@@ -1,5 +1,5 @@
 """SIPTraj configuration: one frozen :class:`SIPTrajConfig` composed of five small frozen sections,
-three presets, TOML loading, field validation.
+four presets, TOML loading, field validation.
 
 * ``data``, :class:`DataConfig`: the data contract (step, horizons, agents, BEV grid);
 * ``encoder``, :class:`EncoderConfig`: the width D, heads and dropout (the decoder shares them),
@@ -389,6 +389,10 @@ PRESETS: dict[str, dict[str, Any]] = {
         "feasible_output": "project",
     },
 }
+# Argoverse 2 motion forecasting (siptraj import av2, docs/own_data.md): the av1 preset's model
+# with AV2's data contract, 10 Hz, 50 observed frames (5 s, the current frame 49 included) and
+# 60 future frames (6 s), K = 6 (the challenge's).
+PRESETS["av2"] = {**PRESETS["av1"], "name": "av2", "history_steps": 50, "future_steps": 60}
 
 
 def group_overrides(values: dict[str, Any]) -> dict[str, dict[str, Any]]:
@@ -426,10 +430,11 @@ class SIPTrajConfig:
     # ------------------------------------------------------------------ construction
     @classmethod
     def preset(cls, name: str) -> "SIPTrajConfig":
-        """``"paper"`` (the paper's sizes), ``"cpu"`` (trains on 2 cores in minutes) or ``"av1"``
-        (Argoverse 1 forecasting: 0.1 s, 20 / 30 steps, K = 6); :data:`PRESETS` lists them."""
+        """``"paper"`` (the paper's sizes), ``"cpu"`` (trains on 2 cores in minutes), ``"av1"``
+        (Argoverse 1 forecasting: 0.1 s, 20 / 30 steps, K = 6) or ``"av2"`` (the av1 model with
+        Argoverse 2's 0.1 s, 50 / 60 steps); :data:`PRESETS` lists them."""
         if name not in PRESETS:
-            raise ConfigError(f"preset: unknown preset {name!r}; expected one of 'paper', 'cpu', 'av1'")
+            raise ConfigError(f"preset: unknown preset {name!r}; expected one of 'paper', 'cpu', 'av1', 'av2'")
         return cls().replace(**PRESETS[name])
 
     def replace(self, **overrides: Any) -> "SIPTrajConfig":

@@ -3,6 +3,8 @@
 * Motion forecasting (``scenario_<id>.parquet``): one row per track and timestep at 10 Hz, city
   frame in metres, ``heading`` in rad, Argo's tracker velocity in m/s (kept as
   ``extras["reported_velocity_mps"]``). Times: ``start_timestamp`` (ns) + timestep * 0.1 s.
+  :func:`read_av2_scenario_file` also gives the scenario's own columns ``scenario_id``,
+  ``focal_track_id`` and ``city`` (one value per file; None where a file lacks the column).
 * Sensor logs (``<log>/annotations.feather`` + ``<log>/city_SE3_egovehicle.feather``): 3D boxes in
   the ego frame at 10 Hz (``tx_m, ty_m, tz_m``, quaternion ``qw..qz``), brought to the city frame by
   the ego pose at the same ``timestamp_ns``: ``p_city = R_city_ego p_ego + t_city_ego``; yaw from
@@ -12,6 +14,7 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +25,14 @@ from kinprior.core.limits import canonical_class
 from kinprior.core.tracks import Track
 from kinprior.io.arrow import group_rows, numeric_column, read_table, require_columns, string_column
 
-__all__ = ["read_av2_scenario", "read_av2_sensor_log", "AV2_SCENARIO_COLUMNS"]
+__all__ = [
+    "AV2_SCENARIO_COLUMNS",
+    "AV2_SCENARIO_FIELDS",
+    "AV2ScenarioFile",
+    "read_av2_scenario",
+    "read_av2_scenario_file",
+    "read_av2_sensor_log",
+]
 
 AV2_SCENARIO_COLUMNS = [
     "track_id",
@@ -40,6 +50,46 @@ AV2_SCENARIO_COLUMNS = [
 AV2_SCENARIO_DT_S = 0.1
 
 
+#: the scenario-level columns of an AV2 scenario (:class:`AV2ScenarioFile`), one value per file
+AV2_SCENARIO_FIELDS = ("scenario_id", "focal_track_id", "city")
+
+
+@dataclass
+class AV2ScenarioFile:
+    """One AV2 motion-forecasting scenario file: its tracks (:func:`read_av2_scenario`) and the
+    scenario's own columns ``scenario_id``, ``focal_track_id`` (the track to forecast) and ``city``
+    (None where the file lacks the column or leaves it empty)."""
+
+    tracks: list[Track]
+    scenario_id: str | None
+    focal_track_id: str | None
+    city: str | None
+
+
+def scenario_field(table, path: Path, name: str) -> str | None:
+    """The one value of the scenario-level column ``name`` (None where absent or empty); a file
+    holding two values raises :class:`KinpriorInputError` naming the column."""
+    if name not in table.column_names:
+        return None
+    values = sorted(set(string_column(table, name).tolist()) - {""})
+    if len(values) > 1:
+        raise KinpriorInputError(
+            f"{path}: column {name} holds {len(values)} values ({', '.join(map(repr, values[:3]))}); "
+            "a scenario file has one",
+            name,
+        )
+    return values[0] if values else None
+
+
+def read_av2_scenario_file(path: str | Path) -> AV2ScenarioFile:
+    """AV2 motion-forecasting scenario parquet -> its tracks in the city frame (as
+    :func:`read_av2_scenario`) and its ``scenario_id``, ``focal_track_id`` and ``city``."""
+    path = Path(path)
+    table = read_table(path)
+    tracks = scenario_tracks(table, path)
+    return AV2ScenarioFile(tracks, *(scenario_field(table, path, name) for name in AV2_SCENARIO_FIELDS))
+
+
 def read_av2_scenario(path: str | Path) -> list[Track]:
     """AV2 motion-forecasting scenario parquet -> tracks in the city frame.
 
@@ -48,7 +98,11 @@ def read_av2_scenario(path: str | Path) -> list[Track]:
         ``extras["reported_velocity_mps"]`` (T, 2) and ``extras["timestep"]`` (T,).
     """
     path = Path(path)
-    table = read_table(path)
+    return scenario_tracks(read_table(path), path)
+
+
+def scenario_tracks(table, path: Path) -> list[Track]:
+    """The tracks of a scenario's table (:func:`read_av2_scenario`), read from ``path``."""
     require_columns(table, path, AV2_SCENARIO_COLUMNS)
     if table.num_rows == 0:
         raise KinpriorInputError(f"{path}: the scenario has no rows", str(path))

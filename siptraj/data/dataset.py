@@ -4,8 +4,9 @@ A split is a folder of ``.npy`` arrays (one per sample field, stacked; BEVs once
 indexed by ``scene_index``) plus ``manifest.json`` with the contract (dt, T_h, T_f, N, BEV size),
 the seed, the counts and the SHA-256 of every file, and ``info.json`` (one dict per sample).
 Writers: the synthetic benchmark (:func:`siptraj.data.bench.generate.generate_split`), the
-Argoverse 1 import (:mod:`siptraj.data.av1`) and the tracks import (:mod:`siptraj.data.tracks`). Loading checks the manifest, the hashes and the contract
-and names the file or field that is wrong.
+Argoverse 1 import (:mod:`siptraj.data.av1`), the Argoverse 2 import (:mod:`siptraj.data.av2`) and
+the tracks import (:mod:`siptraj.data.tracks`). Loading checks the manifest, the hashes and the
+contract and names the file or field that is wrong.
 """
 
 from __future__ import annotations

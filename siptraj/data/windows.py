@@ -1,5 +1,6 @@
 """Tracks on a uniform frame grid and the samples of their windows (:mod:`siptraj.data.tracks`
-reads the sources, splits and writes; the rules are in its docstring).
+reads the sources, splits and writes; the rules are in its docstring; :mod:`siptraj.data.av2`
+builds an Argoverse 2 scenario's one window from :func:`window_tracks` and :func:`window_scene`).
 
 A window starting at frame ``s`` of its sequence has the history frames ``s .. s + T_h - 1`` (the
 last one the current step) and the future frames ``s + T_h .. s + T_h + T_f - 1``.
@@ -26,6 +27,8 @@ __all__ = [
     "covered",
     "longest_covered_s",
     "window_samples",
+    "window_scene",
+    "window_tracks",
     "with_grid_rows",
 ]
 
