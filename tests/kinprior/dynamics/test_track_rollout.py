@@ -167,3 +167,11 @@ def test_a_constant_velocity_target_from_its_own_state_is_followed_exactly_for_a
     target = st["position_m"][:, None, :] + v[:, None, :] * t[None, :, None]
     out = track_rollout(target, st, DT, "vehicle", pole=pole)
     assert (out - target).abs().max().item() < 1e-9
+
+
+def test_batched_targets_with_nan_are_refused_naming_them():
+    st = _state(3, torch.full((3,), 5.0), torch.zeros(3))
+    target = torch.cumsum(torch.ones(3, 10, 2, dtype=torch.float64), -2)
+    target[1, 4, 0] = float("nan")
+    with pytest.raises(KinpriorInputError, match="targets_m contains NaN"):
+        track_rollout(target, st, DT, "vehicle")

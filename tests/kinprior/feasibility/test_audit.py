@@ -343,3 +343,37 @@ def test_strict_check_reports_nan_in_a_later_chunk():
     p[9, 4, 0] = 2e9
     with pytest.raises(KinpriorInputError, match="beyond"):
         is_feasible(p, DT, chunk=2)
+
+
+@pytest.mark.parametrize("with_history", [False, True])
+def test_violation_steps_name_the_predicted_point_where_the_entry_ends(with_history):
+    """A single 8 m step between points 9 and 10 (80 m/s, the vehicle's limit is 50): the speed
+    violation is one entry, ending at predicted point 10, with or without a history before."""
+    x = np.arange(20) * 1.0
+    x[10:] += 7.0
+    traj = np.stack([x, np.zeros(20)], -1)
+    hist = np.stack([np.array([-3.0, -2.0, -1.0]), np.zeros(3)], -1) if with_history else None
+    rep = audit(traj, 0.1, "vehicle", history_m=hist)
+    (v,) = [v for v in rep.violations() if v["quantity"] == "speed"]
+    assert (v["first_step"], v["last_step"], v["steps"]) == (10, 10, 1)
+    assert v["worst_value"] == pytest.approx(80.0) and v["limit_value"] == pytest.approx(50.0)
+    assert v["excess"] == pytest.approx(30.0)
+
+
+def test_a_tiny_excess_is_feasible_within_the_measured_tolerance():
+    """50.005 m/s on a straight line (the vehicle's limit is 50): strictly infeasible, but the
+    nearest feasible trajectory moves no point by much more than a centimetre, inside MEASURED's 5 cm;
+    the displacement bound (excess x dt / 2 = 0.25 mm) must not call it hopeless."""
+    from kinprior.feasibility.tolerance import MEASURED
+
+    traj = np.stack([np.arange(30) * 5.0005, np.zeros(30)], -1)
+    rep = audit(traj, 0.1, "vehicle", tolerance=MEASURED)
+    assert not rep.strictly_feasible and rep.feasible
+    assert 0 < rep.projection_change_m < MEASURED.position_tolerance_m
+
+
+def test_ties_in_the_worst_ratio_go_to_the_first_quantity_of_the_set():
+    """A parked trajectory: every ratio is 0, the worst is the set's first quantity (speed)."""
+    rep = audit(np.zeros((12, 2)) + [3.0, -4.0], 0.1, "cyclist")
+    assert QUANTITIES[int(rep.worst_quantity)] == QUANTITIES[0] == "speed"
+    assert rep.worst_value == 0.0

@@ -150,3 +150,19 @@ def test_verdict_metrics_count_distinct_infeasible_modes_and_their_projections()
     assert clean["strict_infeasible_rate_after_state"] == 0.0
     assert clean["projection_distance_n"] == 0 and clean["projection_distance_failed"] == 0
     assert clean["projection_distance_median_m"] == 0.0 and clean["projection_distance_p90_m"] == 0.0
+
+
+def test_feasibility_metrics_count_small_excesses():
+    """A speed 0.5 m/s over the pedestrian's limit at every step: that mode exceeds the speed
+    limit (share 1/2 of the modes) with a mean excess of 0.5 m/s; the other mode is feasible."""
+    from kinprior.constraints import FEASIBLE_SET
+    from kinprior.core.limits import default_limits
+
+    vmax = FEASIBLE_SET["speed"].upper_limit(default_limits("pedestrian"))
+    t = 0.1 * np.arange(1, 21)[:, None]
+    fast = np.concatenate([t * (vmax + 0.5), np.zeros_like(t)], -1)
+    slow = np.concatenate([t * 1.0, np.zeros_like(t)], -1)
+    out = feasibility_metrics(np.stack([fast, slow])[None], ["pedestrian"], 0.1)
+    assert out["infeasible_rate"] == 0.5 and out["infeasible_rate_speed"] == 0.5
+    assert out["mean_excess_speed"] == pytest.approx(0.5, rel=1e-9)
+    assert out["mean_excess_jerk"] == 0.0
