@@ -34,26 +34,29 @@ VARIANTS = {
     "bounded_no_physics_losses": "R2: bounded-rollout head without the physics losses",
 }
 
+#: Argoverse's columns: (key, label, percent?)
+AV1_COLUMNS = (
+    ("minADE6", "minADE6 (m)", False),
+    ("minFDE6", "minFDE6 (m)", False),
+    ("MR6", "MR6", True),
+    ("brier_minFDE6", "brier-minFDE6 (m)", False),
+)
+
 #: (ledger, title, metric columns (key, label, percent?), the command that fills it)
 TABLES = (
     (
-        "docs/ledgers/av1_ablations.jsonl",
-        "Argoverse 1 (900 held-out validation scenarios of forecasting_3000, preset av1, 12 min per run)",
-        (
-            ("minADE6", "minADE6 (m)", False),
-            ("minFDE6", "minFDE6 (m)", False),
-            ("MR6", "MR6", True),
-            ("brier_minFDE6", "brier-minFDE6 (m)", False),
-        ),
+        "docs/ledgers/av1_ablations_1core.jsonl",
+        "Argoverse 1 (900 held-out validation scenarios of forecasting_3000, preset av1, 15 min per run on one core)",
+        AV1_COLUMNS,
         ".venv/bin/python -m siptraj import av1 ../shared/data/argoverse1/forecasting_3000.parquet "
         "--out runs/select/data --splits train=0.7,val=0.3 --seed 0\n"
-        ".venv/bin/python -m validation.campaign --data runs/select/data --out runs/ablations_av1 "
-        "--ledger docs/ledgers/av1_ablations.jsonl --minutes 12 --seeds 0 1 2 "
-        "--variants B3 A1 A2 B1 B2 bev bounded bounded_no_physics_losses",
+        "taskset -c 0 .venv/bin/python -m validation.campaign --data runs/select/data "
+        "--out runs/ablations_av1_1core --ledger docs/ledgers/av1_ablations_1core.jsonl --minutes 15 "
+        "--threads 1 --seeds 0 1 2 --variants B3 A1 A2 B1 B2 bev bounded bounded_no_physics_losses",
     ),
     (
         "docs/ledgers/bench_ablations.jsonl",
-        "Synthetic benchmark (1,500 held-out validation scenes, preset cpu, 6 min per run; "
+        "Synthetic benchmark (1,500 held-out validation scenes, preset cpu, 6 min per run on one core; "
         "the paper's nuScenes-style metrics)",
         (
             ("mADE5", "mADE5 (m)", False),
@@ -64,9 +67,17 @@ TABLES = (
         ),
         ".venv/bin/python -m siptraj generate --out runs/bench/data --preset cpu "
         "--train 6000 --val 1500 --test 0 --seed 0\n"
-        ".venv/bin/python -m validation.campaign --data runs/bench/data --preset cpu --out runs/ablations_bench "
-        "--ledger docs/ledgers/bench_ablations.jsonl --minutes 6 --seeds 0 1 2 "
-        "--variants B3 A1 A2 B1 B2 bev bounded bounded_no_physics_losses",
+        "taskset -c 1 .venv/bin/python -m validation.campaign --data runs/bench/data --preset cpu "
+        "--out runs/ablations_bench --ledger docs/ledgers/bench_ablations.jsonl --minutes 6 --threads 1 "
+        "--seeds 0 1 2 --variants B3 A1 A2 B1 B2 bev bounded bounded_no_physics_losses",
+    ),
+    (
+        "docs/ledgers/av1_ablations.jsonl",
+        "Argoverse 1, the first single-seed runs (2 threads on 2 cores, 12 min per run; superseded "
+        "by the one-core campaign above, kept for the record)",
+        AV1_COLUMNS,
+        ".venv/bin/python -m validation.campaign --data runs/select/data --out runs/ablations_av1 "
+        "--ledger docs/ledgers/av1_ablations.jsonl --minutes 12 --seeds 0 --variants B3 A1 A2 B1 B2 bev",
     ),
 )
 
