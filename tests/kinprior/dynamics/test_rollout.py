@@ -260,3 +260,30 @@ def test_a_bad_safety_factor_is_refused_naming_it(safety):
     with pytest.raises(KinpriorInputError, match="safety") as info:
         rollout_bounds("vehicle", 0.1, safety=safety)
     assert info.value.field == "safety"
+
+
+@pytest.mark.parametrize("agent_class", ["vehicle", "cyclist", "pedestrian", "large_vehicle"])
+def test_saturated_turning_demands_stay_inside_every_turning_limit(agent_class):
+    """Lateral demands far beyond every bound, at speeds from a walk to the class's maximum, with
+    braking, coasting and speeding up: the turn is held by the tightest of the lateral-acceleration,
+    yaw-rate and curvature bounds at each step, so the trajectories pass the strict audit alone and
+    after the rollout's implied prefix (a looser bound would let one of the three through)."""
+    from kinprior.constraints import FEASIBLE_SET
+    from kinprior.core.limits import default_limits
+    from kinprior.feasibility.strict import is_feasible
+
+    vmax = min(FEASIBLE_SET["speed"].upper_limit(default_limits(agent_class)), 30.0)
+    speeds = torch.linspace(0.3, 0.95 * vmax, 8, dtype=torch.float64).repeat(3)
+    n = speeds.numel()
+    state = {
+        "position_m": torch.zeros(n, 2, dtype=torch.float64),
+        "speed_mps": speeds,
+        "heading_rad": torch.linspace(-3.0, 3.0, n, dtype=torch.float64),
+    }
+    u = torch.zeros(n, 40, 2, dtype=torch.float64)
+    u[..., 1] = torch.where(torch.arange(n) % 2 == 0, 50.0, -50.0)[:, None]
+    u[:8, :, 0], u[16:, :, 0] = -50.0, 50.0  # brake, coast, speed up
+    traj = bounded_rollout(u, state, 0.1, agent_class).numpy()
+    pre = rollout_prefix(state, 0.1, agent_class, batch_shape=(n,)).numpy()
+    assert is_feasible(traj, 0.1, agent_class).all()
+    assert is_feasible(traj, 0.1, agent_class, history_m=pre).all()

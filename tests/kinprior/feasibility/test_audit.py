@@ -377,3 +377,37 @@ def test_ties_in_the_worst_ratio_go_to_the_first_quantity_of_the_set():
     rep = audit(np.zeros((12, 2)) + [3.0, -4.0], 0.1, "cyclist")
     assert QUANTITIES[int(rep.worst_quantity)] == QUANTITIES[0] == "speed"
     assert rep.worst_value == 0.0
+
+
+def test_summary_counts_by_hand():
+    """Two of three trajectories infeasible, one by speed only (two entries over), one by jerk."""
+    ok = np.stack([np.arange(10) * 1.0, np.zeros(10)], -1)
+    fast = ok.copy()
+    fast[6:, 0] += 7.0  # one 8 m step: speed over the limit in one entry
+    fast[8:, 0] += 7.0  # and a second one
+    jerky = ok.copy()
+    jerky[5:, 1] += 0.05  # a 5 cm sideways jump: jerk, far over
+    rep = audit(np.stack([ok, fast, jerky]), 0.1, "vehicle")
+    s = rep.summary()
+    assert s["all"]["trajectories"] == 3
+    assert s["all"]["strictly_infeasible_rate"] == pytest.approx(2 / 3)
+    assert s["all"]["infeasible_rate"] == pytest.approx(2 / 3)
+    assert s["speed"]["trajectories_violating"] == pytest.approx(1 / 3)
+    assert s["speed"]["violating_steps"] == 2
+    assert s["speed"]["max_excess"] == pytest.approx(30.0)
+    assert s["speed"]["mean_excess"] == pytest.approx(30.0)
+    assert s["jerk"]["trajectories_violating"] == pytest.approx(2 / 3)
+    assert rep.summary_table().splitlines()[-1].startswith("3 trajectories, infeasible 66.67% (strict 66.67%")
+
+
+def test_the_measured_tolerance_with_a_history_per_trajectory():
+    """(N, H, 2) histories, one per trajectory: each trajectory is judged after its own history
+    (a tiny speed excess after a matching history is within tolerance; a jump from a far history is not)."""
+    from kinprior.feasibility.tolerance import MEASURED
+
+    x = np.arange(30) * 5.0005  # 50.005 m/s: a tiny excess over the vehicle's 50
+    traj = np.stack([np.stack([x, np.zeros(30)], -1)] * 3)
+    near = np.stack([np.array([-3, -2, -1]) * 5.0005, np.zeros(3)], -1)
+    far = near + [-40.0, 0.0]  # the history ends 45 m behind the first point: a jump
+    rep = audit(traj, 0.1, "vehicle", history_m=np.stack([near, far, near]), tolerance=MEASURED)
+    assert list(rep.feasible) == [True, False, True]
