@@ -398,6 +398,9 @@ def test_summary_counts_by_hand():
     assert s["speed"]["mean_excess"] == pytest.approx(30.0)
     assert s["jerk"]["trajectories_violating"] == pytest.approx(2 / 3)
     assert rep.summary_table().splitlines()[-1].startswith("3 trajectories, infeasible 66.67% (strict 66.67%")
+    small = audit(np.stack([np.arange(10) * 5.05, np.zeros(10)], -1), 0.1, "vehicle").summary()  # 50.5 m/s
+    assert small["speed"]["trajectories_violating"] == 1.0 and small["speed"]["violating_steps"] == 9
+    assert small["speed"]["mean_excess"] == pytest.approx(0.5)
 
 
 def test_the_measured_tolerance_with_a_history_per_trajectory():
