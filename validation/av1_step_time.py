@@ -1,6 +1,10 @@
 """Time per training step of the ``av1`` preset, two variants in one process.
 
-``--compare bev`` (the default): with and without the BEV branch (``use_bev`` on / off).
+``--compare bev`` (the default): without the BEV branch (``use_bev`` off, the preset) against the
+BEV branch as the paper builds it (``use_bev`` on: a 3x3 + 1x1 convolution adapter over the map,
+4 deformable points per head) and two cheaper scene-grounding paths: the ``linear`` adapter (the
+six raw channels sampled directly, each attention's value projection acting on the samples: no
+convolution over the map) and that with one deformable point per head (``deform_points = 1``).
 ``--compare packing``: the pre-encoder on the valid agent slots only (``packed``, the default)
 against every slot (``packed = False``, the former layout), with fused AdamW against the plain
 loop (the rest of the train step as in ``siptraj.training.train``).
@@ -26,7 +30,7 @@ import torch
 from siptraj.config import SIPTrajConfig
 from siptraj.data.dataset import load_split
 from siptraj.model.network import SIPTraj
-from siptraj.training.train import fit_model_anchors, train_step
+from siptraj.training.train import fit_model_anchors, retain_freed_memory, train_step
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -38,12 +42,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--batch-size", type=int, default=32)
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
-    torch.use_deterministic_algorithms(True)  # as siptraj.training.train
+    torch.use_deterministic_algorithms(True)  # as siptraj.training.train, with its settings:
+    torch.utils.deterministic.fill_uninitialized_memory = False
+    retain_freed_memory()
     base = SIPTrajConfig.preset("av1")
     if args.compare == "bev":
         variants = {
-            "use_bev on": (base.replace(use_bev=True), True, False),
-            "use_bev off": (base.replace(use_bev=False), True, False),
+            "use_bev off": (base.replace(use_bev=False), True, True),
+            "use_bev on": (base.replace(use_bev=True), True, True),
+            "bev linear": (base.replace(use_bev=True, bev_adapter="linear"), True, True),
+            "bev linear, 1 point": (base.replace(use_bev=True, bev_adapter="linear", deform_points=1), True, True),
         }
     else:
         variants = {"packed, fused AdamW": (base, True, True), "every slot, plain AdamW": (base, False, False)}
@@ -71,8 +79,11 @@ def main(argv: list[str] | None = None) -> int:
             f"{name}: median {np.median(t):.3f} s, mean {np.mean(t):.3f} s, p90 {np.percentile(t, 90):.3f} s, "
             f"max {np.max(t):.3f} s per step ({args.steps} steps, {args.threads} thread(s), batch {args.batch_size})"
         )
-    a, b = list(times.values())
-    print(f"second / first: median {np.median(b) / np.median(a):.2f}, mean {np.mean(b) / np.mean(a):.2f}")
+    first, *rest = list(times)
+    a = times[first]
+    for name in rest:
+        b = times[name]
+        print(f"{name} / {first}: median {np.median(b) / np.median(a):.2f}, mean {np.mean(b) / np.mean(a):.2f}")
     return 0
 
 

@@ -44,6 +44,8 @@ VARIANTS: dict[str, dict] = {
     "B1": {"physics_query": False},
     "B2": {"physics_losses": False},
     "bev": {"use_bev": True},
+    # a cheaper scene grounding: the raw channels sampled directly (no convolution over the map)
+    "bev_linear": {"use_bev": True, "bev_adapter": "linear"},
 }
 
 #: variants evaluated from another variant's trained weights (same training, another output)

@@ -42,18 +42,18 @@ def _check(pred: np.ndarray, prob: np.ndarray, gt: np.ndarray, mask: np.ndarray 
         raise ValueError(f"mask: expected {(B, T)}, got {mask.shape}")
     if not mask.any(-1).all():
         raise ValueError("mask: every sample needs at least one valid ground-truth step")
-    if not (
-        np.isfinite(pred).all() and np.isfinite(prob).all() and np.isfinite(np.where(mask[..., None], gt, 0)).all()
-    ):
+    if not (np.isfinite(pred).all() and np.isfinite(prob).all() and np.isfinite(gt[mask]).all()):
         raise ValueError("predictions, probabilities or ground truth contain NaN or inf")
     return pred, prob, gt, mask
 
 
 def displacement_errors(pred, gt, mask) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(B, K, T, 2), (B, T, 2), (B, T) -> per-step errors (B, K, T), ADE (B, K), FDE (B, K)."""
-    err = np.linalg.norm(pred - gt[:, None], axis=-1)
+    """(B, K, T, 2), (B, T, 2), (B, T) -> per-step errors (B, K, T) (0 at missing steps), ADE (B, K)
+    over the valid steps, FDE (B, K) at the last valid step."""
     m = mask[:, None, :]
-    ade = (err * m).sum(-1) / m.sum(-1)
+    # a missing step's ground truth may be NaN: its error is set to 0 (not multiplied, NaN x 0 is NaN)
+    err = np.where(m, np.linalg.norm(pred - gt[:, None], axis=-1), 0.0)
+    ade = err.sum(-1) / m.sum(-1)
     last = mask.shape[1] - 1 - np.argmax(mask[:, ::-1], axis=1)
     fde = np.take_along_axis(err, last[:, None, None].repeat(err.shape[1], 1), axis=-1)[..., 0]
     return err, ade, fde

@@ -93,3 +93,48 @@ def test_each_style_scales_its_rows_as_documented(cls):
             assert r.scale == pytest.approx(2 * c.upper_limit(lim), rel=1e-12)
         elif c.kind in (ConstraintKind.ABS, ConstraintKind.INTERVAL):
             assert r.scale == 1.0
+
+
+def test_gate_floor_is_the_documented_smooth_maximum():
+    """``max(D, f) - delta / 2 <= D_f <= max(D, f)``, equal to ``f`` at ``D = f`` exactly."""
+    from kinprior.constraints.rows import GATE_FLOOR_SMOOTHING, gate_floor
+
+    f = 0.36
+    delta = GATE_FLOOR_SMOOTHING * f
+    den = np.array([0.0, 0.2, f, 0.5, 4.0, 400.0])
+    out = gate_floor(den, f, np.sqrt)
+    hi = np.maximum(den, f)
+    assert np.all(out <= hi + 1e-15) and np.all(out >= hi - delta / 2 - 1e-15)
+    assert out[2] == pytest.approx(f, rel=1e-14)
+    assert out[-1] == pytest.approx(400.0 - delta / 2, abs=1e-6)  # far above the floor: D - delta / 2
+    assert gate_floor(den, 0.0, np.sqrt) is den  # no floor: untouched
+
+
+@pytest.mark.parametrize("turn", [1.0, -1.0], ids=["left", "right"])
+def test_turning_rows_by_hand_on_a_circle(turn):
+    """A vehicle on a circle of radius 2 m at 5 m/s (curvature 0.5 > 0.3, above the gate): the
+    entries' cross product by hand, ``cross = |c| |a|`` with ``|c| = rho sin(theta) / dt`` and
+    ``|a| = 2 rho (1 - cos(theta)) / dt^2`` (``theta = s dt / rho``), read back from the rows
+    (``(r_+ - r_-) u R / 2``, R = 1); the side turned towards is violated, the other is not."""
+    lim = default_limits("vehicle")
+    rho, speed = 2.0, 5.0
+    theta = speed * DT / rho
+    ang = theta * np.arange(T)
+    p = rho * np.stack([np.sin(ang), turn * (1 - np.cos(ang))], -1)
+    P = ca.SX.sym("p", T, 2)
+    xp = K.backend_of(P)
+    px, py = xp.components(P)
+    d = K.differences(px, py, DT, T, xp)
+    n = int(d.cx.shape[0])
+    R = ca.SX.sym("R", n)
+    rows = [r for r in solver_rows(d, R, lim, 0.0, "ipm") if r.constraint == "curvature"]
+    assert sorted(r.side for r in rows) == [-1, 1]
+    (plus,) = [r for r in rows if r.side == 1]
+    (minus,) = [r for r in rows if r.side == -1]
+    f = ca.Function("f", [P, R], [plus.expr, minus.expr])
+    rp, rm = (np.asarray(x).ravel() for x in f(p, np.ones(n)))
+    cross = rho * np.sin(theta) / DT * 2 * rho * (1 - np.cos(theta)) / DT**2
+    u = FEASIBLE_SET["curvature"].upper_limit(lim)
+    np.testing.assert_allclose((rp - rm) * u / 2, turn * cross, rtol=1e-9)
+    violated, kept = (rp, rm) if turn > 0 else (rm, rp)
+    assert np.all(violated > 0) and np.all(kept < 0)

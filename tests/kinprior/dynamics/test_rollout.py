@@ -262,12 +262,15 @@ def test_a_bad_safety_factor_is_refused_naming_it(safety):
     assert info.value.field == "safety"
 
 
+@pytest.mark.parametrize("dt_s", [0.1, 0.5])
 @pytest.mark.parametrize("agent_class", ["vehicle", "cyclist", "pedestrian", "large_vehicle"])
-def test_saturated_turning_demands_stay_inside_every_turning_limit(agent_class):
+def test_saturated_turning_demands_stay_inside_every_turning_limit(agent_class, dt_s):
     """Lateral demands far beyond every bound, at speeds from a walk to the class's maximum, with
     braking, coasting and speeding up: the turn is held by the tightest of the lateral-acceleration,
     yaw-rate and curvature bounds at each step, so the trajectories pass the strict audit alone and
-    after the rollout's implied prefix (a looser bound would let one of the three through)."""
+    after the rollout's implied prefix (a looser bound would let one of the three through). At
+    0.1 s the one-step jerk invariant (|a| <= 0.98 j_max dt) is below every class's lateral limit, so
+    the lateral bound itself only binds at the coarser 0.5 s (nuScenes' 2 Hz)."""
     from kinprior.constraints import FEASIBLE_SET
     from kinprior.core.limits import default_limits
     from kinprior.feasibility.strict import is_feasible
@@ -283,7 +286,99 @@ def test_saturated_turning_demands_stay_inside_every_turning_limit(agent_class):
     u = torch.zeros(n, 40, 2, dtype=torch.float64)
     u[..., 1] = torch.where(torch.arange(n) % 2 == 0, 50.0, -50.0)[:, None]
     u[:8, :, 0], u[16:, :, 0] = -50.0, 50.0  # brake, coast, speed up
-    traj = bounded_rollout(u, state, 0.1, agent_class).numpy()
-    pre = rollout_prefix(state, 0.1, agent_class, batch_shape=(n,)).numpy()
-    assert is_feasible(traj, 0.1, agent_class).all()
-    assert is_feasible(traj, 0.1, agent_class, history_m=pre).all()
+    traj = bounded_rollout(u, state, dt_s, agent_class).numpy()
+    pre = rollout_prefix(state, dt_s, agent_class, batch_shape=(n,)).numpy()
+    assert is_feasible(traj, dt_s, agent_class).all()
+    assert is_feasible(traj, dt_s, agent_class, history_m=pre).all()
+
+
+@pytest.mark.parametrize("history", [False, True], ids=["speed_heading", "history_heading"])
+def test_a_two_dimensional_batch_equals_its_flattened_rows(history):
+    """Controls (2, 3, T, 2) with a state per (sample, mode), headings included (from a speed, or
+    for a standing history): the same trajectories as the six rows rolled out as a (6, T, 2) batch."""
+    g = torch.Generator().manual_seed(3)
+    u = torch.randn(2, 3, 12, 2, generator=g, dtype=torch.float64) * 2
+    heading = torch.rand(2, 3, generator=g, dtype=torch.float64) * 6 - 3
+    if history:
+        # standing still: the heading alone sets the direction the controls act in
+        hist = torch.randn(2, 3, 1, 2, generator=g, dtype=torch.float64).expand(2, 3, 3, 2)
+        state = {"history_m": hist, "heading_rad": heading}
+        flat = {"history_m": hist.reshape(6, 3, 2), "heading_rad": heading.reshape(6)}
+    else:
+        speed = torch.rand(2, 3, generator=g, dtype=torch.float64) * 12
+        state = {"position_m": torch.zeros(2, 3, 2, dtype=torch.float64), "speed_mps": speed, "heading_rad": heading}
+        flat = {
+            "position_m": torch.zeros(6, 2, dtype=torch.float64),
+            "speed_mps": speed.reshape(6),
+            "heading_rad": heading.reshape(6),
+        }
+    out = bounded_rollout(u, state, 0.1, "vehicle")
+    ref = bounded_rollout(u.reshape(6, 12, 2), flat, 0.1, "vehicle")
+    assert out.shape == (2, 3, 12, 2)
+    torch.testing.assert_close(out.reshape(6, 12, 2), ref, rtol=0, atol=1e-12)
+    # the headings matter: turned by pi, the same controls go elsewhere
+    turned = dict(state, heading_rad=heading + math.pi)
+    assert (bounded_rollout(u, turned, 0.1, "vehicle") - out).abs().max() > 1.0
+
+
+@pytest.mark.parametrize("heading", [0.0, 2.0])
+def test_a_curvature_state_implies_the_centripetal_acceleration(heading):
+    """``curvature_1pm`` in the state: ``a = kappa s^2`` along the left normal of the heading
+    (10 m/s and 0.02 1/m: 2 m/s^2), read back from the rollout's implied prefix."""
+    state = {
+        "position_m": torch.zeros(2, dtype=torch.float64),
+        "speed_mps": torch.tensor(10.0, dtype=torch.float64),
+        "heading_rad": torch.tensor(heading, dtype=torch.float64),
+        "curvature_1pm": torch.tensor(0.02, dtype=torch.float64),
+    }
+    pre = rollout_prefix(state, 0.1, "vehicle", batch_shape=()).numpy()
+    acc = (pre[2] - 2 * pre[1] + pre[0]) / 0.1**2
+    normal = np.array([-np.sin(heading), np.cos(heading)])
+    np.testing.assert_allclose(acc, 2.0 * normal, atol=1e-9)
+    np.testing.assert_allclose((pre[2] - pre[1]) / 0.1, 10.0 * np.array([np.cos(heading), np.sin(heading)]), atol=1e-9)
+
+
+def test_the_eager_step_runs_silently_while_compilation_is_off():
+    """With :func:`compile_rollout` off, a rollout under autograd takes the eager step directly
+    (no compilation attempted, so no fallback warning)."""
+    import warnings
+
+    from kinprior.dynamics import rollout
+
+    assert not rollout.bounded_rollout_is_compiled()
+    u = torch.randn(3, 8, 2, dtype=torch.float64, requires_grad=True)
+    state = {
+        "position_m": torch.zeros(3, 2, dtype=torch.float64),
+        "speed_mps": torch.full((3,), 5.0, dtype=torch.float64),
+        "heading_rad": torch.zeros(3, dtype=torch.float64),
+    }
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        out = bounded_rollout(u, state, 0.1, "vehicle")
+    out.sum().backward()
+    assert torch.isfinite(u.grad).all()
+
+
+@pytest.mark.parametrize(
+    ("speed", "expected"),
+    [(0.3, 0.98 * 0.3 * 0.3**2), (20.0, 0.98 * 50.0 * 0.1)],
+    ids=["walking_pace_curvature_bound", "fast_jerk_invariant"],
+)
+def test_a_full_turn_from_rest_of_acceleration_uses_the_whole_bound(speed, expected):
+    """One step of a saturated left turn (u = (0, 50)) from a vehicle coasting straight with no
+    acceleration: the lateral acceleration is the tightest turning bound exactly (every limit
+    times the rollout's safety factor 0.98), not less. At 0.3 m/s that is the curvature's,
+    ``0.98 kappa_max s^2`` (0.3 1/m, with ``w = s``); at 20 m/s the one-step jerk invariant
+    ``r = 0.98 j_max dt`` (4.9 m/s^2). Read from the first
+    point: ``p_1 = p_0 + (v_0 + a dt) dt``, so ``y_1 = beta dt^2``."""
+    state = {
+        "position_m": torch.zeros(1, 2, dtype=torch.float64),
+        "speed_mps": torch.tensor([speed], dtype=torch.float64),
+        "heading_rad": torch.zeros(1, dtype=torch.float64),
+    }
+    u = torch.zeros(1, 1, 2, dtype=torch.float64)
+    u[..., 1] = 50.0
+    p1 = bounded_rollout(u, state, 0.1, "vehicle")[0, 0].numpy()
+    beta = p1[1] / 0.1**2
+    assert beta == pytest.approx(expected * math.tanh(50.0), rel=1e-9)
+    assert p1[0] == pytest.approx(speed * 0.1, rel=1e-12)

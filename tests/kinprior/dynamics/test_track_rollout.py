@@ -1,4 +1,4 @@
-"""kinprior.track_rollout, kinematics.state_prefix, and the rollout / LQR reading the feasible set."""
+"""kinprior.track_rollout and the rollout / LQR reading the feasible set."""
 
 from __future__ import annotations
 
@@ -27,20 +27,6 @@ def _state(n, speed, heading, acc=None):
     if acc is not None:
         st["acceleration_mps2"] = torch.as_tensor(acc, dtype=torch.float64)
     return st
-
-
-def test_state_prefix_differences_are_the_state_numpy_and_torch():
-    p, v, a = np.array([3.0, -1.0]), np.array([12.0, 4.0]), np.array([-2.0, 1.5])
-    pre = state_prefix(p, v, a, 0.1)
-    # by hand: the last point is p, the last velocity difference v, the acceleration difference a
-    np.testing.assert_allclose(pre[-1], p)
-    v_diff = (pre[1:] - pre[:-1]) / 0.1
-    np.testing.assert_allclose(v_diff[-1], v, atol=1e-12)
-    np.testing.assert_allclose((v_diff[1] - v_diff[0]) / 0.1, a, atol=1e-9)
-    pt = state_prefix(torch.tensor(p), torch.tensor(v), torch.tensor(a), 0.1)
-    np.testing.assert_allclose(pt.numpy(), pre)
-    batch = state_prefix(np.stack([p, p]), np.stack([v, -v]), np.stack([a, a]), 0.1)
-    assert batch.shape == (2, 3, 2)
 
 
 def test_feasible_targets_are_reproduced_exactly():

@@ -98,6 +98,11 @@ def test_worst_violation_and_summary():
     assert s["speed"]["trajectories_violating"] == 0.5
     assert s["all"]["infeasible_rate"] == 0.5
     assert "speed" in rep.summary_table()
+    # the speed excess (60 - 50 m/s on every entry) and nothing on the quantities not exceeded
+    assert s["speed"]["mean_excess"] == pytest.approx(10.0) and s["speed"]["max_excess"] == pytest.approx(10.0)
+    clean = audit(straight(), DT).summary()
+    for q in QUANTITIES:
+        assert clean[q] == {"trajectories_violating": 0.0, "violating_steps": 0, "mean_excess": 0.0, "max_excess": 0.0}
 
 
 def test_history_catches_a_jump_at_the_start():
@@ -414,3 +419,26 @@ def test_the_measured_tolerance_with_a_history_per_trajectory():
     far = near + [-40.0, 0.0]  # the history ends 45 m behind the first point: a jump
     rep = audit(traj, 0.1, "vehicle", history_m=np.stack([near, far, near]), tolerance=MEASURED)
     assert list(rep.feasible) == [True, False, True]
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0], ids=["speeding_up", "braking"])
+def test_violation_sides_for_limits_below_one(sign):
+    """Limits under 1 m/s^2 (a custom class): speeding up at 0.8 m/s^2 exceeds the longitudinal
+    acceleration limit 0.5, braking at 0.8 m/s^2 the deceleration limit 0.4; each excess is
+    named on its own side at every acceleration entry, with the signed value."""
+    import dataclasses
+
+    lim = dataclasses.replace(
+        default_limits("vehicle"), max_longitudinal_acceleration_mps2=0.5, max_longitudinal_deceleration_mps2=0.4
+    )
+    t = np.arange(30) * 0.1
+    x = 15.0 * t + sign * 0.5 * 0.8 * t**2  # 15 m/s, stays well above standstill
+    rep = audit(np.stack([x, np.zeros(30)], -1), 0.1, lim)
+    rows = [v for v in rep.violations() if v["quantity"] == "longitudinal_acceleration"]
+    side = "max_longitudinal_acceleration_mps2" if sign > 0 else "max_longitudinal_deceleration_mps2"
+    assert [v["limit"] for v in rows] == [side]
+    (v,) = rows
+    assert v["steps"] == 28 and (v["first_step"], v["last_step"]) == (2, 29)
+    assert v["worst_value"] == pytest.approx(sign * 0.8, abs=1e-6)
+    assert v["limit_value"] == pytest.approx(0.5 if sign > 0 else 0.4)
+    assert v["excess"] == pytest.approx(0.3 if sign > 0 else 0.4, abs=1e-6)

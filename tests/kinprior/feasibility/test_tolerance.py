@@ -38,3 +38,16 @@ def test_the_policy_name_is_an_enum_and_its_value_is_taken():
     assert STRICT.name == "strict" and f"{STRICT.name}" == "strict"
     with pytest.raises(KinpriorInputError, match="'strict' or 'position'"):
         TolerancePolicy("lenient")
+
+
+def test_the_default_gate_is_the_class_gate():
+    """``gate_speed_mps`` 0 (the default) judges curvature from the class's own gate (0.6 m/s for a
+    vehicle) up, not from any higher speed; STRICT always judges from the class gate."""
+    above = circle(2.0, 0.8, DT, 30)  # 0.5 1/m at 0.8 m/s: above a car's 0.6 m/s gate
+    below = circle(2.0, 0.5, DT, 30)  # the same circle at 0.5 m/s: below it
+    for policy in (STRICT, TolerancePolicy(ToleranceName.STRICT), TolerancePolicy(ToleranceName.POSITION)):
+        assert policy.gate_speed_mps == 0.0
+        assert not audit(above, DT, "vehicle", tolerance=policy).feasible
+        assert audit(below, DT, "vehicle", tolerance=policy).feasible
+    # the probe: a position policy's gate above 0.8 m/s forgives the same trajectory
+    assert audit(above, DT, "vehicle", tolerance=TolerancePolicy(ToleranceName.POSITION, 0.0, 1.0)).feasible

@@ -138,3 +138,49 @@ def test_tconcat_joins_batched_series_along_time(name):
     assert out.shape == (2, 3, 6)
     np.testing.assert_array_equal(out[..., :4], a)
     np.testing.assert_array_equal(out[..., 4:], b)
+
+
+def test_state_prefix_points_by_hand_numpy_and_torch():
+    """``[p - v dt - (v - a dt) dt, p - v dt, p]`` written out for one state with every component
+    non-zero, and its differences giving the state back (the audit's conventions)."""
+    import torch
+
+    p, v, a, dt = np.array([3.0, -1.0]), np.array([12.0, 4.0]), np.array([-2.0, 1.5]), 0.1
+    # p1 = p - v dt = (1.8, -1.4); p0 = p1 - (v - a dt) dt = (1.8 - 1.22, -1.4 - 0.385)
+    expected = np.array([[0.58, -1.785], [1.8, -1.4], [3.0, -1.0]])
+    pre = K.state_prefix(p, v, a, dt)
+    np.testing.assert_allclose(pre, expected, atol=1e-12)
+    v_diff = np.diff(pre, axis=0) / dt
+    np.testing.assert_allclose(v_diff[-1], v, atol=1e-10)
+    np.testing.assert_allclose(np.diff(v_diff, axis=0)[0] / dt, a, atol=1e-8)
+    pt = K.state_prefix(torch.tensor(p), torch.tensor(v), torch.tensor(a), dt)
+    np.testing.assert_allclose(pt.numpy(), expected, atol=1e-12)
+    batch = K.state_prefix(np.stack([p, p]), np.stack([v, -v]), np.stack([a, a]), dt)
+    assert batch.shape == (2, 3, 2)
+    np.testing.assert_allclose(batch[0], expected, atol=1e-12)
+    np.testing.assert_allclose(np.diff(batch[1], axis=0)[-1] / dt, -v, atol=1e-10)
+
+
+@pytest.mark.parametrize("name", ["numpy", "torch", "casadi"])
+def test_prepend_history_puts_the_history_first_on_every_backend(name):
+    """(H,) history before a (T,) series (a column for CasADi), and broadcast over a batch."""
+    from kinprior.kinematics.backend import Backend, prepend_history
+
+    history, series = np.array([1.0, 2.0, 3.0]), np.array([4.0, 5.0, 6.0, 7.0])
+    if name == "casadi":
+        ca = pytest.importorskip("casadi")
+        s = ca.SX.sym("s", 4)
+        out = prepend_history(Backend("casadi"), history, s)
+        assert out.shape == (7, 1)
+        got = np.asarray(ca.Function("f", [s], [out])(series)).ravel()
+    elif name == "torch":
+        import torch
+
+        got = prepend_history(Backend("torch"), history, torch.tensor(np.stack([series, -series]))).numpy()
+        np.testing.assert_array_equal(got[1], np.r_[history, -series])
+        got = got[0]
+    else:
+        got = prepend_history(Backend("numpy"), history, np.stack([series, -series]))
+        np.testing.assert_array_equal(got[1], np.r_[history, -series])
+        got = got[0]
+    np.testing.assert_array_equal(got, np.r_[history, series])

@@ -90,6 +90,17 @@ def test_metrics_reject_bad_input():
         prediction_metrics(np.zeros((2, 3, 4, 2)), np.zeros((2, 4)), np.zeros((2, 4, 2)))
     with pytest.raises(ValueError, match="NaN"):
         prediction_metrics(np.full((1, 1, 4, 2), np.nan), np.ones((1, 1)), np.zeros((1, 4, 2)))
+    # ground truth: NaN where the mask says missing is fine, NaN at a valid step is not
+    gt = np.zeros((1, 4, 2))
+    gt[0, 2] = np.nan
+    mask = np.array([[True, True, False, True]])
+    out = prediction_metrics(np.ones((1, 1, 4, 2)), np.ones((1, 1)), gt, mask)
+    assert out["mADE10"][0] == pytest.approx(np.sqrt(2.0))
+    with pytest.raises(ValueError, match="ground truth"):
+        prediction_metrics(np.ones((1, 1, 4, 2)), np.ones((1, 1)), gt)
+    gt[0, 2] = np.inf
+    with pytest.raises(ValueError, match="ground truth"):
+        prediction_metrics(np.ones((1, 1, 4, 2)), np.ones((1, 1)), gt, np.ones((1, 4), bool))
 
 
 def test_feasibility_metrics_flag_the_infeasible_mode():
@@ -136,15 +147,18 @@ def test_verdict_metrics_count_distinct_infeasible_modes_and_their_projections()
 
     f0, pre0 = _cv_sample(10.0, 0.3)
     f1, pre1 = _cv_sample(6.0, -1.0)
-    kink0, kink1a, kink1b = f0.copy(), f1.copy(), f1.copy()
+    kink0, kink1a, kink1b, kink1c = f0.copy(), f1.copy(), f1.copy(), f1.copy()
     kink0[8:] += [0.0, 1.5]  # a 1.5 m sideways jump: infeasible after any state
     kink1a[5:] += [1.0, 0.0]
     kink1b[12:] += [-0.8, 0.8]
-    pred = np.stack([np.stack([kink0, kink0, f0]), np.stack([kink1a, f1, kink1b])])  # (2, 3, T, 2)
+    kink1c[3:] += [0.0, -1.2]
+    # sample 0: a mode, its copy and a feasible one; sample 1: three distinct infeasible modes
+    pred = np.stack([np.stack([kink0, kink0, f0]), np.stack([kink1a, kink1b, kink1c])])  # (2, 3, T, 2)
     pre = np.stack([pre0, pre1])
     out = verdict_metrics(pred, ["vehicle", "vehicle"], 0.1, pre)
-    assert out["strict_infeasible_rate_after_state"] == pytest.approx(4 / 6)
-    assert out["projection_distance_n"] + out["projection_distance_failed"] == 3  # kink0 once, kink1a, kink1b
+    assert out["strict_infeasible_rate_after_state"] == pytest.approx(5 / 6)
+    # kink0 once (its copy not again), and each of kink1a, kink1b, kink1c
+    assert out["projection_distance_n"] + out["projection_distance_failed"] == 4
     assert out["projection_distance_median_m"] > 0.1
     clean = verdict_metrics(np.stack([np.stack([f0, f0, f0]), np.stack([f1, f1, f1])]), ["vehicle"] * 2, 0.1, pre)
     assert clean["strict_infeasible_rate_after_state"] == 0.0
