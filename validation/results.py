@@ -29,7 +29,8 @@ VARIANTS = {
     "A2": "A2S + S2A and relations (no GSF)",
     "B1": "no physics query in the decoder",
     "B2": "no physics losses",
-    "bev": "the track-derived BEV on (use_bev)",
+    "bev": "the track-derived BEV on (use_bev), its convolution adapter over the map",
+    "bev_linear": "the BEV on with the linear adapter: the raw channels sampled, no convolution over the map",
     "bounded": "R3: bounded-rollout head with the physics losses",
     "bounded_no_physics_losses": "R2: bounded-rollout head without the physics losses",
 }
@@ -52,7 +53,7 @@ TABLES = (
         "--out runs/select/data --splits train=0.7,val=0.3 --seed 0\n"
         "taskset -c 0 .venv/bin/python -m validation.campaign --data runs/select/data "
         "--out runs/ablations_av1_1core --ledger docs/ledgers/av1_ablations_1core.jsonl --minutes 15 "
-        "--threads 1 --seeds 0 1 2 --variants B3 A1 A2 B1 B2 bev bounded bounded_no_physics_losses",
+        "--threads 1 --seeds 0 1 2 --variants B3 A1 A2 B1 B2 bev bev_linear bounded bounded_no_physics_losses",
     ),
     (
         "docs/ledgers/bench_ablations.jsonl",

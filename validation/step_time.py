@@ -104,8 +104,20 @@ def run(args) -> dict:
             for rows in batches[:2]:
                 train_step(model, model, opt, split.batch(rows), cfg, 1.0)
         profile_table = prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=15, max_name_column_width=45)
+    flops = None
+    if args.flops:  # the work of one step of new: multiply-adds of the dense products x 2 (FlopCounterMode)
+        from torch.utils.flop_counter import FlopCounterMode
+
+        rollout.compile_rollout(False)
+        model, opt = models["new"]
+        counter = FlopCounterMode(display=False)
+        with counter:
+            train_step(model, model, opt, split.batch(batches[0]), cfg, 1.0)
+        by_op = {str(k): int(v) for k, v in counter.get_flop_counts().get("Global", {}).items()}
+        flops = {"total": int(counter.get_total_flops()), "by_op": by_op}
     rollout.compile_rollout(False)
     return {
+        "flops": flops,
         "times": {k: summary(v) for k, v in times.items()},
         "compile_s": compile_s,
         "compiled": compiled,
@@ -123,6 +135,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--compile-rollout", action="store_true", help="the new step compiles the rollout step")
     parser.add_argument("--allocator", type=int, default=0, metavar="N", help="also N child processes per setting")
     parser.add_argument("--profile", action="store_true", help="then profile 2 steps of new (torch.profiler)")
+    parser.add_argument("--flops", action="store_true", help="then count the FLOPs of one step of new")
     parser.add_argument("--only-new", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--no-retain", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--json", action="store_true", help=argparse.SUPPRESS)
@@ -145,6 +158,15 @@ def main(argv: list[str] | None = None) -> int:
     t, n = res["times"].get("today"), res["times"]["new"]
     if t:
         print(f"  new / today: median {n['median'] / t['median']:.2f}, mean {n['mean'] / t['mean']:.2f}")
+    if res["flops"]:
+        f = res["flops"]
+        med = n["median"]
+        by_size = sorted(f["by_op"].items(), key=lambda kv: -kv[1])
+        ops = ", ".join(f"{k.split('.')[-1]} {v / 1e9:.2f}" for k, v in by_size)
+        print(
+            f"  work of one step: {f['total'] / 1e9:.2f} GFLOP ({ops}; attention kernels not counted): "
+            f"{f['total'] / 1e9 / med:.1f} GFLOP/s at the median step of new"
+        )
     if res["profile"]:
         print(res["profile"])
     if args.allocator:

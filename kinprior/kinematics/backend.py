@@ -144,7 +144,7 @@ def prepend_history(xp: Backend, history: Any, series: Any) -> Any:
     if xp.name == "casadi":
         import casadi
 
-        return casadi.vertcat(casadi.DM(np.asarray(history, dtype=float).reshape(-1, 1)), series)
+        return casadi.vertcat(casadi.DM(np.asarray(history, dtype=float).ravel()), series)  # a column
     if xp.name == "torch":
         import torch
 

@@ -338,25 +338,34 @@ def test_a_curvature_state_implies_the_centripetal_acceleration(heading):
     np.testing.assert_allclose((pre[2] - pre[1]) / 0.1, 10.0 * np.array([np.cos(heading), np.sin(heading)]), atol=1e-9)
 
 
-def test_the_eager_step_runs_silently_while_compilation_is_off():
-    """With :func:`compile_rollout` off, a rollout under autograd takes the eager step directly
-    (no compilation attempted, so no fallback warning)."""
-    import warnings
+def test_the_eager_step_runs_while_compilation_is_off(monkeypatch):
+    """With :func:`compile_rollout` off, a rollout under autograd never calls the compiled step,
+    even where one was made earlier in the process; switched on, every step goes through it."""
+    from kinprior.dynamics import rollout_step
 
-    from kinprior.dynamics import rollout
+    calls = []
 
-    assert not rollout.bounded_rollout_is_compiled()
+    def spy(*args):
+        calls.append(1)
+        return rollout_step._squash_step(*args)
+
+    monkeypatch.setattr(rollout_step, "_COMPILED_STEP", spy)
+    monkeypatch.setattr(rollout_step, "_USE_COMPILED", False)
     u = torch.randn(3, 8, 2, dtype=torch.float64, requires_grad=True)
     state = {
         "position_m": torch.zeros(3, 2, dtype=torch.float64),
         "speed_mps": torch.full((3,), 5.0, dtype=torch.float64),
         "heading_rad": torch.zeros(3, dtype=torch.float64),
     }
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        out = bounded_rollout(u, state, 0.1, "vehicle")
-    out.sum().backward()
-    assert torch.isfinite(u.grad).all()
+    eager = bounded_rollout(u, state, 0.1, "vehicle")
+    assert calls == []
+    monkeypatch.setattr(rollout_step, "_USE_COMPILED", True)
+    spied = bounded_rollout(u, state, 0.1, "vehicle")
+    assert len(calls) == 8
+    torch.testing.assert_close(spied, eager, rtol=0, atol=0)
+    with torch.no_grad():  # inference: the eager step even while on
+        bounded_rollout(u, state, 0.1, "vehicle")
+    assert len(calls) == 8
 
 
 @pytest.mark.parametrize(
