@@ -138,3 +138,12 @@ def test_turning_rows_by_hand_on_a_circle(turn):
     np.testing.assert_allclose((rp - rm) * u / 2, turn * cross, rtol=1e-9)
     violated, kept = (rp, rm) if turn > 0 else (rm, rp)
     assert np.all(violated > 0) and np.all(kept < 0)
+
+
+def test_solver_rows_are_immutable():
+    """A row is shared between the solvers' setups: its bounds cannot be changed in place."""
+    import dataclasses
+
+    _, rows = _rows("ipm", "vehicle", 0.0)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        rows[0].upper = 0.0
