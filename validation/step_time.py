@@ -93,6 +93,28 @@ def run(args) -> dict:
                 compile_s += dt if (name == "new" and compiled and i == 0) else 0.0
             else:
                 times[name].append(dt)
+    phases = None
+    if args.phases:  # where one step of new goes: forward, loss, backward, clipping + AdamW
+        from siptraj.training.losses import siptraj_loss
+
+        rollout.compile_rollout(compiled)
+        model, opt = models["new"]
+        rows_t: list[tuple[float, float, float, float]] = []
+        for rows in batches:
+            batch = split.batch(rows)
+            t0 = time.perf_counter()
+            out = model(batch)
+            t1 = time.perf_counter()
+            loss = siptraj_loss(out, batch, cfg)
+            t2 = time.perf_counter()
+            opt.zero_grad(set_to_none=True)
+            loss.total.backward()
+            t3 = time.perf_counter()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+            opt.step()
+            rows_t.append((t1 - t0, t2 - t1, t3 - t2, time.perf_counter() - t3))
+        med = np.median(np.asarray(rows_t[2:]), axis=0)
+        phases = dict(zip(("forward", "loss", "backward", "clip + AdamW"), med.tolist()))
     profile_table = ""
     if args.profile:  # where the new step goes: 2 more steps of it under torch.profiler, by self time
         from torch.profiler import ProfilerActivity, profile
@@ -117,6 +139,7 @@ def run(args) -> dict:
         flops = {"total": int(counter.get_total_flops()), "by_op": by_op}
     rollout.compile_rollout(False)
     return {
+        "phases": phases,
         "flops": flops,
         "times": {k: summary(v) for k, v in times.items()},
         "compile_s": compile_s,
@@ -136,6 +159,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--allocator", type=int, default=0, metavar="N", help="also N child processes per setting")
     parser.add_argument("--profile", action="store_true", help="then profile 2 steps of new (torch.profiler)")
     parser.add_argument("--flops", action="store_true", help="then count the FLOPs of one step of new")
+    parser.add_argument("--phases", action="store_true", help="then time forward, loss, backward, AdamW apart")
     parser.add_argument("--only-new", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--no-retain", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--json", action="store_true", help=argparse.SUPPRESS)
@@ -158,6 +182,10 @@ def main(argv: list[str] | None = None) -> int:
     t, n = res["times"].get("today"), res["times"]["new"]
     if t:
         print(f"  new / today: median {n['median'] / t['median']:.2f}, mean {n['mean'] / t['mean']:.2f}")
+    if res["phases"]:
+        total = sum(res["phases"].values())
+        parts = ", ".join(f"{k} {1e3 * v:.0f} ms ({100 * v / total:.0f} %)" for k, v in res["phases"].items())
+        print(f"  one step of new by phase (medians of {args.steps} steps, timed apart): {parts}")
     if res["flops"]:
         f = res["flops"]
         med = n["median"]

@@ -197,3 +197,25 @@ def test_displacement_scale_by_hand():
     assert FEASIBLE_SET["jerk"].displacement_scale(dt) == pytest.approx(dt**3 / 8, rel=1e-15)
     assert FEASIBLE_SET["curvature"].displacement_scale(dt) is None
     assert FEASIBLE_SET["lateral_acceleration"].displacement_scale(dt) is None
+
+
+@pytest.mark.parametrize("cls", ["vehicle", "large_vehicle", "cyclist", "pedestrian"])
+def test_holds_is_inclusive_at_every_bound(cls):
+    """A value exactly at its bound holds, one just beyond it does not, on each side of every
+    constraint (a norm's value is its magnitude, so only its upper side exists); ``excess`` is 0
+    at the bound and positive beyond it."""
+    lim = default_limits(cls)
+    for c in FEASIBLE_SET:
+        u, lo = c.upper_limit(lim), c.lower_limit(lim)
+        if not (np.isfinite(u) and np.isfinite(lo)):
+            continue
+        at = [u] if c.kind == ConstraintKind.NORM else [u, -lo]
+        beyond = (
+            [u * (1 + 1e-9) + 1e-12]
+            if c.kind == ConstraintKind.NORM
+            else [u * (1 + 1e-9) + 1e-12, -lo * (1 + 1e-9) - 1e-12]
+        )
+        assert c.holds(np.array(at), lim).all(), (c.name, at)
+        assert not c.holds(np.array(beyond), lim).any(), (c.name, beyond)
+        np.testing.assert_array_equal(c.excess(np.array(at), lim, lambda x: np.maximum(x, 0.0)), 0.0)
+        assert (c.excess(np.array(beyond), lim, lambda x: np.maximum(x, 0.0)) > 0).all(), c.name

@@ -391,3 +391,20 @@ def test_a_full_turn_from_rest_of_acceleration_uses_the_whole_bound(speed, expec
     beta = p1[1] / 0.1**2
     assert beta == pytest.approx(expected * math.tanh(50.0), rel=1e-9)
     assert p1[0] == pytest.approx(speed * 0.1, rel=1e-12)
+
+
+def test_compilation_is_off_in_a_fresh_process():
+    """Nothing is compiled unless asked: a new process starts with the eager step, and a rollout
+    under autograd there runs without a warning (no compilation attempted, none failed)."""
+    code = (
+        "import warnings; warnings.simplefilter('error'); import torch\n"
+        "from kinprior.dynamics import rollout\n"
+        "assert not rollout.bounded_rollout_is_compiled()\n"
+        "u = torch.zeros(2, 4, 2, requires_grad=True)\n"
+        "st = {'position_m': torch.zeros(2, 2), 'speed_mps': torch.ones(2), 'heading_rad': torch.zeros(2)}\n"
+        "rollout.bounded_rollout(u, st, 0.1, 'vehicle').sum().backward()\n"
+        "print('eager', rollout.bounded_rollout_is_compiled())\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "eager False"
