@@ -46,6 +46,7 @@ VARIANTS: dict[str, dict] = {
     "bev": {"use_bev": True},
     # a cheaper scene grounding: the raw channels sampled directly (no convolution over the map)
     "bev_linear": {"use_bev": True, "bev_adapter": "linear"},
+    "no_bev": {"use_bev": False},
 }
 
 #: variants evaluated from another variant's trained weights (same training, another output)

@@ -33,6 +33,8 @@ VARIANTS = {
     "bev_linear": "the BEV on with the linear adapter: the raw channels sampled, no convolution over the map",
     "bounded": "R3: bounded-rollout head with the physics losses",
     "bounded_no_physics_losses": "R2: bounded-rollout head without the physics losses",
+    "no_bev": "the BEV off (the cpu preset has it on)",
+    "positions": "the positions head (R1) with the physics losses",
 }
 
 #: Argoverse's columns: (key, label, percent?)
@@ -58,7 +60,8 @@ TABLES = (
     (
         "docs/ledgers/bench_ablations.jsonl",
         "Synthetic benchmark (1,500 held-out validation scenes, preset cpu, 6 min per run on one core; "
-        "the paper's nuScenes-style metrics)",
+        "the paper's nuScenes-style metrics; the cpu preset's B3 is the bounded head with its BEV, so "
+        "R3 = B3, R2 = B2, and the positions head is R1)",
         (
             ("mADE5", "mADE5 (m)", False),
             ("mADE10", "mADE10 (m)", False),
@@ -70,7 +73,7 @@ TABLES = (
         "--train 6000 --val 1500 --test 0 --seed 0\n"
         "taskset -c 1 .venv/bin/python -m validation.campaign --data runs/bench/data --preset cpu "
         "--out runs/ablations_bench --ledger docs/ledgers/bench_ablations.jsonl --minutes 6 --threads 1 "
-        "--seeds 0 1 2 --variants B3 A1 A2 B1 B2 bev bounded bounded_no_physics_losses",
+        "--seeds 0 1 2 --variants B3 A1 A2 B1 B2 no_bev positions",
     ),
     (
         "docs/ledgers/av1_ablations.jsonl",

@@ -119,4 +119,4 @@ def initial_state(
 def scale_to(vec: torch.Tensor, bound: torch.Tensor) -> torch.Tensor:
     """(..., 2) scaled to norm <= bound (...) (unchanged inside)."""
     n = K.speed_components(vec[..., 0], vec[..., 1])
-    return vec * torch.clamp(bound / torch.clamp(n, min=1e-300), max=1.0)[..., None]
+    return vec * torch.clamp(bound / torch.clamp(n, min=torch.finfo(n.dtype).tiny), max=1.0)[..., None]

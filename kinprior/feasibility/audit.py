@@ -153,9 +153,12 @@ class AuditReport:
             upper, lower = self.limit_fields.get(q, (q, None))
             offset = self.n_points - ex.shape[-1] if self.n_points else 0
             for i in np.flatnonzero((ex > 0).any(axis=-1)):
-                sides = [(upper, ex[i] > 0)] if lower is None else [(upper, (ex[i] > 0) & (val[i] >= 0))]
-                if lower is not None:
-                    sides.append((lower, (ex[i] > 0) & (val[i] < 0)))
+                over = ex[i] > 0
+                if lower is None:
+                    sides = [(upper, over)]
+                else:  # an interval: a non-negative value exceeds its upper bound, a negative one its lower
+                    up = val[i] >= 0
+                    sides = [(upper, over & up), (lower, over & ~up)]
                 for name, hit in sides:
                     k = np.flatnonzero(hit)
                     if not k.size:
@@ -343,15 +346,15 @@ def _within_tolerance(
     if tolerance.gate_speed_mps > gate_speed_mps(lim):
         lim_t = with_gate_speed(lim, tolerance.gate_speed_mps)
     change = np.full(flat.shape[0], np.nan)
-    feasible_flat = strict.copy().reshape(-1)
+    feasible_flat = strict.ravel().copy()
     if lim_t is not lim:  # strictly feasible once the policy's gate applies: feasible, no solve
-        cand = np.flatnonzero((~strict & ~hopeless).reshape(-1))
+        cand = np.flatnonzero(~strict & ~hopeless)
         if cand.size:
             h_c = None if hist_flat is None else hist_flat[cand]
             gated_ok = strict_verdict(flat[cand], h_c, dt_s, lim_t, np.float64, feasible_set=feasible_set)
             feasible_flat[cand[gated_ok]] = True
             change[cand[gated_ok]] = 0.0
-    idx = np.flatnonzero((~feasible_flat.reshape(batch) & ~hopeless).reshape(-1))
+    idx = np.flatnonzero(~feasible_flat.reshape(batch) & ~hopeless)
     if idx.size:
         h_i = None if hist_flat is None else hist_flat[idx]
         result = project_validated(flat[idx], h_i, dt_s, lim_t, np.ones(p.shape[-2]), feasible_set=feasible_set)

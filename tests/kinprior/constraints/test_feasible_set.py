@@ -219,3 +219,13 @@ def test_holds_is_inclusive_at_every_bound(cls):
         assert not c.holds(np.array(beyond), lim).any(), (c.name, beyond)
         np.testing.assert_array_equal(c.excess(np.array(at), lim, lambda x: np.maximum(x, 0.0)), 0.0)
         assert (c.excess(np.array(beyond), lim, lambda x: np.maximum(x, 0.0)) > 0).all(), c.name
+
+
+def test_an_interval_reports_the_side_of_each_value():
+    """``limit_of`` for an interval: the upper bound for values >= 0 (0 included), the lower for
+    negative ones (a cyclist speeds up at up to 5 m/s^2 and brakes at up to 8)."""
+    lim = default_limits("cyclist")
+    c = FEASIBLE_SET["longitudinal_acceleration"]
+    assert c.kind == ConstraintKind.INTERVAL
+    np.testing.assert_array_equal(c.limit_of(np.array([0.0, 2.0, -2.0, -0.0]), lim), [5.0, 5.0, 8.0, 5.0])
+    np.testing.assert_array_equal(FEASIBLE_SET["speed"].limit_of(np.array([0.0, 3.0]), lim), [lim.max_speed_mps] * 2)

@@ -110,13 +110,19 @@ def test_gate_floor_is_the_documented_smooth_maximum():
     assert gate_floor(den, 0.0, np.sqrt) is den  # no floor: untouched
 
 
+@pytest.mark.parametrize("zero_bound", [False, True], ids=["vehicle", "no_turning_class"])
 @pytest.mark.parametrize("turn", [1.0, -1.0], ids=["left", "right"])
-def test_turning_rows_by_hand_on_a_circle(turn):
+def test_turning_rows_by_hand_on_a_circle(turn, zero_bound):
     """A vehicle on a circle of radius 2 m at 5 m/s (curvature 0.5 > 0.3, above the gate): the
     entries' cross product by hand, ``cross = |c| |a|`` with ``|c| = rho sin(theta) / dt`` and
     ``|a| = 2 rho (1 - cos(theta)) / dt^2`` (``theta = s dt / rho``), read back from the rows
-    (``(r_+ - r_-) u R / 2``, R = 1); the side turned towards is violated, the other is not."""
+    (``(r_+ - r_-) u R / 2``, R = 1; a class allowed no curvature at all, u = 0, is scaled by R
+    alone); the side turned towards is violated, the other is not."""
+    import dataclasses
+
     lim = default_limits("vehicle")
+    if zero_bound:
+        lim = dataclasses.replace(lim, max_curvature_1pm=0.0)
     rho, speed = 2.0, 5.0
     theta = speed * DT / rho
     ang = theta * np.arange(T)
@@ -134,8 +140,8 @@ def test_turning_rows_by_hand_on_a_circle(turn):
     f = ca.Function("f", [P, R], [plus.expr, minus.expr])
     rp, rm = (np.asarray(x).ravel() for x in f(p, np.ones(n)))
     cross = rho * np.sin(theta) / DT * 2 * rho * (1 - np.cos(theta)) / DT**2
-    u = FEASIBLE_SET["curvature"].upper_limit(lim)
-    np.testing.assert_allclose((rp - rm) * u / 2, turn * cross, rtol=1e-9)
+    unit = 1.0 if zero_bound else 0.3  # a car's 0.3 1/m; no bound to scale by: 1
+    np.testing.assert_allclose((rp - rm) * unit / 2, turn * cross, rtol=1e-9)
     violated, kept = (rp, rm) if turn > 0 else (rm, rp)
     assert np.all(violated > 0) and np.all(kept < 0)
 
@@ -147,3 +153,46 @@ def test_solver_rows_are_immutable():
     _, rows = _rows("ipm", "vehicle", 0.0)
     with pytest.raises(dataclasses.FrozenInstanceError):
         rows[0].upper = 0.0
+
+
+@pytest.mark.parametrize("cls", ["vehicle", "large_vehicle", "cyclist", "pedestrian"])
+def test_the_interior_point_keeps_every_side_that_can_bind(cls):
+    """``"ipm"`` rows, derived by hand from the limits table: a norm is a row (unbounded where its
+    limit is inf);
+    a constraint implied by a norm keeps each side whose bound is below the norm's (a large
+    vehicle's or a cyclist's speeding-up limit is below its total, its braking limit is not) and
+    is a row iff one side is kept; a turning constraint with a finite bound and gate gives two."""
+    lim = default_limits(cls)
+    _, rows = _rows("ipm", cls, 0.0)
+    by_name: dict[str, list] = {}
+    for r in rows:
+        by_name.setdefault(r.constraint, []).append(r)
+    expected = set()
+    for c in FEASIBLE_SET:
+        u, lo = c.upper_limit(lim), c.lower_limit(lim)
+        if c.kind == ConstraintKind.TURNING:
+            if math.isfinite(u) and math.isfinite(lim.min_speed_for_curvature_mps):
+                expected.add(c.name)
+                assert sorted(r.side for r in by_name[c.name]) == [-1, 1]
+            continue
+        if c.kind == ConstraintKind.NORM:  # always a row, unbounded where its limit is inf
+            expected.add(c.name)
+            (r,) = by_name[c.name]
+            assert math.isfinite(r.upper) == math.isfinite(u), (c.name, r.upper)
+            continue
+        if c.implied_by:
+            cap = FEASIBLE_SET[c.implied_by].upper_limit(lim)
+            keep_u, keep_lo = u < cap, lo < cap
+        else:
+            keep_u, keep_lo = math.isfinite(u), math.isfinite(lo)
+        if not (keep_u or keep_lo):
+            assert c.name not in by_name, c.name
+            continue
+        expected.add(c.name)
+        (r,) = by_name[c.name]
+        assert math.isfinite(r.upper) == keep_u, (c.name, r.upper)
+        assert math.isfinite(r.lower) == keep_lo, (c.name, r.lower)
+    assert set(by_name) == expected
+    if cls in ("large_vehicle", "cyclist"):  # the one-sided case is exercised
+        (r,) = by_name["longitudinal_acceleration"]
+        assert math.isfinite(r.upper) and not math.isfinite(r.lower)

@@ -408,3 +408,18 @@ def test_compilation_is_off_in_a_fresh_process():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "eager False"
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_scale_to_keeps_the_inside_and_puts_the_outside_on_the_bound(dtype):
+    """``scale_to``: a vector inside its bound unchanged, one outside scaled along itself onto
+    the bound, the zero vector zero, with finite gradients everywhere."""
+    from kinprior.dynamics.rollout_state import scale_to
+
+    vec = torch.tensor([[3.0, 4.0], [0.3, -0.4], [0.0, 0.0], [-6.0, 8.0]], dtype=dtype, requires_grad=True)
+    bound = torch.tensor([2.5, 1.0, 1.0, 10.0], dtype=dtype)
+    out = scale_to(vec, bound)
+    want = torch.tensor([[1.5, 2.0], [0.3, -0.4], [0.0, 0.0], [-6.0, 8.0]], dtype=dtype)
+    torch.testing.assert_close(out, want)
+    out.sum().backward()
+    assert torch.isfinite(vec.grad).all()

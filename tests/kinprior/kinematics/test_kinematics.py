@@ -184,3 +184,14 @@ def test_prepend_history_puts_the_history_first_on_every_backend(name):
         np.testing.assert_array_equal(got[1], np.r_[history, -series])
         got = got[0]
     np.testing.assert_array_equal(got, np.r_[history, series])
+
+
+def test_the_direction_regulariser_at_its_own_speed():
+    """``c / sqrt(|c|^2 + eps^2)`` with the documented eps = 1e-6 m/s: at |c| = 1e-6 m/s the
+    longitudinal part of a unit acceleration along c is 1 / sqrt(2); at 1 m/s it is 1 within 1e-12."""
+    ax, ay = np.array([1.0, 1.0]), np.array([0.0, 0.0])
+    cx, cy = np.array([1e-6, 1.0]), np.array([0.0, 0.0])
+    lon, lat = K.longitudinal_lateral_components(cx, cy, ax, ay)
+    assert lon[0] == pytest.approx(2**-0.5, rel=1e-12)
+    assert lon[1] == pytest.approx(1.0, abs=1e-12)
+    np.testing.assert_array_equal(lat, 0.0)
