@@ -442,3 +442,18 @@ def test_violation_sides_for_limits_below_one(sign):
     assert v["worst_value"] == pytest.approx(sign * 0.8, abs=1e-6)
     assert v["limit_value"] == pytest.approx(0.5 if sign > 0 else 0.4)
     assert v["excess"] == pytest.approx(0.3 if sign > 0 else 0.4, abs=1e-6)
+
+
+def test_a_value_exactly_at_its_limit_is_not_a_violation_step():
+    """Steps of exactly 12.5 m every 0.25 s (50 m/s, a vehicle's limit, exact in binary) and one
+    of 15 m (60 m/s): one violating speed entry, the at-limit ones not counted, and the
+    trajectory without the long step strictly feasible."""
+    steps = np.full(12, 12.5)
+    at_limit = np.stack([np.r_[0.0, np.cumsum(steps)], np.zeros(13)], -1)
+    assert audit(at_limit, 0.25, "vehicle").strictly_feasible
+    steps[6] = 15.0
+    p = np.stack([np.r_[0.0, np.cumsum(steps)], np.zeros(13)], -1)
+    rep = audit(p, 0.25, "vehicle")
+    (v,) = [v for v in rep.violations() if v["quantity"] == "speed"]
+    assert (v["steps"], v["first_step"], v["last_step"]) == (1, 7, 7)
+    assert rep.summary()["speed"]["violating_steps"] == 1
