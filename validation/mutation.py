@@ -18,7 +18,9 @@ into a git worktree of HEAD, runs that module's tests (:data:`TARGETS`, ``pytest
 calls the mutant *killed* if a test fails or the run passes its time limit (3 x the unmutated run
 + 60 s), *survived* otherwise. The unmutated, unparsed modules are checked first (they must pass).
 Prints the score (killed / run) and every survivor (file, line, mutation); ``--out`` writes them as
-JSON. An equivalent mutant (one that changes no behaviour) counts as a survivor: the score is a
+JSON, with the commit. ``--rerun FILE`` runs an earlier run's survivors again, found by file,
+mutation and the text of their line, so edits elsewhere do not move them; one whose line has
+changed is reported as gone. An equivalent mutant (one that changes no behaviour) counts as a survivor: the score is a
 lower bound.
 """
 
@@ -75,6 +77,8 @@ class Mutation:
     node_index: int
     line: int
     what: str
+    #: the text of the mutated line (stripped): what ``--rerun`` finds the point by after edits
+    context: str = ""
 
 
 def _skipped_nodes(tree: ast.AST) -> set[int]:
@@ -140,16 +144,46 @@ def _apply(node: ast.AST) -> None:
 
 def mutation_points(path: Path) -> list[Mutation]:
     """Every mutation point of one module."""
-    tree = ast.parse(path.read_text())
+    source = path.read_text()
+    tree = ast.parse(source)
+    lines = source.splitlines()
     skip = _skipped_nodes(tree)
     rel = path.relative_to(ROOT).as_posix()
     out = []
     for i, node in enumerate(ast.walk(tree)):
         if id(node) in skip:
             continue
+        line = getattr(node, "lineno", 0)
         for what in _describe(node):
-            out.append(Mutation(rel, i, getattr(node, "lineno", 0), what))
+            out.append(Mutation(rel, i, line, what, lines[line - 1].strip() if line else ""))
     return out
+
+
+def rerun_points(points: list[Mutation], earlier: dict) -> tuple[list[Mutation], list[dict]]:
+    """The survivors of an earlier run (its ``--out`` JSON) among today's points, found by file,
+    mutation and the text of their line (the nearest node index where several match), so that
+    edits elsewhere in a module do not move them; a survivor whose line no longer exists is
+    returned apart, as gone. Runs written before the line text was recorded are read at the
+    commit they name (``git show``)."""
+    rev = earlier.get("commit")
+    picks, gone, used = [], [], set()
+    for r in earlier["results"]:
+        if r["killed"]:
+            continue
+        context = r.get("context")
+        if context is None:
+            old = subprocess.run(
+                ["git", "show", f"{rev or 'HEAD'}:{r['path']}"], cwd=ROOT, capture_output=True, text=True
+            )
+            context = old.stdout.splitlines()[r["line"] - 1].strip() if old.returncode == 0 else ""
+        same = [m for m in points if (m.path, m.what, m.context) == (r["path"], r["what"], context) and m not in used]
+        if not same:
+            gone.append(r)
+            continue
+        m = min(same, key=lambda m: abs(m.node_index - r["node_index"]))
+        used.add(m)
+        picks.append(m)
+    return picks, gone
 
 
 def mutated_source(source: str, m: Mutation | None) -> str:
@@ -189,8 +223,9 @@ def main(argv=None) -> int:
     ap.add_argument("--out", help="write the results (every mutant and its outcome) as JSON here")
     ap.add_argument(
         "--rerun",
-        help="the JSON of an earlier run (--out): run its survivors again (the modules must be unchanged since)",
+        help="the JSON of an earlier run (--out): run its survivors again, found by the text of their line",
     )
+    ap.add_argument("--rerun-at", help="the commit an earlier run without a recorded commit mutated (its lines)")
     args = ap.parse_args(argv)
     modules = sorted({p for pattern in TARGETS for p in ROOT.glob(pattern) if p.name != "__init__.py"})
     points = [m for p in modules for m in mutation_points(p)]
@@ -201,21 +236,25 @@ def main(argv=None) -> int:
         print(f"total {len(points)}")
         return 0
     picks = random.Random(args.seed).sample(points, min(args.mutants, len(points)))
+    gone: list[dict] = []
     if args.rerun:
-        known = {(m.path, m.node_index, m.what): m for m in points}
-        earlier = json.loads(Path(args.rerun).read_text())["results"]
-        picks = [known[(r["path"], r["node_index"], r["what"])] for r in earlier if not r["killed"]]
+        earlier = json.loads(Path(args.rerun).read_text())
+        if args.rerun_at:
+            earlier["commit"] = args.rerun_at
+        picks, gone = rerun_points(points, earlier)
+        for r in gone:
+            print(f"gone (its line changed since): {r['path']}:{r['line']} {r['what']}")
     with tempfile.TemporaryDirectory() as tmp:
         tree = Path(tmp) / "tree"
         add = ["git", "worktree", "add", "--detach", str(tree), "HEAD"]
         subprocess.check_call(add, cwd=ROOT, stdout=subprocess.DEVNULL)
         try:
-            return _run(tree, modules, picks, args)
+            return _run(tree, modules, picks, args, gone)
         finally:
             subprocess.call(["git", "worktree", "remove", "--force", str(tree)], cwd=ROOT)
 
 
-def _run(tree: Path, modules: list[Path], picks: list[Mutation], args) -> int:
+def _run(tree: Path, modules: list[Path], picks: list[Mutation], args, gone: list[dict]) -> int:
     """Baseline (every target unparsed, tests pass), then each mutant in turn."""
     originals = {p.relative_to(ROOT).as_posix(): p.read_text() for p in modules}
     for rel, src in originals.items():
@@ -245,7 +284,9 @@ def _run(tree: Path, modules: list[Path], picks: list[Mutation], args) -> int:
         if not r["killed"]:
             print(f"  survived: {r['path']}:{r['line']} {r['what']}")
     if args.out:
-        Path(args.out).write_text(json.dumps({"seed": args.seed, "results": results}, indent=1))
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+        record = {"seed": args.seed, "commit": head, "results": results, "gone": gone}
+        Path(args.out).write_text(json.dumps(record, indent=1))
     return 0
 
 
