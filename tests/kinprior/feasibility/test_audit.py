@@ -457,3 +457,25 @@ def test_a_value_exactly_at_its_limit_is_not_a_violation_step():
     (v,) = [v for v in rep.violations() if v["quantity"] == "speed"]
     assert (v["steps"], v["first_step"], v["last_step"]) == (1, 7, 7)
     assert rep.summary()["speed"]["violating_steps"] == 1
+
+
+def test_curvature_is_judged_from_exactly_the_gate_speed():
+    """A zigzag whose central speed is exactly the gate (0.5 m steps forward every 0.5 s, +-1 cm
+    sideways: ``|p_{k+1} - p_{k-1}| / (2 dt)`` = 1.0 m/s, exact in binary) and whose curvature
+    (0.16 1/m) exceeds a custom class's 0.1: both the audit and the strict check judge it at the
+    gate itself; a gate a hair above forgives it in both."""
+    import dataclasses
+
+    from kinprior.feasibility.strict import is_feasible
+
+    base = dataclasses.replace(
+        default_limits("vehicle"), max_curvature_1pm=0.1, max_yaw_rate_radps=10.0, min_speed_for_curvature_mps=1.0
+    )
+    k = np.arange(16)
+    p = np.stack([0.5 * k, np.where(k % 2 == 0, 0.01, -0.01)], -1)
+    rep = audit(p, 0.5, base)
+    assert rep.violated("curvature") and not rep.strictly_feasible
+    assert not is_feasible(p, 0.5, base, dtype=np.float64)  # float64: a decision this close to a bound
+    above = dataclasses.replace(base, min_speed_for_curvature_mps=1.0 + 1e-9)
+    assert audit(p, 0.5, above).strictly_feasible
+    assert is_feasible(p, 0.5, above, dtype=np.float64)
