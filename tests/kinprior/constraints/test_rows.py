@@ -20,13 +20,36 @@ from kinprior.feasibility.audit import audit_quantities  # noqa: E402
 T, DT = 12, 0.1
 
 
+def _limits(cls: str):
+    """A class's limits; ``"under_one"``: a custom class whose speeding-up and lateral limits are
+    below 1 m/s^2 (0.5 and 0.4) and whose braking limit equals its total (so that side is dropped);
+    ``"braking_under_one"``: braking at most 0.6 m/s^2, speeding up at the total (dropped)."""
+    import dataclasses
+
+    car = default_limits("vehicle")
+    if cls == "under_one":
+        return dataclasses.replace(
+            car,
+            max_longitudinal_acceleration_mps2=0.5,
+            max_lateral_acceleration_mps2=0.4,
+            max_longitudinal_deceleration_mps2=car.max_total_acceleration_mps2,
+        )
+    if cls == "braking_under_one":  # the other way round: speeding up is dropped, braking kept
+        return dataclasses.replace(
+            car,
+            max_longitudinal_acceleration_mps2=car.max_total_acceleration_mps2,
+            max_longitudinal_deceleration_mps2=0.6,
+        )
+    return default_limits(cls)
+
+
 def _rows(style: str, cls: str, margin: float):
     P = ca.SX.sym("p", T, 2)
     xp = K.backend_of(P)
     px, py = xp.components(P)
     d = K.differences(px, py, DT, T, xp)
     R = ca.SX.sym("R", int(d.cx.shape[0]))
-    return P, solver_rows(d, R, default_limits(cls), margin, style)
+    return P, solver_rows(d, R, _limits(cls), margin, style)
 
 
 def _side(bound: float, c, lim, style: str) -> float:
@@ -73,11 +96,12 @@ def test_a_margin_tightens_every_bound_by_its_share():
             assert b.upper == pytest.approx(0.9 * a.upper, rel=1e-12)
 
 
-@pytest.mark.parametrize("cls", ["vehicle", "cyclist", "pedestrian", "large_vehicle"])
+@pytest.mark.parametrize("cls", ["vehicle", "cyclist", "pedestrian", "large_vehicle", "under_one", "braking_under_one"])
 def test_each_style_scales_its_rows_as_documented(cls):
-    """``"ipm"``: every row O(1), a norm's bound ``m^2`` and a signed row's larger kept side ``m``;
-    ``"ipopt"``: a norm scaled by ``2 u`` and signed rows in m/s^2 (scale 1)."""
-    lim, m = default_limits(cls), 0.95
+    """``"ipm"``: every row O(1), a norm's bound ``m^2`` and a signed row's larger kept side ``m``
+    (also for limits under 1 m/s^2, with the other side dropped); ``"ipopt"``: a norm scaled by
+    ``2 u`` and signed rows in m/s^2 (scale 1)."""
+    lim, m = _limits(cls), 0.95
     _, ipm = _rows("ipm", cls, 1 - m)
     _, ipopt = _rows("ipopt", cls, 1 - m)
     for r in ipm:

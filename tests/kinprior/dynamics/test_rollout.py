@@ -423,3 +423,15 @@ def test_scale_to_keeps_the_inside_and_puts_the_outside_on_the_bound(dtype):
     torch.testing.assert_close(out, want)
     out.sum().backward()
     assert torch.isfinite(vec.grad).all()
+
+
+def test_compile_rollout_without_an_argument_switches_it_on():
+    """``compile_rollout()`` means on (making the compiled step is lazy: nothing compiles until a
+    rollout under autograd runs); ``compile_rollout(False)`` off again."""
+    from kinprior.dynamics import rollout
+
+    try:
+        assert rollout.compile_rollout() is True and rollout.bounded_rollout_is_compiled()
+    finally:
+        assert rollout.compile_rollout(False) is False
+    assert not rollout.bounded_rollout_is_compiled()

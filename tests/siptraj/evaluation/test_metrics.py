@@ -180,3 +180,21 @@ def test_feasibility_metrics_count_small_excesses():
     assert out["infeasible_rate"] == 0.5 and out["infeasible_rate_speed"] == 0.5
     assert out["mean_excess_speed"] == pytest.approx(0.5, rel=1e-9)
     assert out["mean_excess_jerk"] == 0.0
+
+
+def test_the_nuscenes_miss_rate_ignores_missing_steps():
+    """A mode within 1 m of the valid ground truth at every step is no miss, whatever the
+    prediction does at a step the mask says is missing (its ground truth NaN here); a mode 3 m off
+    at one valid step is a miss."""
+    T = 6
+    gt = np.zeros((2, T, 2))
+    gt[:, 3] = np.nan
+    mask = np.ones((2, T), bool)
+    mask[:, 3] = False
+    pred = np.zeros((2, 1, T, 2))
+    pred[:, 0, :, 1] = 1.0
+    pred[:, 0, 3] = 50.0  # wild, but at the missing step
+    pred[1, 0, 5, 1] = 3.0  # a miss at a valid step
+    n = nuscenes_metrics(pred, np.ones((2, 1)), gt, mask, ks=(1,))
+    np.testing.assert_array_equal(n["MissRateTopK_2_1"], [0.0, 1.0])
+    np.testing.assert_allclose(n["MinADE_1"], [1.0, 1.4])
