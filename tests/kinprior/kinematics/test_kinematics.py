@@ -195,3 +195,14 @@ def test_the_direction_regulariser_at_its_own_speed():
     assert lon[0] == pytest.approx(2**-0.5, rel=1e-12)
     assert lon[1] == pytest.approx(1.0, abs=1e-12)
     np.testing.assert_array_equal(lat, 0.0)
+
+
+def test_differences_are_immutable():
+    """A trajectory's differences are shared by every constraint judging it: none can replace a
+    component in place."""
+    import dataclasses
+
+    p = np.cumsum(np.ones((8, 2)), axis=0)
+    d = K.differences(p[:, 0], p[:, 1], 0.1, 8, K.backend_of(p))
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        d.vx = d.vx * 2
