@@ -2,20 +2,41 @@
 
     python -m validation.bench_siptraj_latency --preset paper --threads 2
 
-Batch 1, 32 agents (paper preset), the preset's BEV; median over ``--repeats`` timed forwards
-after warm-up, under ``torch.inference_mode``. Target for the paper preset: < 100 ms per scene
-(the 10 Hz budget). ``--profile`` prints the top operations of one more forward by self time.
+Batch 1, 32 agents (paper preset), the preset's BEV, under ``torch.inference_mode``: two models
+with the same weights, ``today`` (every deformable attention sampling by ``grid_sample``, as
+before the gather path) and ``new`` (:func:`siptraj.model.layers.deformable.sample_and_pool`
+where the map has enough channels), timed in turn on the same batch after warm-up; median, mean,
+p90 and max of each, and the ratios. Target for the paper preset: < 100 ms per scene (the 10 Hz
+budget). ``--profile`` prints the top operations of one more forward of ``new`` by self time.
 """
 
 from __future__ import annotations
 
 import argparse
-import statistics
 import time
 
+import numpy as np
 import torch
 
 import siptraj
+from siptraj.model.layers.deformable import DeformableBEVAttention
+
+
+def todays_sampling(model: torch.nn.Module) -> torch.nn.Module:
+    """The model as it sampled the BEV before the gather path: ``grid_sample`` in every deformable
+    attention, the adapter's map in its input layout (the same weights, the same outputs up to
+    rounding)."""
+    if model.bev_adapter is not None:
+        model.bev_adapter.channels_last = False
+    for m in model.modules():
+        if isinstance(m, DeformableBEVAttention):
+            m.gather_min_channels = 10**9
+    return model
+
+
+def summary_ms(t: list[float]) -> str:
+    a = np.asarray(t)
+    return f"median {np.median(a):.1f}, mean {a.mean():.1f}, p90 {np.percentile(a, 90):.1f}, max {a.max():.1f}"
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -27,26 +48,33 @@ def main(argv: list[str] | None = None) -> None:
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     cfg = siptraj.SIPTrajConfig.preset(args.preset)
-    torch.manual_seed(0)
-    model = siptraj.SIPTraj(cfg).eval()
+    models = {}
+    for name in ("today", "new"):
+        torch.manual_seed(0)
+        models[name] = siptraj.SIPTraj(cfg).eval()
+    todays_sampling(models["today"])
+    model = models["new"]
     batch = siptraj.example_batch(cfg, batch_size=1, seed=0)
-    times = []
+    times: dict[str, list[float]] = {name: [] for name in models}
     with torch.inference_mode():
-        for _ in range(3):
-            model(batch)
-        for _ in range(args.repeats):
-            t0 = time.perf_counter()
-            model(batch)
-            times.append(1e3 * (time.perf_counter() - t0))
-    times.sort()
+        diff = (models["new"](batch).trajectories - models["today"](batch).trajectories).abs().max().item()
+        for _ in range(2):
+            for m in models.values():
+                m(batch)
+        for _ in range(args.repeats):  # interleaved: a change of the machine's speed hits both
+            for name, m in models.items():
+                t0 = time.perf_counter()
+                m(batch)
+                times[name].append(1e3 * (time.perf_counter() - t0))
     print(
         f"preset {cfg.name}: {model.parameter_count():,} parameters; batch 1, {batch.agent_hist.shape[1]} agents, "
-        f"BEV {tuple(batch.bev.shape[1:])}; {args.threads} threads"
+        f"BEV {tuple(batch.bev.shape[1:])}; {args.threads} threads; {args.repeats} forwards each, interleaved"
     )
-    print(
-        f"latency ms: median {statistics.median(times):.1f}  p90 {times[int(0.9 * (len(times) - 1))]:.1f}  "
-        f"min {times[0]:.1f}  ({args.repeats} runs)"
-    )
+    for name, t in times.items():
+        print(f"  {name:5s} latency ms: {summary_ms(t)}")
+    t, n = np.asarray(times["today"]), np.asarray(times["new"])
+    print(f"  new / today: median {np.median(n) / np.median(t):.2f}, mean {n.mean() / t.mean():.2f}")
+    print(f"  largest difference of the modes, new against today: {diff:.2e} m")
     if args.profile:
         from torch.profiler import ProfilerActivity, profile
 

@@ -6,10 +6,13 @@ training samples in turn (A, B, A, B, ...), so a change of the machine's speed h
 
 * ``today``: the step as of 2026-12-20 before this benchmark: deterministic algorithms with
   their NaN fill of every new tensor, the BEV adapter's 1x1 layer on the full map
-  (``defer_pointwise = False``), the eager rollout step.
+  (``defer_pointwise = False``), ``grid_sample`` in every deformable attention, the eager
+  rollout step.
 * ``new``: no NaN fill (``torch.utils.deterministic.fill_uninitialized_memory = False``, as
   ``siptraj.training.train`` sets it; exact), the 1x1 layer applied to the samples
-  (``siptraj.model.layers.deformable.DeferredBEV``, exact up to rounding) and, with
+  (``siptraj.model.layers.deformable.DeferredBEV``, exact up to rounding), the deformable
+  attentions' sampling as one gather of channels-last rows
+  (``siptraj.model.layers.deformable.sample_and_pool``, equal up to rounding) and, with
   ``--compile-rollout`` (what the demo trains with), the bounded rollout's step compiled by
   ``torch.compile`` (``kinprior.dynamics.rollout.compile_rollout``; its compilation is timed
   apart and left out of the per-step figures).
@@ -42,6 +45,7 @@ import torch
 from kinprior.dynamics import rollout
 from siptraj.config import SIPTrajConfig
 from siptraj.data.dataset import load_split
+from siptraj.model.layers.deformable import DeformableBEVAttention
 from siptraj.model.network import SIPTraj
 from siptraj.training.train import fit_model_anchors, retain_freed_memory, train_step
 
@@ -63,6 +67,10 @@ def build(cfg: SIPTrajConfig, split, today: bool):
     model = SIPTraj(cfg)
     if model.bev_adapter is not None:
         model.bev_adapter.defer_pointwise = not today
+        model.bev_adapter.channels_last = not today
+    for m in model.modules():  # today: every deformable attention samples by grid_sample
+        if isinstance(m, DeformableBEVAttention) and today:
+            m.gather_min_channels = 10**9
     fit_model_anchors(model, split)
     return model, torch.optim.AdamW(model.parameters(), lr=1e-4, fused=True)
 

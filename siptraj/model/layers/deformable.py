@@ -1,4 +1,5 @@
-"""Deformable attention on a BEV feature map, in pure PyTorch (``grid_sample``).
+"""Deformable attention on a BEV feature map, in pure PyTorch (``grid_sample``, or a gather of
+channels-last rows, :func:`sample_and_pool`).
 
 For query ``q`` with reference point ``p_q`` (metres, target frame) and head ``h``::
 
@@ -11,6 +12,19 @@ linear, projecting after sampling equals projecting the map first: the map is pr
 ``D`` channels once per forward (:class:`~siptraj.model.modules.bev.BEVAdapter`), every deformable
 attention samples that shared map, and its per-head ``W_V^h`` acts on the samples. The map is
 never resampled per target.
+
+**Two ways to sample and pool.** ``grid_sample`` reads the map channel by channel: every corner
+of every point touches one cache line per channel, which on a many-channel map (the paper
+preset's 256 x 128 x 128 BEV, the cpu preset's 64-channel adapter output) costs far more than
+the arithmetic. :func:`sample_and_pool` reads the map channels-last instead: the bilinear
+corner weights of the ``s`` points of a head, times the head's attention weights, are the
+``per_sample_weights`` of one ``embedding_bag`` over the ``4 s`` corner rows (each a contiguous
+run of ``C`` channels), so sampling and pooling are one pass and the ``(B, C, L_q, h, s)``
+samples are never formed. It is the same sum (zeros outside the map, ``align_corners=False``),
+in another order: equal to ``grid_sample`` then pooling within float rounding (tested, values
+and gradients). It is used from :data:`GATHER_MIN_CHANNELS` channels up, on a map laid out
+channels-last (the BEV adapter returns it so, once per forward); below that ``grid_sample``'s
+per-channel planes are faster.
 """
 
 from __future__ import annotations
@@ -51,6 +65,52 @@ class DeferredBEV:
         return torch.einsum("vc,bchw->bvhw", self.weight, self.x) + self.bias[None, :, None, None]
 
 
+#: From this many channels the deformable attention samples by :func:`sample_and_pool` (module
+#: docstring); below it, by ``grid_sample``.
+GATHER_MIN_CHANNELS = 16
+
+
+def corner_rows(grid: torch.Tensor, H: int, W: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """The bilinear corners of normalised grid points (``align_corners=False``, zeros outside):
+    (B, P, 2) -> flat row indices (B, P, 4) into the (B H W) rows of a channels-last map (clamped
+    into the map; their weight is 0 outside it) and the corner weights (B, P, 4).
+
+    With ``x = ((g_x + 1) W - 1) / 2``, ``x_0 = floor(x)``, ``f_x = x - x_0`` (and so in y), the
+    corners ``(x_0, y_0), (x_0 + 1, y_0), (x_0, y_0 + 1), (x_0 + 1, y_0 + 1)`` weigh
+    ``(1 - f_x)(1 - f_y), f_x (1 - f_y), (1 - f_x) f_y, f_x f_y``.
+    """
+    B = grid.shape[0]
+    x = ((grid[..., 0] + 1.0) * W - 1.0) * 0.5
+    y = ((grid[..., 1] + 1.0) * H - 1.0) * 0.5
+    x0, y0 = torch.floor(x), torch.floor(y)
+    fx, fy = x - x0, y - y0
+    x0, y0 = x0.long(), y0.long()
+    xs = torch.stack((x0, x0 + 1, x0, x0 + 1), -1)
+    ys = torch.stack((y0, y0, y0 + 1, y0 + 1), -1)
+    gx, gy = 1.0 - fx, 1.0 - fy
+    w = torch.stack((gx * gy, fx * gy, gx * fy, fx * fy), -1)
+    inside = (xs >= 0) & (xs < W) & (ys >= 0) & (ys < H)
+    rows = ys.clamp(0, H - 1) * W + xs.clamp(0, W - 1)
+    rows = rows + (torch.arange(B, device=grid.device) * (H * W)).view(B, *([1] * (rows.dim() - 1)))
+    return rows, w * inside
+
+
+def sample_and_pool(x: torch.Tensor, grid: torch.Tensor, a: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``sum_s a_qhs B(x)(g_qhs)``, bilinear with zeros outside, as one ``embedding_bag`` over
+    channels-last rows (module docstring), and the pooled in-map share ``sum_s a_qhs B(1)(g_qhs)``.
+
+    Shapes: x (B, C, H, W) (channels-last in memory for speed; any layout works), grid
+    (B, L_q, h s, 2), a (B, L_q, h, s) -> pooled (B, L_q, h, C), share (B, L_q, h, 1).
+    """
+    B, C, H, W = x.shape
+    _, Lq, h, s = a.shape
+    rows, w = corner_rows(grid.reshape(B, Lq * h * s, 2), H, W)
+    w = (w * a.reshape(B, Lq * h * s, 1)).reshape(B * Lq * h, s * 4)
+    table = x.permute(0, 2, 3, 1).reshape(B * H * W, C)  # a view when x is channels-last
+    pooled = F.embedding_bag(rows.reshape(B * Lq * h, s * 4), table, per_sample_weights=w, mode="sum")
+    return pooled.view(B, Lq, h, C), w.sum(-1).view(B, Lq, h, 1)
+
+
 def target_to_grid(points_m: torch.Tensor, bev_from_target: torch.Tensor) -> torch.Tensor:
     """Apply the (B, 3, 3) homogeneous maps to (B, ..., 2) points -> (B, ..., 2) grid coordinates."""
     B = points_m.shape[0]
@@ -79,6 +139,8 @@ class DeformableBEVAttention(nn.Module):
             raise ValueError(f"hidden size {dim} is not divisible by n_heads {n_heads}")
         self.dim, self.n_heads, self.n_points, self.offset_scale_m = dim, n_heads, n_points, offset_scale_m
         self.head_dim = dim // n_heads
+        #: sample by :func:`sample_and_pool` from this many channels up (``grid_sample`` below)
+        self.gather_min_channels = GATHER_MIN_CHANNELS
         self.value_channels = dim if value_channels is None else value_channels
         self.offsets = nn.Linear(dim, n_heads * n_points * 2)
         self.weights = nn.Linear(dim, n_heads * n_points)
@@ -105,8 +167,12 @@ class DeformableBEVAttention(nn.Module):
         points = reference_m[:, :, None, None, :] + dp  # (B, Lq, h, s, 2)
         grid = target_to_grid(points, bev_from_target).view(B, Lq, h * s, 2)
         a = torch.softmax(self.weights(query).view(B, Lq, h, s), dim=-1)
-        if isinstance(bev_value, DeferredBEV):  # sample x, then W pooled + b B(1)
-            x = bev_value.x
+        x = bev_value.x if isinstance(bev_value, DeferredBEV) else bev_value
+        if x.shape[1] >= self.gather_min_channels:  # one gather of channels-last rows (module docstring)
+            pooled, share = sample_and_pool(x, grid, a)
+            if isinstance(bev_value, DeferredBEV):  # W pooled + b B(1)
+                pooled = pooled @ bev_value.weight.t() + share * bev_value.bias
+        elif isinstance(bev_value, DeferredBEV):  # sample x, then W pooled + b B(1)
             sampled = F.grid_sample(x, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
             share = F.grid_sample(x.new_ones(B, 1, *x.shape[2:]), grid, padding_mode="zeros", align_corners=False)
             pooled = torch.einsum("bdqhs,bqhs->bqhd", sampled.view(B, x.shape[1], Lq, h, s), a)

@@ -6,7 +6,7 @@ import torch
 from torch import nn
 
 from siptraj.config import DataConfig, EncoderConfig
-from siptraj.model.layers.deformable import DeferredBEV
+from siptraj.model.layers.deformable import GATHER_MIN_CHANNELS, DeferredBEV
 
 
 class BEVAdapter(nn.Module):
@@ -20,12 +20,20 @@ class BEVAdapter(nn.Module):
     nonlinear; with ``defer_pointwise`` (the default) the 1x1 layer is returned unapplied, as a
     :class:`DeferredBEV`, and applied to the samples instead (the same values up to float
     rounding, tested; ``defer_pointwise = False`` is the former, full-map computation).
+
+    A map of at least :data:`~siptraj.model.layers.deformable.GATHER_MIN_CHANNELS` channels is
+    returned channels-last in memory (its shape stays (B, C, H, W)), the layout the deformable
+    attentions gather rows from: ``conv`` computes it so from a channels-last input (a copy of
+    the few input channels), ``linear`` copies the map once per forward unless the batch already
+    holds it so (:meth:`siptraj.data.dataset.Split.batch` does).
     """
 
     def __init__(self, encoder: EncoderConfig, data: DataConfig) -> None:
         super().__init__()
         self.kind = encoder.bev_adapter
         self.defer_pointwise = True
+        #: hand out a map of GATHER_MIN_CHANNELS or more channels channels-last (class docstring)
+        self.channels_last = True
         if self.kind == "conv":
             D = encoder.hidden_dim
             self.net = nn.Sequential(nn.Conv2d(data.bev_channels, D, 3, padding=1), nn.ReLU(), nn.Conv2d(D, D, 1))
@@ -37,6 +45,8 @@ class BEVAdapter(nn.Module):
     def forward(self, bev: torch.Tensor) -> torch.Tensor | DeferredBEV:
         """(B, C_b, H, W) BEV features -> the encoded map (a :class:`DeferredBEV` for ``conv``
         with ``defer_pointwise``); shapes in the class docstring."""
+        if self.channels_last and self.out_channels >= GATHER_MIN_CHANNELS:
+            bev = bev.contiguous(memory_format=torch.channels_last)
         if self.kind == "conv" and self.defer_pointwise:
             pointwise = self.net[2]
             return DeferredBEV(self.net[1](self.net[0](bev)), pointwise.weight[:, :, 0, 0], pointwise.bias)
