@@ -172,10 +172,13 @@ def rerun_points(points: list[Mutation], earlier: dict) -> tuple[list[Mutation],
             continue
         context = r.get("context")
         if context is None:
-            old = subprocess.run(
-                ["git", "show", f"{rev or 'HEAD'}:{r['path']}"], cwd=ROOT, capture_output=True, text=True
-            )
-            context = old.stdout.splitlines()[r["line"] - 1].strip() if old.returncode == 0 else ""
+            if not rev:
+                raise SystemExit("--rerun: this run records neither its lines nor its commit; give --rerun-at REV")
+            old = subprocess.run(["git", "show", f"{rev}:{r['path']}"], cwd=ROOT, capture_output=True, text=True)
+            text = old.stdout.splitlines()
+            if old.returncode != 0 or not 0 < r["line"] <= len(text):
+                raise SystemExit(f"--rerun: cannot read {r['path']}:{r['line']} at {rev} ({old.stderr.strip()})")
+            context = text[r["line"] - 1].strip()
         same = [m for m in points if (m.path, m.what, m.context) == (r["path"], r["what"], context) and m not in used]
         if not same:
             gone.append(r)
@@ -285,7 +288,10 @@ def _run(tree: Path, modules: list[Path], picks: list[Mutation], args, gone: lis
             print(f"  survived: {r['path']}:{r['line']} {r['what']}")
     if args.out:
         head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
-        record = {"seed": args.seed, "commit": head, "results": results, "gone": gone}
+        status = ["git", "status", "--porcelain", "--", *sorted({r["path"] for r in results})]
+        dirty = bool(subprocess.run(status, cwd=ROOT, capture_output=True, text=True).stdout.strip())
+        # the mutants are made from the working tree's files: "dirty" says they differ from the commit
+        record = {"seed": args.seed, "commit": head, "dirty": dirty, "results": results, "gone": gone}
         Path(args.out).write_text(json.dumps(record, indent=1))
     return 0
 

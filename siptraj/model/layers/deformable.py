@@ -23,8 +23,8 @@ run of ``C`` channels), so sampling and pooling are one pass and the ``(B, C, L_
 samples are never formed. It is the same sum (zeros outside the map, ``align_corners=False``),
 in another order: equal to ``grid_sample`` then pooling within float rounding (tested, values
 and gradients). It is used from :data:`GATHER_MIN_CHANNELS` channels up, on a map laid out
-channels-last (the BEV adapter returns it so, once per forward); below that ``grid_sample``'s
-per-channel planes are faster.
+channels-last (the BEV adapter returns it so, once per forward); below that, or on a map in
+another layout (whose copy per call would cost more than it saves), ``grid_sample``.
 """
 
 from __future__ import annotations
@@ -168,7 +168,8 @@ class DeformableBEVAttention(nn.Module):
         grid = target_to_grid(points, bev_from_target).view(B, Lq, h * s, 2)
         a = torch.softmax(self.weights(query).view(B, Lq, h, s), dim=-1)
         x = bev_value.x if isinstance(bev_value, DeferredBEV) else bev_value
-        if x.shape[1] >= self.gather_min_channels:  # one gather of channels-last rows (module docstring)
+        gather = x.shape[1] >= self.gather_min_channels and x.is_contiguous(memory_format=torch.channels_last)
+        if gather:  # one gather of channels-last rows (module docstring); a copy per call would not pay
             pooled, share = sample_and_pool(x, grid, a)
             if isinstance(bev_value, DeferredBEV):  # W pooled + b B(1)
                 pooled = pooled @ bev_value.weight.t() + share * bev_value.bias

@@ -179,44 +179,45 @@ def test_solver_rows_are_immutable():
         rows[0].upper = 0.0
 
 
-@pytest.mark.parametrize("cls", ["vehicle", "large_vehicle", "cyclist", "pedestrian"])
+#: The interior point's rows per class, read off the limits table by hand (core/limits.py):
+#: the sides (upper, lower) it keeps of the two accelerations the total bounds, None for no
+#: row. A side is dropped where its limit is at least the total's: a car's 11.5 are all equal to
+#: its total, a large vehicle speeds up at 6 and turns at 7 under its total 9 (braking 9 is not
+#: under it), a cyclist speeds up at 5 under 8 (braking and turning 8 are not), a pedestrian's
+#: are all 9 = 9. Norms and turning rows: every class has speed, total and jerk rows (a
+#: pedestrian's jerk unbounded) and curvature / yaw-rate pairs except the pedestrian (inf).
+KEPT_SIDES = {
+    "vehicle": {"longitudinal_acceleration": None, "lateral_acceleration": None},
+    "large_vehicle": {"longitudinal_acceleration": (True, False), "lateral_acceleration": (True, True)},
+    "cyclist": {"longitudinal_acceleration": (True, False), "lateral_acceleration": None},
+    "pedestrian": {"longitudinal_acceleration": None, "lateral_acceleration": None},
+}
+
+
+@pytest.mark.parametrize("cls", list(KEPT_SIDES))
 def test_the_interior_point_keeps_every_side_that_can_bind(cls):
-    """``"ipm"`` rows, derived by hand from the limits table: a norm is a row (unbounded where its
-    limit is inf);
-    a constraint implied by a norm keeps each side whose bound is below the norm's (a large
-    vehicle's or a cyclist's speeding-up limit is below its total, its braking limit is not) and
-    is a row iff one side is kept; a turning constraint with a finite bound and gate gives two."""
-    lim = default_limits(cls)
+    """``"ipm"`` rows against :data:`KEPT_SIDES`, written from the limits table by hand: which
+    signed rows exist and which of their sides are bounded; the norms' rows (unbounded where the
+    limit is inf) and the turning pairs where the class has a finite bound."""
     _, rows = _rows("ipm", cls, 0.0)
     by_name: dict[str, list] = {}
     for r in rows:
         by_name.setdefault(r.constraint, []).append(r)
-    expected = set()
-    for c in FEASIBLE_SET:
-        u, lo = c.upper_limit(lim), c.lower_limit(lim)
-        if c.kind == ConstraintKind.TURNING:
-            if math.isfinite(u) and math.isfinite(lim.min_speed_for_curvature_mps):
-                expected.add(c.name)
-                assert sorted(r.side for r in by_name[c.name]) == [-1, 1]
-            continue
-        if c.kind == ConstraintKind.NORM:  # always a row, unbounded where its limit is inf
-            expected.add(c.name)
-            (r,) = by_name[c.name]
-            assert math.isfinite(r.upper) == math.isfinite(u), (c.name, r.upper)
-            continue
-        if c.implied_by:
-            cap = FEASIBLE_SET[c.implied_by].upper_limit(lim)
-            keep_u, keep_lo = u < cap, lo < cap
+    for name, sides in KEPT_SIDES[cls].items():
+        if sides is None:
+            assert name not in by_name, name
         else:
-            keep_u, keep_lo = math.isfinite(u), math.isfinite(lo)
-        if not (keep_u or keep_lo):
-            assert c.name not in by_name, c.name
-            continue
-        expected.add(c.name)
-        (r,) = by_name[c.name]
-        assert math.isfinite(r.upper) == keep_u, (c.name, r.upper)
-        assert math.isfinite(r.lower) == keep_lo, (c.name, r.lower)
+            (r,) = by_name[name]
+            assert (math.isfinite(r.upper), math.isfinite(r.lower)) == sides, name
+    for name in ("speed", "total_acceleration", "jerk"):
+        (r,) = by_name[name]
+        assert math.isfinite(r.upper) == (cls != "pedestrian" or name != "jerk"), name
+    turning = {"curvature", "yaw_rate"}
+    if cls == "pedestrian":
+        assert not turning & set(by_name)
+    else:
+        for name in turning:
+            assert sorted(r.side for r in by_name[name]) == [-1, 1], name
+    signed = {n for n, s in KEPT_SIDES[cls].items() if s is not None}
+    expected = {"speed", "total_acceleration", "jerk"} | signed | (set() if cls == "pedestrian" else turning)
     assert set(by_name) == expected
-    if cls in ("large_vehicle", "cyclist"):  # the one-sided case is exercised
-        (r,) = by_name["longitudinal_acceleration"]
-        assert math.isfinite(r.upper) and not math.isfinite(r.lower)

@@ -269,8 +269,9 @@ def test_saturated_turning_demands_stay_inside_every_turning_limit(agent_class, 
     braking, coasting and speeding up: the turn is held by the tightest of the lateral-acceleration,
     yaw-rate and curvature bounds at each step, so the trajectories pass the strict audit alone and
     after the rollout's implied prefix (a looser bound would let one of the three through). At
-    0.1 s the one-step jerk invariant (|a| <= 0.98 j_max dt) is below every class's lateral limit, so
-    the lateral bound itself only binds at the coarser 0.5 s (nuScenes' 2 Hz)."""
+    0.1 s the one-step jerk invariant (|a| <= 0.98 j_max dt) is below the lateral limit of every
+    class with a jerk limit (a pedestrian has none), so for those the lateral bound itself only
+    binds at the coarser 0.5 s (nuScenes' 2 Hz)."""
     from kinprior.constraints import FEASIBLE_SET
     from kinprior.core.limits import default_limits
     from kinprior.feasibility.strict import is_feasible

@@ -101,29 +101,30 @@ def test_the_layer_is_the_same_on_both_paths(deferred):
         torch.testing.assert_close(a, b, rtol=1e-9, atol=1e-10)
 
 
-def test_the_adapter_hands_out_a_channels_last_map_and_the_step_is_deterministic():
-    """The cpu preset's conv adapter output is channels-last in memory (the gather reads it as a
-    view); two identical training steps under deterministic algorithms give identical gradients."""
+def test_the_cpu_preset_takes_the_gather_and_matches_grid_sample():
+    """The cpu preset's conv adapter hands out a channels-last map, so its attentions gather; the
+    whole model's loss and gradients match the same weights sampling by ``grid_sample`` (the
+    adapter's ``channels_last`` off), within float32 rounding."""
     import siptraj
     from siptraj.training.losses import siptraj_loss
 
     cfg = siptraj.SIPTrajConfig.preset("cpu")
     batch = siptraj.example_batch(cfg, 2, seed=3)
-    grads = []
-    for _ in range(2):
-        torch.manual_seed(0)
-        model = siptraj.SIPTraj(cfg)
-        value = model.bev_adapter(batch.bev)
-        x = value.x if isinstance(value, DeferredBEV) else value
-        assert x.shape[1] >= deformable.GATHER_MIN_CHANNELS and x.is_contiguous(memory_format=torch.channels_last)
-        was = torch.are_deterministic_algorithms_enabled()
-        torch.use_deterministic_algorithms(True)
-        try:
-            loss = siptraj_loss(model(batch), batch, cfg).total
-            grads.append(torch.autograd.grad(loss, list(model.parameters()), allow_unused=True))
-        finally:
-            torch.use_deterministic_algorithms(was)
-    for a, b in zip(*grads):
+    torch.manual_seed(0)
+    model = siptraj.SIPTraj(cfg)
+    value = model.bev_adapter(batch.bev)
+    x = value.x if isinstance(value, DeferredBEV) else value
+    assert x.shape[1] >= deformable.GATHER_MIN_CHANNELS and x.is_contiguous(memory_format=torch.channels_last)
+    params = [p for p in model.parameters() if p.requires_grad]
+    results = []
+    for channels_last in (True, False):
+        model.bev_adapter.channels_last = channels_last
+        loss = siptraj_loss(model(batch), batch, cfg).total
+        results.append((loss.detach(), torch.autograd.grad(loss, params, allow_unused=True)))
+    (l1, g1), (l2, g2) = results
+    torch.testing.assert_close(l1, l2, rtol=1e-5, atol=1e-6)
+    scale = max(float(a.abs().max()) for a in g2 if a is not None)
+    for a, b in zip(g1, g2):
         assert (a is None) == (b is None)
         if a is not None:
-            assert torch.equal(a, b)
+            assert float((a - b).abs().max()) <= 1e-4 * scale
