@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from kinprior.kinematics import speed_components
 from siptraj.data.dataset import load_split
 from siptraj.evaluation.evaluate import predict
 from siptraj.evaluation.metrics import av2_metrics
@@ -76,7 +77,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  minADE6: a {s['mean_a']:.3f}, b {s['mean_b']:.3f} (one run's unpaired SE {s['unpaired_se_a']:.3f})")
     print(f"  b - a: {s['mean_diff']:+.3f} m, paired SE {s['se_diff']:.3f} m")
     print(f"  a better on {100 * s['a_better']:.1f} % of scenarios, b better on {100 * s['b_better']:.1f} %")
-    speed = np.linalg.norm(split.arrays["agent_vel"][:, 0], axis=-1)  # the target's, now
+    vel = split.arrays["agent_vel"][:, 0]  # the target's, now
+    speed = speed_components(vel[:, 0], vel[:, 1])
     d_all = res["b"][0] - res["a"][0]
     for lo, hi in ((0.0, 2.0), (2.0, 8.0), (8.0, 15.0), (15.0, np.inf)):
         sel = (speed >= lo) & (speed < hi)

@@ -116,11 +116,13 @@ def stats(values: list[float]) -> tuple[float, float, int]:
     return float(a.mean()), float(a.std(ddof=1)) if a.size > 1 else math.nan, int(a.size)
 
 
-def cell(mean: float, sd: float, percent: bool) -> str:
-    """``mean ± sd`` (percent values times 100)."""
+def cell(mean: float, sd: float, percent: bool, se: float = math.nan) -> str:
+    """``mean ± sd [se]`` (percent values times 100): the spread over seeds, then the mean over
+    runs of one run's per-scenario standard error where the evaluation reports it."""
     f, d = (100.0, 1) if percent else (1.0, 3)
     sd_text = "" if math.isnan(sd) else f" ± {f * sd:.{d}f}"
-    return f"{f * mean:.{d}f}{sd_text}"
+    se_text = "" if math.isnan(se) else f" [{f * se:.{d}f}]"
+    return f"{f * mean:.{d}f}{sd_text}{se_text}"
 
 
 def diff_cell(a: tuple[float, float, int], b: tuple[float, float, int], percent: bool) -> str:
@@ -146,7 +148,9 @@ def render_table(lines: list[dict], columns) -> str:
         cells = [name, str(len(rows))]
         for key, _, pct in cols:
             vals = [r["metrics"]["siptraj"][key] for r in rows if key in r["metrics"]["siptraj"]]
-            cells.append(cell(*stats(vals)[:2], pct) if vals else "-")
+            ses = [r["metrics"]["siptraj"][f"{key}_se"] for r in rows if f"{key}_se" in r["metrics"]["siptraj"]]
+            se = float(np.mean(ses)) if ses else math.nan
+            cells.append(cell(*stats(vals)[:2], pct, se) if vals else "-")
         cells.append(f"{np.mean([r['steps'] for r in rows]):.0f}")
         cells.append(f"{np.mean([r['train_seconds'] for r in rows]) / 60:.1f}")
         key, _, pct = columns[0]

@@ -46,6 +46,7 @@ from siptraj.data.scenes import (
     TRACK_BEV_CHANNELS,
     assign_splits,
     check_bev_channels,
+    split_jobs,
     parse_splits,
     samples_by_split,
     target_sample,
@@ -65,7 +66,6 @@ __all__ = [
 #: the tracks-only BEV's channels (:mod:`siptraj.data.scenes`)
 AV1_BEV_CHANNELS = TRACK_BEV_CHANNELS
 VEHICLE_SIZE_M = (4.6, 1.9)
-EVAL_SPLITS = ("val", "test")
 
 
 def _smoothed_scene(sc: AV1Scenario) -> tuple[SceneAgents, np.ndarray]:
@@ -185,13 +185,8 @@ def scenario_jobs(
     """The jobs of :func:`siptraj.data.scenes.samples_by_split`: chunks of 50 scenarios, each with
     its scenarios' splits; ``which`` maps a scenario id to its split (evaluation splits take the
     AGENT only)."""
-    jobs = []
-    chunk = 50
-    for k in range(0, len(scenarios), chunk):
-        part = scenarios[k : k + chunk]
-        kinds = [("agent" if which[s.scenario_id] in EVAL_SPLITS else targets) for s in part]
-        jobs.append(((part, data, kinds, min_history_frames), [which[s.scenario_id] for s in part]))
-    return jobs
+    names = [which[s.scenario_id] for s in scenarios]
+    return split_jobs(scenarios, names, "agent", targets, (data, min_history_frames), chunk=50)
 
 
 def import_av1(

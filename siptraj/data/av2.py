@@ -54,6 +54,7 @@ from siptraj.data.scenes import (
     MOVING_MIN_DISPLACEMENT_M,
     assign_splits,
     check_bev_channels,
+    split_jobs,
     samples_by_split,
     target_sample,
     write_scene_split,
@@ -78,7 +79,6 @@ AV2_FRAMES = 110
 AV2_HISTORY_FRAMES = 50
 #: ``--targets`` choices
 TARGETS = ("focal", "moving")
-EVAL_SPLITS = ("val", "test")
 #: the AV's track id in AV2 scenarios
 AV_TRACK_ID = "AV"
 #: scenarios per job of :func:`siptraj.data.scenes.samples_by_split`
@@ -249,13 +249,8 @@ def scenario_jobs(files: list[Path], splits: dict[str, float], seed: int, data: 
             raise KinpriorInputError(f"{p}: {seen[sid]} has the same scenario id {sid!r}", "scenario_id")
         seen[sid] = p
     which = assign_splits(list(seen), splits, seed)
-    jobs = []
-    for k in range(0, len(files), SCENARIO_CHUNK):
-        part = files[k : k + SCENARIO_CHUNK]
-        names = [which[scenario_id_of(p)] for p in part]
-        kinds = ["focal" if n in EVAL_SPLITS else targets for n in names]
-        jobs.append(((part, data, kinds, noise), names))
-    return jobs
+    names = [which[scenario_id_of(p)] for p in files]
+    return split_jobs(files, names, "focal", targets, (data, noise), chunk=SCENARIO_CHUNK)
 
 
 def import_av2(

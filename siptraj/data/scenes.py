@@ -43,9 +43,11 @@ __all__ = [
     "MOVING_MIN_DISPLACEMENT_M",
     "OCCUPANCY_RADIUS_M",
     "RAW_HISTORY_FILE",
+    "EVAL_SPLITS",
     "TRACK_BEV_CHANNELS",
     "assign_splits",
     "check_bev_channels",
+    "split_jobs",
     "disc_mask",
     "parse_splits",
     "samples_by_split",
@@ -272,6 +274,24 @@ def samples_by_split(
         if bar is not None:
             bar.close()
     return per_split
+
+
+#: The splits a model is scored on: they take the benchmark's own target only (the AGENT, the
+#: focal track), never the extra training targets.
+EVAL_SPLITS = ("val", "test")
+
+
+def split_jobs(units: list, names: list[str], eval_target: str, targets: str, args: tuple, chunk: int) -> list[tuple]:
+    """The jobs of :func:`samples_by_split` for one sample per scenario unit: chunks of ``chunk``
+    units, each job ``((units, *args[:1], kinds, *args[1:]), names)``. A unit of a split in
+    :data:`EVAL_SPLITS` takes ``eval_target``, the others ``targets``; ``names`` are the units'
+    splits and ``args`` = ``(data, *extra)``, the job's arguments around the kinds."""
+    jobs = []
+    for k in range(0, len(units), chunk):
+        part, split = units[k : k + chunk], names[k : k + chunk]
+        kinds = [eval_target if n in EVAL_SPLITS else targets for n in split]
+        jobs.append(((part, args[0], kinds, *args[1:]), split))
+    return jobs
 
 
 def write_scene_split(out: str | Path, name: str, groups: list[list[tuple]], data: DataConfig, seed: int) -> Path:
