@@ -9,7 +9,10 @@ This script prints that paired comparison (the mean difference, its standard err
 scenarios each variant wins, and the difference by the target's current speed) and plots the
 scenarios where they differ most, both ways, plus the median one, for each model
 (``OUT/<a|b>_<j>.png``; modes as the network gives them, before any projection, on the
-track-derived BEV).
+track-derived BEV). With ``--feasibility`` it also prints each model's raw modes' verdicts
+(:func:`siptraj.evaluation.metrics.verdict_metrics`: strictly infeasible alone and after the state,
+and how far the projection moves the infeasible ones): what the projection of the ``av1`` preset
+has to repair, which the campaign's rates (after it) do not show.
 
 Run (after ``validation.campaign`` has trained both)::
 
@@ -28,8 +31,8 @@ import torch
 
 from kinprior.kinematics import speed_components
 from siptraj.data.dataset import load_split
-from siptraj.evaluation.evaluate import predict
-from siptraj.evaluation.metrics import av2_metrics
+from siptraj.evaluation.evaluate import predict, state_prefix_of
+from siptraj.evaluation.metrics import av2_metrics, verdict_metrics
 from siptraj.evaluation.plots import plot_scene
 from siptraj.model.folder import load_inference
 
@@ -64,6 +67,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default="", help="folder for the scene plots (none if empty)")
     parser.add_argument("--plots", type=int, default=2, help="scenes per direction (plus the median one)")
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--feasibility", action="store_true", help="also the raw modes' audit verdicts")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     models = {"a": load_inference(args.a), "b": load_inference(args.b)}
@@ -86,6 +90,19 @@ def main(argv: list[str] | None = None) -> int:
             se = d_all[sel].std(ddof=1) / np.sqrt(sel.sum())
             band = f"target speed {lo:4.0f}-{hi:<4.0f} m/s: {sel.sum():4d} scenarios"
             print(f"  {band}, b - a {d_all[sel].mean():+.3f} m (SE {se:.3f})")
+    if args.feasibility:
+        rows = np.arange(len(split))
+        classes = [split.info[i]["agent_class"] for i in rows]
+        prefix = state_prefix_of(split, rows, models["a"].config.data.dt_s)
+        for key, model in models.items():
+            v = verdict_metrics(res[key][1], classes, model.config.data.dt_s, prefix)
+            print(
+                f"  {key}'s raw modes: infeasible alone {100 * v['infeasible_rate']:.1f} %, after the state "
+                f"{100 * v['strict_infeasible_rate_after_state']:.1f} % strictly, "
+                f"{100 * v['infeasible_rate_after_state']:.1f} % beyond the tolerance; the projection moves them "
+                f"{v['projection_distance_median_m']:.3f} m (median), {v['projection_distance_p90_m']:.3f} m (p90) "
+                f"over {v['projection_distance_n']} modes"
+            )
     if not args.out:
         return 0
     out = Path(args.out)

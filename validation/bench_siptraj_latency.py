@@ -8,11 +8,14 @@ before the gather path) and ``new`` (:func:`siptraj.model.layers.deformable.samp
 where the map has enough channels), timed in turn on the same batch after warm-up; median, mean,
 p90 and max of each, and the ratios. Target for the paper preset: < 100 ms per scene (the 10 Hz
 budget). ``--profile`` prints the top operations of one more forward of ``new`` by self time.
+``--bf16`` times a third variant, ``new`` under ``torch.autocast("cpu", dtype=torch.bfloat16)``,
+in the same interleaved loop, and prints its ratio to ``new`` and its largest difference from it.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import time
 
 import numpy as np
@@ -45,6 +48,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--repeats", type=int, default=20)
     ap.add_argument("--profile", action="store_true", help="then the top operations of one forward (torch.profiler)")
+    ap.add_argument("--bf16", action="store_true", help="also time new under bf16 autocast")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     cfg = siptraj.SIPTrajConfig.preset(args.preset)
@@ -55,16 +59,25 @@ def main(argv: list[str] | None = None) -> None:
     todays_sampling(models["today"])
     model = models["new"]
     batch = siptraj.example_batch(cfg, batch_size=1, seed=0)
-    times: dict[str, list[float]] = {name: [] for name in models}
+    # each variant: (model, a fresh context for one forward)
+    variants = {name: (m, contextlib.nullcontext) for name, m in models.items()}
+    if args.bf16:
+        variants["bf16"] = (model, lambda: torch.autocast("cpu", dtype=torch.bfloat16))
+    times: dict[str, list[float]] = {name: [] for name in variants}
     with torch.inference_mode():
-        diff = (models["new"](batch).trajectories - models["today"](batch).trajectories).abs().max().item()
+        out = {}
+        for name, (m, ctx) in variants.items():
+            with ctx():
+                out[name] = m(batch).trajectories.float()
         for _ in range(2):
-            for m in models.values():
-                m(batch)
+            for m, ctx in variants.values():
+                with ctx():
+                    m(batch)
         for _ in range(args.repeats):  # interleaved: a change of the machine's speed hits both
-            for name, m in models.items():
+            for name, (m, ctx) in variants.items():
                 t0 = time.perf_counter()
-                m(batch)
+                with ctx():
+                    m(batch)
                 times[name].append(1e3 * (time.perf_counter() - t0))
     print(
         f"preset {cfg.name}: {model.parameter_count():,} parameters; batch 1, {batch.agent_hist.shape[1]} agents, "
@@ -72,9 +85,14 @@ def main(argv: list[str] | None = None) -> None:
     )
     for name, t in times.items():
         print(f"  {name:5s} latency ms: {summary_ms(t)}")
-    t, n = np.asarray(times["today"]), np.asarray(times["new"])
-    print(f"  new / today: median {np.median(n) / np.median(t):.2f}, mean {n.mean() / t.mean():.2f}")
-    print(f"  largest difference of the modes, new against today: {diff:.2e} m")
+    n = np.asarray(times["new"])
+    for name in [v for v in variants if v != "new"]:
+        t = np.asarray(times[name])
+        a, b = ("new", name) if name == "today" else (name, "new")
+        num, den = (n, t) if name == "today" else (t, n)
+        diff = (out[a] - out[b]).abs().max().item()
+        print(f"  {a} / {b}: median {np.median(num) / np.median(den):.2f}, mean {num.mean() / den.mean():.2f}")
+        print(f"  largest difference of the modes, {a} against {b}: {diff:.2e} m")
     if args.profile:
         from torch.profiler import ProfilerActivity, profile
 

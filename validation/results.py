@@ -9,6 +9,14 @@ eval --format json``). Per variant the tables give the mean and the sample stand
 seeds (``n`` seeds), the mean steps and training minutes, and the difference of the mean to the
 full model (B3) with the standard error of that difference from the seeds' spread
 (``sqrt(s_a^2 / n_a + s_b^2 / n_b)``; blank with fewer than 2 seeds on either side).
+
+Below each table, the same difference paired by seed: for every variant and every seed that both
+it and B3 have, the variant's main metric minus B3's, with both runs' steps, then the mean of those
+paired differences and its standard error (``sd / sqrt(n)``). Runs with the same seed see their
+batches in the same order and draw their weights from the same seed, so the pairing removes part
+of what the seed alone does to a run. It does not remove the machine's load, which the steps
+beside each difference show (a run that made fewer steps than its partner ran on a busier machine
+or has a dearer step).
 """
 
 from __future__ import annotations
@@ -164,6 +172,38 @@ def render_table(lines: list[dict], columns) -> str:
     return "\n".join(out)
 
 
+def render_paired(lines: list[dict], column) -> str:
+    """The main metric's difference to B3 paired by seed (module docstring): a row per variant,
+    a cell per seed ``delta (steps / B3's steps)``, then the mean paired difference ± its SE."""
+    key, label, pct = column
+    f, d = (100.0, 1) if pct else (1.0, 3)
+    groups = by_variant(lines)
+    ref = {r["seed"]: r for r in groups.get("B3", [])}
+    seeds = sorted({r["seed"] for rows in groups.values() for r in rows})
+    head = ["variant"] + [f"seed {s}" for s in seeds] + ["paired mean ± SE"]
+    out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for name, rows in groups.items():
+        if name == "B3" or not ref:
+            continue
+        mine = {r["seed"]: r for r in rows}
+        deltas, cells = [], [name]
+        for s in seeds:
+            if s in mine and s in ref:
+                delta = mine[s]["metrics"]["siptraj"][key] - ref[s]["metrics"]["siptraj"][key]
+                deltas.append(delta)
+                cells.append(f"{f * delta:+.{d}f} ({mine[s]['steps']} / {ref[s]['steps']})")
+            else:
+                cells.append("")
+        if len(deltas) > 1:
+            se = float(np.std(deltas, ddof=1)) / math.sqrt(len(deltas))
+            cells.append(f"{f * float(np.mean(deltas)):+.{d}f} ± {f * se:.{d}f}")
+        else:
+            cells.append(f"{f * float(np.mean(deltas)):+.{d}f}" if deltas else "")
+        out.append("| " + " | ".join(cells) + " |")
+    title = f"Δ{label.split(' ')[0]} vs B3 paired by seed (the variant's steps / B3's steps at that seed):"
+    return title + "\n\n" + "\n".join(out)
+
+
 def render(root: Path = ROOT) -> str:
     """Every table of :data:`TABLES` with its title, its ledger, its command and the variants' key."""
     parts = []
@@ -175,6 +215,8 @@ def render(root: Path = ROOT) -> str:
             parts.append("No run finished yet.\n")
             continue
         parts.append(render_table(lines, columns) + "\n")
+        if any(line["variant"] == "B3" for line in lines) and len({line["variant"] for line in lines}) > 1:
+            parts.append(render_paired(lines, columns[0]) + "\n")
         commits = sorted({(line.get("commit") or "")[:10] or "not recorded" for line in lines})
         parts.append(f"Code: commit(s) {', '.join(commits)}.\n")
     key = "\n".join(f"* `{k}`: {v}" for k, v in VARIANTS.items())

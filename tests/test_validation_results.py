@@ -1,0 +1,48 @@
+"""docs/results.md's tables from a hand-made ledger: the figures worked out by hand."""
+
+from __future__ import annotations
+
+from validation.results import AV1_COLUMNS, render_paired, render_table
+
+
+def line(variant: str, seed: int, ade: float, steps: int) -> dict:
+    metrics = {"minADE6": ade, "minFDE6": 2 * ade, "MR6": 0.5, "brier_minFDE6": 3.0, "infeasible_rate": 0.0}
+    return {"variant": variant, "seed": seed, "steps": steps, "train_seconds": 900.0, "metrics": {"siptraj": metrics}}
+
+
+LEDGER = [
+    line("B3", 0, 1.50, 2000),
+    line("B3", 1, 1.40, 2100),
+    line("A1", 0, 1.40, 2500),
+    line("A1", 1, 1.36, 2600),
+    line("A1", 2, 1.00, 2700),  # no B3 partner at seed 2: left out of the pairing
+    line("B1", 1, 1.60, 1900),
+]
+
+
+def rows_of(table: str) -> dict[str, list[str]]:
+    out = {}
+    for row in table.splitlines():
+        cells = [c.strip() for c in row.strip("|").split("|")]
+        if row.startswith("| ") and cells[0] not in ("variant",):
+            out[cells[0]] = cells[1:]
+    return out
+
+
+def test_paired_differences_by_seed():
+    rows = rows_of(render_paired(LEDGER, AV1_COLUMNS[0]))
+    assert "B3" not in rows
+    # A1: seed 0 -0.10, seed 1 -0.04; mean -0.07; sd = sqrt(((0.03)^2 * 2) / 1) = 0.0424; SE = 0.03
+    assert rows["A1"] == ["-0.100 (2500 / 2000)", "-0.040 (2600 / 2100)", "", "-0.070 ± 0.030"]
+    # B1 has one partnered seed: no SE
+    assert rows["B1"] == ["", "+0.200 (1900 / 2100)", "", "+0.200"]
+
+
+def test_unpaired_difference_uses_every_seed():
+    rows = rows_of(render_table(LEDGER, AV1_COLUMNS))
+    # A1 over its three seeds: mean 1.2533, B3 1.45 -> -0.197; SE sqrt(var_a/3 + var_b/2)
+    # var_a = ((0.1467)^2 + (0.1067)^2 + (0.2533)^2) / 2 = 0.097067 / 2 = 0.048533, var_b = 0.005
+    # sqrt(0.048533 / 3 + 0.005 / 2) = sqrt(0.016178 + 0.0025) = 0.1367
+    assert rows["A1"][-1] == "-0.197 ± 0.137"
+    assert rows["A1"][0] == "3"
+    assert rows["A1"][-3] == "2600"  # mean steps
