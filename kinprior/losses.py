@@ -63,15 +63,19 @@ def _check(
         raise ValueError(f"pred must be a tensor of shape (..., T, 2), got {getattr(pred, 'shape', type(pred))}")
     if not (isinstance(dt_s, (int, float)) and dt_s > 0):
         raise ValueError(f"dt_s must be > 0, got {dt_s!r}")
-    n = pred.shape[-2] + (0 if history is None else history.shape[-2])
-    if n < order + 1:
-        raise ValueError(f"need at least {order + 1} points (history included) for this loss, got {n}")
+    _check_points(pred, history, order)
     if mask is not None and mask.shape != pred.shape[:-1]:
         raise ValueError(f"mask must have shape {tuple(pred.shape[:-1])}, got {tuple(mask.shape)}")
     if not torch.isfinite(pred).all():
         raise ValueError("pred contains NaN or inf")
     if history is not None and not torch.isfinite(history).all():
         raise ValueError("history contains NaN or inf")
+
+
+def _check_points(pred: torch.Tensor, history: torch.Tensor | None, order: int) -> None:
+    n = pred.shape[-2] + (0 if history is None else history.shape[-2])
+    if n < order + 1:
+        raise ValueError(f"need at least {order + 1} points (history included) for this loss, got {n}")
 
 
 def _check_target(target: torch.Tensor | None, pred: torch.Tensor, mask: torch.Tensor | None) -> None:
@@ -127,6 +131,7 @@ def feasibility_hinge(
     valid: torch.Tensor,
     history: torch.Tensor | None = None,
     feasible_set: FeasibleSet = FEASIBLE_SET,
+    differences: K.Differences | None = None,
 ) -> torch.Tensor:
     """(..., n) summed excess of the constraints of ``group`` (one difference order), 0 where
     ``valid`` is False or a gated constraint is not judged.
@@ -136,6 +141,8 @@ def feasibility_hinge(
             ``"curvature"``); a group with no constraint gives zeros of the entries of ``order``
             inferred from ``valid``.
         pred: (..., T, 2); valid: (..., n) entries of the group's order.
+        differences: ``kinprior.kinematics.trajectory_differences(pred, dt_s, history)`` when
+            the caller has it already (the same values; taken here otherwise).
     """
     members = [c for c in feasible_set if c.loss_group == group]
     if len({c.order for c in members}) > 1:
@@ -143,7 +150,7 @@ def feasibility_hinge(
     out = torch.zeros(valid.shape, dtype=pred.dtype, device=pred.device)
     if not members:
         return out
-    d = K.trajectory_differences(pred, dt_s, history)
+    d = K.trajectory_differences(pred, dt_s, history) if differences is None else differences
     floor = gate_speed_mps(lim)
     floor = floor if 0 < floor < float("inf") else 0.0
     gate = gate_of(d, lim).detach() if any(c.gated for c in members) else None
@@ -182,8 +189,49 @@ class PhysicsLosses:
         return lambda_a * la + lambda_j * lj + lambda_c * lc + lambda_v * feasibility_weight * self.velocity_feasibility
 
 
-def _kin(traj: torch.Tensor, dt_s: float, history: torch.Tensor | None) -> K.TrajectoryKinematics:
-    return K.trajectory_kinematics(traj, dt_s, history_m=history)
+@dataclass
+class _Shared:
+    """A prediction's differences and kinematics, and its target's, taken once for every term of
+    :func:`physics_losses` (each standalone loss takes its own)."""
+
+    d: K.Differences
+    kp: K.TrajectoryKinematics
+    kt: K.TrajectoryKinematics | None
+
+    @classmethod
+    def of(cls, pred: torch.Tensor, target: torch.Tensor | None, dt_s: float, history) -> _Shared:
+        d = K.trajectory_differences(pred, dt_s, history)
+        kt = None if target is None else K.trajectory_kinematics(target, dt_s, history_m=history)
+        return cls(d, K.kinematics_of(d), kt)
+
+
+def _acceleration_terms(sh: _Shared, pred, dt_s, lim, mask, history, reduction, feasible_set):
+    valid = _derived_mask(mask, pred, history, 2)
+    feas = feasibility_hinge("acceleration", pred, dt_s, lim, valid, history, feasible_set, sh.d)
+    if sh.kt is None:
+        cons = torch.zeros_like(feas)
+    else:
+        cons = _huber(sh.kp.acceleration_mps2, sh.kt.acceleration_mps2).sum(-1)
+    return _reduce(cons, valid, reduction), _reduce(feas, valid, reduction)
+
+
+def _jerk_terms(sh: _Shared, pred, dt_s, lim, mask, history, reduction, feasible_set):
+    valid = _derived_mask(mask, pred, history, 3)
+    feas = feasibility_hinge("jerk", pred, dt_s, lim, valid, history, feasible_set, sh.d)
+    cons = torch.zeros_like(feas) if sh.kt is None else _huber(sh.kp.jerk_mps3, sh.kt.jerk_mps3).sum(-1)
+    return _reduce(cons, valid, reduction), _reduce(feas, valid, reduction)
+
+
+def _curvature_terms(sh: _Shared, pred, dt_s, lim, mask, history, reduction, feasible_set):
+    valid = _derived_mask(mask, pred, history, 2)
+    v_min = gate_speed_mps(lim)
+    feas = feasibility_hinge("curvature", pred, dt_s, lim, valid, history, feasible_set, sh.d)  # gated inside
+    if sh.kt is None:
+        cons, cons_valid = torch.zeros_like(feas), valid
+    else:
+        cons = _huber(sh.kp.curvature_1pm, sh.kt.curvature_1pm)
+        cons_valid = valid & (K.speed(sh.kt.central_velocity_mps) >= v_min)
+    return _reduce(cons, cons_valid, reduction), _reduce(feas, valid, reduction)
 
 
 def acceleration_loss(
@@ -208,16 +256,8 @@ def acceleration_loss(
     """
     _check(pred, dt_s, history, mask, 2)
     _check_target(target, pred, mask)
-    lim = resolve_limits(limits)
-    kp = _kin(pred, dt_s, history)
-    valid = _derived_mask(mask, pred, history, 2)
-    feas = feasibility_hinge("acceleration", pred, dt_s, lim, valid, history, feasible_set)
-    if target is None:
-        cons = torch.zeros_like(feas)
-    else:
-        kt = _kin(target, dt_s, history)
-        cons = _huber(kp.acceleration_mps2, kt.acceleration_mps2).sum(-1)
-    return _reduce(cons, valid, reduction), _reduce(feas, valid, reduction)
+    sh = _Shared.of(pred, target, dt_s, history)
+    return _acceleration_terms(sh, pred, dt_s, resolve_limits(limits), mask, history, reduction, feasible_set)
 
 
 def jerk_loss(
@@ -233,15 +273,8 @@ def jerk_loss(
     """(consistency, feasibility) of the jerk, arguments as :func:`acceleration_loss`."""
     _check(pred, dt_s, history, mask, 3)
     _check_target(target, pred, mask)
-    lim = resolve_limits(limits)
-    kp = _kin(pred, dt_s, history)
-    valid = _derived_mask(mask, pred, history, 3)
-    feas = feasibility_hinge("jerk", pred, dt_s, lim, valid, history, feasible_set)
-    if target is None:
-        cons = torch.zeros_like(feas)
-    else:
-        cons = _huber(kp.jerk_mps3, _kin(target, dt_s, history).jerk_mps3).sum(-1)
-    return _reduce(cons, valid, reduction), _reduce(feas, valid, reduction)
+    sh = _Shared.of(pred, target, dt_s, history)
+    return _jerk_terms(sh, pred, dt_s, resolve_limits(limits), mask, history, reduction, feasible_set)
 
 
 def curvature_loss(
@@ -257,18 +290,8 @@ def curvature_loss(
     """(consistency, feasibility) of the curvature, gated by speed (see the module docstring)."""
     _check(pred, dt_s, history, mask, 2)
     _check_target(target, pred, mask)
-    lim = resolve_limits(limits)
-    kp = _kin(pred, dt_s, history)
-    valid = _derived_mask(mask, pred, history, 2)
-    v_min = gate_speed_mps(lim)
-    feas = feasibility_hinge("curvature", pred, dt_s, lim, valid, history, feasible_set)  # gated inside
-    if target is None:
-        cons, cons_valid = torch.zeros_like(feas), valid
-    else:
-        kt = _kin(target, dt_s, history)
-        cons = _huber(kp.curvature_1pm, kt.curvature_1pm)
-        cons_valid = valid & (K.speed(kt.central_velocity_mps) >= v_min)
-    return _reduce(cons, cons_valid, reduction), _reduce(feas, valid, reduction)
+    sh = _Shared.of(pred, target, dt_s, history)
+    return _curvature_terms(sh, pred, dt_s, resolve_limits(limits), mask, history, reduction, feasible_set)
 
 
 def physics_losses(
@@ -281,12 +304,16 @@ def physics_losses(
     reduction: str = "mean",
     feasible_set: FeasibleSet = FEASIBLE_SET,
 ) -> PhysicsLosses:
-    """All terms at once (``feasible_set``: the constraints the feasibility hinges read)."""
-    a = acceleration_loss(pred, target, dt_s, limits, mask, history, reduction, feasible_set)
-    j = jerk_loss(pred, target, dt_s, limits, mask, history, reduction, feasible_set)
-    c = curvature_loss(pred, target, dt_s, limits, mask, history, reduction, feasible_set)
-    _check(pred, dt_s, history, mask, 1)
+    """All terms at once (``feasible_set``: the constraints the feasibility hinges read): the
+    values of :func:`acceleration_loss`, :func:`jerk_loss`, :func:`curvature_loss` and the
+    velocity hinge, with the differences and kinematics of ``pred`` and ``target`` taken once."""
+    _check(pred, dt_s, history, mask, 2)
+    _check_target(target, pred, mask)
+    _check_points(pred, history, 3)
     lim = resolve_limits(limits)
+    sh = _Shared.of(pred, target, dt_s, history)
+    args = (sh, pred, dt_s, lim, mask, history, reduction, feasible_set)
+    a, j, c = _acceleration_terms(*args), _jerk_terms(*args), _curvature_terms(*args)
     valid_v = _derived_mask(mask, pred, history, 1)
-    v = _reduce(feasibility_hinge("velocity", pred, dt_s, lim, valid_v, history, feasible_set), valid_v, reduction)
-    return PhysicsLosses(a[0], a[1], j[0], j[1], c[0], c[1], v)
+    hinge = feasibility_hinge("velocity", pred, dt_s, lim, valid_v, history, feasible_set, sh.d)
+    return PhysicsLosses(a[0], a[1], j[0], j[1], c[0], c[1], _reduce(hinge, valid_v, reduction))

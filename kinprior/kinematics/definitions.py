@@ -350,7 +350,13 @@ def trajectory_kinematics(
     Raises:
         ValueError: ``dt_s <= 0`` or fewer than two points in all.
     """
-    d = trajectory_differences(positions_m, dt_s, history_m)
+    return kinematics_of(trajectory_differences(positions_m, dt_s, history_m), curvature_eps_mps)
+
+
+def kinematics_of(d: Differences, curvature_eps_mps: float = CURVATURE_EPS_MPS) -> TrajectoryKinematics:
+    """The :class:`TrajectoryKinematics` of already computed :class:`Differences` (what
+    :func:`trajectory_kinematics` returns for the trajectory they were taken from): for a caller
+    that needs both, so the differences are taken once."""
     xp = d.xp
     velocity = xp.stack2(d.vx, d.vy)
     acceleration = xp.stack2(d.ax, d.ay)

@@ -145,3 +145,54 @@ def test_bad_arguments(kwargs, match):
     args = {"pred": t64(straight(10.0, 6)), "target": None, "dt_s": DT} | kwargs
     with pytest.raises(ValueError, match=match):
         jerk_loss(**args)
+
+
+@pytest.mark.parametrize("with_history", [True, False])
+@pytest.mark.parametrize("cls", ["vehicle", "cyclist", "pedestrian"])
+def test_physics_losses_equal_the_standalone_losses(cls, with_history):
+    """physics_losses takes the kinematics once for all its terms; each standalone loss takes its
+    own. Values bit-equal, gradients equal within float64 rounding (the shared differences add
+    the terms' gradients in another order), on noisy fast trajectories with masked steps."""
+    from kinprior.core.limits import resolve_limits
+    from kinprior.losses import feasibility_hinge
+
+    rng = np.random.default_rng(7)
+    base = np.stack([circle(r, v, DT, 14) for r, v in ((6.0, 15.0), (30.0, 4.0), (3.0, 1.0))])
+    pred0 = base + rng.normal(0.0, 0.4, base.shape)
+    gt = t64(base + rng.normal(0.0, 0.05, base.shape))
+    mask = torch.ones(3, 14, dtype=torch.bool)
+    mask[1, 9:] = False
+    hist = t64(np.concatenate([base[:, :1] - [1.0, 0.2], base[:, :1] - [0.5, 0.1]], axis=1)) if with_history else None
+
+    def grads(fn):
+        x = t64(pred0).requires_grad_(True)
+        values = fn(x)
+        torch.stack([v.sum() for v in values]).sum().backward()
+        return [v.detach() for v in values], x.grad
+
+    def together(x):
+        L = physics_losses(x, gt, DT, cls, mask=mask, history=hist)
+        return [
+            L.acceleration_consistency,
+            L.acceleration_feasibility,
+            L.jerk_consistency,
+            L.jerk_feasibility,
+            L.curvature_consistency,
+            L.curvature_feasibility,
+            L.velocity_feasibility,
+        ]
+
+    def apart(x):
+        a = acceleration_loss(x, gt, DT, cls, mask=mask, history=hist)
+        j = jerk_loss(x, gt, DT, cls, mask=mask, history=hist)
+        c = curvature_loss(x, gt, DT, cls, mask=mask, history=hist)
+        m = torch.cat([torch.ones(3, 0 if hist is None else 2, dtype=torch.bool), mask], -1)
+        valid_v = (m[:, 1:] & m[:, :-1])[:, -14:]
+        v = feasibility_hinge("velocity", x, DT, resolve_limits(cls), valid_v, hist)
+        return [a[0], a[1], j[0], j[1], c[0], c[1], v.sum() / valid_v.sum()]
+
+    (va, ga), (vb, gb) = grads(together), grads(apart)
+    for x, y in zip(va, vb):
+        assert torch.equal(x, y)
+    assert sum(float(v) for v in va[1::2]) > 0  # the hinges are exercised, not all zero
+    torch.testing.assert_close(ga, gb, rtol=1e-12, atol=1e-12)
