@@ -101,6 +101,12 @@ FEASIBILITY = (
 )
 
 
+def discarded_path(ledger: str) -> str:
+    """Where a ledger's discarded runs are kept, each with its ``discarded`` reason: the ledger's
+    name with ``_discarded`` before ``.jsonl``."""
+    return ledger.removesuffix(".jsonl") + "_discarded.jsonl"
+
+
 def read_ledger(path: Path) -> list[dict]:
     """The ledger's lines (an absent ledger: none)."""
     if not path.exists():
@@ -219,6 +225,21 @@ def render(root: Path = ROOT) -> str:
             parts.append(render_paired(lines, columns[0]) + "\n")
         commits = sorted({(line.get("commit") or "")[:10] or "not recorded" for line in lines})
         parts.append(f"Code: commit(s) {', '.join(commits)}.\n")
+        gone = read_ledger(root / discarded_path(ledger))
+        if gone:
+            where = discarded_path(ledger)
+            parts.append(
+                f"Discarded runs (`{where}`, not in the table; the campaign's command trains them "
+                "again, as it does any run its ledger lacks):\n"
+            )
+            parts.append(
+                "\n".join(
+                    f"* {g['variant']} seed {g['seed']} ({g['steps']} steps, {columns[0][0]} "
+                    f"{g['metrics']['siptraj'][columns[0][0]]:.3f}): {g['discarded']}"
+                    for g in gone
+                )
+                + "\n"
+            )
     key = "\n".join(f"* `{k}`: {v}" for k, v in VARIANTS.items())
     return "\n".join(parts) + "\nVariants:\n\n" + key + "\n"
 
