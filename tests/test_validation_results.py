@@ -46,3 +46,20 @@ def test_unpaired_difference_uses_every_seed():
     assert rows["A1"][-1] == "-0.197 ± 0.137"
     assert rows["A1"][0] == "3"
     assert rows["A1"][-3] == "2600"  # mean steps
+
+
+def test_discarded_runs_are_listed_with_their_reason_and_left_out(tmp_path):
+    import json
+
+    from validation.results import TABLES, discarded_path, render
+
+    ledger = TABLES[0][0]
+    (tmp_path / ledger).parent.mkdir(parents=True)
+    (tmp_path / ledger).write_text("".join(json.dumps(x) + "\n" for x in LEDGER[:2]))
+    gone = line("B3", 2, 9.99, 10) | {"discarded": "shared its core"}
+    (tmp_path / discarded_path(ledger)).write_text(json.dumps(gone) + "\n")
+    text = render(tmp_path)
+    assert "* B3 seed 2 (10 steps, minADE6 9.990): shared its core" in text
+    rows = rows_of(text.split("### ")[1])
+    assert rows["B3"][0] == "2"  # two seeds in the table: the discarded run is not one of them
+    assert "9.990" not in text.split("Discarded runs")[0]
