@@ -63,3 +63,19 @@ def test_discarded_runs_are_listed_with_their_reason_and_left_out(tmp_path):
     rows = rows_of(text.split("### ")[1])
     assert rows["B3"][0] == "2"  # two seeds in the table: the discarded run is not one of them
     assert "9.990" not in text.split("Discarded runs")[0]
+
+
+def test_timed_call_tells_a_busy_child_from_a_sleeping_one(tmp_path):
+    """The campaign's core share: CPU seconds over wall seconds of the training child."""
+    import sys
+
+    from validation.campaign import timed_call
+
+    busy = "import time\nt = time.process_time()\nwhile time.process_time() - t < 0.4: pass"
+    with open(tmp_path / "log", "w") as log:
+        rc, wall, cpu = timed_call([sys.executable, "-c", busy], log)
+        assert rc == 0 and cpu >= 0.4 and wall >= cpu * 0.5
+        rc, wall, cpu = timed_call([sys.executable, "-c", "import time; time.sleep(0.6)"], log)
+        assert rc == 0 and wall >= 0.6 and cpu < 0.5 * wall
+        rc, _, _ = timed_call([sys.executable, "-c", "raise SystemExit(3)"], log)
+        assert rc == 3

@@ -12,7 +12,10 @@ training seconds, metrics); a rerun skips the jobs already in the ledger, resume
 training from its checkpoint and evaluates a trained model that has no ledger line yet. Training
 and evaluation run in child processes, so a campaign started before a code change evaluates with
 the code on disk when its job ends. ``--re-eval`` recomputes the metrics of every ledger line with
-today's code (the training stays as it was). ``--table`` prints the mean, the standard deviation
+today's code (the training stays as it was). A job trained here also records the training's wall
+and CPU seconds and ``train_core_share``, CPU over wall per thread (about 1.0 for a run alone on
+its cores; less when another job shared them; a resumed training's covers its last part only).
+``--table`` prints the mean, the standard deviation
 over seeds and the count of every metric per variant from the ledger alone.
 
 Variants: :data:`VARIANTS` (name -> config overrides); ``--variant NAME:KEY=VALUE,...`` adds one.
@@ -24,6 +27,7 @@ import argparse
 import csv
 import json
 import os
+import resource
 import subprocess
 import sys
 import time
@@ -84,14 +88,34 @@ def read_ledger(path: Path) -> list[dict]:
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
 
 
+#: The file of a run's training wall and CPU seconds (:func:`timed_call`), beside its log.
+CPU_FILE = "train_cpu.json"
+
+
+def timed_call(cmd: list[str], log) -> tuple[int, float, float]:
+    """Run ``cmd`` to its end with output to ``log``: (return code, wall seconds, CPU seconds of
+    the child and its children, user + system). CPU over wall is the share of one core the run
+    had: a one-thread run alone on its core has about 1.0; one sharing its core, less."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    rc = subprocess.call(cmd, stdout=log, stderr=subprocess.STDOUT)
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return rc, wall, cpu
+
+
 def _train_stats(run: Path) -> dict:
     rows = list(csv.DictReader(open(run / "log.csv"))) if (run / "log.csv").exists() else []
     last = rows[-1] if rows else {}
-    return {
+    out = {
         "epochs": int(last.get("epoch", 0) or 0),
         "steps": int(float(last["steps"])) if last.get("steps") else None,
         "train_seconds": float(last.get("seconds", 0.0) or 0.0),
     }
+    if (run / CPU_FILE).exists():  # absent for runs trained before it was written
+        out.update(json.loads((run / CPU_FILE).read_text()))
+    return out
 
 
 def evaluate_run(model_dir: str | Path, data: str | Path, split: str, overrides: dict | None = None) -> dict:
@@ -151,10 +175,18 @@ def _run_job(name: str, over: dict, seed: int, args, out: Path) -> dict | None:
         cmd += ["--max-minutes", str(args.minutes), "--timed-schedule", "--seed", str(seed)]
         print(" ".join(cmd), flush=True)
         with open(run / "train.log", "a") as log:
-            rc = subprocess.call(cmd, stdout=log, stderr=subprocess.STDOUT)
+            rc, wall, cpu = timed_call(cmd, log)
         if rc != 0:
             print(f"{name} seed {seed}: training failed (rc {rc}), see {run / 'train.log'}", flush=True)
             return None
+        share = cpu / wall / args.threads if wall > 0 else 0.0
+        stats = {"train_wall_seconds": wall, "train_cpu_seconds": cpu, "train_core_share": share}
+        (run / CPU_FILE).write_text(json.dumps(stats))
+        if share < 0.9:
+            print(
+                f"{name} seed {seed}: had {share:.2f} of its {args.threads} core(s); another job shared them",
+                flush=True,
+            )
     result = run / f"metrics_{name}_{args.split}.json"
     cmd = [py, "-m", "validation.campaign", "--eval-child", "--model", str(run / "model"), "--data", str(args.data)]
     cmd += ["--split", args.split, "--result", str(result), "--overrides", json.dumps(over)]
