@@ -47,6 +47,8 @@ VARIANTS: dict[str, dict] = {
     "B3": {},
     "B1": {"physics_query": False},
     "B2": {"physics_losses": False},
+    # the two parts that did not pay on Argoverse 1 at 15 min, both off: the candidate av1 default
+    "A1_B2": {"s2a_rel": False, "gsf": False, "physics_losses": False},
     "bev": {"use_bev": True},
     # a cheaper scene grounding: the raw channels sampled directly (no convolution over the map)
     "bev_linear": {"use_bev": True, "bev_adapter": "linear"},

@@ -37,6 +37,7 @@ VARIANTS = {
     "A2": "A2S + S2A and relations (no GSF)",
     "B1": "no physics query in the decoder",
     "B2": "no physics losses",
+    "A1_B2": "A2S only and no physics losses (the two parts that did not pay on Argoverse 1, both off)",
     "bev": "the track-derived BEV on (use_bev), its convolution adapter over the map",
     "bev_linear": "the BEV on with the linear adapter: the raw channels sampled, no convolution over the map",
     "bounded": "R3: bounded-rollout head with the physics losses",
