@@ -79,3 +79,13 @@ def test_timed_call_tells_a_busy_child_from_a_sleeping_one(tmp_path):
         assert rc == 0 and wall >= 0.6 and cpu < 0.5 * wall
         rc, _, _ = timed_call([sys.executable, "-c", "raise SystemExit(3)"], log)
         assert rc == 3
+
+
+def test_raw_modes_infeasible_after_the_state_from_the_feasible_output_counts():
+    from validation.results import metric
+
+    run = line("B3", 0, 1.5, 10)
+    assert metric(run, "raw_after_state") is None  # no feasible output: no column value
+    run["metrics"]["siptraj"]["feasible_output"] = {"mode": "project", "modes": 600, "feasible_input": 150}
+    assert metric(run, "raw_after_state") == 0.75
+    assert metric(run, "minADE6") == 1.5 and metric(run, "absent") is None

@@ -94,8 +94,10 @@ TABLES = (
     ),
 )
 
-#: the feasibility columns every table carries (the paper has none)
+#: the feasibility columns every table carries (the paper has none); ``raw_after_state`` is
+#: derived (:func:`metric_values`)
 FEASIBILITY = (
+    ("raw_after_state", "raw modes infeasible after the state", True),
     ("infeasible_rate", "infeasible alone", True),
     ("infeasible_rate_after_state", "after the state", True),
     ("infeasible_rate_after_history", "after the history", True),
@@ -123,6 +125,18 @@ def by_variant(lines: list[dict]) -> dict[str, list[dict]]:
         out.setdefault(line["variant"], {})[line["seed"]] = line
     order = [v for v in VARIANTS if v in out] + sorted(v for v in out if v not in VARIANTS)
     return {v: [out[v][s] for s in sorted(out[v])] for v in order}
+
+
+def metric(run: dict, key: str) -> float | None:
+    """One run's value of a table column (None where the run lacks it). ``raw_after_state``: the
+    share of the network's modes strictly infeasible after the state *before* the feasible
+    output repaired them, ``1 - feasible_input / modes`` of the ledger's ``feasible_output``
+    counts (absent where the model has no feasible output)."""
+    m = run["metrics"]["siptraj"]
+    if key == "raw_after_state":
+        fo = m.get("feasible_output") or {}
+        return 1.0 - fo["feasible_input"] / fo["modes"] if fo.get("modes") else None
+    return m.get(key)
 
 
 def stats(values: list[float]) -> tuple[float, float, int]:
@@ -162,7 +176,7 @@ def render_table(lines: list[dict], columns) -> str:
     for name, rows in groups.items():
         cells = [name, str(len(rows))]
         for key, _, pct in cols:
-            vals = [r["metrics"]["siptraj"][key] for r in rows if key in r["metrics"]["siptraj"]]
+            vals = [v for v in (metric(r, key) for r in rows) if v is not None]
             ses = [r["metrics"]["siptraj"][f"{key}_se"] for r in rows if f"{key}_se" in r["metrics"]["siptraj"]]
             se = float(np.mean(ses)) if ses else math.nan
             cells.append(cell(*stats(vals)[:2], pct, se) if vals else "-")
