@@ -31,7 +31,7 @@ Reductions: ``"mean"`` averages over valid entries (and the batch), ``"sum"`` ad
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import torch
 import torch.nn.functional as F
@@ -171,6 +171,11 @@ class PhysicsLosses:
     curvature_consistency: torch.Tensor
     curvature_feasibility: torch.Tensor
     velocity_feasibility: torch.Tensor
+
+    def terms(self) -> list[torch.Tensor]:
+        """The seven terms in field order (acceleration consistency and feasibility, jerk's,
+        curvature's, then the velocity feasibility)."""
+        return [getattr(self, f.name) for f in fields(self)]
 
     def total(
         self,

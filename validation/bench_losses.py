@@ -36,16 +36,7 @@ def former(pred, target, dt_s, cls, mask, history):
 
 
 def current(pred, target, dt_s, cls, mask, history):
-    L = physics_losses(pred, target, dt_s, cls, mask, history)
-    return [
-        L.acceleration_consistency,
-        L.acceleration_feasibility,
-        L.jerk_consistency,
-        L.jerk_feasibility,
-        L.curvature_consistency,
-        L.curvature_feasibility,
-        L.velocity_feasibility,
-    ]
+    return physics_losses(pred, target, dt_s, cls, mask, history).terms()
 
 
 def summary(t) -> str:

@@ -171,16 +171,7 @@ def test_physics_losses_equal_the_standalone_losses(cls, with_history):
         return [v.detach() for v in values], x.grad
 
     def together(x):
-        L = physics_losses(x, gt, DT, cls, mask=mask, history=hist)
-        return [
-            L.acceleration_consistency,
-            L.acceleration_feasibility,
-            L.jerk_consistency,
-            L.jerk_feasibility,
-            L.curvature_consistency,
-            L.curvature_feasibility,
-            L.velocity_feasibility,
-        ]
+        return physics_losses(x, gt, DT, cls, mask=mask, history=hist).terms()
 
     def apart(x):
         a = acceleration_loss(x, gt, DT, cls, mask=mask, history=hist)
