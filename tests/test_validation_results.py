@@ -74,9 +74,10 @@ def test_timed_call_tells_a_busy_child_from_a_sleeping_one(tmp_path):
     busy = "import time\nt = time.process_time()\nwhile time.process_time() - t < 0.4: pass"
     with open(tmp_path / "log", "w") as log:
         rc, wall, cpu = timed_call([sys.executable, "-c", busy], log)
-        assert rc == 0 and cpu >= 0.4 and wall >= cpu * 0.5
+        # CPU seconds do not depend on the machine's load; wall seconds do, so only bounds hold
+        assert rc == 0 and cpu >= 0.4 and wall >= 0.9 * cpu
         rc, wall, cpu = timed_call([sys.executable, "-c", "import time; time.sleep(0.6)"], log)
-        assert rc == 0 and wall >= 0.6 and cpu < 0.5 * wall
+        assert rc == 0 and wall >= 0.6 and cpu < 0.3
         rc, _, _ = timed_call([sys.executable, "-c", "raise SystemExit(3)"], log)
         assert rc == 3
 

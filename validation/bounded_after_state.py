@@ -11,7 +11,9 @@ This script scores a trained model's raw modes on a split with the strict audit 
 (:func:`siptraj.evaluation.evaluate.state_prefix_of`, as ``siptraj eval`` does), tallies the
 quantity and step at which each strictly infeasible mode fails worst, and splits the modes by
 whether their sample's state acceleration is above ``r``: if the head's construction holds,
-every failure is at the junction (step 0) and from a state outside the invariant.
+every failure is at the junction (step 0) and from a state outside the invariant. (The tally
+checks the acceleration side of the invariant only; a state faster than ``V``, 49 m/s for a
+vehicle, is outside too, and would be counted as inside here.)
 
 Run::
 

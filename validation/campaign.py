@@ -13,8 +13,9 @@ training from its checkpoint and evaluates a trained model that has no ledger li
 and evaluation run in child processes, so a campaign started before a code change evaluates with
 the code on disk when its job ends. ``--re-eval`` recomputes the metrics of every ledger line with
 today's code (the training stays as it was). A job trained here also records the training's wall
-and CPU seconds and ``train_core_share``, CPU over wall per thread (about 1.0 for a run alone on
-its cores; less when another job shared them; a resumed training's covers its last part only).
+and CPU seconds and ``train_core_share``, CPU over wall (about 1.0 for a one-thread run alone on
+its core; less when another job shared it, and a warning below :data:`SHARED_BELOW`; a resumed
+training's covers its last part only).
 ``--table`` prints the mean, the standard deviation
 over seeds and the count of every metric per variant from the ledger alone.
 
@@ -92,6 +93,10 @@ def read_ledger(path: Path) -> list[dict]:
 
 #: The file of a run's training wall and CPU seconds (:func:`timed_call`), beside its log.
 CPU_FILE = "train_cpu.json"
+
+#: A one-thread run with less CPU over wall than this shared its core for more than a minute in
+#: 15: the rerun rule of docs/results.md.
+SHARED_BELOW = 1.0 - 1.0 / 15.0
 
 
 def timed_call(cmd: list[str], log) -> tuple[int, float, float]:
@@ -181,10 +186,12 @@ def _run_job(name: str, over: dict, seed: int, args, out: Path) -> dict | None:
         if rc != 0:
             print(f"{name} seed {seed}: training failed (rc {rc}), see {run / 'train.log'}", flush=True)
             return None
-        share = cpu / wall / args.threads if wall > 0 else 0.0
+        share = cpu / wall if wall > 0 else 0.0
         stats = {"train_wall_seconds": wall, "train_cpu_seconds": cpu, "train_core_share": share}
         (run / CPU_FILE).write_text(json.dumps(stats))
-        if share < 0.9:
+        # one thread: CPU over wall is the share of its core; below 1 - 1/15 another job took more
+        # than a minute of a 15-minute run (with more threads start-up and loading run on one)
+        if args.threads == 1 and share < SHARED_BELOW:
             print(
                 f"{name} seed {seed}: had {share:.2f} of its {args.threads} core(s); another job shared them",
                 flush=True,

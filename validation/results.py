@@ -95,9 +95,9 @@ TABLES = (
 )
 
 #: the feasibility columns every table carries (the paper has none); ``raw_after_state`` is
-#: derived (:func:`metric_values`)
+#: derived (:func:`metric`)
 FEASIBILITY = (
-    ("raw_after_state", "raw modes infeasible after the state", True),
+    ("raw_after_state", "raw modes strictly infeasible after the state", True),
     ("infeasible_rate", "infeasible alone", True),
     ("infeasible_rate_after_state", "after the state", True),
     ("infeasible_rate_after_history", "after the history", True),
@@ -244,8 +244,8 @@ def render(root: Path = ROOT) -> str:
         if gone:
             where = discarded_path(ledger)
             parts.append(
-                f"Discarded runs (`{where}`, not in the table; the campaign's command trains them "
-                "again, as it does any run its ledger lacks):\n"
+                f"Discarded runs (`{where}`, not in the table; their run folders were moved out of "
+                "the campaign's, so its command trained them again):\n"
             )
             parts.append(
                 "\n".join(

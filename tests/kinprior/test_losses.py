@@ -185,5 +185,7 @@ def test_physics_losses_equal_the_standalone_losses(cls, with_history):
     (va, ga), (vb, gb) = grads(together), grads(apart)
     for x, y in zip(va, vb):
         assert torch.equal(x, y)
-    assert sum(float(v) for v in va[1::2]) > 0  # the hinges are exercised, not all zero
+    assert sum(float(v) for v in va[1::2]) > 0  # the acceleration, jerk and curvature hinges
+    if cls == "pedestrian":  # 15 m/s: over a pedestrian's speed limit, so the velocity hinge too
+        assert float(va[6]) > 0
     torch.testing.assert_close(ga, gb, rtol=1e-12, atol=1e-12)
