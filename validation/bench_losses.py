@@ -18,7 +18,14 @@ import numpy as np
 import torch
 
 from kinprior.core.limits import resolve_limits
-from kinprior.losses import acceleration_loss, curvature_loss, feasibility_hinge, jerk_loss, physics_losses
+from kinprior.losses import (
+    PhysicsLosses,
+    acceleration_loss,
+    curvature_loss,
+    feasibility_hinge,
+    jerk_loss,
+    physics_losses,
+)
 
 
 def former(pred, target, dt_s, cls, mask, history):
@@ -33,6 +40,12 @@ def former(pred, target, dt_s, cls, mask, history):
     valid = (m[..., 1:] & m[..., :-1])[..., -pred.shape[-2] :]
     v = feasibility_hinge("velocity", pred, dt_s, resolve_limits(cls), valid, history)
     return [a[0], a[1], j[0], j[1], c[0], c[1], v.sum() / valid.sum().clamp(min=1)]
+
+
+def former_physics_losses(pred, target, dt_s, agent_class, mask=None, history=None) -> PhysicsLosses:
+    """The former composition with :func:`kinprior.losses.physics_losses`'s signature and result
+    (the ``today`` step of ``validation.step_time`` trains with it)."""
+    return PhysicsLosses(*former(pred, target, dt_s, agent_class, mask, history))
 
 
 def current(pred, target, dt_s, cls, mask, history):

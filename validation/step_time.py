@@ -7,15 +7,22 @@ training samples in turn (A, B, A, B, ...), so a change of the machine's speed h
 * ``today``: the step as of 2026-12-20 before this benchmark: deterministic algorithms with
   their NaN fill of every new tensor, the BEV adapter's 1x1 layer on the full map
   (``defer_pointwise = False``), ``grid_sample`` in every deformable attention, the eager
-  rollout step.
-* ``new``: no NaN fill (``torch.utils.deterministic.fill_uninitialized_memory = False``, as
+  rollout step, ``scaled_dot_product_attention`` in every dense attention, one dense gradient of
+  the BEV rows per deformable attention, and the physics losses composed of the standalone
+  losses, each taking the kinematics again (``validation.bench_losses.former_physics_losses``,
+  the composition before c0cfa49; the same values).
+* ``new``: the physics losses with the kinematics taken once (``kinprior.losses.physics_losses``),
+  no NaN fill (``torch.utils.deterministic.fill_uninitialized_memory = False``, as
   ``siptraj.training.train`` sets it; exact), the 1x1 layer applied to the samples
   (``siptraj.model.layers.deformable.DeferredBEV``, exact up to rounding), the deformable
   attentions' sampling as one gather of channels-last rows
   (``siptraj.model.layers.deformable.sample_and_pool``, equal up to rounding) and, with
   ``--compile-rollout`` (what the demo trains with), the bounded rollout's step compiled by
   ``torch.compile`` (``kinprior.dynamics.rollout.compile_rollout``; its compilation is timed
-  apart and left out of the per-step figures).
+  apart and left out of the per-step figures), the dense attentions over at most
+  ``siptraj.model.layers.attention.EXPLICIT_MAX_KEYS`` keys as explicit batched products, and one
+  gradient buffer for the BEV rows that every deformable attention gathers
+  (``siptraj.model.layers.deformable.SharedRows``; both equal up to rounding, tested).
 
 Both run with the allocator setting ``siptraj.training.train`` uses (``retain_freed_memory``), which
 cannot be switched back within a process; ``--allocator`` measures it alone, in alternating
@@ -34,6 +41,7 @@ Run::
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import subprocess
 import sys
@@ -42,12 +50,15 @@ import time
 import numpy as np
 import torch
 
+import siptraj.training.losses as siptraj_losses
 from kinprior.dynamics import rollout
 from siptraj.config import SIPTrajConfig
 from siptraj.data.dataset import load_split
+from siptraj.model.layers.attention import MultiHeadAttention
 from siptraj.model.layers.deformable import DeformableBEVAttention
 from siptraj.model.network import SIPTraj
 from siptraj.training.train import fit_model_anchors, retain_freed_memory, train_step
+from validation.bench_losses import former_physics_losses
 
 
 def summary(t: list[float]) -> dict[str, float]:
@@ -61,6 +72,19 @@ def summary(t: list[float]) -> dict[str, float]:
     }
 
 
+@contextlib.contextmanager
+def physics_losses_of(variant: str):
+    """The physics losses the ``variant``'s step trains with: ``today`` the former composition,
+    ``new`` kinprior's (what ``siptraj.training.losses`` imports)."""
+    current = siptraj_losses.physics_losses
+    if variant == "today":
+        siptraj_losses.physics_losses = former_physics_losses
+    try:
+        yield
+    finally:
+        siptraj_losses.physics_losses = current
+
+
 def build(cfg: SIPTrajConfig, split, today: bool):
     """(model, optimiser) for one variant, the same weights for both (seed 0)."""
     torch.manual_seed(0)
@@ -68,9 +92,12 @@ def build(cfg: SIPTrajConfig, split, today: bool):
     if model.bev_adapter is not None:
         model.bev_adapter.defer_pointwise = not today
         model.bev_adapter.channels_last = not today
-    for m in model.modules():  # today: every deformable attention samples by grid_sample
-        if isinstance(m, DeformableBEVAttention) and today:
+        model.bev_adapter.share_row_gradient = not today
+    for m in model.modules():
+        if isinstance(m, DeformableBEVAttention) and today:  # today: sampling by grid_sample
             m.gather_min_channels = 10**9
+        if isinstance(m, MultiHeadAttention) and today:  # today: the fused kernel at every size
+            m.explicit_max_keys = 0
     fit_model_anchors(model, split)
     return model, torch.optim.AdamW(model.parameters(), lr=1e-4, fused=True)
 
@@ -94,9 +121,10 @@ def run(args) -> dict:
         for name, (model, opt) in models.items():
             rollout.compile_rollout(compiled and name == "new")
             torch.utils.deterministic.fill_uninitialized_memory = name == "today"
-            t0 = time.perf_counter()
-            train_step(model, model, opt, batch, cfg, 1.0)
-            dt = time.perf_counter() - t0
+            with physics_losses_of(name):
+                t0 = time.perf_counter()
+                train_step(model, model, opt, batch, cfg, 1.0)
+                dt = time.perf_counter() - t0
             if i < 2:  # warm-up (the first holds the compilation)
                 compile_s += dt if (name == "new" and compiled and i == 0) else 0.0
             else:

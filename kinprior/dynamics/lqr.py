@@ -25,7 +25,7 @@ import numpy as np
 from kinprior.constraints import FEASIBLE_SET, FeasibleSet, guaranteed_limits
 from kinprior.core.geometry import wrap_angle
 from kinprior.core.limits import AgentLimits
-from kinprior.dynamics.models import State, rollout_bicycle
+from kinprior.dynamics.models import State, bicycle_step
 
 __all__ = [
     "LQRPathTracker",
@@ -179,7 +179,7 @@ class LQRPathTracker:
             kappa = saturate_curvature(kappa_prev + rate * dt, kappa_prev, v, g, dt)
             a = saturate_acceleration(self.speed_gain_1ps * (v_ref[rows, ahead] - v), a_prev, v, kappa, g, dt)
             controls[:, k] = np.stack([a, np.arctan(kappa * L)], -1)
-            s = rollout_bicycle(s, controls[:, k : k + 1], dt, L)[:, -1]
+            s = bicycle_step(s, a, controls[:, k, 1], dt, L)  # rollout_bicycle's step, value for value
             states[:, k + 1] = s
             a_prev, kappa_prev = a, kappa
         return TrackingResult(states, controls, lat_err)

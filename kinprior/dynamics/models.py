@@ -30,6 +30,7 @@ from kinprior.core.geometry import wrap_angle
 
 __all__ = [
     "State",
+    "bicycle_step",
     "inverse_bicycle",
     "inverse_bicycle_from_positions",
     "rollout_bicycle",
@@ -108,6 +109,39 @@ def rollout_bicycle(
     if np.any(L <= 0):
         raise ValueError(f"wheelbase_m must be > 0, got {wheelbase_m!r}")
     return _rollout(state0, controls, dt_s, substeps, lambda v, delta: v * np.tan(delta) / L)
+
+
+def bicycle_step(
+    state: np.ndarray, accel_mps2: np.ndarray, steer_rad: np.ndarray, dt_s: float, wheelbase_m: float, substeps: int = 4
+) -> np.ndarray:
+    """One step of :func:`rollout_bicycle` for a batch, value for value, without its checks and
+    per-call set-up (:class:`kinprior.dynamics.lqr.LQRPathTracker` calls it once per simulated step).
+
+    Shapes: state (N, 4) ``[x, y, yaw, v]``, accel_mps2 and steer_rad (N,) -> (N, 4). The same RK4
+    as :func:`_rk4`, component by component: with ``h = dt / substeps`` and
+    ``f(x, y, yaw, v) = (v cos yaw, v sin yaw, v tan(delta) / L, a)``, each substep is
+    ``s + h / 6 (k1 + 2 k2 + 2 k3 + k4)``, ``k1 = f(s)``, ``k2 = f(s + h k1 / 2)``,
+    ``k3 = f(s + h k2 / 2)``, ``k4 = f(s + h k3)``; the operations per element are those of
+    :func:`rollout_bicycle`, so the results are equal to the bit (tested).
+    """
+    h = dt_s / substeps
+    tan_delta = np.tan(steer_rad)
+    a = accel_mps2
+    x, y, yaw, v = state[:, 0], state[:, 1], state[:, 2], state[:, 3]
+
+    def f(yaw, v):
+        return v * np.cos(yaw), v * np.sin(yaw), v * tan_delta / wheelbase_m
+
+    for _ in range(substeps):
+        k1x, k1y, k1w = f(yaw, v)
+        k2x, k2y, k2w = f(yaw + 0.5 * h * k1w, v + 0.5 * h * a)
+        k3x, k3y, k3w = f(yaw + 0.5 * h * k2w, v + 0.5 * h * a)
+        k4x, k4y, k4w = f(yaw + h * k3w, v + h * a)
+        x = x + (h / 6.0) * (k1x + 2 * k2x + 2 * k3x + k4x)
+        y = y + (h / 6.0) * (k1y + 2 * k2y + 2 * k3y + k4y)
+        yaw = yaw + (h / 6.0) * (k1w + 2 * k2w + 2 * k3w + k4w)
+        v = v + (h / 6.0) * (a + 2 * a + 2 * a + a)
+    return np.stack([x, y, yaw, v], -1)
 
 
 def rollout_unicycle(state0: np.ndarray, controls: np.ndarray, dt_s: float, substeps: int = 4) -> np.ndarray:

@@ -19,6 +19,14 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+#: Dense attention over at most this many keys is computed as explicit batched products,
+#: ``softmax(q k^T + mask) v`` (``torch.matmul``), over more by the fused
+#: ``scaled_dot_product_attention``. At the sizes of the cpu and av1 presets' per-step attentions
+#: (tens of keys, head size 8-16, hundreds of sequences) the CPU flash kernel's forward and
+#: backward took 1.2-1.6x the explicit products' time; from about 128 keys it is the faster one
+#: (``validation/attention_paths.py`` measures both at every attention of a preset).
+EXPLICIT_MAX_KEYS = 64
+
 
 def masked_softmax(logits: torch.Tensor, valid: torch.Tensor | None, dim: int) -> torch.Tensor:
     """Softmax over ``dim`` with invalid entries at exactly 0; all-invalid slices give all zeros."""
@@ -51,6 +59,8 @@ class MultiHeadAttention(nn.Module):
         self.v_proj = nn.Linear(dim, dim)
         self.out_proj = nn.Linear(dim, dim)
         self.dropout = nn.Dropout(dropout)
+        #: dense keys up to this many: explicit batched products; more: the fused kernel
+        self.explicit_max_keys = EXPLICIT_MAX_KEYS
 
     def forward(
         self,
@@ -92,9 +102,14 @@ class MultiHeadAttention(nn.Module):
             vm = vm | empty  # let them attend to everything, then zero their update
             neg = torch.zeros(vm.shape, dtype=q.dtype, device=q.device).masked_fill(~vm, float("-inf"))
             add = neg if add is None else add + neg
-        out = F.scaled_dot_product_attention(
-            qh, kh, vh, attn_mask=add, dropout_p=self.dropout.p if self.training else 0.0, scale=1.0
-        )
+        if Lk <= self.explicit_max_keys:  # softmax(q k^T + add) v as batched products (faster at these sizes)
+            logits = qh @ kh.transpose(-1, -2)
+            attn = torch.softmax(logits if add is None else logits + add, dim=-1)
+            out = self.dropout(attn) @ vh
+        else:
+            out = F.scaled_dot_product_attention(
+                qh, kh, vh, attn_mask=add, dropout_p=self.dropout.p if self.training else 0.0, scale=1.0
+            )
         if empty is not None:
             out = out.masked_fill(empty.expand(B, 1, out.shape[2], 1), 0.0)
         out = out.transpose(1, 2)

@@ -54,6 +54,9 @@ class DeferredBEV:
     x: torch.Tensor
     weight: torch.Tensor
     bias: torch.Tensor
+    #: x's channels-last rows with one gradient buffer for every attention that gathers them
+    #: (:class:`SharedRows`; None: each gather forms its own gradient)
+    shared: SharedRows | None = None
 
     @property
     def channels(self) -> int:
@@ -95,9 +98,84 @@ def corner_rows(grid: torch.Tensor, H: int, W: int) -> tuple[torch.Tensor, torch
     return rows, w * inside
 
 
-def sample_and_pool(x: torch.Tensor, grid: torch.Tensor, a: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+class SharedRows:
+    """The channels-last rows of one value map, gathered by several deformable attentions in one
+    forward, with one gradient buffer for all of them.
+
+    ``embedding_bag``'s backward forms a dense (B H W, C) gradient of its table per call, and
+    autograd sums those: on the cpu preset's 32 x 64 x 64 x 64 map, four gathers per step made four
+    zero fills of that size and three sums. Here each gather's backward (:class:`_GatherRows`)
+    adds its rows into :attr:`grad`, zeroed once, and :attr:`token`'s backward, which autograd
+    runs only after every gather that read the token, hands that sum to the map. The sum is the
+    same one in another order (tested against the gathers' own gradients).
+
+    Shapes: x (B, C, H, W), channels-last in memory (the rows are then a view of it).
+    """
+
+    def __init__(self, x: torch.Tensor) -> None:
+        B, C, H, W = x.shape
+        self.table = x.detach().permute(0, 2, 3, 1).reshape(B * H * W, C)
+        self.grad: torch.Tensor | None = None
+        #: (), a tensor every gather takes as input, so that its backward waits for theirs
+        self.token = _RowsToken.apply(x, self)
+
+
+class _RowsToken(torch.autograd.Function):
+    """x -> a 0-d zero; backward: the gathers' summed row gradient, as x's gradient."""
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor, shared: SharedRows) -> torch.Tensor:
+        ctx.shared, ctx.shape = shared, x.shape
+        return x.new_zeros(())
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, _grad: torch.Tensor):
+        rows, ctx.shared.grad = ctx.shared.grad, None
+        if rows is None:  # no gather reached the loss
+            return None, None
+        B, C, H, W = ctx.shape
+        return rows.view(B, H, W, C).permute(0, 3, 1, 2), None
+
+
+class _GatherRows(torch.autograd.Function):
+    """``embedding_bag`` (sum, per-sample weights) over the shared rows; backward: the weights'
+    gradient as ``embedding_bag``'s own, the rows' added into the shared buffer."""
+
+    @staticmethod
+    def forward(ctx, token: torch.Tensor, w: torch.Tensor, rows: torch.Tensor, shared: SharedRows) -> torch.Tensor:
+        n_bags, per_bag = rows.shape
+        flat = rows.reshape(-1)
+        offsets = torch.arange(0, n_bags * per_bag, per_bag, device=rows.device)
+        out, offset2bag, _, _ = torch.ops.aten._embedding_bag(
+            shared.table, flat, offsets, False, 0, False, w.reshape(-1), False, -1
+        )
+        ctx.save_for_backward(w, flat, offsets, offset2bag)
+        ctx.shared = shared
+        return out
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad: torch.Tensor):
+        w, flat, offsets, offset2bag = ctx.saved_tensors
+        shared = ctx.shared
+        grad_w = None
+        if ctx.needs_input_grad[1]:  # d out_b / d w_bs = table[rows_bs] . grad_b
+            grad_w = torch.ops.aten._embedding_bag_per_sample_weights_backward(
+                grad, shared.table, flat, offsets, offset2bag, 0, -1
+            ).view_as(w)
+        if shared.grad is None:
+            shared.grad = torch.zeros_like(shared.table)
+        shared.grad.index_add_(0, flat, (grad[:, None, :] * w[:, :, None]).reshape(flat.shape[0], -1))
+        return grad.new_zeros(()), grad_w, None, None
+
+
+def sample_and_pool(
+    x: torch.Tensor, grid: torch.Tensor, a: torch.Tensor, shared: SharedRows | None = None
+) -> tuple[torch.Tensor, torch.Tensor]:
     """``sum_s a_qhs B(x)(g_qhs)``, bilinear with zeros outside, as one ``embedding_bag`` over
     channels-last rows (module docstring), and the pooled in-map share ``sum_s a_qhs B(1)(g_qhs)``.
+    With ``shared`` (x's :class:`SharedRows`) the rows' gradient goes into its one buffer.
 
     Shapes: x (B, C, H, W) (channels-last in memory for speed; any layout works), grid
     (B, L_q, h s, 2), a (B, L_q, h, s) -> pooled (B, L_q, h, C), share (B, L_q, h, 1).
@@ -106,8 +184,12 @@ def sample_and_pool(x: torch.Tensor, grid: torch.Tensor, a: torch.Tensor) -> tup
     _, Lq, h, s = a.shape
     rows, w = corner_rows(grid.reshape(B, Lq * h * s, 2), H, W)
     w = (w * a.reshape(B, Lq * h * s, 1)).reshape(B * Lq * h, s * 4)
-    table = x.permute(0, 2, 3, 1).reshape(B * H * W, C)  # a view when x is channels-last
-    pooled = F.embedding_bag(rows.reshape(B * Lq * h, s * 4), table, per_sample_weights=w, mode="sum")
+    rows = rows.reshape(B * Lq * h, s * 4)
+    if shared is not None and torch.is_grad_enabled():
+        pooled = _GatherRows.apply(shared.token, w, rows, shared)
+    else:
+        table = x.permute(0, 2, 3, 1).reshape(B * H * W, C)  # a view when x is channels-last
+        pooled = F.embedding_bag(rows, table, per_sample_weights=w, mode="sum")
     return pooled.view(B, Lq, h, C), w.sum(-1).view(B, Lq, h, 1)
 
 
@@ -170,7 +252,8 @@ class DeformableBEVAttention(nn.Module):
         x = bev_value.x if isinstance(bev_value, DeferredBEV) else bev_value
         gather = x.shape[1] >= self.gather_min_channels and x.is_contiguous(memory_format=torch.channels_last)
         if gather:  # one gather of channels-last rows (module docstring); a copy per call would not pay
-            pooled, share = sample_and_pool(x, grid, a)
+            shared = bev_value.shared if isinstance(bev_value, DeferredBEV) else None
+            pooled, share = sample_and_pool(x, grid, a, shared)
             if isinstance(bev_value, DeferredBEV):  # W pooled + b B(1)
                 pooled = pooled @ bev_value.weight.t() + share * bev_value.bias
         elif isinstance(bev_value, DeferredBEV):  # sample x, then W pooled + b B(1)

@@ -6,7 +6,7 @@ import torch
 from torch import nn
 
 from siptraj.config import DataConfig, EncoderConfig
-from siptraj.model.layers.deformable import GATHER_MIN_CHANNELS, DeferredBEV
+from siptraj.model.layers.deformable import GATHER_MIN_CHANNELS, DeferredBEV, SharedRows
 
 
 class BEVAdapter(nn.Module):
@@ -35,6 +35,9 @@ class BEVAdapter(nn.Module):
         self.defer_pointwise = True
         #: hand out a map of GATHER_MIN_CHANNELS or more channels channels-last (class docstring)
         self.channels_last = True
+        #: the deformable attentions' gathers add their gradients into one buffer
+        #: (:class:`~siptraj.model.layers.deformable.SharedRows`; off: one dense gradient each)
+        self.share_row_gradient = True
         if self.kind == "conv":
             D = encoder.hidden_dim
             self.net = nn.Sequential(nn.Conv2d(data.bev_channels, D, 3, padding=1), nn.ReLU(), nn.Conv2d(D, D, 1))
@@ -50,5 +53,9 @@ class BEVAdapter(nn.Module):
             bev = bev.contiguous(memory_format=torch.channels_last)
         if self.kind == "conv" and self.defer_pointwise:
             pointwise = self.net[2]
-            return DeferredBEV(self.net[1](self.net[0](bev)), pointwise.weight[:, :, 0, 0], pointwise.bias)
+            x = self.net[1](self.net[0](bev))
+            shared = None
+            if self.share_row_gradient and x.requires_grad and x.is_contiguous(memory_format=torch.channels_last):
+                shared = SharedRows(x)
+            return DeferredBEV(x, pointwise.weight[:, :, 0, 0], pointwise.bias, shared)
         return self.net(bev)

@@ -5,6 +5,7 @@ from kinprior.core.limits import comfort_limits, default_limits
 from kinprior.dynamics.lqr import LQRPathTracker, resample_path
 from kinprior.dynamics.models import (
     State,
+    bicycle_step,
     inverse_bicycle,
     inverse_bicycle_from_positions,
     rollout_bicycle,
@@ -55,6 +56,34 @@ def test_closed_forms():
     np.testing.assert_allclose(s[-1, State.X], 5 * 2 + 0.5 * 4, rtol=1e-12)
     u = rollout_unicycle(np.zeros(4), np.tile([1.0, 0.0], (10, 1)), DT)
     assert u[-1, State.V] == pytest.approx(1.0)
+
+
+def test_bicycle_step_is_the_rollouts_step_to_the_bit():
+    """The LQR tracker's fast step against rollout_bicycle's one-step rollout, on states and
+    controls the tracker never sees (reversing, standing, full lock, large headings)."""
+    rng = np.random.default_rng(7)
+    n = 500
+    state = np.stack(
+        [rng.normal(0, 100, n), rng.normal(0, 100, n), rng.uniform(-10, 10, n), rng.uniform(-5, 40, n)], -1
+    )
+    state[:10, 3] = 0.0
+    accel = rng.normal(0, 4, n)
+    steer = rng.uniform(-0.7, 0.7, n)
+    for dt_s, L, substeps in ((0.1, 2.8, 4), (0.5, 1.1, 2), (0.04, 3.5, 1)):
+        want = rollout_bicycle(state, np.stack([accel, steer], -1)[:, None], dt_s, L, substeps)[:, -1]
+        got = bicycle_step(state, accel, steer, dt_s, L, substeps)
+        assert got.shape == (n, 4)
+        assert np.array_equal(got, want)
+
+
+def test_bicycle_step_on_a_circle():
+    """Constant speed and steering: the rear axle moves on the circle of radius L / tan(delta),
+    turning by v tan(delta) / L dt (closed form, RK4 error far below 1e-9 m over one step)."""
+    L, v, delta, dt_s = 2.7, 12.0, 0.15, 0.1
+    got = bicycle_step(np.array([[0.0, 0.0, 0.0, v]]), np.zeros(1), np.full(1, delta), dt_s, L)[0]
+    R = L / np.tan(delta)
+    phi = v * dt_s / R
+    assert got == pytest.approx([R * np.sin(phi), R * (1 - np.cos(phi)), phi, v], abs=1e-9)
 
 
 def test_bad_arguments():

@@ -12,6 +12,7 @@ from siptraj.model.layers import deformable
 from siptraj.model.layers.deformable import (
     DeferredBEV,
     DeformableBEVAttention,
+    SharedRows,
     corner_rows,
     sample_and_pool,
 )
@@ -56,6 +57,37 @@ def test_sample_and_pool_equals_grid_sample_then_pooling(channels_last):
     want = torch.autograd.grad((ref_pooled * w).sum() + (ref_share * ws).sum(), (x, grid, a))
     for name, g1, g2 in zip(("map", "grid", "weights"), got, want):
         torch.testing.assert_close(g1, g2, rtol=1e-9, atol=1e-10, msg=name)
+
+
+def test_shared_rows_give_every_gathers_gradient_summed():
+    """Three gathers of one channels-last map through SharedRows (one gradient buffer) against
+    grid_sample and pooling: values, and the gradients of the map, the points and the weights;
+    one more gather that never reaches the loss adds nothing."""
+    x, _, _ = _inputs(channels_last=True)
+    cases = [_inputs(channels_last=True, seed=k)[1:] for k in (1, 2, 3)]
+    shared = SharedRows(x)
+    got_out = [sample_and_pool(x, grid, a, shared) for grid, a in cases]
+    sample_and_pool(x, *cases[0], shared)  # unused: its backward never runs
+    want_out = [_oracle(x, grid, a) for grid, a in cases]
+    g = torch.Generator().manual_seed(9)
+    weights = [
+        (torch.randn(p.shape, generator=g, dtype=p.dtype), torch.randn(s.shape, generator=g, dtype=s.dtype))
+        for p, s in want_out
+    ]
+    inputs = [x] + [t for case in cases for t in case]
+
+    def loss(outs):
+        return sum((p * wp).sum() + (s * ws).sum() for (p, s), (wp, ws) in zip(outs, weights))
+
+    for (p1, s1), (p2, s2) in zip(got_out, want_out):
+        torch.testing.assert_close(p1, p2, rtol=0, atol=1e-12)
+        torch.testing.assert_close(s1, s2, rtol=0, atol=1e-12)
+    got = torch.autograd.grad(loss(got_out), inputs)
+    want = torch.autograd.grad(loss(want_out), inputs)
+    assert got[0].abs().max() > 0
+    for k, (g1, g2) in enumerate(zip(got, want)):
+        torch.testing.assert_close(g1, g2, rtol=1e-9, atol=1e-10, msg=f"input {k}")
+    assert shared.grad is None  # handed to the map and released
 
 
 def test_corners_by_hand():

@@ -375,26 +375,88 @@ def test_deferred_pointwise_bev_equals_the_full_map_near_and_beyond_its_edge():
     assert share.min() < 0.5 and share.max() == 1.0
 
 
-def test_cpu_preset_with_the_deferred_bev_gives_todays_outputs_and_gradients():
-    cfg = CPU
-    batch = siptraj.example_batch(cfg, 3, seed=11)
-    model = _model(cfg).double()
+def _double_batch(cfg, n, seed):
+    batch = siptraj.example_batch(cfg, n, seed=seed)
     dbl = {
         f.name: getattr(batch, f.name).double()
         for f in dataclasses.fields(batch)
         if isinstance(getattr(batch, f.name), torch.Tensor) and getattr(batch, f.name).is_floating_point()
     }
-    batch = dataclasses.replace(batch, **dbl)
+    return dataclasses.replace(batch, **dbl)
+
+
+def _assert_same_outputs_and_gradients(model, batch, cfg, settings):
+    """Run ``model`` (float64) on ``batch`` once per setting (a callable applied to the model
+    first) and compare the trajectories and every parameter's gradient with the first run's."""
     results = []
-    for defer in (False, True):
-        model.bev_adapter.defer_pointwise = defer
+    for setting in settings:
+        setting(model)
         model.zero_grad(set_to_none=True)
         out = model(batch)
         siptraj_loss(out, batch, cfg).total.backward()
         results.append((out.trajectories.detach(), {n: p.grad.clone() for n, p in model.named_parameters()}))
-    (y0, g0), (y1, g1) = results
-    assert torch.allclose(y0, y1, atol=1e-10)
+    (y0, g0), *others = results
     scale = max(v.abs().max().item() for v in g0.values())
-    assert g0.keys() == g1.keys()
-    for n in g0:
-        assert torch.allclose(g0[n], g1[n], atol=1e-9 * scale, rtol=1e-7), n
+    for y1, g1 in others:
+        assert torch.allclose(y0, y1, atol=1e-10)
+        assert g0.keys() == g1.keys()
+        for n in g0:
+            assert torch.allclose(g0[n], g1[n], atol=1e-9 * scale, rtol=1e-7), n
+
+
+def test_cpu_preset_with_the_deferred_bev_gives_todays_outputs_and_gradients():
+    model = _model(CPU).double()
+
+    def defer(on):
+        return lambda m: setattr(m.bev_adapter, "defer_pointwise", on)
+
+    _assert_same_outputs_and_gradients(model, _double_batch(CPU, 3, 11), CPU, [defer(False), defer(True)])
+
+
+def test_cpu_preset_with_one_row_gradient_buffer_gives_the_separate_gradients():
+    model = _model(CPU).double()
+
+    def share(on):
+        return lambda m: setattr(m.bev_adapter, "share_row_gradient", on)
+
+    _assert_same_outputs_and_gradients(model, _double_batch(CPU, 3, 13), CPU, [share(False), share(True)])
+
+
+def _attention_path(explicit_max_keys):
+    def apply(model):
+        for m in model.modules():
+            if isinstance(m, MultiHeadAttention):
+                m.explicit_max_keys = explicit_max_keys
+
+    return apply
+
+
+@pytest.mark.parametrize("preset", ["cpu", "av1"])
+def test_explicit_attention_products_give_the_fused_kernels_outputs_and_gradients(preset):
+    """Every dense attention as explicit products (the default at these sizes) against the fused
+    scaled_dot_product_attention everywhere (explicit_max_keys = 0), through a whole model and its loss."""
+    cfg = siptraj.SIPTrajConfig.preset(preset)
+    model = _model(cfg).double()
+    batch = _double_batch(cfg, 3, 5)
+    _assert_same_outputs_and_gradients(model, batch, cfg, [_attention_path(0), _attention_path(10**9)])
+
+
+def test_explicit_attention_with_masks_bias_and_empty_rows_equals_the_fused_kernel():
+    torch.manual_seed(3)
+    attn = MultiHeadAttention(16, 4).double()
+    q, kv = torch.randn(3, 7, 16, dtype=torch.float64), torch.randn(3, 9, 16, dtype=torch.float64)
+    valid = torch.rand(3, 7, 9) > 0.4
+    valid[1, 2] = False  # a query with no valid key
+    valid[2] = False  # a scene with none
+    bias = torch.randn(3, 7, 9, 4, dtype=torch.float64)
+    runs = []
+    for explicit_max_keys in (0, 64):
+        attn.explicit_max_keys = explicit_max_keys
+        x = q.clone().requires_grad_(True)
+        out = attn(x, kv, kv, valid=valid, bias=bias)
+        (out * torch.linspace(-1, 1, 16, dtype=torch.float64)).sum().backward()
+        runs.append((out.detach(), x.grad))
+    assert torch.isfinite(runs[1][0]).all()
+    assert torch.allclose(runs[1][0][2], attn.out_proj.bias.expand(7, 16))  # no valid key: zero update
+    assert torch.allclose(runs[0][0], runs[1][0], atol=1e-12)
+    assert torch.allclose(runs[0][1], runs[1][1], atol=1e-12)
