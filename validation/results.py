@@ -67,6 +67,15 @@ TABLES = (
         "--threads 1 --seeds 0 1 2 --variants B3 A1 A2 B1 B2 bev bev_linear bounded bounded_no_physics_losses",
     ),
     (
+        "docs/ledgers/av1_today.jsonl",
+        "Argoverse 1, the two parts that did not pay both off (A1_B2) against B3, on the code of "
+        "2026-12-21 (commit f916ee7; same split, budget and core as above, its own ledger)",
+        AV1_COLUMNS,
+        "taskset -c 0 .venv/bin/python -m validation.campaign --data runs/select/data "
+        "--out runs/ablations_av1_today --ledger docs/ledgers/av1_today.jsonl --minutes 15 "
+        "--threads 1 --seeds 0 1 2 --variants B3 A1_B2",
+    ),
+    (
         "docs/ledgers/bench_ablations.jsonl",
         "Synthetic benchmark (1,500 held-out validation scenes, preset cpu, 6 min per run on one core; "
         "the paper's nuScenes-style metrics; the cpu preset's B3 is the bounded head with its BEV, so "
