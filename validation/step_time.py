@@ -25,8 +25,10 @@ training samples in turn (A, B, A, B, ...), so a change of the machine's speed h
   (``siptraj.model.layers.deformable.SharedRows``; both equal up to rounding, tested).
 
 Both run with the allocator setting ``siptraj.training.train`` uses (``retain_freed_memory``), which
-cannot be switched back within a process; ``--allocator`` measures it alone, in alternating
-child processes (each times the ``new`` step), and prints that ratio too.
+cannot be switched back within a process; ``--allocator N`` measures it alone, in alternating
+child processes (each times the ``new`` step), and prints that ratio too; ``--processes N``
+measures the whole change, allocator included: N rounds of a child process timing ``today``
+alone with the default allocator and one timing ``new`` alone with the retained memory, in turn.
 
 Printed per variant: median, mean, p90 and max seconds per step, and the ratios new / today of
 the medians and of the means. Each step is a whole ``siptraj.training.train.train_step`` (forward, loss,
@@ -109,7 +111,7 @@ def run(args) -> dict:
         retain_freed_memory()
     cfg = SIPTrajConfig.preset(args.preset)
     split = load_split(args.data, "train", cfg.data, verify=False)
-    names = ("new",) if args.only_new else ("today", "new")
+    names = (args.only,) if args.only else ("today", "new")
     models = {name: build(cfg, split, name == "today") for name in names}
     rng = np.random.default_rng(0)
     batches = [np.sort(rng.choice(len(split), args.batch_size, replace=False)) for _ in range(args.steps + 2)]
@@ -184,6 +186,35 @@ def run(args) -> dict:
     }
 
 
+def alternate(args, settings: dict[str, tuple[str, bool]]) -> dict[str, list[dict]]:
+    """``args.allocator or args.processes`` rounds of one child process per setting, in turn;
+    a setting is (the variant the child times alone, whether it retains freed memory)."""
+    per: dict[str, list[dict]] = {name: [] for name in settings}
+    for _ in range(args.processes or args.allocator):
+        for name, (variant, retain) in settings.items():
+            cmd = [sys.executable, "-m", "validation.step_time", "--preset", args.preset, "--data", args.data]
+            cmd += ["--steps", str(args.steps), "--threads", str(args.threads), "--batch-size", str(args.batch_size)]
+            cmd += ["--only", variant, "--json"] + (["--compile-rollout"] if args.compile_rollout else [])
+            cmd += [] if retain else ["--no-retain"]
+            out = subprocess.run(cmd, capture_output=True, text=True, check=True).stdout.strip().splitlines()[-1]
+            per[name].append(json.loads(out)["times"][variant])
+    return per
+
+
+def report(per: dict[str, list[dict]], label: str, num: str, den: str) -> None:
+    """Each setting's per-process medians and means, and the ratio of the medians of medians."""
+    for name, rows in per.items():
+        med = np.round([r["median"] for r in rows], 3).tolist()
+        mean = np.round([r["mean"] for r in rows], 3).tolist()
+        print(f"  {label}, {name:8s}: medians {med} s, means {mean} s")
+    ratio = np.median([r["median"] for r in per[num]]) / np.median([r["median"] for r in per[den]])
+    ratio_mean = np.mean([r["mean"] for r in per[num]]) / np.mean([r["mean"] for r in per[den]])
+    print(
+        f"  {label}: {num} / {den} (alternating processes): median of medians {ratio:.2f}, "
+        f"mean of means {ratio_mean:.2f}"
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--preset", choices=("cpu", "av1"), default="cpu")
@@ -196,7 +227,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--profile", action="store_true", help="then profile 2 steps of new (torch.profiler)")
     parser.add_argument("--flops", action="store_true", help="then count the FLOPs of one step of new")
     parser.add_argument("--phases", action="store_true", help="then time forward, loss, backward, AdamW apart")
-    parser.add_argument("--only-new", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument(
+        "--processes", type=int, default=0, metavar="N", help="also N child processes of today and of new, in turn"
+    )
+    parser.add_argument("--only", choices=("today", "new"), default=None, help=argparse.SUPPRESS)
     parser.add_argument("--no-retain", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--json", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
@@ -233,31 +267,12 @@ def main(argv: list[str] | None = None) -> int:
         )
     if res["profile"]:
         print(res["profile"])
-    if args.allocator:
-        per = {"default": [], "retained": []}
-        for _ in range(args.allocator):
-            for setting in per:
-                cmd = [sys.executable, "-m", "validation.step_time", "--preset", args.preset, "--data", args.data]
-                cmd += [
-                    "--steps",
-                    str(args.steps),
-                    "--threads",
-                    str(args.threads),
-                    "--batch-size",
-                    str(args.batch_size),
-                ]
-                cmd += ["--only-new", "--json"] + (["--compile-rollout"] if args.compile_rollout else [])
-                cmd += ["--no-retain"] if setting == "default" else []
-                out = subprocess.run(cmd, capture_output=True, text=True, check=True).stdout.strip().splitlines()[-1]
-                per[setting].append(json.loads(out)["times"]["new"])
-        for setting, rows in per.items():
-            med = [r["median"] for r in rows]
-            mean = [r["mean"] for r in rows]
-            print(
-                f"  allocator {setting:8s}: medians {np.round(med, 3).tolist()} s, means {np.round(mean, 3).tolist()} s"
-            )
-        r_med = np.median([r["median"] for r in per["retained"]]) / np.median([r["median"] for r in per["default"]])
-        print(f"  allocator retained / default (alternating processes, median of medians): {r_med:.2f}")
+    if args.allocator:  # the allocator alone: new with and without it, alternating processes
+        per = alternate(args, {"default": ("new", False), "retained": ("new", True)})
+        report(per, "allocator", "retained", "default")
+    if args.processes:  # the whole change, the allocator included: today vs new, alternating processes
+        per = alternate(args, {"today": ("today", False), "new": ("new", True)})
+        report(per, "whole step", "new", "today")
     return 0
 
 

@@ -82,6 +82,11 @@ class LQRPathTracker:
             refused here, one the set lacks is not applied).
     """
 
+    #: one simulated step: (N, 4) states, (N,) accelerations and steering angles, dt, wheelbase
+    #: -> (N, 4); :func:`kinprior.dynamics.models.bicycle_step` (rollout_bicycle's step, value
+    #: for value, without its per-call set-up)
+    step = staticmethod(bicycle_step)
+
     def __init__(
         self,
         limits: AgentLimits,
@@ -179,7 +184,7 @@ class LQRPathTracker:
             kappa = saturate_curvature(kappa_prev + rate * dt, kappa_prev, v, g, dt)
             a = saturate_acceleration(self.speed_gain_1ps * (v_ref[rows, ahead] - v), a_prev, v, kappa, g, dt)
             controls[:, k] = np.stack([a, np.arctan(kappa * L)], -1)
-            s = bicycle_step(s, a, controls[:, k, 1], dt, L)  # rollout_bicycle's step, value for value
+            s = self.step(s, a, controls[:, k, 1], dt, L)
             states[:, k + 1] = s
             a_prev, kappa_prev = a, kappa
         return TrackingResult(states, controls, lat_err)
