@@ -163,7 +163,14 @@ def run(args) -> dict:
         with profile(activities=[ProfilerActivity.CPU]) as prof:
             for rows in batches[:2]:
                 train_step(model, model, opt, split.batch(rows), cfg, 1.0)
-        profile_table = prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=15, max_name_column_width=45)
+        events = prof.key_averages()
+        calls = sum(e.count for e in events if e.key.startswith("aten::")) / 2
+        self_ms = sum(e.self_cpu_time_total for e in events) / 2e3
+        dense_ms = sum(e.self_cpu_time_total for e in events if e.key in ("aten::mm", "aten::addmm", "aten::bmm")) / 2e3
+        profile_table = (
+            f"  per profiled step: {self_ms:.0f} ms of self time, {dense_ms:.0f} ms of it in mm / addmm / bmm, "
+            f"{calls:.0f} aten calls\n"
+        ) + events.table(sort_by="self_cpu_time_total", row_limit=15, max_name_column_width=45)
     flops = None
     if args.flops:  # the work of one step of new: multiply-adds of the dense products x 2 (FlopCounterMode)
         from torch.utils.flop_counter import FlopCounterMode
