@@ -23,7 +23,7 @@ from kinprior.dynamics.lqr import LQRPathTracker
 from kinprior.dynamics.models import bicycle_step, rollout_bicycle
 from siptraj.config import SIPTrajConfig
 from siptraj.data.bench.generate import generate_split
-from siptraj.data.bench.scene import _tracker, generate_scene
+from siptraj.data.bench.scene import generate_scene
 
 
 def former_step(state, accel, steer, dt_s, wheelbase_m):
@@ -33,8 +33,8 @@ def former_step(state, accel, steer, dt_s, wheelbase_m):
 
 def compare_step(cfg, n_scenes: int) -> None:
     """Scenes generated with either step, in turn, timed per sample; equal to the bit?"""
-    for cls in ("vehicle", "cyclist"):  # the trackers' LQR design, once, outside the timing
-        _tracker(cls)
+    for seed in range(4):  # the trackers' LQR design (once per process) outside the timing
+        generate_scene(np.random.SeedSequence([1, 0, seed]), cfg.data, 4)
     per = {"former": [], "new": []}
     equal = True
     for k in range(n_scenes):
