@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from validation.results import AV1_COLUMNS, render_paired, render_table
+from validation.results import AV1_COLUMNS, paired_summary, render_findings, render_paired, render_table
 
 
 def line(variant: str, seed: int, ade: float, steps: int) -> dict:
@@ -90,3 +90,23 @@ def test_raw_modes_infeasible_after_the_state_from_the_feasible_output_counts():
     run["metrics"]["siptraj"]["feasible_output"] = {"mode": "project", "modes": 600, "feasible_input": 150}
     assert metric(run, "raw_after_state") == 0.75
     assert metric(run, "minADE6") == 1.5 and metric(run, "absent") is None
+
+
+def test_a_finding_needs_three_seeds_one_sign_and_twice_its_se():
+    # -0.10, -0.12, -0.08: mean -0.10, sd 0.02, SE 0.01155: |mean| > 2 SE, one sign
+    mean, se, finding = paired_summary([-0.10, -0.12, -0.08])
+    assert abs(mean + 0.10) < 1e-12 and abs(se - 0.02 / 3**0.5) < 1e-12 and finding
+    assert not paired_summary([-0.10, -0.12])[2]  # two seeds
+    assert not paired_summary([-0.30, -0.12, 0.01])[2]  # a seed of the other sign
+    assert not paired_summary([0.01, 0.02, 0.10])[2]  # mean 0.0433, SE 0.0285: under 2 SE
+
+
+def test_every_metrics_paired_table_bolds_only_findings():
+    ledger = [line("B3", s, 1.50, 2000) for s in range(3)]
+    ledger += [line("A1", s, 1.50 + d, 2100) for s, d in enumerate((-0.10, -0.12, -0.08))]
+    ledger += [line("A2", s, 1.50 + d, 2100) for s, d in enumerate((-0.10, 0.05, -0.08))]
+    rows = rows_of(render_findings(ledger, AV1_COLUMNS[:2]))
+    # minFDE6 = 2 minADE6 in these lines, so its differences are twice as large
+    assert rows["A1"] == ["**-0.100 ± 0.012**", "**-0.200 ± 0.023**"]
+    # A2: -0.10, +0.05, -0.08: mean -0.0433, sd 0.0814, SE 0.0470 (x2 for minFDE6): not one sign
+    assert rows["A2"] == ["-0.043 ± 0.047", "-0.087 ± 0.094"]

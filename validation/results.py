@@ -54,6 +54,9 @@ AV1_COLUMNS = (
     ("brier_minFDE6", "brier-minFDE6 (m)", False),
 )
 
+#: a difference needs this many seeds to be called a finding (:func:`paired_summary`)
+FINDING_SEEDS = 3
+
 #: (ledger, title, metric columns (key, label, percent?), the command that fills it)
 TABLES = (
     (
@@ -202,6 +205,20 @@ def render_table(lines: list[dict], columns) -> str:
     return "\n".join(out)
 
 
+def paired(mine: dict[int, dict], ref: dict[int, dict], key: str) -> dict[int, float]:
+    """seed -> the variant's ``key`` minus B3's, for every seed both have."""
+    return {s: mine[s]["metrics"]["siptraj"][key] - ref[s]["metrics"]["siptraj"][key] for s in sorted(mine) if s in ref}
+
+
+def paired_summary(deltas: list[float]) -> tuple[float, float, bool]:
+    """(mean, SE, finding) of paired differences; a finding (:data:`FINDING_SEEDS`) has at least
+    that many seeds, every one of the same sign, and a mean at least twice its SE."""
+    mean = float(np.mean(deltas))
+    se = float(np.std(deltas, ddof=1)) / math.sqrt(len(deltas)) if len(deltas) > 1 else math.nan
+    same_sign = all(x > 0 for x in deltas) or all(x < 0 for x in deltas)
+    return mean, se, len(deltas) >= FINDING_SEEDS and same_sign and abs(mean) >= 2 * se
+
+
 def render_paired(lines: list[dict], column) -> str:
     """The main metric's difference to B3 paired by seed (module docstring): a row per variant,
     a cell per seed ``delta (steps / B3's steps)``, then the mean paired difference ± its SE."""
@@ -216,21 +233,45 @@ def render_paired(lines: list[dict], column) -> str:
         if name == "B3" or not ref:
             continue
         mine = {r["seed"]: r for r in rows}
-        deltas, cells = [], [name]
-        for s in seeds:
-            if s in mine and s in ref:
-                delta = mine[s]["metrics"]["siptraj"][key] - ref[s]["metrics"]["siptraj"][key]
-                deltas.append(delta)
-                cells.append(f"{f * delta:+.{d}f} ({mine[s]['steps']} / {ref[s]['steps']})")
-            else:
-                cells.append("")
+        deltas = paired(mine, ref, key)
+        cells = [name] + [
+            f"{f * deltas[s]:+.{d}f} ({mine[s]['steps']} / {ref[s]['steps']})" if s in deltas else "" for s in seeds
+        ]
         if len(deltas) > 1:
-            se = float(np.std(deltas, ddof=1)) / math.sqrt(len(deltas))
-            cells.append(f"{f * float(np.mean(deltas)):+.{d}f} ± {f * se:.{d}f}")
+            mean, se, _ = paired_summary(list(deltas.values()))
+            cells.append(f"{f * mean:+.{d}f} ± {f * se:.{d}f}")
         else:
-            cells.append(f"{f * float(np.mean(deltas)):+.{d}f}" if deltas else "")
+            cells.append(f"{f * float(np.mean(list(deltas.values()))):+.{d}f}" if deltas else "")
         out.append("| " + " | ".join(cells) + " |")
     title = f"Δ{label.split(' ')[0]} vs B3 paired by seed (the variant's steps / B3's steps at that seed):"
+    return title + "\n\n" + "\n".join(out)
+
+
+def render_findings(lines: list[dict], columns) -> str:
+    """Every metric's paired difference to B3 (mean ± SE over seeds), **bold** where it is a
+    finding by :func:`paired_summary`'s rule."""
+    groups = by_variant(lines)
+    ref = {r["seed"]: r for r in groups.get("B3", [])}
+    head = ["variant"] + [f"Δ{label.split(' ')[0]}" for _, label, _ in columns]
+    out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for name, rows in groups.items():
+        if name == "B3" or not ref:
+            continue
+        cells = [name]
+        for key, _, pct in columns:
+            f, d = (100.0, 1) if pct else (1.0, 3)
+            deltas = list(paired({r["seed"]: r for r in rows}, ref, key).values())
+            if len(deltas) < 2:
+                cells.append("")
+                continue
+            mean, se, finding = paired_summary(deltas)
+            text = f"{f * mean:+.{d}f} ± {f * se:.{d}f}"
+            cells.append(f"**{text}**" if finding else text)
+        out.append("| " + " | ".join(cells) + " |")
+    title = (
+        f"Every metric's difference to B3, paired by seed (mean ± SE); **bold**: a finding, i.e. "
+        f"at least {FINDING_SEEDS} seeds, every one the same sign, the mean at least twice its SE:"
+    )
     return title + "\n\n" + "\n".join(out)
 
 
@@ -247,6 +288,7 @@ def render(root: Path = ROOT) -> str:
         parts.append(render_table(lines, columns) + "\n")
         if any(line["variant"] == "B3" for line in lines) and len({line["variant"] for line in lines}) > 1:
             parts.append(render_paired(lines, columns[0]) + "\n")
+            parts.append(render_findings(lines, columns) + "\n")
         commits = sorted({(line.get("commit") or "")[:10] or "not recorded" for line in lines})
         parts.append(f"Code: commit(s) {', '.join(commits)}.\n")
         gone = read_ledger(root / discarded_path(ledger))
