@@ -14,6 +14,10 @@ Run::
 
     .venv/bin/python -m validation.attention_paths --preset av1 --data runs/select/data --threads 1
     .venv/bin/python -m validation.attention_paths --preset cpu --threads 1
+    .venv/bin/python -m validation.attention_paths --sweep --threads 1    # 16 to 256 keys
+
+With ``--sweep`` the shapes are self-attentions of batch 32, 4 heads of 16 channels over 16, 32,
+64, 128 and 256 keys, with and without a mask, once each ("per step" then sums them).
 """
 
 from __future__ import annotations
@@ -98,11 +102,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--batch-size", type=int, default=32)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--repeats", type=int, default=15)
+    ap.add_argument("--sweep", action="store_true", help="time 16 to 256 keys instead of a preset's shapes")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     retain_freed_memory()  # as siptraj.training.train
     torch.utils.deterministic.fill_uninitialized_memory = False
-    shapes = record_shapes(args.preset, args.data, args.batch_size)
+    if args.sweep:  # where the crossover lies: batch 32, 4 heads of 16, self-attention over L keys
+        shapes = Counter({(32, 4, L, L, 16, masked): 1 for L in (16, 32, 64, 128, 256) for masked in (False, True)})
+    else:
+        shapes = record_shapes(args.preset, args.data, args.batch_size)
     print(
         f"preset {args.preset}, batch {args.batch_size}, {args.threads} thread(s); forward + backward, "
         f"{args.repeats} each, interleaved; explicit products are used up to {EXPLICIT_MAX_KEYS} keys"

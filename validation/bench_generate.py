@@ -3,7 +3,7 @@
 python -m validation.bench_generate --n 20000 --workers 2
 python -m validation.bench_generate --compare-step 60    # the LQR tracker's step, former vs new
 
-``--compare-step K`` generates scenes 0..K-1 in this process twice each, in turn (A, B, A, B, ...):
+``--compare-step K`` generates scenes 0..K-1 in this process twice each, in turn (A, B, B, A, ...):
 with the tracker's step as it was (``rollout_bicycle`` on a one-step control sequence, with its
 checks and set-up per call) and as it is (``kinprior.dynamics.models.bicycle_step``); it prints the
 milliseconds per sample of each (median, mean, p90, max over the scenes), their ratio, and whether
@@ -36,19 +36,22 @@ def compare_step(cfg, n_scenes: int) -> None:
     for seed in range(4):  # the trackers' LQR design (once per process) outside the timing
         generate_scene(np.random.SeedSequence([1, 0, seed]), cfg.data, 4)
     per = {"former": [], "new": []}
+    steps = (("former", former_step), ("new", bicycle_step))
     equal = True
-    for k in range(n_scenes):
-        outs = {}
-        for name, step in (("former", former_step), ("new", bicycle_step)):
-            LQRPathTracker.step = staticmethod(step)
-            t = time.perf_counter()
-            samples, bev, _ = generate_scene(np.random.SeedSequence([0, 0, k]), cfg.data, 4)
-            per[name].append((time.perf_counter() - t) / max(len(samples), 1))
-            outs[name] = (samples, bev)
-        (s0, b0), (s1, b1) = outs["former"], outs["new"]
-        equal &= np.array_equal(b0, b1) and len(s0) == len(s1)
-        equal &= all(np.array_equal(np.asarray(a[key]), np.asarray(b[key])) for a, b in zip(s0, s1) for key in a)
-    LQRPathTracker.step = staticmethod(bicycle_step)
+    try:
+        for k in range(n_scenes):
+            outs = {}
+            for name, step in steps if k % 2 == 0 else steps[::-1]:  # either goes first in turn
+                LQRPathTracker.step = staticmethod(step)
+                t = time.perf_counter()
+                samples, bev, _ = generate_scene(np.random.SeedSequence([0, 0, k]), cfg.data, 4)
+                per[name].append((time.perf_counter() - t) / max(len(samples), 1))
+                outs[name] = (samples, bev)
+            (s0, b0), (s1, b1) = outs["former"], outs["new"]
+            equal &= np.array_equal(b0, b1) and len(s0) == len(s1)
+            equal &= all(np.array_equal(np.asarray(a[key]), np.asarray(b[key])) for a, b in zip(s0, s1) for key in a)
+    finally:
+        LQRPathTracker.step = staticmethod(bicycle_step)
     for name, t in per.items():
         a = 1e3 * np.asarray(t)
         print(

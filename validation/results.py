@@ -206,8 +206,13 @@ def render_table(lines: list[dict], columns) -> str:
 
 
 def paired(mine: dict[int, dict], ref: dict[int, dict], key: str) -> dict[int, float]:
-    """seed -> the variant's ``key`` minus B3's, for every seed both have."""
-    return {s: mine[s]["metrics"]["siptraj"][key] - ref[s]["metrics"]["siptraj"][key] for s in sorted(mine) if s in ref}
+    """seed -> the variant's ``key`` minus B3's (:func:`metric`), for every seed where both have it."""
+    out = {}
+    for s in sorted(mine):
+        a, b = metric(mine[s], key), metric(ref[s], key) if s in ref else None
+        if a is not None and b is not None:
+            out[s] = a - b
+    return out
 
 
 def paired_summary(deltas: list[float]) -> tuple[float, float, bool]:
@@ -288,7 +293,8 @@ def render(root: Path = ROOT) -> str:
         parts.append(render_table(lines, columns) + "\n")
         if any(line["variant"] == "B3" for line in lines) and len({line["variant"] for line in lines}) > 1:
             parts.append(render_paired(lines, columns[0]) + "\n")
-            parts.append(render_findings(lines, columns) + "\n")
+            if max(len(rows) for rows in by_variant(lines).values()) > 1:  # spreads need seeds
+                parts.append(render_findings(lines, columns) + "\n")
         commits = sorted({(line.get("commit") or "")[:10] or "not recorded" for line in lines})
         parts.append(f"Code: commit(s) {', '.join(commits)}.\n")
         gone = read_ledger(root / discarded_path(ledger))

@@ -193,11 +193,11 @@ def run(args) -> dict:
     }
 
 
-def alternate(args, settings: dict[str, tuple[str, bool]]) -> dict[str, list[dict]]:
-    """``args.allocator or args.processes`` rounds of one child process per setting, in turn;
-    a setting is (the variant the child times alone, whether it retains freed memory)."""
+def alternate(args, settings: dict[str, tuple[str, bool]], rounds: int) -> dict[str, list[dict]]:
+    """``rounds`` rounds of one child process per setting, in turn; a setting is (the variant the
+    child times alone, whether it retains freed memory)."""
     per: dict[str, list[dict]] = {name: [] for name in settings}
-    for _ in range(args.processes or args.allocator):
+    for _ in range(rounds):
         for name, (variant, retain) in settings.items():
             cmd = [sys.executable, "-m", "validation.step_time", "--preset", args.preset, "--data", args.data]
             cmd += ["--steps", str(args.steps), "--threads", str(args.threads), "--batch-size", str(args.batch_size)]
@@ -275,10 +275,10 @@ def main(argv: list[str] | None = None) -> int:
     if res["profile"]:
         print(res["profile"])
     if args.allocator:  # the allocator alone: new with and without it, alternating processes
-        per = alternate(args, {"default": ("new", False), "retained": ("new", True)})
+        per = alternate(args, {"default": ("new", False), "retained": ("new", True)}, args.allocator)
         report(per, "allocator", "retained", "default")
     if args.processes:  # the whole change, the allocator included: today vs new, alternating processes
-        per = alternate(args, {"today": ("today", False), "new": ("new", True)})
+        per = alternate(args, {"today": ("today", False), "new": ("new", True)}, args.processes)
         report(per, "whole step", "new", "today")
     return 0
 

@@ -22,9 +22,10 @@ from torch import nn
 #: Dense attention over at most this many keys is computed as explicit batched products,
 #: ``softmax(q k^T + mask) v`` (``torch.matmul``), over more by the fused
 #: ``scaled_dot_product_attention``. At the sizes of the cpu and av1 presets' per-step attentions
-#: (tens of keys, head size 8-16, hundreds of sequences) the CPU flash kernel's forward and
-#: backward took 1.2-1.6x the explicit products' time; from about 128 keys it is the faster one
-#: (``validation/attention_paths.py`` measures both at every attention of a preset).
+#: (tens of keys, head size 8-16, up to hundreds of sequences) the CPU flash kernel's forward and
+#: backward took up to 1.7x the explicit products' time (about equal at the smallest); from
+#: about 128 keys it is the faster one (``validation/attention_paths.py`` times both at every
+#: attention of a preset's step, and with ``--sweep`` at 16 to 256 keys).
 EXPLICIT_MAX_KEYS = 64
 
 
@@ -89,7 +90,7 @@ class MultiHeadAttention(nn.Module):
             attn = self.dropout(masked_softmax(logits, mask, dim=-1))
             out = torch.einsum("bqhk,bqkhd->bqhd", attn, v)
             return self.out_proj(out.reshape(B, Lq, h * dh))
-        # dense keys: fused scaled-dot-product attention with an additive mask (B, h, L_q, L_k)
+        # dense keys: explicit products or the fused kernel, with an additive mask (B, h, L_q, L_k)
         Lk = k.shape[1]
         qh = q.transpose(1, 2)  # already scaled by 1 / sqrt(dh)
         kh = k.view(B, Lk, h, dh).transpose(1, 2)

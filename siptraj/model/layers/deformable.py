@@ -98,6 +98,15 @@ def corner_rows(grid: torch.Tensor, H: int, W: int) -> tuple[torch.Tensor, torch
     return rows, w * inside
 
 
+class _RowGradient:
+    """The one gradient buffer of a :class:`SharedRows` (None until a gather's backward adds to it)."""
+
+    __slots__ = ("rows",)
+
+    def __init__(self) -> None:
+        self.rows: torch.Tensor | None = None
+
+
 class SharedRows:
     """The channels-last rows of one value map, gathered by several deformable attentions in one
     forward, with one gradient buffer for all of them.
@@ -105,9 +114,15 @@ class SharedRows:
     ``embedding_bag``'s backward forms a dense (B H W, C) gradient of its table per call, and
     autograd sums those: on the cpu preset's 32 x 64 x 64 x 64 map, four gathers per step made four
     zero fills of that size and three sums. Here each gather's backward (:class:`_GatherRows`)
-    adds its rows into :attr:`grad`, zeroed once, and :attr:`token`'s backward, which autograd
+    adds its rows into one buffer, zeroed once, and :attr:`token`'s backward, which autograd
     runs only after every gather that read the token, hands that sum to the map. The sum is the
     same one in another order (tested against the gathers' own gradients).
+
+    Limits: no double backward (``create_graph``); a gather adds to the buffer only when the
+    token's backward will run in the same pass (so ``torch.autograd.grad`` with respect to
+    parameters upstream of the gathers' weights alone leaves nothing behind), and the map must not
+    be modified in place after the forward (its rows are read in the backward). The autograd nodes
+    hold the buffer and the rows, never this object, so no reference cycle keeps the map alive.
 
     Shapes: x (B, C, H, W), channels-last in memory (the rows are then a view of it).
     """
@@ -115,27 +130,38 @@ class SharedRows:
     def __init__(self, x: torch.Tensor) -> None:
         B, C, H, W = x.shape
         self.table = x.detach().permute(0, 2, 3, 1).reshape(B * H * W, C)
-        self.grad: torch.Tensor | None = None
+        self.gradient = _RowGradient()
         #: (), a tensor every gather takes as input, so that its backward waits for theirs
-        self.token = _RowsToken.apply(x, self)
+        self.token = _RowsToken.apply(x, self.gradient)
 
 
 class _RowsToken(torch.autograd.Function):
     """x -> a 0-d zero; backward: the gathers' summed row gradient, as x's gradient."""
 
     @staticmethod
-    def forward(ctx, x: torch.Tensor, shared: SharedRows) -> torch.Tensor:
-        ctx.shared, ctx.shape = shared, x.shape
+    def forward(ctx, x: torch.Tensor, gradient: _RowGradient) -> torch.Tensor:
+        ctx.gradient, ctx.shape = gradient, x.shape
         return x.new_zeros(())
 
     @staticmethod
     @torch.autograd.function.once_differentiable
     def backward(ctx, _grad: torch.Tensor):
-        rows, ctx.shared.grad = ctx.shared.grad, None
+        rows, ctx.gradient.rows = ctx.gradient.rows, None
         if rows is None:  # no gather reached the loss
             return None, None
         B, C, H, W = ctx.shape
         return rows.view(B, H, W, C).permute(0, 3, 1, 2), None
+
+
+def _token_runs(token_node) -> bool:
+    """Will the autograd pass under way run the token's backward? (True where torch cannot say.)"""
+    will_execute = getattr(torch._C, "_will_engine_execute_node", None)
+    if will_execute is None or token_node is None:
+        return True
+    try:
+        return bool(will_execute(token_node))
+    except RuntimeError:  # not called from inside a backward pass
+        return True
 
 
 class _GatherRows(torch.autograd.Function):
@@ -151,22 +177,23 @@ class _GatherRows(torch.autograd.Function):
             shared.table, flat, offsets, False, 0, False, w.reshape(-1), False, -1
         )
         ctx.save_for_backward(w, flat, offsets, offset2bag)
-        ctx.shared = shared
+        ctx.table, ctx.gradient, ctx.token_node = shared.table, shared.gradient, token.grad_fn
         return out
 
     @staticmethod
     @torch.autograd.function.once_differentiable
     def backward(ctx, grad: torch.Tensor):
         w, flat, offsets, offset2bag = ctx.saved_tensors
-        shared = ctx.shared
         grad_w = None
         if ctx.needs_input_grad[1]:  # d out_b / d w_bs = table[rows_bs] . grad_b
             grad_w = torch.ops.aten._embedding_bag_per_sample_weights_backward(
-                grad, shared.table, flat, offsets, offset2bag, 0, -1
+                grad, ctx.table, flat, offsets, offset2bag, 0, -1
             ).view_as(w)
-        if shared.grad is None:
-            shared.grad = torch.zeros_like(shared.table)
-        shared.grad.index_add_(0, flat, (grad[:, None, :] * w[:, :, None]).reshape(flat.shape[0], -1))
+        if _token_runs(ctx.token_node):
+            gradient = ctx.gradient
+            if gradient.rows is None:
+                gradient.rows = torch.zeros_like(ctx.table)
+            gradient.rows.index_add_(0, flat, (grad[:, None, :] * w[:, :, None]).reshape(flat.shape[0], -1))
         return grad.new_zeros(()), grad_w, None, None
 
 

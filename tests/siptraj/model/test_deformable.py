@@ -87,7 +87,42 @@ def test_shared_rows_give_every_gathers_gradient_summed():
     assert got[0].abs().max() > 0
     for k, (g1, g2) in enumerate(zip(got, want)):
         torch.testing.assert_close(g1, g2, rtol=1e-9, atol=1e-10, msg=f"input {k}")
-    assert shared.grad is None  # handed to the map and released
+    assert shared.gradient.rows is None  # handed to the map and released
+
+
+def test_shared_rows_leave_nothing_behind_when_the_map_is_not_differentiated():
+    """A pass that asks only for the points' and weights' gradients never runs the token's
+    backward: the gathers must not fill the buffer, or a later pass over the same graph would
+    hand the map those rows twice."""
+    x, grid, a = _inputs(channels_last=True)
+    shared = SharedRows(x)
+    pooled, share = sample_and_pool(x, grid, a, shared)
+    ref_pooled, ref_share = _oracle(x, grid, a)
+    loss = (pooled**2).sum() + share.sum()
+    torch.autograd.grad(loss, (grid, a), retain_graph=True)
+    assert shared.gradient.rows is None
+    got = torch.autograd.grad(loss, x)[0]
+    want = torch.autograd.grad((ref_pooled**2).sum() + ref_share.sum(), x)[0]
+    torch.testing.assert_close(got, want, rtol=1e-9, atol=1e-10)
+
+
+def test_shared_rows_hold_no_reference_cycle():
+    """The map's activations are freed by reference counting alone (no cycle through the graph):
+    with the cycle collector off, the SharedRows of a finished step is gone once its outputs are."""
+    import gc
+    import weakref
+
+    gc.disable()
+    try:
+        x, grid, a = _inputs(channels_last=True)
+        shared = SharedRows(x)
+        pooled, _ = sample_and_pool(x, grid, a, shared)
+        pooled.sum().backward()
+        ref = weakref.ref(shared)
+        del shared, pooled
+        assert ref() is None
+    finally:
+        gc.enable()
 
 
 def test_corners_by_hand():

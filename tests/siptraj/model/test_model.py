@@ -13,6 +13,7 @@ from siptraj.data.batch import collate
 from siptraj.data.bev_grid import bev_from_frame
 from siptraj.data.sample import SceneAgents, se2, target_centric_sample
 from siptraj.model.layers import DeformableBEVAttention, MultiHeadAttention, target_to_grid
+from siptraj.model.layers.deformable import SharedRows
 from siptraj.model.modules.s2a import SceneToAgent
 from siptraj.training.losses import siptraj_loss
 
@@ -416,10 +417,13 @@ def test_cpu_preset_with_the_deferred_bev_gives_todays_outputs_and_gradients():
 def test_cpu_preset_with_one_row_gradient_buffer_gives_the_separate_gradients():
     model = _model(CPU).double()
 
+    batch = _double_batch(CPU, 3, 13)
+    assert isinstance(model.bev_adapter(batch.bev).shared, SharedRows)  # the path under test is taken
+
     def share(on):
         return lambda m: setattr(m.bev_adapter, "share_row_gradient", on)
 
-    _assert_same_outputs_and_gradients(model, _double_batch(CPU, 3, 13), CPU, [share(False), share(True)])
+    _assert_same_outputs_and_gradients(model, batch, CPU, [share(False), share(True)])
 
 
 def _attention_path(explicit_max_keys):
