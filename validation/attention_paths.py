@@ -112,7 +112,8 @@ def main(argv: list[str] | None = None) -> int:
     else:
         shapes = record_shapes(args.preset, args.data, args.batch_size)
     print(
-        f"preset {args.preset}, batch {args.batch_size}, {args.threads} thread(s); forward + backward, "
+        f"{'sweep' if args.sweep else 'preset ' + args.preset}, batch {args.batch_size}, {args.threads} thread(s); "
+        f"forward + backward, "
         f"{args.repeats} each, interleaved; explicit products are used up to {EXPLICIT_MAX_KEYS} keys"
     )
     total = {"fused": 0.0, "explicit": 0.0}
