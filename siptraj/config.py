@@ -364,7 +364,11 @@ PRESETS: dict[str, dict[str, Any]] = {
     # BEV (docs/argoverse1.md, with its caveat on the machine's speed). feasible_output
     # "project": every mode strictly feasible alone and after the target's state for
     # +0.007 m of minADE6 (three seeds, paired; the bounded head is 0.09 m behind,
-    # docs/argoverse1.md, Physics on real motion).
+    # docs/argoverse1.md, Physics on real motion). S2A with its relations, GSF and the physics
+    # losses are off since 2026-12-21: with three seeds of 15 minutes on one core, each off alone
+    # scored lower minADE6 at every seed, and all three off (A1_B2) scored 0.078 +- 0.035 m lower
+    # than the full model, paired by seed (-0.058, -0.146, -0.032), with 28 % more steps;
+    # the projection keeps every output mode feasible either way (docs/results.md).
     "av1": {
         "name": "av1",
         "dt_s": 0.1,
@@ -386,6 +390,9 @@ PRESETS: dict[str, dict[str, Any]] = {
         "pcar_dim": 32,
         "physics_history_steps": 3,
         "use_bev": False,
+        "s2a_rel": False,
+        "gsf": False,
+        "physics_losses": False,
         "feasible_output": "project",
     },
 }

@@ -36,8 +36,13 @@ from pathlib import Path
 
 import numpy as np
 
-#: name -> overrides of the preset (TOML values); the ablations of the paper and the output heads
-VARIANTS: dict[str, dict] = {
+#: the paper's full model (B3): every HASE stage and both PGID parts on. The paper's variants
+#: start from it, whatever the preset has off (the av1 preset has S2A, GSF and the physics
+#: losses off since 2026-12-21, docs/results.md).
+FULL_MODEL = {"a2s": True, "s2a_rel": True, "gsf": True, "physics_query": True, "physics_losses": True}
+
+#: name -> what the variant changes in the full model; the ablations of the paper and the output heads
+CHANGES: dict[str, dict] = {
     "positions": {"output_head": "positions", "feasible_output": "none"},
     "positions_projected": {"output_head": "positions", "feasible_output": "project"},
     "positions_tracked": {"output_head": "positions", "feasible_output": "track"},
@@ -48,13 +53,17 @@ VARIANTS: dict[str, dict] = {
     "B3": {},
     "B1": {"physics_query": False},
     "B2": {"physics_losses": False},
-    # the two parts that did not pay on Argoverse 1 at 15 min, both off: the candidate av1 default
+    # the two parts that did not pay on Argoverse 1 at 15 min, both off: the av1 default since
+    # 2026-12-21 (its own campaign, docs/results.md)
     "A1_B2": {"s2a_rel": False, "gsf": False, "physics_losses": False},
     "bev": {"use_bev": True},
     # a cheaper scene grounding: the raw channels sampled directly (no convolution over the map)
     "bev_linear": {"use_bev": True, "bev_adapter": "linear"},
     "no_bev": {"use_bev": False},
 }
+
+#: name -> overrides of the preset (TOML values): the full model's switches, then the variant's changes
+VARIANTS: dict[str, dict] = {name: {**FULL_MODEL, **change} for name, change in CHANGES.items()}
 
 #: variants evaluated from another variant's trained weights (same training, another output)
 SAME_WEIGHTS = {"positions_tracked": "positions", "positions_projected": "positions"}
