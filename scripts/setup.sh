@@ -11,7 +11,14 @@ fi
 if ! .venv/bin/python -c "import torch" >/dev/null 2>&1; then
   .venv/bin/python -m pip install --quiet --disable-pip-version-check "$TORCH_SPEC"
 fi
-.venv/bin/python -m pip install --quiet --disable-pip-version-check -e ".[test]"
+# the package (editable) and its dependencies; again only when pyproject.toml changed (a stamp in
+# .venv names its hash) or the packages do not import, so a set-up .venv costs no pip run
+STAMP=".venv/.installed-$(sha1sum pyproject.toml | cut -c1-16)"
+if [ ! -f "$STAMP" ] || ! .venv/bin/python -c "import kinprior, siptraj, pytest" >/dev/null 2>&1; then
+  .venv/bin/python -m pip install --quiet --disable-pip-version-check -e ".[test]"
+  rm -f .venv/.installed-*
+  touch "$STAMP"
+fi
 # The demo trains with the bounded rollout's step compiled (torch.compile): compile it once here into
 # a cache inside .venv, keyed by torch's version and the sources the compiled step is made of, so a
 # demo run reads the kernels instead of spending about a minute of its training budget compiling.
