@@ -229,7 +229,7 @@ def add_reports(sub) -> None:
     d.add_argument("--out", default="out/demo")
     d.add_argument("--train", type=int, default=6000)
     d.add_argument("--epochs", type=int, default=30, help="upper bound; the time budget ends training")
-    d.add_argument("--max-minutes", type=float, default=7.0, help="training budget (timed schedule)")
+    d.add_argument("--max-minutes", type=float, default=6.5, help="training budget (timed schedule)")
     d.add_argument("--seed", type=int, default=0)
 
 

@@ -215,7 +215,7 @@ def run_demo(
     n_val: int = 400,
     n_test: int = 1000,
     epochs: int = 30,
-    max_minutes: float = 7.0,
+    max_minutes: float = 6.5,
     seed: int = 0,
     workers: int = 2,
     progress: bool = True,
