@@ -14,7 +14,7 @@ fi
 # the package (editable) and its dependencies; again only when pyproject.toml changed (a stamp in
 # .venv names its hash) or the packages do not import, so a set-up .venv costs no pip run
 STAMP=".venv/.installed-$(sha1sum pyproject.toml | cut -c1-16)"
-if [ ! -f "$STAMP" ] || ! .venv/bin/python -c "import kinprior, siptraj, pytest" >/dev/null 2>&1; then
+if [ ! -f "$STAMP" ] || [ ! -x .venv/bin/ruff ] || ! .venv/bin/python -c "import kinprior, siptraj, pytest, hypothesis" >/dev/null 2>&1; then
   .venv/bin/python -m pip install --quiet --disable-pip-version-check -e ".[test]"
   rm -f .venv/.installed-*
   touch "$STAMP"
