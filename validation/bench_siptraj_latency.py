@@ -3,9 +3,10 @@
     python -m validation.bench_siptraj_latency --preset paper --threads 2
 
 Batch 1, 32 agents (paper preset), the preset's BEV, under ``torch.inference_mode``: two models
-with the same weights, ``today`` (every deformable attention sampling by ``grid_sample``, as
-before the gather path) and ``new`` (:func:`siptraj.model.layers.deformable.sample_and_pool`
-where the map has enough channels), timed in turn on the same batch after warm-up; median, mean,
+with the same weights, ``today`` (the network as before the changes for speed,
+:func:`validation.today.todays_model`: ``grid_sample`` in every deformable attention, the fused
+attention kernel everywhere, gathered keys projected one by one, the concatenations) and ``new``
+(the defaults), timed in turn on the same batch after warm-up; median, mean,
 p90 and max of each, and the ratios. Target for the paper preset: < 100 ms per scene (the 10 Hz
 budget). ``--profile`` prints the top operations of one more forward of ``new`` by self time.
 ``--bf16`` times a third variant, ``new`` under ``torch.autocast("cpu", dtype=torch.bfloat16)``,
@@ -22,19 +23,7 @@ import numpy as np
 import torch
 
 import siptraj
-from siptraj.model.layers.deformable import DeformableBEVAttention
-
-
-def todays_sampling(model: torch.nn.Module) -> torch.nn.Module:
-    """The model as it sampled the BEV before the gather path: ``grid_sample`` in every deformable
-    attention, the adapter's map in its input layout (the same weights, the same outputs up to
-    rounding)."""
-    if model.bev_adapter is not None:
-        model.bev_adapter.channels_last = False
-    for m in model.modules():
-        if isinstance(m, DeformableBEVAttention):
-            m.gather_min_channels = 10**9
-    return model
+from validation.today import todays_model
 
 
 def summary_ms(t: list[float]) -> str:
@@ -56,7 +45,7 @@ def main(argv: list[str] | None = None) -> None:
     for name in ("today", "new"):
         torch.manual_seed(0)
         models[name] = siptraj.SIPTraj(cfg).eval()
-    todays_sampling(models["today"])
+    todays_model(models["today"])
     model = models["new"]
     batch = siptraj.example_batch(cfg, batch_size=1, seed=0)
     # each variant: (model, a fresh context for one forward)

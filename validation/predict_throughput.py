@@ -3,10 +3,9 @@
 A trained model folder and a split, timed in one process:
 
 * **network**, at each ``--batch-sizes`` value: batch assembly (``Split.batch``) and the forward
-  (``torch.inference_mode``), timed apart over the whole split, ``--repeats`` passes. Where the
-  model samples a BEV, today's sampling (``grid_sample`` in every deformable attention,
-  :func:`validation.bench_siptraj_latency.todays_sampling`) is timed in the same loop, batch by
-  batch in turn with the new one, and the ratio printed;
+  (``torch.inference_mode``), timed apart over the whole split, ``--repeats`` passes. The network
+  as before the changes for speed (:func:`validation.today.todays_model`) is timed in the same
+  loop, batch by batch in turn with the new one, and the ratio printed;
 * **feasible output** (``feasible_output = "project"``): :func:`siptraj.evaluation.evaluate.
   feasible_after_state` on the network's modes, as ``predict`` runs it (with ``--workers``);
 * **metrics**: :func:`siptraj.evaluation.baselines.evaluate_with_baselines`, what ``siptraj eval
@@ -35,8 +34,7 @@ from siptraj.data.dataset import load_split
 from siptraj.evaluation.baselines import evaluate_with_baselines
 from siptraj.evaluation.evaluate import feasible_after_state
 from siptraj.model.folder import load_inference
-from siptraj.model.layers.deformable import DeformableBEVAttention
-from validation.bench_siptraj_latency import todays_sampling
+from validation.today import todays_model
 
 
 def stats(t: list[float], n: int) -> str:
@@ -90,8 +88,7 @@ def main(argv: list[str] | None = None) -> int:
     split = load_split(args.data, args.split, model.config.data, verify=False)
     n = len(split)
     models = {"new": model}
-    if any(isinstance(m, DeformableBEVAttention) for m in model.modules()):
-        models["today"] = todays_sampling(copy.deepcopy(model))
+    models["today"] = todays_model(copy.deepcopy(model))
     print(f"{args.model} on {args.split}: {n} scenarios, {args.threads} thread(s), {args.repeats} passes per stage")
     pred = prob = None
     net_s = {}

@@ -20,9 +20,13 @@ training samples in turn (A, B, A, B, ...), so a change of the machine's speed h
   ``--compile-rollout`` (what the demo trains with), the bounded rollout's step compiled by
   ``torch.compile`` (``kinprior.dynamics.rollout.compile_rollout``; its compilation is timed
   apart and left out of the per-step figures), the dense attentions over at most
-  ``siptraj.model.layers.attention.EXPLICIT_MAX_KEYS`` keys as explicit batched products, and one
+  ``siptraj.model.layers.attention.EXPLICIT_MAX_KEYS`` keys as explicit batched products, one
   gradient buffer for the BEV rows that every deformable attention gathers
-  (``siptraj.model.layers.deformable.SharedRows``; both equal up to rounding, tested).
+  (``siptraj.model.layers.deformable.SharedRows``), gathered keys never projected
+  (``MultiHeadAttention.fold_gathered``: the query taken to the keys' input space, the decoder's
+  token projection folded in) and the first layers of PCAR's coupling and the pre-encoder's
+  ``poly_mid`` by parts (``factored``); all equal up to rounding, tested. ``today``'s network
+  is :func:`validation.today.todays_model`.
 
 Both run with the allocator setting ``siptraj.training.train`` uses (``retain_freed_memory``), which
 cannot be switched back within a process; ``--allocator N`` measures it alone, in alternating
@@ -56,11 +60,10 @@ import siptraj.training.losses as siptraj_losses
 from kinprior.dynamics import rollout
 from siptraj.config import SIPTrajConfig
 from siptraj.data.dataset import load_split
-from siptraj.model.layers.attention import MultiHeadAttention
-from siptraj.model.layers.deformable import DeformableBEVAttention
 from siptraj.model.network import SIPTraj
 from siptraj.training.train import fit_model_anchors, retain_freed_memory, train_step
 from validation.bench_losses import former_physics_losses
+from validation.today import todays_model
 
 
 def summary(t: list[float]) -> dict[str, float]:
@@ -88,18 +91,12 @@ def physics_losses_of(variant: str):
 
 
 def build(cfg: SIPTrajConfig, split, today: bool):
-    """(model, optimiser) for one variant, the same weights for both (seed 0)."""
+    """(model, optimiser) for one variant, the same weights for both (seed 0); ``today``'s network
+    computes as before (:func:`validation.today.todays_model`)."""
     torch.manual_seed(0)
     model = SIPTraj(cfg)
-    if model.bev_adapter is not None:
-        model.bev_adapter.defer_pointwise = not today
-        model.bev_adapter.channels_last = not today
-        model.bev_adapter.share_row_gradient = not today
-    for m in model.modules():
-        if isinstance(m, DeformableBEVAttention) and today:  # today: sampling by grid_sample
-            m.gather_min_channels = 10**9
-        if isinstance(m, MultiHeadAttention) and today:  # today: the fused kernel at every size
-            m.explicit_max_keys = 0
+    if today:
+        todays_model(model)
     fit_model_anchors(model, split)
     return model, torch.optim.AdamW(model.parameters(), lr=1e-4, fused=True)
 

@@ -9,6 +9,18 @@ One implementation serves every attention in the model:
 Scores ``e_qk^h = <W_Q^h x_q, W_K^h y_k> / sqrt(D_h) + bias_qk^h`` over valid keys, softmax over
 ``k``, output ``W_O concat_h(sum_k a_qk^h W_V^h v_k)``. A query with no valid key gets a zero
 update (never NaN), so padded agents and empty neighbourhoods are harmless.
+
+Gathered keys are never projected (``fold_gathered``, the default). A gathered key serves one
+query only, so the query is taken into the keys' input space instead, once per head, and the
+value projection is applied after the weighted sum (the same sums in another order)::
+
+    e_qk^h = <W_K^h^T W_Q^h x_q, y_k> / sqrt(D_h) + <W_Q^h x_q, b_K^h> / sqrt(D_h) + bias_qk^h
+    out_q^h = W_V^h (sum_k a_qk^h v_k) + b_V^h sum_k a_qk^h
+
+That costs ``L_q (D + h L_k) C_in`` multiply-adds per projection instead of ``L_q L_k C_in D``
+(about 0.1-0.2 of the work at the presets' key sets of 8-60). ``kv_in``, a linear layer that
+precedes both projections, is folded in the same way (``W_K W_in``): the decoder's PCAR tokens
+reach the physics attention through it without being lifted to width D.
 """
 
 from __future__ import annotations
@@ -47,6 +59,8 @@ class MultiHeadAttention(nn.Module):
         key, value: (B, L_k, D) dense, or (B, L_q, L_k, D) gathered (both the same form).
         valid: (B, L_k) or (B, L_q, L_k) bool, True where the key may be attended.
         bias: (B, L_q, L_k, n_heads) added to the logits.
+        kv_in: None, or a linear layer (C_in -> D) applied to key and value before their
+            projections; key and value then have C_in channels.
         returns: (B, L_q, D) (the attended values after the output projection; no residual).
     """
 
@@ -62,6 +76,9 @@ class MultiHeadAttention(nn.Module):
         self.dropout = nn.Dropout(dropout)
         #: dense keys up to this many: explicit batched products; more: the fused kernel
         self.explicit_max_keys = EXPLICIT_MAX_KEYS
+        #: gathered keys: the query taken to the keys' input space (module docstring); off: the
+        #: keys and values projected one by one (the same values up to float rounding)
+        self.fold_gathered = True
 
     def forward(
         self,
@@ -70,11 +87,16 @@ class MultiHeadAttention(nn.Module):
         value: torch.Tensor,
         valid: torch.Tensor | None = None,
         bias: torch.Tensor | None = None,
+        kv_in: nn.Linear | None = None,
     ) -> torch.Tensor:
         """(B, L_q, D) queries over dense or gathered keys/values -> (B, L_q, D) (see the class doc)."""
         B, Lq, _ = query.shape
         h, dh = self.n_heads, self.head_dim
         q = self.q_proj(query).view(B, Lq, h, dh) / math.sqrt(dh)
+        if key.dim() == 4 and self.fold_gathered:
+            return self._gathered_folded(q, key, value, valid, bias, kv_in)
+        if kv_in is not None:
+            key, value = kv_in(key), kv_in(value)
         k = self.k_proj(key)
         v = self.v_proj(value)
         if k.dim() == 4:  # gathered keys: logits (B, L_q, h, L_k), softmax over the last axis
@@ -114,6 +136,37 @@ class MultiHeadAttention(nn.Module):
         if empty is not None:
             out = out.masked_fill(empty.expand(B, 1, out.shape[2], 1), 0.0)
         out = out.transpose(1, 2)
+        return self.out_proj(out.reshape(B, Lq, h * dh))
+
+    def _gathered_folded(
+        self,
+        q: torch.Tensor,
+        key: torch.Tensor,
+        value: torch.Tensor,
+        valid: torch.Tensor | None,
+        bias: torch.Tensor | None,
+        kv_in: nn.Linear | None,
+    ) -> torch.Tensor:
+        """Gathered keys, never projected (module docstring): q (B, L_q, h, D_h) scaled, key and
+        value (B, L_q, L_k, C_in) -> (B, L_q, D)."""
+        B, Lq, h, dh = q.shape
+        Lk = key.shape[2]
+        w_k, b_k = self.k_proj.weight, self.k_proj.bias  # (D, C), (D,)
+        w_v, b_v = self.v_proj.weight, self.v_proj.bias
+        if kv_in is not None:  # W (W_in y + b_in) + b = (W W_in) y + (W b_in + b)
+            w_k, b_k = w_k @ kv_in.weight, torch.addmv(b_k, w_k, kv_in.bias)
+            w_v, b_v = w_v @ kv_in.weight, torch.addmv(b_v, w_v, kv_in.bias)
+        w_k, w_v = w_k.view(h, dh, -1), w_v.view(h, dh, -1)
+        q_in = torch.einsum("bqhd,hdc->bqhc", q, w_k)  # the query in the keys' input space
+        logits = torch.einsum("bqhc,bqkc->bqhk", q_in, key) + (q * b_k.view(h, dh)).sum(-1, keepdim=True)
+        if bias is not None:
+            logits = logits + bias.transpose(2, 3)
+        mask = None
+        if valid is not None:
+            mask = (valid[:, None, :] if valid.dim() == 2 else valid)[:, :, None, :].expand(B, Lq, h, Lk)
+        attn = self.dropout(masked_softmax(logits, mask, dim=-1))  # (B, L_q, h, L_k)
+        pooled = torch.einsum("bqhk,bqkc->bqhc", attn, value)  # sum_k a v_k, (B, L_q, h, C_in)
+        out = torch.einsum("bqhc,hdc->bqhd", pooled, w_v) + attn.sum(-1, keepdim=True) * b_v.view(h, dh)
         return self.out_proj(out.reshape(B, Lq, h * dh))
 
 
@@ -161,11 +214,16 @@ class AttentionBlock(nn.Module):
         pos_q: torch.Tensor | None = None,
         pos_k: torch.Tensor | None = None,
         bias: torch.Tensor | None = None,
+        kv_in: nn.Linear | None = None,
     ) -> torch.Tensor:
-        """(B, L_q, D) queries, keys/values ``kv`` -> (B, L_q, D) after the residual and LayerNorm."""
+        """(B, L_q, D) queries, keys/values ``kv`` -> (B, L_q, D) after the residual and LayerNorm.
+        With ``kv_in`` (a linear layer, C_in -> D) ``kv`` has C_in channels and the attention
+        reads ``kv_in(kv)`` (folded into its projections; ``pos_k`` must then be None)."""
+        if kv_in is not None and pos_k is not None:
+            raise ValueError("AttentionBlock: pos_k must be None with kv_in (the keys are kv_in(kv))")
         q = x if pos_q is None else x + pos_q
         k = kv if pos_k is None else kv + pos_k
-        return self.norm(x + self.attn(q, k, kv, valid=valid, bias=bias))
+        return self.norm(x + self.attn(q, k, kv, valid=valid, bias=bias, kv_in=kv_in))
 
 
 class RelationCrossAttention(nn.Module):

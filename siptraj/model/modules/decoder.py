@@ -94,7 +94,7 @@ class DecoderLayer(nn.Module):
         end = Y_p[:, :, -1].detach()
         pos = self.pos(torch.cat([intention_pos, self.end_pe(end)], -1))
         x = self.self_attn(content, content, pos_q=pos, pos_k=pos)
-        x = self.phys_attn(x, self.tok_proj(tokens), pos_q=pos)
+        x = self.phys_attn(x, tokens, pos_q=pos, kv_in=self.tok_proj)  # keys tok_proj(tokens), folded in
         x = self.scene_attn(x, C, valid=agent_valid, pos_q=pos, pos_k=self.agent_pe(agent_pos))
         if bev_value is not None:
             x = self.norm(x + self.deform(x + pos, end, bev_value, bev_from_target))

@@ -29,6 +29,9 @@ class PreEncoder(nn.Module):
         self.poly_in = MLP(N_AGENT_FEATURES, D, D)
         self.poly_mid = MLP(2 * D, D, D)
         self.packed = True  # compute the valid agent slots only (see forward)
+        #: poly_mid's first layer by parts, its pooled half once per agent (the same values up to
+        #: float rounding); off: on the concatenation of every step with the pooled feature
+        self.factored = True
         self.with_context = ablations.a2s  # H feeds only A2S; without it only F is built
         if not self.with_context:
             return
@@ -50,7 +53,14 @@ class PreEncoder(nn.Module):
         polyline token (M, D) and the pooled temporal feature (M, D) (None without context)."""
         f = self.poly_in(hist)
         pooled = self._maxpool(f, m)
-        f = self.poly_mid(torch.cat([f, pooled[:, None].expand_as(f)], -1))
+        if self.factored:  # W [f; pooled] + b = W_f f + (W_p pooled + b), the second once per agent
+            first = self.poly_mid.net[0]
+            D = f.shape[-1]
+            pre = nn.functional.linear(f, first.weight[:, :D])
+            pre = pre + nn.functional.linear(pooled, first.weight[:, D:], first.bias)[:, None]
+            f = self.poly_mid.net[1:](pre)
+        else:
+            f = self.poly_mid(torch.cat([f, pooled[:, None].expand_as(f)], -1))
         F = self._maxpool(f, m)
         if not self.with_context:
             return F, None

@@ -14,6 +14,8 @@ from siptraj.data.bev_grid import bev_from_frame
 from siptraj.data.sample import SceneAgents, se2, target_centric_sample
 from siptraj.model.layers import DeformableBEVAttention, MultiHeadAttention, target_to_grid
 from siptraj.model.layers.deformable import SharedRows
+from siptraj.model.modules.pcar import PCAR
+from siptraj.model.modules.pre_encoder import PreEncoder
 from siptraj.model.modules.s2a import SceneToAgent
 from siptraj.training.losses import siptraj_loss
 
@@ -464,3 +466,114 @@ def test_explicit_attention_with_masks_bias_and_empty_rows_equals_the_fused_kern
     assert torch.allclose(runs[1][0][2], attn.out_proj.bias.expand(7, 16))  # no valid key: zero update
     assert torch.allclose(runs[0][0], runs[1][0], atol=1e-12)
     assert torch.allclose(runs[0][1], runs[1][1], atol=1e-12)
+
+
+def _folded(on):
+    def apply(model):
+        for m in model.modules():
+            if isinstance(m, MultiHeadAttention):
+                m.fold_gathered = on
+            elif isinstance(m, (PCAR, PreEncoder)):
+                m.factored = on
+
+    return apply
+
+
+@pytest.mark.parametrize(
+    "preset, overrides",
+    [("cpu", {}), ("av1", {}), ("av1", {"s2a_rel": True, "gsf": True})],
+    ids=["cpu", "av1", "av1-s2a-relations"],
+)
+def test_folded_gathered_keys_and_factored_layers_give_the_former_outputs_and_gradients(preset, overrides):
+    """Gathered keys never projected (the decoder's token projection folded in) and PCAR's and the
+    pre-encoder's first layers by parts, against the former computation, through a whole model and
+    its loss in float64 (the av1 model with S2A's relations has gathered keys in S2A too)."""
+    cfg = siptraj.SIPTrajConfig.preset(preset).replace(**overrides)
+    model = _model(cfg).double()
+    _assert_same_outputs_and_gradients(model, _double_batch(cfg, 3, 7), cfg, [_folded(False), _folded(True)])
+
+
+def test_the_network_as_today_gives_the_defaults_outputs_and_gradients():
+    """validation.today.todays_model (every benchmark's baseline) switches back every change for
+    speed at once; the network computes the same function, to float64 rounding."""
+    from validation.today import todays_model
+
+    model = _model(CPU).double()
+
+    def default(m):
+        fresh = _model(CPU)
+        for a, b in zip(m.modules(), fresh.modules()):
+            for name in ("explicit_max_keys", "fold_gathered", "factored", "gather_min_channels"):
+                if hasattr(b, name):
+                    setattr(a, name, getattr(b, name))
+        for name in ("defer_pointwise", "channels_last", "share_row_gradient"):
+            setattr(m.bev_adapter, name, getattr(fresh.bev_adapter, name))
+
+    _assert_same_outputs_and_gradients(model, _double_batch(CPU, 3, 2), CPU, [todays_model, default])
+
+
+def _gathered_attention_by_loops(attn, query, key, value, valid, bias):
+    """The attention over gathered keys written out per scene, query and head (the oracle)."""
+    B, Lq, Lk, _ = key.shape
+    h, dh = attn.n_heads, attn.head_dim
+    out = torch.zeros(B, Lq, h * dh, dtype=query.dtype)
+    for b in range(B):
+        for i in range(Lq):
+            q = attn.q_proj(query[b, i]).view(h, dh) / dh**0.5
+            k = attn.k_proj(key[b, i]).view(Lk, h, dh)
+            v = attn.v_proj(value[b, i]).view(Lk, h, dh)
+            for head in range(h):
+                keys = [j for j in range(Lk) if valid[b, i, j]]
+                if not keys:
+                    continue  # no valid key: a zero update
+                e = torch.stack([q[head] @ k[j, head] + bias[b, i, j, head] for j in keys])
+                a = torch.softmax(e, 0)
+                out[b, i, head * dh : (head + 1) * dh] = sum(a[n] * v[j, head] for n, j in enumerate(keys))
+    return attn.out_proj(out)
+
+
+def test_folded_gathered_attention_equals_the_attention_written_out_with_masks_bias_and_empty_sets():
+    torch.manual_seed(5)
+    attn = MultiHeadAttention(12, 3).double()
+    query = torch.randn(2, 4, 12, dtype=torch.float64)
+    key, value = torch.randn(2, 4, 6, 12, dtype=torch.float64), torch.randn(2, 4, 6, 12, dtype=torch.float64)
+    valid = torch.rand(2, 4, 6) > 0.3
+    valid[0, 1] = False  # a query with no valid key: its update is zero, not b_V
+    bias = torch.randn(2, 4, 6, 3, dtype=torch.float64)
+    expected = _gathered_attention_by_loops(attn, query, key, value, valid, bias)
+    for fold in (True, False):
+        attn.fold_gathered = fold
+        got = attn(query, key, value, valid=valid, bias=bias)
+        assert torch.allclose(got, expected, atol=1e-12), fold
+    assert torch.allclose(got[0, 1], attn.out_proj.bias)
+
+
+def test_folded_gathered_attention_with_dropout_and_a_key_input_layer_equals_the_projected_keys():
+    """With dropout the weights do not sum to one, so the value bias is scaled by their sum; the
+    layer before the projections (kv_in) folded into them; gradients of every input and weight."""
+    torch.manual_seed(6)
+    attn = MultiHeadAttention(8, 2, dropout=0.3).double().train()
+    kv_in = torch.nn.Linear(5, 8).double()
+    query = torch.randn(3, 2, 8, dtype=torch.float64)
+    tokens = torch.randn(3, 2, 7, 5, dtype=torch.float64)
+    runs = []
+    for fold in (False, True):
+        attn.fold_gathered = fold
+        attn.zero_grad(set_to_none=True)
+        kv_in.zero_grad(set_to_none=True)
+        q, t = query.clone().requires_grad_(True), tokens.clone().requires_grad_(True)
+        torch.manual_seed(9)  # the same dropout mask both ways
+        out = attn(q, t, t, kv_in=kv_in)
+        (out * torch.linspace(-1, 2, 8, dtype=torch.float64)).sum().backward()
+        grads = [q.grad, t.grad] + [p.grad for p in (*attn.parameters(), *kv_in.parameters())]
+        runs.append((out.detach(), grads))
+    assert torch.allclose(runs[0][0], runs[1][0], atol=1e-12)
+    for a, b in zip(runs[0][1], runs[1][1]):
+        assert torch.allclose(a, b, atol=1e-11)
+
+
+def test_attention_block_refuses_key_positions_with_a_key_input_layer():
+    block = siptraj.model.layers.AttentionBlock(8, 2)
+    x, kv = torch.randn(1, 2, 8), torch.randn(1, 2, 3, 5)
+    with pytest.raises(ValueError, match="pos_k must be None with kv_in"):
+        block(x, kv, pos_k=torch.randn(1, 2, 3, 8), kv_in=torch.nn.Linear(5, 8))
