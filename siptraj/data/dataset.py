@@ -23,8 +23,19 @@ import torch
 
 from siptraj.config import DataConfig
 from siptraj.data.batch import Batch
+from siptraj.model.layers.deformable import GATHER_MIN_CHANNELS
 
-__all__ = ["CONTRACT", "DatasetError", "FIELDS", "SPLITS", "Split", "load_split", "sha256_of", "write_split"]
+__all__ = [
+    "CONTRACT",
+    "DatasetError",
+    "FIELDS",
+    "SPLITS",
+    "Split",
+    "bev_tensor",
+    "load_split",
+    "sha256_of",
+    "write_split",
+]
 
 SPLITS = {"train": 0, "val": 1, "test": 2}
 FIELDS = (
@@ -148,10 +159,30 @@ class Split:
         """The samples ``rows`` as a :class:`siptraj.Batch` (BEVs scaled to [0, 1] if uint8)."""
         rows = np.asarray(rows)
         t = {name: torch.from_numpy(np.ascontiguousarray(self.arrays[name][rows])) for name in FIELDS}
-        raw = self.bev[self.scene_index[rows]]
-        scale = 1.0 / 255.0 if raw.dtype == np.uint8 else 1.0  # uint8 x 255, or float features as they are
-        bev = torch.from_numpy(raw.astype(np.float32) * scale)
-        return Batch(bev=bev, **t)
+        return Batch(bev=bev_tensor(self.bev[self.scene_index[rows]]), **t)
+
+
+def bev_tensor(raw: np.ndarray, channels_last: bool | None = None) -> torch.Tensor:
+    """Stored BEVs (B, C, H, W) (uint8 x 255, or float features) -> the batch's float32 tensor of
+    that shape, uint8 scaled to [0, 1].
+
+    ``channels_last`` (default: from :data:`~siptraj.model.layers.deformable.GATHER_MIN_CHANNELS`
+    channels up) lays it out channels-last in memory, the layout the deformable attentions gather
+    rows of (:class:`~siptraj.model.modules.bev.BEVAdapter`). The transposition is then part of
+    the one pass that converts the dtype, instead of a second copy of the whole map in the forward.
+    """
+    if raw.ndim != 4:
+        raise DatasetError(f"bev: expected stored maps (B, C, H, W), got shape {raw.shape}")
+    scale = 1.0 / 255.0 if raw.dtype == np.uint8 else 1.0  # uint8 x 255, or float features as they are
+    if channels_last is None:
+        channels_last = raw.shape[1] >= GATHER_MIN_CHANNELS
+    if not channels_last:
+        return torch.from_numpy(raw.astype(np.float32) * scale)
+    out = np.empty((raw.shape[0], *raw.shape[2:], raw.shape[1]), np.float32)  # (B, H, W, C)
+    out[...] = raw.transpose(0, 2, 3, 1)
+    if scale != 1.0:
+        out *= np.float32(scale)
+    return torch.from_numpy(out).permute(0, 3, 1, 2)  # (B, C, H, W), channels-last strides
 
 
 def load_split(root: str | Path, split: str, data: DataConfig, verify: bool = True) -> Split:

@@ -153,11 +153,19 @@ class MultiHeadAttention(nn.Module):
         Lk = key.shape[2]
         w_k, b_k = self.k_proj.weight, self.k_proj.bias  # (D, C), (D,)
         w_v, b_v = self.v_proj.weight, self.v_proj.bias
-        if kv_in is not None:  # W (W_in y + b_in) + b = (W W_in) y + (W b_in + b)
-            w_k, b_k = w_k @ kv_in.weight, torch.addmv(b_k, w_k, kv_in.bias)
-            w_v, b_v = w_v @ kv_in.weight, torch.addmv(b_v, w_v, kv_in.bias)
+        # with kv_in, W (W_in y + b_in) + b = (W W_in) y + (W b_in + b); the product W W_in
+        # (D^2 C multiply-adds) is formed when that is cheaper than taking each of the N = B L_q
+        # queries through both layers (D C <= N (D + (h - 1) C)); else each query goes through them
+        D = w_k.shape[0]
+        through = kv_in is not None and D * kv_in.in_features > B * Lq * (D + (h - 1) * kv_in.in_features)
+        if kv_in is not None:
+            b_k, b_v = torch.addmv(b_k, w_k, kv_in.bias), torch.addmv(b_v, w_v, kv_in.bias)
+            if not through:
+                w_k, w_v = w_k @ kv_in.weight, w_v @ kv_in.weight
         w_k, w_v = w_k.view(h, dh, -1), w_v.view(h, dh, -1)
         q_in = torch.einsum("bqhd,hdc->bqhc", q, w_k)  # the query in the keys' input space
+        if through:
+            q_in = q_in @ kv_in.weight  # (B, L_q, h, C_in)
         logits = torch.einsum("bqhc,bqkc->bqhk", q_in, key) + (q * b_k.view(h, dh)).sum(-1, keepdim=True)
         if bias is not None:
             logits = logits + bias.transpose(2, 3)
@@ -166,6 +174,8 @@ class MultiHeadAttention(nn.Module):
             mask = (valid[:, None, :] if valid.dim() == 2 else valid)[:, :, None, :].expand(B, Lq, h, Lk)
         attn = self.dropout(masked_softmax(logits, mask, dim=-1))  # (B, L_q, h, L_k)
         pooled = torch.einsum("bqhk,bqkc->bqhc", attn, value)  # sum_k a v_k, (B, L_q, h, C_in)
+        if through:
+            pooled = pooled @ kv_in.weight.T  # (B, L_q, h, D)
         out = torch.einsum("bqhc,hdc->bqhd", pooled, w_v) + attn.sum(-1, keepdim=True) * b_v.view(h, dh)
         return self.out_proj(out.reshape(B, Lq, h * dh))
 

@@ -25,7 +25,8 @@ class BEVAdapter(nn.Module):
     returned channels-last in memory (its shape stays (B, C, H, W)), the layout the deformable
     attentions gather rows from: ``conv`` computes it so from a channels-last input (a copy of
     the few input channels), ``linear`` copies the map once per forward unless the batch already
-    holds it so (:meth:`siptraj.data.dataset.Split.batch` does not yet). With ``channels_last``
+    holds it so (:meth:`siptraj.data.dataset.Split.batch` does, from 16 channels:
+    :func:`siptraj.data.dataset.bev_tensor`). With ``channels_last``
     off the map keeps its layout and the attentions sample it by ``grid_sample``.
     """
 

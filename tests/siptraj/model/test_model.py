@@ -548,14 +548,17 @@ def test_folded_gathered_attention_equals_the_attention_written_out_with_masks_b
     assert torch.allclose(got[0, 1], attn.out_proj.bias)
 
 
-def test_folded_gathered_attention_with_dropout_and_a_key_input_layer_equals_the_projected_keys():
+@pytest.mark.parametrize("scenes", [1, 6], ids=["queries-through-both-layers", "weights-multiplied"])
+def test_folded_gathered_attention_with_dropout_and_a_key_input_layer_equals_the_projected_keys(scenes):
     """With dropout the weights do not sum to one, so the value bias is scaled by their sum; the
-    layer before the projections (kv_in) folded into them; gradients of every input and weight."""
+    layer before the projections (kv_in) folded into them, by the product of the weights or, with
+    few queries (2 here, against 16 x 5 / (16 + 5) = 3.8), by taking each query through both
+    layers; gradients of every input and weight."""
     torch.manual_seed(6)
-    attn = MultiHeadAttention(8, 2, dropout=0.3).double().train()
-    kv_in = torch.nn.Linear(5, 8).double()
-    query = torch.randn(3, 2, 8, dtype=torch.float64)
-    tokens = torch.randn(3, 2, 7, 5, dtype=torch.float64)
+    attn = MultiHeadAttention(16, 2, dropout=0.3).double().train()
+    kv_in = torch.nn.Linear(5, 16).double()
+    query = torch.randn(scenes, 2, 16, dtype=torch.float64)
+    tokens = torch.randn(scenes, 2, 7, 5, dtype=torch.float64)
     runs = []
     for fold in (False, True):
         attn.fold_gathered = fold
@@ -564,7 +567,7 @@ def test_folded_gathered_attention_with_dropout_and_a_key_input_layer_equals_the
         q, t = query.clone().requires_grad_(True), tokens.clone().requires_grad_(True)
         torch.manual_seed(9)  # the same dropout mask both ways
         out = attn(q, t, t, kv_in=kv_in)
-        (out * torch.linspace(-1, 2, 8, dtype=torch.float64)).sum().backward()
+        (out * torch.linspace(-1, 2, 16, dtype=torch.float64)).sum().backward()
         grads = [q.grad, t.grad] + [p.grad for p in (*attn.parameters(), *kv_in.parameters())]
         runs.append((out.detach(), grads))
     assert torch.allclose(runs[0][0], runs[1][0], atol=1e-12)
