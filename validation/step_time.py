@@ -164,10 +164,14 @@ def run(args) -> dict:
         calls = sum(e.count for e in events if e.key.startswith("aten::")) / 2
         self_ms = sum(e.self_cpu_time_total for e in events) / 2e3
         dense_ms = sum(e.self_cpu_time_total for e in events if e.key in ("aten::mm", "aten::addmm", "aten::bmm")) / 2e3
+        bmm_ms = sum(e.self_cpu_time_total for e in events if e.key == "aten::bmm") / 2e3
         profile_table = (
-            f"  per profiled step: {self_ms:.0f} ms of self time, {dense_ms:.0f} ms of it in mm / addmm / bmm, "
-            f"{calls:.0f} aten calls\n"
+            f"  per profiled step: {self_ms:.0f} ms of self time, {dense_ms:.0f} ms of it in mm / addmm / bmm "
+            f"({bmm_ms:.0f} ms in bmm), {calls:.0f} aten calls\n"
         ) + events.table(sort_by="self_cpu_time_total", row_limit=15, max_name_column_width=45)
+    modules = None
+    if args.modules:  # where the forward of new goes: each top-level module (layer lists per layer)
+        modules = module_times(models["new"], split, batches, cfg, compiled)
     flops = None
     if args.flops:  # the work of one step of new: multiply-adds of the dense products x 2 (FlopCounterMode)
         from torch.utils.flop_counter import FlopCounterMode
@@ -181,6 +185,7 @@ def run(args) -> dict:
         flops = {"total": int(counter.get_total_flops()), "by_op": by_op}
     rollout.compile_rollout(False)
     return {
+        "modules": modules,
         "phases": phases,
         "flops": flops,
         "times": {k: summary(v) for k, v in times.items()},
@@ -188,6 +193,42 @@ def run(args) -> dict:
         "compiled": compiled,
         "profile": profile_table,
     }
+
+
+def module_times(model_opt, split, batches, cfg: SIPTrajConfig, compiled: bool) -> dict[str, float]:
+    """Median forward seconds of each top-level module of the model (each layer of a layer list
+    apart) over whole training steps on ``batches`` after the first two, by forward hooks."""
+    model, opt = model_opt
+    rollout.compile_rollout(compiled)
+    torch.utils.deterministic.fill_uninitialized_memory = False
+    spent: dict[str, list[float]] = {}
+    started: dict[str, float] = {}
+
+    def begin(key):
+        return lambda _m, _a: started.__setitem__(key, time.perf_counter())
+
+    def end(key):
+        return lambda _m, _a, _o: spent[key].append(time.perf_counter() - started[key])
+
+    handles = []
+    for name, child in model.named_children():
+        layers = isinstance(child, torch.nn.ModuleList)
+        for key, m in [(f"{name}.{i}", m) for i, m in enumerate(child)] if layers else [(name, child)]:
+            spent[key] = []
+            handles += [m.register_forward_pre_hook(begin(key)), m.register_forward_hook(end(key))]
+    steps = []
+    try:
+        for rows in batches:
+            batch = split.batch(rows)
+            t0 = time.perf_counter()
+            train_step(model, model, opt, batch, cfg, 1.0)
+            steps.append(time.perf_counter() - t0)
+    finally:
+        for h in handles:
+            h.remove()
+    out = {key: float(np.median(v[2:])) for key, v in spent.items() if len(v) > 2}
+    out["(whole step)"] = float(np.median(steps[2:]))
+    return out
 
 
 def alternate(args, settings: dict[str, tuple[str, bool]], rounds: int) -> dict[str, list[dict]]:
@@ -231,6 +272,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--profile", action="store_true", help="then profile 2 steps of new (torch.profiler)")
     parser.add_argument("--flops", action="store_true", help="then count the FLOPs of one step of new")
     parser.add_argument("--phases", action="store_true", help="then time forward, loss, backward, AdamW apart")
+    parser.add_argument("--modules", action="store_true", help="then time each top-level module's forward of new")
     parser.add_argument(
         "--processes", type=int, default=0, metavar="N", help="also N child processes of today and of new, in turn"
     )
@@ -260,6 +302,13 @@ def main(argv: list[str] | None = None) -> int:
         total = sum(res["phases"].values())
         parts = ", ".join(f"{k} {1e3 * v:.0f} ms ({100 * v / total:.0f} %)" for k, v in res["phases"].items())
         print(f"  one step of new by phase (medians of {args.steps} steps, timed apart): {parts}")
+    if res["modules"]:
+        m = dict(res["modules"])
+        whole = m.pop("(whole step)")
+        forward = sum(m.values())
+        print(f"  forward of new by module (medians; whole step {1e3 * whole:.0f} ms, forward {1e3 * forward:.0f} ms):")
+        for key, v in sorted(m.items(), key=lambda kv: -kv[1]):
+            print(f"    {key:14s} {1e3 * v:7.2f} ms ({100 * v / forward:4.1f} % of the forward)")
     if res["flops"]:
         f = res["flops"]
         med = n["median"]
