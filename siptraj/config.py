@@ -70,6 +70,8 @@ AGENT_FEATURES: tuple[str, ...] = (
     "time_s",
 )
 N_AGENT_FEATURES = len(AGENT_FEATURES)
+#: BEV maps of this many channels or more are gathered channels-last (model.layers.deformable, data.dataset.bev_tensor).
+GATHER_MIN_CHANNELS = 16
 
 
 class ConfigError(ValueError):

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import subprocess
 import sys
 import time
@@ -84,6 +85,7 @@ def main(argv=None) -> None:
         order = ("one", "two") if r % 2 == 0 else ("two", "one")
         for name in order:
             dest = out / (name if args.rounds == 1 else f"round{r}_{name}")
+            shutil.rmtree(dest, ignore_errors=True)  # siptraj train resumes from a checkpoint it finds
             times[name].append(_run([*(one if name == "one" else two), "--out", str(dest)]))
         print(
             f"round {r}: 1 process {times['one'][-1]:.0f} s, 2 processes {times['two'][-1]:.0f} s, "

@@ -54,7 +54,8 @@ def network_pass(models: dict, split, batch_size: int, times: dict) -> dict:
     for i in range(0, len(rows), batch_size):
         for name, model in models.items():
             t0 = time.perf_counter()
-            batch = split.batch(rows[i : i + batch_size])
+            # today: the map in the loader's former layout, (C, H, W) in memory
+            batch = split.batch(rows[i : i + batch_size], channels_last=False if name == "today" else None)
             t1 = time.perf_counter()
             res = model(batch)
             t2 = time.perf_counter()

@@ -116,13 +116,14 @@ def run(args) -> dict:
     times: dict[str, list[float]] = {name: [] for name in models}
     compile_s = 0.0
     for i, rows in enumerate(batches):
-        batch = split.batch(rows)
+        # today: the map in the loader's former layout, (C, H, W) in memory, whatever its channels
+        layouts = {name: split.batch(rows, channels_last=False if name == "today" else None) for name in models}
         for name, (model, opt) in models.items():
             rollout.compile_rollout(compiled and name == "new")
             torch.utils.deterministic.fill_uninitialized_memory = name == "today"
             with physics_losses_of(name):
                 t0 = time.perf_counter()
-                train_step(model, model, opt, batch, cfg, 1.0)
+                train_step(model, model, opt, layouts[name], cfg, 1.0)
                 dt = time.perf_counter() - t0
             if i < 2:  # warm-up (the first holds the compilation)
                 compile_s += dt if (name == "new" and compiled and i == 0) else 0.0
@@ -306,7 +307,10 @@ def main(argv: list[str] | None = None) -> int:
         m = dict(res["modules"])
         whole = m.pop("(whole step)")
         forward = sum(m.values())
-        print(f"  forward of new by module (medians; whole step {1e3 * whole:.0f} ms, forward {1e3 * forward:.0f} ms):")
+        print(
+            f"  forward of new by module (medians; whole step {1e3 * whole:.0f} ms, "
+            f"the modules' medians summed {1e3 * forward:.0f} ms):"
+        )
         for key, v in sorted(m.items(), key=lambda kv: -kv[1]):
             print(f"    {key:14s} {1e3 * v:7.2f} ms ({100 * v / forward:4.1f} % of the forward)")
     if res["flops"]:

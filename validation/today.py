@@ -5,7 +5,9 @@ change made for speed, the same weights and the same function up to float roundi
 is tested equal to its former path):
 
 * every deformable attention samples the BEV by ``grid_sample`` and the adapter hands the map out
-  in its input layout (``gather_min_channels``, ``channels_last``);
+  in its input layout (``gather_min_channels``, ``channels_last``); the benchmarks also give
+  ``today`` its batches in the loader's former layout (``Split.batch(rows, channels_last=False)``),
+  which a network switch cannot undo;
 * the conv adapter's 1x1 layer runs on the whole map (``defer_pointwise``), and each deformable
   attention has its own dense gradient of the BEV rows (``share_row_gradient``);
 * every dense attention runs the fused ``scaled_dot_product_attention`` (``explicit_max_keys = 0``);

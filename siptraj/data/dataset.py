@@ -21,9 +21,8 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from siptraj.config import DataConfig
+from siptraj.config import GATHER_MIN_CHANNELS, DataConfig
 from siptraj.data.batch import Batch
-from siptraj.model.layers.deformable import GATHER_MIN_CHANNELS
 
 __all__ = [
     "CONTRACT",
@@ -155,19 +154,19 @@ class Split:
     def __len__(self) -> int:
         return len(self.scene_index)
 
-    def batch(self, rows: np.ndarray) -> Batch:
-        """The samples ``rows`` as a :class:`siptraj.Batch` (BEVs scaled to [0, 1] if uint8)."""
+    def batch(self, rows: np.ndarray, channels_last: bool | None = None) -> Batch:
+        """The samples ``rows`` as a :class:`siptraj.Batch` (BEVs scaled to [0, 1] if uint8; their
+        memory layout as :func:`bev_tensor` chooses, or ``channels_last`` says)."""
         rows = np.asarray(rows)
         t = {name: torch.from_numpy(np.ascontiguousarray(self.arrays[name][rows])) for name in FIELDS}
-        return Batch(bev=bev_tensor(self.bev[self.scene_index[rows]]), **t)
+        return Batch(bev=bev_tensor(self.bev[self.scene_index[rows]], channels_last), **t)
 
 
 def bev_tensor(raw: np.ndarray, channels_last: bool | None = None) -> torch.Tensor:
     """Stored BEVs (B, C, H, W) (uint8 x 255, or float features) -> the batch's float32 tensor of
     that shape, uint8 scaled to [0, 1].
 
-    ``channels_last`` (default: from :data:`~siptraj.model.layers.deformable.GATHER_MIN_CHANNELS`
-    channels up) lays it out channels-last in memory, the layout the deformable attentions gather
+    ``channels_last`` (default: from :data:`~siptraj.config.GATHER_MIN_CHANNELS` channels up) lays it out channels-last in memory, the layout the deformable attentions gather
     rows of (:class:`~siptraj.model.modules.bev.BEVAdapter`). The transposition is then part of
     the one pass that converts the dtype, instead of a second copy of the whole map in the forward.
     """

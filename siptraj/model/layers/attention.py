@@ -95,8 +95,8 @@ class MultiHeadAttention(nn.Module):
         q = self.q_proj(query).view(B, Lq, h, dh) / math.sqrt(dh)
         if key.dim() == 4 and self.fold_gathered:
             return self._gathered_folded(q, key, value, valid, bias, kv_in)
-        if kv_in is not None:
-            key, value = kv_in(key), kv_in(value)
+        if kv_in is not None:  # once when key and value are the same tensor (the decoder's tokens)
+            key, value = (kv_in(key),) * 2 if value is key else (kv_in(key), kv_in(value))
         k = self.k_proj(key)
         v = self.v_proj(value)
         if k.dim() == 4:  # gathered keys: logits (B, L_q, h, L_k), softmax over the last axis
@@ -156,10 +156,10 @@ class MultiHeadAttention(nn.Module):
         # with kv_in, W (W_in y + b_in) + b = (W W_in) y + (W b_in + b); the product W W_in
         # (D^2 C multiply-adds) is formed when that is cheaper than taking each of the N = B L_q
         # queries through both layers (D C <= N (D + (h - 1) C)); else each query goes through them
-        D = w_k.shape[0]
-        through = kv_in is not None and D * kv_in.in_features > B * Lq * (D + (h - 1) * kv_in.in_features)
+        through = kv_in is not None and fold_through(w_k.shape[0], kv_in.in_features, B * Lq, h)
         if kv_in is not None:
-            b_k, b_v = torch.addmv(b_k, w_k, kv_in.bias), torch.addmv(b_v, w_v, kv_in.bias)
+            if kv_in.bias is not None:
+                b_k, b_v = torch.addmv(b_k, w_k, kv_in.bias), torch.addmv(b_v, w_v, kv_in.bias)
             if not through:
                 w_k, w_v = w_k @ kv_in.weight, w_v @ kv_in.weight
         w_k, w_v = w_k.view(h, dh, -1), w_v.view(h, dh, -1)
@@ -178,6 +178,15 @@ class MultiHeadAttention(nn.Module):
             pooled = pooled @ kv_in.weight.T  # (B, L_q, h, D)
         out = torch.einsum("bqhc,hdc->bqhd", pooled, w_v) + attn.sum(-1, keepdim=True) * b_v.view(h, dh)
         return self.out_proj(out.reshape(B, Lq, h * dh))
+
+
+def fold_through(dim: int, in_dim: int, n_queries: int, n_heads: int) -> bool:
+    """Whether a layer before the key and value projections (``kv_in``, ``in_dim`` -> ``dim``) is
+    folded in by taking each of the ``n_queries`` queries through both layers rather than by the
+    product of the weights: the product costs ``dim^2 in_dim + N dim in_dim`` multiply-adds, the
+    queries ``N (dim^2 + n_heads dim in_dim)``, so it is the queries when ``dim in_dim > N (dim +
+    (n_heads - 1) in_dim)``."""
+    return dim * in_dim > n_queries * (dim + (n_heads - 1) * in_dim)
 
 
 def gather_neighbours(x: torch.Tensor, index: torch.Tensor) -> torch.Tensor:

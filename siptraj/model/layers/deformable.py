@@ -35,6 +35,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from siptraj.config import GATHER_MIN_CHANNELS as _GATHER_MIN_CHANNELS
+
 
 @dataclass
 class DeferredBEV:
@@ -69,8 +71,9 @@ class DeferredBEV:
 
 
 #: From this many channels the deformable attention samples by :func:`sample_and_pool` (module
-#: docstring); below it, by ``grid_sample``.
-GATHER_MIN_CHANNELS = 16
+#: docstring); below it, by ``grid_sample``. Defined with the data contract (the loader lays such
+#: maps out channels-last): :data:`siptraj.config.GATHER_MIN_CHANNELS`.
+GATHER_MIN_CHANNELS = _GATHER_MIN_CHANNELS
 
 
 def corner_rows(grid: torch.Tensor, H: int, W: int) -> tuple[torch.Tensor, torch.Tensor]:

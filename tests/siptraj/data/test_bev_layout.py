@@ -33,12 +33,18 @@ def test_few_channels_keep_the_stored_layout_and_a_flat_array_is_refused():
         bev_tensor(np.zeros((6, 4, 4), np.uint8))
 
 
-def test_a_channels_last_batch_gives_the_same_modes():
+@pytest.mark.parametrize("former", [False, True], ids=["gather", "grid_sample"])
+def test_a_channels_last_batch_gives_the_same_modes(former):
     """A model whose map has 16 channels (the linear adapter, as the paper preset) gives the same
-    outputs from either layout: the adapter lays the map out channels-last itself otherwise."""
+    outputs from either layout: the gather path (the adapter lays the map out channels-last
+    itself otherwise) and the former grid_sample path (validation.today), which reads either."""
+    from validation.today import todays_model
+
     cfg = siptraj.SIPTrajConfig.preset("cpu").replace(bev_channels=16, bev_adapter="linear")
     torch.manual_seed(0)
     model = siptraj.SIPTraj(cfg).eval()
+    if former:
+        todays_model(model)
     batch = siptraj.example_batch(cfg, 2, seed=3)
     stored = batch.bev.numpy().copy()
     with torch.inference_mode():
@@ -46,4 +52,4 @@ def test_a_channels_last_batch_gives_the_same_modes():
             model(dataclasses.replace(batch, bev=bev_tensor(stored, channels_last=layout))).trajectories
             for layout in (False, True)
         ]
-    assert torch.equal(outs[0], outs[1])
+    assert torch.allclose(outs[0], outs[1], atol=1e-6)

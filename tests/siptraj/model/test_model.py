@@ -554,6 +554,9 @@ def test_folded_gathered_attention_with_dropout_and_a_key_input_layer_equals_the
     layer before the projections (kv_in) folded into them, by the product of the weights or, with
     few queries (2 here, against 16 x 5 / (16 + 5) = 3.8), by taking each query through both
     layers; gradients of every input and weight."""
+    from siptraj.model.layers.attention import fold_through
+
+    assert fold_through(16, 5, scenes * 2, 2) == (scenes == 1)  # the path each case takes
     torch.manual_seed(6)
     attn = MultiHeadAttention(16, 2, dropout=0.3).double().train()
     kv_in = torch.nn.Linear(5, 16).double()
@@ -580,3 +583,16 @@ def test_attention_block_refuses_key_positions_with_a_key_input_layer():
     x, kv = torch.randn(1, 2, 8), torch.randn(1, 2, 3, 5)
     with pytest.raises(ValueError, match="pos_k must be None with kv_in"):
         block(x, kv, pos_k=torch.randn(1, 2, 3, 8), kv_in=torch.nn.Linear(5, 8))
+
+
+@pytest.mark.parametrize("scenes", [1, 6])
+def test_a_key_input_layer_without_bias_folds_like_the_projected_keys(scenes):
+    torch.manual_seed(8)
+    attn = MultiHeadAttention(16, 2).double()
+    kv_in = torch.nn.Linear(5, 16, bias=False).double()
+    query, tokens = torch.randn(scenes, 2, 16, dtype=torch.float64), torch.randn(scenes, 2, 7, 5, dtype=torch.float64)
+    outs = []
+    for fold in (False, True):
+        attn.fold_gathered = fold
+        outs.append(attn(query, tokens, tokens, kv_in=kv_in))
+    assert torch.allclose(outs[0], outs[1], atol=1e-12)
