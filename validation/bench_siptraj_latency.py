@@ -93,6 +93,7 @@ def main(argv: list[str] | None = None) -> None:
     whole = {name: np.asarray(times[name]) + np.asarray(loads[name]) for name in variants}
     for name, t in times.items():
         print(f"  {name:5s} latency ms: {summary_ms(t)}")
+        print(f"  {name:5s} map assembly ms: {summary_ms(loads[name])}")
         print(f"  {name:5s} map assembly + forward ms: {summary_ms(whole[name])}")
     for name in [v for v in variants if v != "new"]:
         a, b = ("new", name) if name == "today" else (name, "new")

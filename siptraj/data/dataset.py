@@ -166,9 +166,10 @@ def bev_tensor(raw: np.ndarray, channels_last: bool | None = None) -> torch.Tens
     """Stored BEVs (B, C, H, W) (uint8 x 255, or float features) -> the batch's float32 tensor of
     that shape, uint8 scaled to [0, 1].
 
-    ``channels_last`` (default: from :data:`~siptraj.config.GATHER_MIN_CHANNELS` channels up) lays it out channels-last in memory, the layout the deformable attentions gather
-    rows of (:class:`~siptraj.model.modules.bev.BEVAdapter`). The transposition is then part of
-    the one pass that converts the dtype, instead of a second copy of the whole map in the forward.
+    ``channels_last`` (default: from :data:`~siptraj.config.GATHER_MIN_CHANNELS` channels up)
+    lays it out channels-last in memory, the layout the deformable attentions gather rows of
+    (:class:`~siptraj.model.modules.bev.BEVAdapter`). The transposition is then part of the one
+    pass that converts the dtype, instead of a second copy of the whole map in the forward.
     """
     if raw.ndim != 4:
         raise DatasetError(f"bev: expected stored maps (B, C, H, W), got shape {raw.shape}")

@@ -35,7 +35,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from siptraj.config import GATHER_MIN_CHANNELS as _GATHER_MIN_CHANNELS
+from siptraj.config import GATHER_MIN_CHANNELS
 
 
 @dataclass
@@ -70,10 +70,9 @@ class DeferredBEV:
         return torch.einsum("vc,bchw->bvhw", self.weight, self.x) + self.bias[None, :, None, None]
 
 
-#: From this many channels the deformable attention samples by :func:`sample_and_pool` (module
-#: docstring); below it, by ``grid_sample``. Defined with the data contract (the loader lays such
-#: maps out channels-last): :data:`siptraj.config.GATHER_MIN_CHANNELS`.
-GATHER_MIN_CHANNELS = _GATHER_MIN_CHANNELS
+# From GATHER_MIN_CHANNELS channels (siptraj.config, with the data contract: the loader lays such
+# maps out channels-last) the deformable attention samples by sample_and_pool (module docstring);
+# below it, by grid_sample.
 
 
 def corner_rows(grid: torch.Tensor, H: int, W: int) -> tuple[torch.Tensor, torch.Tensor]:

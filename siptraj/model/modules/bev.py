@@ -5,8 +5,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from siptraj.config import DataConfig, EncoderConfig
-from siptraj.model.layers.deformable import GATHER_MIN_CHANNELS, DeferredBEV, SharedRows
+from siptraj.config import GATHER_MIN_CHANNELS, DataConfig, EncoderConfig
+from siptraj.model.layers.deformable import DeferredBEV, SharedRows
 
 
 class BEVAdapter(nn.Module):
@@ -21,7 +21,7 @@ class BEVAdapter(nn.Module):
     :class:`DeferredBEV`, and applied to the samples instead (the same values up to float
     rounding, tested; ``defer_pointwise = False`` is the former, full-map computation).
 
-    A map of at least :data:`~siptraj.model.layers.deformable.GATHER_MIN_CHANNELS` channels is
+    A map of at least :data:`~siptraj.config.GATHER_MIN_CHANNELS` channels is
     returned channels-last in memory (its shape stays (B, C, H, W)), the layout the deformable
     attentions gather rows from: ``conv`` computes it so from a channels-last input (a copy of
     the few input channels), ``linear`` copies the map once per forward unless the batch already

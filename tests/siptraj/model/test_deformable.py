@@ -8,7 +8,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from siptraj.model.layers import deformable
+from siptraj.config import GATHER_MIN_CHANNELS
 from siptraj.model.layers.deformable import (
     DeferredBEV,
     DeformableBEVAttention,
@@ -181,7 +181,7 @@ def test_the_cpu_preset_takes_the_gather_and_matches_grid_sample():
     model = siptraj.SIPTraj(cfg)
     value = model.bev_adapter(batch.bev)
     x = value.x if isinstance(value, DeferredBEV) else value
-    assert x.shape[1] >= deformable.GATHER_MIN_CHANNELS and x.is_contiguous(memory_format=torch.channels_last)
+    assert x.shape[1] >= GATHER_MIN_CHANNELS and x.is_contiguous(memory_format=torch.channels_last)
     params = [p for p in model.parameters() if p.requires_grad]
     results = []
     for channels_last in (True, False):
